@@ -1,0 +1,122 @@
+"""The DDPG agent: networks, target networks, optimisers and the update step.
+
+The update step is the hot path of training. It allocates nothing it can avoid,
+reads no value back to the host, computes the actor's gradient without the
+critic's weight gradients (autograd.grad) and moves all target parameters in one
+fused `_foreach_lerp_`.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+from torch import nn
+
+from ddpg_ros.config import DDPGConfig
+from ddpg_ros.networks import Actor, Critic
+from ddpg_ros.noise import GaussianNoise, OrnsteinUhlenbeckNoise, ParameterNoise
+
+
+def _adam(params, lr: float, weight_decay: float = 0.0) -> torch.optim.Adam:
+    # The fused kernel does the whole step in one pass over the parameters.
+    try:
+        return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=True)
+    except (RuntimeError, TypeError):
+        return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, foreach=True)
+
+
+class DDPGAgent:
+    def __init__(self, obs_dim: int, act_dim: int, config: DDPGConfig, seed: int = 0):
+        torch.manual_seed(seed)
+        self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
+        self.actor = Actor(obs_dim, act_dim, config.network)
+        self.critic = Critic(obs_dim, act_dim, config.network)
+        self.actor_target = copy.deepcopy(self.actor).eval()
+        self.critic_target = copy.deepcopy(self.critic).eval()
+        for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
+            p.requires_grad_(False)
+        self.actor_opt = _adam(self.actor.parameters(), config.actor_lr)
+        self.critic_opt = _adam(self.critic.parameters(), config.critic_lr, config.critic_weight_decay)
+        self._actor_params = list(self.actor.parameters())
+        self._online = [*self.actor.parameters(), *self.critic.parameters()]
+        self._target = [*self.actor_target.parameters(), *self.critic_target.parameters()]
+        # Batch-norm statistics are copied, not averaged: the targets should normalise
+        # with today's data statistics, not those of a thousand updates ago.
+        self._online_stats = [*self.actor.buffers(), *self.critic.buffers()]
+        self._target_stats = [*self.actor_target.buffers(), *self.critic_target.buffers()]
+        self._has_batch_norm = any(isinstance(m, nn.BatchNorm1d) for m in self.actor.modules())
+        self.actor.eval()
+        self.critic.train()
+        self.updates = 0
+        self.last_critic_loss = torch.zeros(())
+        self.last_actor_loss = torch.zeros(())
+
+        self.rng = np.random.default_rng(seed)
+        self.noise_generator = torch.Generator().manual_seed(seed + 1)
+        self.noise = self._make_noise()
+        self._obs_in = torch.zeros((1, obs_dim), dtype=torch.float32)
+
+    def _make_noise(self):
+        c = self.config
+        if c.noise == "ou":
+            return OrnsteinUhlenbeckNoise(self.act_dim, c.noise_sigma, self.rng, theta=c.ou_theta)
+        if c.noise == "gaussian":
+            return GaussianNoise(self.act_dim, c.noise_sigma, self.rng)
+        if c.noise == "param":
+            return ParameterNoise(self.actor, c.param_noise_delta, self.noise_generator)
+        return None
+
+    # --- acting -------------------------------------------------------------------
+    @torch.inference_mode()
+    def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
+        """An action in [-1, 1]^n for one observation, with exploration noise if asked."""
+        self._obs_in[0] = torch.from_numpy(np.asarray(obs, dtype=np.float32))
+        if explore and isinstance(self.noise, ParameterNoise):
+            return self.noise.perturbed(self._obs_in)[0].numpy().copy()
+        action = self.actor(self._obs_in)[0].numpy().astype(np.float64)
+        if explore and self.noise is not None:
+            action = action + self.noise()
+        return np.clip(action, -1.0, 1.0)
+
+    def reset_noise(self) -> None:
+        if self.noise is not None:
+            self.noise.reset()
+
+    # --- learning -----------------------------------------------------------------
+    def update(self, batch: tuple[torch.Tensor, ...]) -> None:
+        obs, action, reward, next_obs, terminated = batch
+        c = self.config
+        if self._has_batch_norm:
+            self.actor.train()
+        with torch.no_grad():
+            next_q = self.critic_target(next_obs, self.actor_target(next_obs))
+            target_q = reward + c.gamma * (1.0 - terminated) * next_q
+
+        critic_loss = torch.nn.functional.mse_loss(self.critic(obs, action), target_q)
+        self.critic_opt.zero_grad(set_to_none=True)
+        critic_loss.backward()
+        self.critic_opt.step()
+
+        actor_loss = -self.critic(obs, self.actor(obs)).mean()
+        for p, g in zip(self._actor_params, torch.autograd.grad(actor_loss, self._actor_params)):
+            p.grad = g
+        self.actor_opt.step()
+
+        with torch.no_grad():
+            torch._foreach_lerp_(self._target, self._online, c.tau)
+            if self._has_batch_norm:
+                torch._foreach_copy_(self._target_stats, self._online_stats)
+                self.actor.eval()
+        self.last_critic_loss = critic_loss.detach()
+        self.last_actor_loss = actor_loss.detach()
+        self.updates += 1
+
+    # --- persistence ----------------------------------------------------------------
+    def modules(self) -> dict[str, nn.Module]:
+        return {"actor": self.actor, "critic": self.critic,
+                "actor_target": self.actor_target, "critic_target": self.critic_target}
+
+    def optimizers(self) -> dict[str, torch.optim.Optimizer]:
+        return {"actor_opt": self.actor_opt, "critic_opt": self.critic_opt}

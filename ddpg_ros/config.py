@@ -1,0 +1,96 @@
+"""Hyper-parameters of DDPG and the two presets users pick from.
+
+"paper" is Lillicrap et al. (2015), section 7: 400-300 units, batch normalisation,
+action joined at the critic's second layer, lr 1e-4 / 1e-3, critic L2 1e-2,
+tau 1e-3, batch 64. "modern" is what CleanRL and Stable-Baselines3 use today.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+NOISE_KINDS = ("ou", "gaussian", "param", "none")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    hidden: tuple[int, ...] = (256, 256)
+    # Batch norm on the state input and the hidden layers (the paper's choice).
+    batch_norm: bool = False
+    # Layer norm on the actor's hidden layers: what parameter-space noise needs
+    # so that one sigma perturbs every layer alike (Plappert et al. 2017).
+    actor_layer_norm: bool = False
+    # Index of the critic's hidden layer that receives the action: 0 joins it at the
+    # input (modern), 1 at the second layer (the paper).
+    critic_action_layer: int = 0
+    # Final layers uniform in +-final_init (the paper's 3e-3); others fan-in uniform.
+    final_init: float = 3e-3
+
+
+@dataclass(frozen=True)
+class DDPGConfig:
+    preset: str = "modern"
+    network: NetworkConfig = field(default_factory=NetworkConfig)
+    actor_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    critic_weight_decay: float = 0.0
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 256
+    buffer_size: int = 1_000_000
+    # Uniform random actions before the first update (0 = the paper: noise from step 0).
+    learning_starts: int = 1000
+    noise: str = "gaussian"
+    noise_sigma: float = 0.1
+    ou_theta: float = 0.15
+    # Parameter noise: the action-space distance the perturbation should cause.
+    param_noise_delta: float = 0.2
+    param_noise_adapt_every: int = 50
+
+    def replace(self, **changes) -> "DDPGConfig":
+        if "network" in changes and isinstance(changes["network"], dict):
+            changes["network"] = dataclasses.replace(self.network, **changes["network"])
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "DDPGConfig":
+        data = dict(data)
+        net = dict(data.pop("network", {}))
+        if "hidden" in net:
+            net["hidden"] = tuple(net["hidden"])
+        return cls(network=NetworkConfig(**net), **data)
+
+
+PRESETS: dict[str, DDPGConfig] = {
+    "paper": DDPGConfig(
+        preset="paper",
+        network=NetworkConfig(hidden=(400, 300), batch_norm=True, critic_action_layer=1),
+        actor_lr=1e-4,
+        critic_lr=1e-3,
+        critic_weight_decay=1e-2,
+        gamma=0.99,
+        tau=1e-3,
+        batch_size=64,
+        learning_starts=0,
+        noise="ou",
+        noise_sigma=0.2,
+    ),
+    "modern": DDPGConfig(),
+}
+
+
+def make_config(preset: str = "modern", **overrides) -> DDPGConfig:
+    """The named preset with overrides; parameter noise switches on actor layer norm."""
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    config = PRESETS[preset].replace(**overrides)
+    if config.noise not in NOISE_KINDS:
+        raise ValueError(f"unknown noise {config.noise!r}; choose one of {NOISE_KINDS}")
+    if config.noise == "param" and not config.network.actor_layer_norm:
+        config = config.replace(network={"actor_layer_norm": True})
+    return config

@@ -1,0 +1,83 @@
+"""Exploration noise: action-space (Ornstein-Uhlenbeck, Gaussian) and parameter-space.
+
+All noise lives in the normalised action space [-1, 1]^n, so one sigma means the same
+on every environment.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import torch
+
+from ddpg_ros.networks import Actor, perturbable_parameters
+
+
+class GaussianNoise:
+    def __init__(self, act_dim: int, sigma: float, rng: np.random.Generator):
+        self.act_dim, self.sigma, self.rng = act_dim, sigma, rng
+
+    def reset(self) -> None:
+        pass
+
+    def __call__(self) -> np.ndarray:
+        return self.sigma * self.rng.standard_normal(self.act_dim)
+
+
+class OrnsteinUhlenbeckNoise:
+    """dx = theta (mu - x) dt + sigma sqrt(dt) dW, temporally correlated (the paper's choice)."""
+
+    def __init__(self, act_dim: int, sigma: float, rng: np.random.Generator, theta: float = 0.15, dt: float = 1.0):
+        self.sigma, self.theta, self.dt, self.rng = sigma, theta, dt, rng
+        self.state = np.zeros(act_dim)
+
+    def reset(self) -> None:
+        self.state[:] = 0.0
+
+    def __call__(self) -> np.ndarray:
+        drift = -self.theta * self.state * self.dt
+        shock = self.sigma * np.sqrt(self.dt) * self.rng.standard_normal(self.state.shape)
+        self.state += drift + shock
+        return self.state.copy()
+
+
+class ParameterNoise:
+    """Adaptive parameter-space noise (Plappert et al. 2017).
+
+    Exploration acts with a copy of the actor whose weights carry Gaussian noise,
+    redrawn each episode. Every `adapt_every` steps the scale sigma is adapted so
+    that the action distance sqrt(E[(mu(s) - mu~(s))^2]) tracks `target_delta`.
+    """
+
+    def __init__(self, actor: Actor, target_delta: float, generator: torch.Generator,
+                 initial_sigma: float = 0.05, adaptation: float = 1.01):
+        self.actor = actor
+        self.target_delta = target_delta
+        self.sigma = initial_sigma
+        self.adaptation = adaptation
+        self.generator = generator
+        self.perturbed = copy.deepcopy(actor).eval()
+        self._probe = copy.deepcopy(actor).eval()
+        self.last_distance = float("nan")
+
+    def _perturb_into(self, target: Actor) -> None:
+        with torch.no_grad():
+            target.load_state_dict(self.actor.state_dict())
+            for p in perturbable_parameters(target):
+                p.add_(torch.randn(p.shape, generator=self.generator) * self.sigma)
+
+    def reset(self) -> None:
+        """New episode: draw a fresh perturbation of the current actor."""
+        self._perturb_into(self.perturbed)
+
+    @torch.no_grad()
+    def adapt(self, observations: torch.Tensor) -> float:
+        self._perturb_into(self._probe)
+        was_training = self.actor.training
+        self.actor.eval()
+        distance = torch.sqrt(torch.mean((self.actor(observations) - self._probe(observations)) ** 2)).item()
+        self.actor.train(was_training)
+        self.sigma = self.sigma / self.adaptation if distance > self.target_delta else self.sigma * self.adaptation
+        self.last_distance = distance
+        return distance

@@ -1,0 +1,12 @@
+# One observation of the simulator, published at a fixed rate (realtime) or on each answer (lockstep).
+# header.stamp: simulation time of the observation; header.frame_id: the gymnasium env id.
+std_msgs/Header header
+# Episode counter since the node started, and step within it (0 right after reset).
+uint32 episode
+uint32 step
+float32[] observation
+# Reward of the transition that led here; 0 after reset.
+float32 reward
+# MDP termination (no bootstrapping) and time-limit truncation (bootstrapping) are kept apart.
+bool terminated
+bool truncated
