@@ -12,3 +12,6 @@ PIP=(.venv/bin/python -m pip --disable-pip-version-check -q)
 # torch first and pinned: the CPU build lies on this disk; an open range would pull a CUDA build.
 "${PIP[@]}" install torch==2.13.0
 "${PIP[@]}" install -e '.[ros,dev]'
+# The message package, then the ament layout for `ros2 run` and setup.bash.
+bash scripts/build_msgs.sh
+bash scripts/install_ament.sh

@@ -1,0 +1,33 @@
+"""Building /diagnostics messages from plain dicts of statistics."""
+
+from __future__ import annotations
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+OK = DiagnosticStatus.OK
+WARN = DiagnosticStatus.WARN
+ERROR = DiagnosticStatus.ERROR
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    return str(value)
+
+
+def status(name: str, hardware_id: str, values: dict, level=OK, message: str = "ok") -> DiagnosticStatus:
+    return DiagnosticStatus(
+        level=level, name=name, message=message, hardware_id=hardware_id,
+        values=[KeyValue(key=str(k), value=_fmt(v)) for k, v in values.items()],
+    )
+
+
+def array(node, statuses: list[DiagnosticStatus]) -> DiagnosticArray:
+    msg = DiagnosticArray(status=statuses)
+    msg.header.stamp = node.get_clock().now().to_msg()
+    return msg
+
+
+def flatten(prefix: str, summary: dict) -> dict:
+    """{"p50": 1.0} -> {"prefix_p50": 1.0}: diagnostics values are one flat key/value list."""
+    return {f"{prefix}_{k}": v for k, v in summary.items()}

@@ -1,0 +1,18 @@
+"""Topic, service and package names of the control loop (no rclpy needed).
+
+Topics and services are relative, so `--ros-args -r __ns:=/robot1` moves a whole loop
+into its own namespace; /diagnostics and /clock are global by ROS convention.
+"""
+
+PACKAGE = "ddpg_ros"
+MSGS_PACKAGE = "ddpg_ros_msgs"
+
+OBSERVATION = "observation"
+ACTION = "action"
+JOINT_STATES = "joint_states"
+DIAGNOSTICS = "/diagnostics"
+CLOCK = "/clock"
+
+# Services are private to the node that offers them (~/reset -> /ns/sim_node/reset).
+RESET = "~/reset"
+RELOAD = "~/reload"

@@ -1,0 +1,56 @@
+"""The `main()` shared by the node executables: init, run, clean exit codes.
+
+Exit codes: 0 after a requested stop (SIGINT, a finished run), 2 for a configuration the
+node cannot run with (unknown env id, unreadable checkpoint, bad parameter), 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+
+
+class ConfigError(ValueError):
+    """A parameter value the node cannot run with; the message says which and why."""
+
+
+def run_node(make_node: Callable, args: list[str] | None = None) -> int:
+    from ddpg_ros.checkpoint import CheckpointError
+    from ddpg_ros.envs import EnvError
+
+    rclpy.init(args=sys.argv if args is None else args)
+    node = None
+    code = 0
+    try:
+        node = make_node()
+        node.run()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ConfigError, EnvError, CheckpointError) as exc:
+        # A bad configuration is the user's to fix: one clear line, no traceback.
+        name = node.get_name() if node is not None else "ddpg_ros"
+        print(f"[FATAL] [{name}]: {exc}", file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            try:
+                node.close()
+            except Exception as exc:  # closing must not hide the original exit reason
+                print(f"error while closing: {exc!r}", file=sys.stderr)
+            try:
+                node.destroy_node()
+            except Exception:
+                pass
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
+
+
+def declare(node, name: str, default, description: str):
+    """Declare a ROS parameter with a description and return its value."""
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    return node.declare_parameter(name, default, ParameterDescriptor(description=description)).value

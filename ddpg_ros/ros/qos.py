@@ -1,0 +1,37 @@
+"""QoS profiles of the loop.
+
+Control subscribers keep only the newest sample: an old observation or action is worse
+than none. Publishers are reliable with a deep history so that a recorder (which
+subscribes reliably with a deep queue) loses nothing even when it lags a little;
+reliability is negotiated per subscription, so the control side's depth-1 queue does
+not slow publishers down.
+"""
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# What the sim and the policy publish on observation / action / joint_states.
+STREAM_PUBLISHER = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+# What a control loop subscribes with: newest sample only.
+CONTROL_SUBSCRIBER = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+# What a recorder subscribes with: lose nothing.
+RECORDER_SUBSCRIBER = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+
+DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                             reliability=ReliabilityPolicy.RELIABLE)

@@ -1,0 +1,1 @@
+"""policy_node: answers each Observation with the trained actor's Action."""

@@ -1,0 +1,69 @@
+"""Exploration for data collection: none | gaussian | ou | param (no rclpy).
+
+All noise acts in the actor's normalised action space [-1, 1]^n (as in training), and the
+result is clipped back into it before scaling to the env's bounds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ddpg_ros.noise import GaussianNoise, OrnsteinUhlenbeckNoise, ParameterNoise
+from ddpg_ros.policy import Policy
+
+KINDS = ("none", "gaussian", "ou", "param")
+
+
+class Exploration:
+    def __init__(self, kind: str, sigma: float, policy: Policy, seed: int, ou_theta: float = 0.15,
+                 adapt_every: int = 50, adapt_window: int = 256):
+        if kind not in KINDS:
+            raise ValueError(f"exploration must be one of {KINDS}, got {kind!r}")
+        if kind != "none" and not sigma > 0:
+            raise ValueError(f"exploration_sigma must be > 0 for {kind!r} exploration, got {sigma}")
+        self.kind = kind
+        self.policy = policy
+        self.episode = None
+        act_dim, obs_dim = policy.meta.act_dim, policy.meta.obs_dim
+        rng = np.random.default_rng(seed)
+        self.noise = None
+        if kind == "gaussian":
+            self.noise = GaussianNoise(act_dim, sigma, rng)
+        elif kind == "ou":
+            self.noise = OrnsteinUhlenbeckNoise(act_dim, sigma, rng, theta=ou_theta)
+        elif kind == "param":
+            # sigma is the target action-space distance of the perturbation (Plappert et al.).
+            self.noise = ParameterNoise(policy.actor, sigma, torch.Generator().manual_seed(seed))
+            self.noise.reset()
+            self._obs = torch.zeros((1, obs_dim), dtype=torch.float32)
+            self._window = np.zeros((adapt_window, obs_dim), dtype=np.float32)
+            self._seen = 0
+            self.adapt_every = adapt_every
+
+    @property
+    def exploratory(self) -> bool:
+        return self.kind != "none"
+
+    def _on_episode(self, episode: int) -> None:
+        if episode != self.episode:
+            self.episode = episode
+            if self.noise is not None:
+                self.noise.reset()  # OU state to zero; param noise draws a new perturbation
+
+    @torch.inference_mode()
+    def __call__(self, obs: np.ndarray, episode: int) -> np.ndarray:
+        """The normalised action for `obs` (shape already checked by the caller)."""
+        self._on_episode(episode)
+        if self.kind == "param":
+            self._window[self._seen % len(self._window)] = obs
+            self._seen += 1
+            if self._seen % self.adapt_every == 0:
+                n = min(self._seen, len(self._window))
+                self.noise.adapt(torch.from_numpy(self._window[:n].copy()))
+            self._obs.numpy()[0] = obs
+            return self.noise.perturbed(self._obs)[0].numpy().astype(np.float64)
+        action = self.policy.normalised_action(obs)
+        if self.noise is not None:
+            action = np.clip(action + self.noise(), -1.0, 1.0)
+        return action

@@ -1,0 +1,205 @@
+"""The policy node: answers each Observation with an Action from the trained actor.
+
+The answer echoes the observation's stamp, episode and step, so the sim can match it
+and measure the round trip. Inference runs in the subscription callback on one thread
+(Policy preallocates its input), and its compute time is measured and published.
+The actor is swapped only between two callbacks: a reload (file change or the ~/reload
+service) runs on the same thread, so no observation is ever answered by half of each.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+import torch
+from ddpg_ros_msgs.msg import Action, Observation
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_srvs.srv import Trigger
+
+from ddpg_ros.checkpoint import CheckpointError
+from ddpg_ros.ros import diagnostics, names, qos
+from ddpg_ros.ros.node_main import ConfigError, declare, run_node
+from ddpg_ros.ros.stats import ReasonCounter, Samples
+from policy_node.exploration import Exploration
+from policy_node.reloader import Reloader
+
+# Reasons an observation is not answered, as counted and shown on /diagnostics.
+WRONG_SIZE = "wrong_size"
+NON_FINITE = "non_finite"
+TOO_OLD = "too_old"
+TERMINAL = "terminal"  # nothing to act on: the sim resets next
+
+
+class PolicyNode(Node):
+    def __init__(self):
+        super().__init__("policy_node")
+        p = lambda *a: declare(self, *a)  # noqa: E731
+        checkpoint = p("checkpoint", "", "path of the actor checkpoint (actor.safetensors)")
+        self.exploration_kind = p("exploration", "none", "none | gaussian | ou | param (data collection)")
+        self.exploration_sigma = p("exploration_sigma", 0.1,
+                                   "noise scale in [-1,1] action units; for param, the target distance")
+        self.ou_theta = p("ou_theta", 0.15, "mean reversion of OU noise")
+        self.seed = p("seed", 0, "seed of the exploration noise")
+        self.max_age = p("max_observation_age", 0.5,
+                         "seconds; older observations are not answered (0 = answer all)")
+        watch = p("watch_checkpoint", True, "reload the checkpoint when its file changes")
+        watch_period = p("watch_period", 0.5, "seconds between checks of the checkpoint file")
+        diag_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
+        self.stats_file = p("stats_file", "", "write the final statistics as JSON here at exit")
+        if not checkpoint:
+            raise ConfigError("parameter 'checkpoint' is required (-p checkpoint:=/path/actor.safetensors)")
+
+        # One thread: a 256-256 actor gains nothing from intra-op threads, and they would
+        # compete with the sim for the cores and make the latency tail worse.
+        torch.set_num_threads(1)
+        self.reloader = Reloader(Path(checkpoint).expanduser())
+        self.policy = self.reloader.load()  # a bad file at start-up is fatal: CheckpointError
+        self.policy_version = 1
+        try:
+            self.exploration = self._make_exploration()
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
+        self.warned_env = set()
+
+        self.action_pub = self.create_publisher(Action, names.ACTION, qos.STREAM_PUBLISHER)
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
+        self.create_subscription(Observation, names.OBSERVATION, self._on_observation, qos.CONTROL_SUBSCRIBER)
+        self.create_service(Trigger, names.RELOAD, self._on_reload)
+        if watch:
+            self.create_timer(watch_period, self._poll_checkpoint)
+        self.create_timer(diag_period, self._publish_diagnostics)
+
+        self.answered = 0
+        self.skipped = ReasonCounter()
+        self.compute = Samples(20_000)    # callback entry to publish, seconds
+        self.inference = Samples(20_000)  # the actor (and noise) alone, seconds
+        meta = self.policy.meta
+        self.get_logger().info(
+            f"loaded {self.reloader.path} (env {meta.env_id}, obs_dim {meta.obs_dim}, act_dim {meta.act_dim},"
+            f" trained {meta.step} steps), exploration={self.exploration_kind}")
+
+    def _make_exploration(self) -> Exploration:
+        return Exploration(self.exploration_kind, self.exploration_sigma, self.policy,
+                           seed=self.seed + self.policy_version, ou_theta=self.ou_theta)
+
+    # --- the hot path --------------------------------------------------------------
+    def _skip(self, reason: str, text: str) -> None:
+        self.skipped[reason] += 1
+        if reason != TERMINAL:
+            self.get_logger().error(text, throttle_duration_sec=1.0)
+
+    def _on_observation(self, msg: Observation) -> None:
+        t0 = time.perf_counter()
+        if msg.terminated or msg.truncated:
+            self.skipped[TERMINAL] += 1
+            return
+        if self.max_age > 0:
+            age = (self.get_clock().now().nanoseconds
+                   - (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)) * 1e-9
+            if age > self.max_age:
+                self._skip(TOO_OLD, f"observation episode {msg.episode} step {msg.step} is {age:.3f} s old "
+                           f"(max_observation_age {self.max_age} s): not answered")
+                return
+        obs = np.frombuffer(msg.observation, dtype=np.float32)
+        meta = self.policy.meta
+        if obs.shape[0] != meta.obs_dim:
+            self._skip(WRONG_SIZE, f"observation from {msg.header.frame_id!r} has {obs.shape[0]} values, the actor "
+                       f"({meta.env_id}, {self.reloader.path}) expects {meta.obs_dim}: not answered")
+            return
+        if not np.all(np.isfinite(obs)):
+            self._skip(NON_FINITE, f"observation episode {msg.episode} step {msg.step} has NaN/inf: not answered")
+            return
+        if msg.header.frame_id != meta.env_id and msg.header.frame_id not in self.warned_env:
+            self.warned_env.add(msg.header.frame_id)
+            self.get_logger().warning(f"observations come from {msg.header.frame_id!r}, the actor was trained "
+                                      f"on {meta.env_id!r}; answering since the sizes match")
+        t1 = time.perf_counter()
+        normalised = self.exploration(obs, msg.episode)
+        action = self.policy.scaler.to_env(normalised)
+        t2 = time.perf_counter()
+        out = Action()
+        out.header = msg.header  # echo stamp (the latency key) and frame_id
+        out.episode = msg.episode
+        out.step = msg.step
+        out.action = action.astype(np.float32).tolist()
+        out.policy_version = self.policy_version
+        out.exploratory = self.exploration.exploratory
+        self.inference.add(t2 - t1)
+        self.compute.add(time.perf_counter() - t0)
+        self.action_pub.publish(out)
+        self.answered += 1
+
+    # --- reloading -----------------------------------------------------------------
+    def _reload(self) -> tuple[bool, str]:
+        try:
+            new = self.reloader.load(current=self.policy)
+        except CheckpointError as exc:
+            text = f"reload failed, keeping policy version {self.policy_version}: {exc}"
+            self.get_logger().error(text)
+            return False, text
+        self.policy = new
+        self.policy_version += 1
+        self.exploration = self._make_exploration()
+        text = (f"policy version {self.policy_version} from {self.reloader.path} "
+                f"(trained {new.meta.step} steps, loaded in {self.reloader.last_load_ms:.1f} ms)")
+        self.get_logger().info(text)
+        return True, text
+
+    def _poll_checkpoint(self) -> None:
+        if self.reloader.changed():
+            self._reload()
+
+    def _on_reload(self, request, response):
+        response.success, response.message = self._reload()
+        return response
+
+    # --- statistics ----------------------------------------------------------------
+    def statistics(self) -> dict:
+        return {
+            "env_id": self.policy.meta.env_id, "checkpoint": str(self.reloader.path),
+            "policy_version": self.policy_version, "answered": self.answered,
+            "skipped": dict(self.skipped), "reloads": self.reloader.loads - 1,
+            "reload_failures": self.reloader.failures, "last_reload_error": self.reloader.last_error,
+            "exploration": self.exploration_kind,
+            "compute_us": self.compute.summary(1e6), "inference_us": self.inference.summary(1e6),
+        }
+
+    def _publish_diagnostics(self) -> None:
+        s = self.statistics()
+        values = {k: v for k, v in s.items() if not isinstance(v, dict)}
+        values.update(diagnostics.flatten("compute_us", s["compute_us"]))
+        values.update(diagnostics.flatten("inference_us", s["inference_us"]))
+        values.update(diagnostics.flatten("skipped", s["skipped"]))
+        bad = sum(v for k, v in self.skipped.items() if k != TERMINAL)
+        level, message = diagnostics.OK, "ok"
+        if self.reloader.last_error:
+            level, message = diagnostics.WARN, "last reload failed: " + self.reloader.last_error
+        elif bad:
+            level, message = diagnostics.WARN, f"{bad} observations not answered"
+        status = diagnostics.status(f"{self.get_fully_qualified_name()}: policy", s["env_id"], values, level, message)
+        self.diag_pub.publish(diagnostics.array(self, [status]))
+
+    # --- running -------------------------------------------------------------------
+    def run(self) -> None:
+        executor = SingleThreadedExecutor(context=self.context)
+        executor.add_node(self)
+        executor.spin()
+
+    def close(self) -> None:
+        if self.stats_file:
+            path = Path(self.stats_file)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(path.suffix + f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(self.statistics(), indent=2))
+            os.replace(tmp, path)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(PolicyNode, args)

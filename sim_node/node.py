@@ -1,0 +1,340 @@
+"""The simulator node: steps a gymnasium environment and publishes what it sees.
+
+One thread runs everything: the loop waits in the executor (handling action messages,
+services and timers) until the next deadline, then steps. Keeping the step and the
+callbacks on one thread means no locks and no action can change under a step.
+
+realtime: a tick every 1/rate_hz seconds. The tick applies the action that answers the
+    current observation, steps the physics and publishes the next observation. No valid
+    answer by the tick is a deadline miss: counted, and the fallback (hold | zero) applies.
+lockstep: steps as soon as the valid answer arrives, or after action_timeout with the
+    fallback: as fast as the policy answers, for data collection.
+
+Latency is measured here, on this process's monotonic clock: from publishing observation
+t to receiving the action that echoes its stamp.
+"""
+
+from __future__ import annotations
+
+import array
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from builtin_interfaces.msg import Time
+from ddpg_ros_msgs.msg import Action, Observation
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+
+from ddpg_ros.envs import make_env
+from ddpg_ros.ros import diagnostics, names, qos
+from ddpg_ros.ros.node_main import ConfigError, declare, run_node
+from ddpg_ros.ros.stats import ReasonCounter, Samples
+from sim_node import action_gate
+from sim_node.action_gate import ActionGate
+from sim_node.joints import MujocoJoints
+
+MODES = ("realtime", "lockstep")
+FALLBACKS = ("hold", "zero")
+
+
+def _stamp_ns(t: Time) -> int:
+    return t.sec * 1_000_000_000 + t.nanosec
+
+
+def _time_msg(ns: int) -> Time:
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+class SimNode(Node):
+    def __init__(self):
+        super().__init__("sim_node")
+        p = lambda *a: declare(self, *a)  # noqa: E731
+        self.env_id = p("env_id", "Pendulum-v1", "gymnasium id of an env with a Box action space")
+        self.seed = p("seed", 0, "seed of the first reset and of the action space")
+        self.mode = p("mode", "realtime", "realtime (fixed rate) | lockstep (step on each answer)")
+        rate_hz = p("rate_hz", 0.0, "loop rate in realtime mode; 0 = 1/env.dt")
+        self.action_timeout = p("action_timeout", 0.1, "lockstep: seconds to wait for an answer before the fallback")
+        self.fallback = p("fallback", "hold", "action when none valid arrived: hold (last applied) | zero")
+        max_episode_steps = p("max_episode_steps", 0, "time limit of an episode; 0 = the env's own")
+        self.publish_joint_states = p("publish_joint_states", True, "publish joint_states (MuJoCo envs)")
+        self.publish_clock = p("publish_clock", False, "publish simulated time on /clock and stamp with it")
+        self.max_steps = p("max_steps", 0, "stop after this many physics steps; 0 = run until stopped")
+        self.wait_for_policy = p("wait_for_policy", True, "start only once a policy subscribes and publishes")
+        self.diagnostics_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
+        self.stats_file = p("stats_file", "", "write the final statistics as JSON here at exit")
+
+        if self.mode not in MODES:
+            raise ConfigError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.fallback not in FALLBACKS:
+            raise ConfigError(f"fallback must be one of {FALLBACKS}, got {self.fallback!r}")
+        if self.action_timeout <= 0:
+            raise ConfigError(f"action_timeout must be > 0, got {self.action_timeout}")
+
+        self.env = make_env(self.env_id, seed=self.seed, max_episode_steps=max_episode_steps or None)
+        self.dt = float(getattr(self.env.unwrapped, "dt", 0.0) or 0.0)
+        if rate_hz <= 0:
+            if self.dt <= 0:
+                raise ConfigError(f"{self.env_id} has no env.dt; set rate_hz")
+            rate_hz = 1.0 / self.dt
+        self.rate_hz = float(rate_hz)
+        self.period = 1.0 / self.rate_hz
+        # Simulated time advances by env.dt per step (or by the period where the env has none).
+        self.sim_dt_ns = int(round((self.dt or self.period) * 1e9))
+        space = self.env.action_space
+        self.gate = ActionGate(space.low, space.high)
+        self.joints = MujocoJoints.of_env(self.env) if self.publish_joint_states else None
+
+        self.obs_pub = self.create_publisher(Observation, names.OBSERVATION, qos.STREAM_PUBLISHER)
+        self.joint_pub = (self.create_publisher(JointState, names.JOINT_STATES, qos.STREAM_PUBLISHER)
+                          if self.joints else None)
+        self.clock_pub = self.create_publisher(Clock, names.CLOCK, 10) if self.publish_clock else None
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
+        self.create_subscription(Action, names.ACTION, self._on_action, qos.CONTROL_SUBSCRIBER)
+        self.create_service(Trigger, names.RESET, self._on_reset)
+        self.executor_ = SingleThreadedExecutor(context=self.context)
+        self.executor_.add_node(self)
+
+        # Loop state.
+        self.episode = -1
+        self.step_in_episode = 0
+        self.total_steps = 0
+        self.sim_time_ns = 0
+        self.current: tuple[int, int, int] | None = None   # (episode, step, stamp_ns) published last
+        self.previous: tuple[int, int, int] | None = None
+        self.published_at = 0.0      # monotonic time the current observation went out
+        self.previous_published_at = 0.0
+        self.episode_over = False     # the current observation is terminal or truncated
+        self.answer: np.ndarray | None = None
+        self.last_action = self.gate.zero()
+        self.reset_requested = False
+        self.episode_return = 0.0
+
+        # Statistics.
+        self.latency = Samples(20_000)
+        self.tick_lateness = Samples(20_000)
+        self.first_tick = None
+        self.last_tick = None
+        self.ticks = 0
+        self.misses = 0
+        self.overruns = 0
+        self.rejected = ReasonCounter()
+        self.non_finite_observations = 0
+        self.episode_returns: list[float] = []
+        self.get_logger().info(
+            f"{self.env_id}: mode={self.mode} rate={self.rate_hz:.1f} Hz fallback={self.fallback} "
+            f"obs_dim={self.env.observation_space.shape[0]} act_dim={self.gate.act_dim}"
+            + (f" joints={len(self.joints.names)}" if self.joints else ""))
+
+    # --- callbacks -----------------------------------------------------------------
+    def _on_action(self, msg: Action) -> None:
+        received = time.monotonic()
+        if self.current is None:
+            return
+        answered = (msg.episode, msg.step, _stamp_ns(msg.header.stamp))
+        reason = self.gate.classify_target(answered, self.current, self.previous)
+        if reason == action_gate.LATE:
+            self.latency.add(received - self.previous_published_at)
+        if reason is None:
+            if self.answer is not None:
+                reason = action_gate.DUPLICATE
+            elif self.episode_over:
+                # Nothing to step: the next tick resets. Not an error, but counted.
+                reason = action_gate.TERMINAL
+        if reason is None:
+            action, reason = self.gate.accept(msg.action)
+            if action is not None:
+                self.latency.add(received - self.published_at)
+                self.answer = action
+        if reason is not None:
+            self.rejected[reason] += 1
+            if reason != action_gate.TERMINAL:
+                self.get_logger().warning(
+                    f"action for episode {msg.episode} step {msg.step} ({len(msg.action)} values): {reason}"
+                    f" (current: episode {self.current[0]} step {self.current[1]})",
+                    throttle_duration_sec=1.0)
+
+    def _on_reset(self, request, response):
+        self.reset_requested = True
+        response.success = True
+        response.message = f"episode {self.episode + 1} starts at the next step"
+        return response
+
+    # --- the loop ------------------------------------------------------------------
+    def _publish(self, obs: np.ndarray, reward: float, terminated: bool, truncated: bool) -> None:
+        if self.publish_clock:
+            stamp_ns = self.sim_time_ns
+            self.clock_pub.publish(Clock(clock=_time_msg(stamp_ns)))
+        else:
+            stamp_ns = self.get_clock().now().nanoseconds
+        stamp = _time_msg(stamp_ns)
+        msg = Observation()
+        msg.header.stamp = stamp
+        msg.header.frame_id = self.env_id
+        msg.episode = self.episode
+        msg.step = self.step_in_episode
+        msg.observation = array.array("f", np.asarray(obs, dtype=np.float32).tobytes())
+        msg.reward = float(reward)
+        msg.terminated = bool(terminated)
+        msg.truncated = bool(truncated)
+        self.previous, self.previous_published_at = self.current, self.published_at
+        self.current = (self.episode, self.step_in_episode, stamp_ns)
+        self.answer = None
+        self.episode_over = bool(terminated or truncated)
+        self.published_at = time.monotonic()
+        self.obs_pub.publish(msg)
+        if self.joint_pub is not None:
+            js = JointState(name=self.joints.names, position=self.joints.positions(),
+                            velocity=self.joints.velocities())
+            js.header.stamp = stamp
+            self.joint_pub.publish(js)
+
+    def _reset_env(self) -> None:
+        if self.episode >= 0:
+            self.episode_returns.append(self.episode_return)
+        self.episode += 1
+        self.step_in_episode = 0
+        self.episode_return = 0.0
+        self.reset_requested = False
+        obs, _ = self.env.reset(seed=self.seed if self.episode == 0 else None)
+        self._publish(obs, 0.0, False, False)
+
+    def _tick(self) -> None:
+        """Apply the answer (or the fallback), step, publish."""
+        self.ticks += 1
+        if self.reset_requested or self.episode_over:
+            self._reset_env()
+            return
+        action = self.answer
+        if action is None:
+            self.misses += 1
+            action = self.last_action if self.fallback == "hold" else self.gate.zero()
+        # The gate only lets finite actions through and the fallbacks are finite by
+        # construction; this is the last line that guarantees the physics never sees NaN.
+        assert np.all(np.isfinite(action)), action
+        obs, reward, terminated, truncated, _ = self.env.step(action)
+        self.last_action = action
+        self.total_steps += 1
+        self.step_in_episode += 1
+        self.sim_time_ns += self.sim_dt_ns
+        self.episode_return += float(reward)
+        if not np.all(np.isfinite(obs)):
+            # Unstable physics: end the episode rather than publish NaN to the policy.
+            self.non_finite_observations += 1
+            self.get_logger().error(f"{self.env_id} produced a non-finite observation; resetting")
+            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+            truncated = True
+        self._publish(obs, reward, terminated, truncated)
+
+    def _wait_for_policy(self) -> None:
+        """Wait until a policy is matched both ways, so the first observations are not lost."""
+        last_log = 0.0
+        while rclpy.ok(context=self.context):
+            if self.count_subscribers(names.OBSERVATION) > 0 and self.count_publishers(names.ACTION) > 0:
+                # Graph entries can show up a little before the data path is matched.
+                end = time.monotonic() + 0.3
+                while time.monotonic() < end:
+                    self.executor_.spin_once(timeout_sec=end - time.monotonic())
+                return
+            if time.monotonic() - last_log > 5.0:
+                self.get_logger().info("waiting for a policy on 'observation' / 'action'")
+                last_log = time.monotonic()
+            self.executor_.spin_once(timeout_sec=0.05)
+
+    def _done(self) -> bool:
+        return self.max_steps > 0 and self.total_steps >= self.max_steps
+
+    def run(self) -> None:
+        if self.wait_for_policy:
+            self._wait_for_policy()
+        next_diag = time.monotonic() + self.diagnostics_period
+        self._reset_env()
+        now = time.monotonic()
+        next_tick = now + self.period
+        deadline = now + self.action_timeout
+        self.first_tick = now
+        while rclpy.ok(context=self.context) and not self._done():
+            now = time.monotonic()
+            if self.mode == "lockstep":
+                due = self.answer is not None or self.episode_over or self.reset_requested or now >= deadline
+                if due:
+                    self._tick()
+                    self.last_tick = time.monotonic()
+                    deadline = self.last_tick + self.action_timeout
+                    continue
+                wake = deadline
+            else:
+                if now >= next_tick:
+                    self.tick_lateness.add(now - next_tick)
+                    self._tick()
+                    self.last_tick = next_tick
+                    next_tick += self.period
+                    if time.monotonic() > next_tick:
+                        # This tick ran past the next one: skip ahead rather than burst.
+                        self.overruns += 1
+                        behind = math.ceil((time.monotonic() - next_tick) / self.period)
+                        next_tick += behind * self.period
+                    continue
+                wake = next_tick
+            if now >= next_diag:
+                # Published between steps, where there is slack before the next deadline.
+                self._publish_diagnostics()
+                next_diag = now + self.diagnostics_period
+                continue
+            self.executor_.spin_once(timeout_sec=max(0.0, wake - now))
+        if rclpy.ok(context=self.context):
+            self._publish_diagnostics()
+
+    # --- statistics ----------------------------------------------------------------
+    def statistics(self) -> dict:
+        elapsed = (self.last_tick - self.first_tick) if self.last_tick and self.first_tick else 0.0
+        return {
+            "env_id": self.env_id, "mode": self.mode, "rate_hz": self.rate_hz,
+            "steps": self.total_steps, "ticks": self.ticks, "episodes": self.episode + 1,
+            "achieved_rate_hz": (self.ticks / elapsed) if elapsed > 0 else 0.0,
+            "deadline_misses": self.misses, "overruns": self.overruns,
+            "rejected": dict(self.rejected), "non_finite_observations": self.non_finite_observations,
+            "latency_ms": self.latency.summary(1e3), "tick_lateness_ms": self.tick_lateness.summary(1e3),
+            "episode_returns": self.episode_returns[-100:],
+        }
+
+    def _publish_diagnostics(self) -> None:
+        s = self.statistics()
+        values = {k: v for k, v in s.items() if not isinstance(v, (dict, list))}
+        values.update(diagnostics.flatten("latency_ms", s["latency_ms"]))
+        values.update(diagnostics.flatten("tick_lateness_ms", s["tick_lateness_ms"]))
+        values.update(diagnostics.flatten("rejected", s["rejected"]))
+        values["episode"] = self.episode
+        values["step"] = self.step_in_episode
+        level = diagnostics.OK
+        message = "ok"
+        if self.ticks and self.misses > 0.05 * self.ticks:
+            level, message = diagnostics.WARN, f"{self.misses} deadline misses in {self.ticks} ticks"
+        status = diagnostics.status(f"{self.get_fully_qualified_name()}: loop", self.env_id,
+                                    values, level, message)
+        self.diag_pub.publish(diagnostics.array(self, [status]))
+
+    def close(self) -> None:
+        if self.stats_file:
+            path = Path(self.stats_file)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(path.suffix + f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(self.statistics(), indent=2))
+            os.replace(tmp, path)
+        s = self.statistics()
+        self.get_logger().info(
+            f"stopped after {s['steps']} steps, {s['episodes']} episodes: rate {s['achieved_rate_hz']:.2f} Hz, "
+            f"misses {s['deadline_misses']}, rejected {s['rejected']}, latency ms {s['latency_ms']}")
+        self.env.close()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(SimNode, args)
