@@ -1,0 +1,282 @@
+"""Bags in, transitions out: one-shot (`load_transitions`) or incremental (`BagIngestor.poll`).
+
+The incremental form is for `trainer bags --watch`: each poll rediscovers the files of the
+watched bag directories (the recorder splits into new ones), reads from every file only
+what was added since the last poll (whole chunks; a chunk still being written waits), and
+returns only the new transitions. Episode tails whose next observation has not been
+recorded yet are held back and joined by a later poll. `poll(final=True)` (or `close()`)
+settles everything and counts what never got joined.
+
+Nothing here raises on bad input: unreadable, truncated or foreign files and chunks are
+skipped with a logged warning and a line in `IngestStats.problems`, and everything valid
+around them is kept.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable
+
+from .mcap_scan import MessageBlock, McapScanner, concat_blocks
+from .reader import ChannelRole, DecodedTables, classify_channel, decode_block, discover_files
+from .transitions import (
+    ActionTable,
+    JoinStats,
+    ObservationTable,
+    Transitions,
+    concat_tables,
+    join_transitions,
+)
+
+logger = logging.getLogger("ddpg_ros.bags")
+
+
+@dataclass
+class StreamInfo:
+    """One recorded control loop: a bag (or bare file) and a namespace within it."""
+
+    bag: str
+    namespace: str
+    env_id: str = ""  # header.frame_id of its observations (the gymnasium env id)
+    obs_dim: int | None = None
+    act_dim: int | None = None
+    observations: int = 0
+    actions: int = 0
+    transitions: int = 0
+    skipped: str = ""  # why its transitions were not returned, if so
+
+
+@dataclass
+class IngestStats:
+    files_read: list[str] = field(default_factory=list)
+    files_skipped: dict[str, str] = field(default_factory=dict)
+    problems: list[str] = field(default_factory=list)
+    chunks_read: int = 0
+    chunks_skipped: int = 0
+    observations: int = 0
+    actions: int = 0
+    malformed_messages: int = 0
+    ignored_topics: dict[str, int] = field(default_factory=dict)  # "topic (type)" -> messages
+    join: JoinStats = field(default_factory=JoinStats)
+    streams: dict[str, StreamInfo] = field(default_factory=dict)
+
+    @property
+    def transitions(self) -> int:
+        return self.join.transitions
+
+    def summary(self) -> str:
+        j = self.join
+        lines = [
+            f"{len(self.files_read)} files read, {len(self.files_skipped)} skipped; "
+            f"{self.chunks_read} chunks read, {self.chunks_skipped} skipped",
+            f"{self.observations} observations, {self.actions} actions, {self.malformed_messages} malformed messages",
+            f"{j.transitions} transitions; episodes: {j.episodes_terminated} terminated, {j.episodes_truncated} truncated, "
+            f"{j.open_episode_tails} open at the end",
+            f"losses: {j.dropped_observations} dropped observations, {j.observations_without_action} observations "
+            f"without action, {j.actions_without_observation} actions without observation, "
+            f"{j.duplicate_observations + j.duplicate_actions} duplicates",
+        ]
+        for info in self.streams.values():
+            lines.append(
+                f"stream {info.bag} {info.namespace or '/'}: env {info.env_id or '?'}, obs dim {info.obs_dim}, "
+                f"act dim {info.act_dim}, {info.transitions} transitions" + (f" (skipped: {info.skipped})" if info.skipped else "")
+            )
+        lines += [f"problem: {p}" for p in self.problems]
+        return "\n".join(lines)
+
+
+@dataclass
+class _FileState:
+    scanner: McapScanner
+    bag: str
+    roles: dict[int, ChannelRole] = field(default_factory=dict)
+    used: bool = False  # held at least one observation or action channel
+    reported_foreign: bool = False
+
+
+@dataclass
+class _StreamState:
+    info: StreamInfo
+    new_observations: list[ObservationTable] = field(default_factory=list)
+    new_actions: list[ActionTable] = field(default_factory=list)
+    pending_observations: ObservationTable | None = None
+    pending_actions: ActionTable | None = None
+
+
+class BagIngestor:
+    """Reads bag directories and .mcap files into transitions, incrementally."""
+
+    def __init__(self, paths: Iterable[str | os.PathLike[str]], *, batch_bytes: int = 32 << 20):
+        self.paths = [Path(p) for p in paths]
+        self.batch_bytes = batch_bytes
+        self.stats = IngestStats()
+        self.obs_dim: int | None = None
+        self.act_dim: int | None = None
+        self._files: dict[Path, _FileState] = {}
+        self._streams: dict[tuple[str, str], _StreamState] = {}
+        self._widths: dict[tuple[str, str, str], int] = {}
+        self._reported: set[str] = set()
+
+    # -- reporting --------------------------------------------------------------------------
+
+    def _problem(self, message: str) -> None:
+        if message not in self._reported:
+            self._reported.add(message)
+            self.stats.problems.append(message)
+            logger.warning("%s", message)
+
+    def _skip_file(self, path: Path, reason: str) -> None:
+        if str(path) not in self.stats.files_skipped:
+            self.stats.files_skipped[str(path)] = reason
+            self._problem(f"{path}: {reason}" if not reason.startswith(str(path)) else reason)
+
+    # -- the work ---------------------------------------------------------------------------
+
+    def poll(self, final: bool = False) -> Transitions:
+        """Transitions from data not seen by earlier polls; final=True settles all that waits."""
+        for root in self.paths:
+            files, notes = discover_files(root)
+            for note in notes:
+                self._problem(note)
+            if not files and root.exists() and root.is_dir() and final:
+                self._problem(f"{root}: no .mcap files")
+            bag = str(root)
+            for path in files:
+                state = self._files.get(path)
+                if state is None:
+                    state = self._files[path] = _FileState(McapScanner(path), bag)
+                self._read_file(state, live=not final)
+        return self._join(final)
+
+    def close(self) -> Transitions:
+        return self.poll(final=True)
+
+    def _read_file(self, state: _FileState, live: bool) -> None:
+        scanner = state.scanner
+        if scanner.finished or scanner.broken:
+            return
+        result = scanner.scan(live=live)
+        self.stats.chunks_read += result.chunks_read
+        self.stats.chunks_skipped += result.chunks_skipped
+        for problem in result.problems:
+            self._problem(problem)
+        if scanner.broken:
+            self.stats.files_skipped.setdefault(str(scanner.path), result.problems[-1] if result.problems else "unreadable")
+            return
+        for channel_id, channel in scanner.channels.items():
+            if channel_id not in state.roles:
+                role, note = classify_channel(channel, scanner)
+                state.roles[channel_id] = role
+                state.used |= role.kind != "ignored"
+                if note:
+                    self._problem(note)
+        if result.blocks and str(scanner.path) not in self.stats.files_read:
+            self.stats.files_read.append(str(scanner.path))
+        batch: list[MessageBlock] = []
+        size = 0
+        for block in result.blocks:
+            batch.append(block)
+            size += len(block.buffer)
+            if size >= self.batch_bytes:
+                self._decode(state, batch)
+                batch, size = [], 0
+        if batch:
+            self._decode(state, batch)
+        done = scanner.finished or not live
+        if done and not state.used and not state.reported_foreign:
+            state.reported_foreign = True
+            topics = ", ".join(sorted({c.topic for c in scanner.channels.values()})) or "none"
+            self._skip_file(scanner.path, f"{scanner.path}: no ddpg_ros_msgs Observation/Action topics (topics: {topics}); skipped")
+            if str(scanner.path) in self.stats.files_read:
+                self.stats.files_read.remove(str(scanner.path))
+
+    def _decode(self, state: _FileState, blocks: list[MessageBlock]) -> None:
+        widths = {(k, ns): w for (bag, k, ns), w in self._widths.items() if bag == state.bag}
+        tables: DecodedTables = decode_block(concat_blocks(blocks), state.roles, widths)
+        for (kind, ns), width in widths.items():
+            self._widths.setdefault((state.bag, kind, ns), width)
+        self.stats.malformed_messages += tables.malformed
+        for label, count in tables.ignored.items():
+            self.stats.ignored_topics[label] = self.stats.ignored_topics.get(label, 0) + count
+        for ns, obs in tables.observations.items():
+            stream = self._stream(state.bag, ns)
+            stream.new_observations.append(obs)
+            stream.info.observations += len(obs)
+            stream.info.obs_dim = obs.observation.shape[1]
+            self.stats.observations += len(obs)
+            if not stream.info.env_id and ns in tables.env_ids:
+                stream.info.env_id = tables.env_ids[ns]
+        for ns, act in tables.actions.items():
+            stream = self._stream(state.bag, ns)
+            stream.new_actions.append(act)
+            stream.info.actions += len(act)
+            stream.info.act_dim = act.action.shape[1]
+            self.stats.actions += len(act)
+
+    def _stream(self, bag: str, namespace: str) -> _StreamState:
+        key = (bag, namespace)
+        if key not in self._streams:
+            self._streams[key] = _StreamState(StreamInfo(bag, namespace))
+            self.stats.streams[f"{bag}:{namespace or '/'}"] = self._streams[key].info
+        return self._streams[key]
+
+    def _join(self, final: bool) -> Transitions:
+        parts: list[Transitions] = []
+        for stream in self._streams.values():
+            if not (stream.new_observations or stream.new_actions or (final and stream.pending_observations is not None)):
+                continue
+            info = stream.info
+            observations = concat_tables([stream.pending_observations, *stream.new_observations])
+            actions = concat_tables([stream.pending_actions, *stream.new_actions])
+            stream.new_observations, stream.new_actions = [], []
+            if observations is None:
+                observations = _empty_observations(info.obs_dim or 0)
+            if actions is None:
+                actions = _empty_actions(info.act_dim or 0)
+            result = join_transitions(observations, actions, final=final)
+            stream.pending_observations = result.pending_observations
+            stream.pending_actions = result.pending_actions
+            self.stats.join.add(result.stats)
+            if not len(result.transitions):
+                continue
+            obs_dim, act_dim = result.transitions.obs.shape[1], result.transitions.actions.shape[1]
+            if self.obs_dim is None:
+                self.obs_dim, self.act_dim = obs_dim, act_dim
+            if (obs_dim, act_dim) != (self.obs_dim, self.act_dim):
+                info.skipped = f"dims ({obs_dim}, {act_dim}) differ from the first stream's ({self.obs_dim}, {self.act_dim})"
+                self._problem(f"{info.bag} {info.namespace or '/'}: {info.skipped}; its transitions are skipped")
+                self.stats.join.transitions -= len(result.transitions)
+                continue
+            info.transitions += len(result.transitions)
+            parts.append(result.transitions)
+        if not parts:
+            return Transitions.empty(self.obs_dim or 0, self.act_dim or 0)
+        return Transitions.concatenate(parts)
+
+
+def _empty_observations(dim: int) -> ObservationTable:
+    import numpy as np
+
+    return ObservationTable(
+        np.zeros(0, np.uint32), np.zeros(0, np.uint32), np.zeros((0, dim), np.float32), np.zeros(0, np.float32),
+        np.zeros(0, bool), np.zeros(0, bool), np.zeros(0, np.int64),
+    )
+
+
+def _empty_actions(dim: int) -> ActionTable:
+    import numpy as np
+
+    return ActionTable(
+        np.zeros(0, np.uint32), np.zeros(0, np.uint32), np.zeros((0, dim), np.float32), np.zeros(0, np.uint32),
+        np.zeros(0, bool), np.zeros(0, np.int64),
+    )
+
+
+def load_transitions(paths: Iterable[str | os.PathLike[str]]) -> tuple[Transitions, IngestStats]:
+    """Every transition in these bag directories and .mcap files, and what was found on the way."""
+    ingestor = BagIngestor(paths)
+    transitions = ingestor.poll(final=True)
+    return transitions, ingestor.stats

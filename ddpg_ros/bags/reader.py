@@ -1,0 +1,201 @@
+"""From .mcap files to tables of observations and actions, decoded in bulk from the embedded schemas.
+
+Which files: a bag directory gives the files its metadata.yaml lists (in that order) plus
+any other .mcap in it (a killed recorder's metadata is stale or missing); a path to a .mcap
+is read alone. Which topics: `.../observation` of type ddpg_ros_msgs/msg/Observation under
+any namespace, and the ddpg_ros_msgs/msg/Action topic of the same namespace; all others are
+noted and ignored. Each channel's layout is compiled from its own schema text, so a bag
+written with an older or newer field list still decodes (as long as the fields we use are
+there); a channel without a usable schema falls back to our local definition.
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .cdr import Decoded, FieldOp, Sequence, UnsupportedLayout, compile_layout, decode_bulk
+from .mcap_scan import Channel, MessageBlock, McapScanner
+from .metadata import read_listed_files
+from .msgdef import ACTION_TYPE, OBSERVATION_TYPE, MsgDefError, normalize_type_name, resolve_definitions
+from .transitions import ActionTable, ObservationTable
+
+OBSERVATION_FIELDS = ("episode", "step", "observation", "reward", "terminated", "truncated")
+ACTION_FIELDS = ("episode", "step", "action")
+_OPTIONAL_FIELDS = ("header.stamp.sec", "header.stamp.nanosec", "header.frame_id", "policy_version", "exploratory")
+
+
+def _natural_key(path: Path) -> tuple:
+    return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path.name))
+
+
+def discover_files(path: Path) -> tuple[list[Path], list[str]]:
+    """The .mcap files of a bag directory or a single file, in recording order, and notes."""
+    notes: list[str] = []
+    if path.is_file():
+        return [path], notes
+    if not path.is_dir():
+        return [], [f"{path}: no such file or directory; skipped"]
+    listed, problem = read_listed_files(path)
+    if problem:
+        notes.append(problem)
+    files: list[Path] = []
+    for name in listed:
+        candidate = path / name
+        if candidate.is_file():
+            files.append(candidate)
+        elif not (path / (name + ".zstd")).exists():
+            notes.append(f"{candidate}: listed in metadata.yaml but missing; skipped")
+    for candidate in sorted(path.glob("*.mcap"), key=_natural_key):
+        if candidate not in files:
+            files.append(candidate)
+    for candidate in sorted(path.glob("*.mcap.zstd")) + sorted(path.glob("*.db3")):
+        notes.append(f"{candidate}: file-compressed or sqlite3 storage is not supported; skipped")
+    return files, notes
+
+
+@dataclass(frozen=True)
+class ChannelRole:
+    kind: str  # "observation" | "action" | "ignored"
+    namespace: str = ""
+    ops: tuple[FieldOp, ...] = ()
+    reason: str = ""  # for ignored channels: why
+
+
+def _namespace(topic: str) -> str:
+    return topic.rsplit("/", 1)[0] if "/" in topic else ""
+
+
+def classify_channel(channel: Channel, scanner: McapScanner) -> tuple[ChannelRole, str | None]:
+    """What a channel is to us, and a note worth reporting (None if nothing is odd)."""
+    schema = scanner.schemas.get(channel.schema_id)
+    type_name = schema.name if schema is not None else ""
+    try:
+        type_name = normalize_type_name(type_name) if type_name else ""
+    except MsgDefError:
+        pass
+    if type_name not in (OBSERVATION_TYPE, ACTION_TYPE):
+        return ChannelRole("ignored", reason=f"{channel.topic} ({type_name or 'no schema'})"), None
+    kind = "observation" if type_name == OBSERVATION_TYPE else "action"
+    if kind == "observation" and channel.topic.rsplit("/", 1)[-1] != "observation":
+        return ChannelRole("ignored", reason=f"{channel.topic} ({type_name}, not named 'observation')"), None
+    where = f"{scanner.path}: topic {channel.topic}"
+    if channel.message_encoding != "cdr":
+        return ChannelRole("ignored", reason=f"{channel.topic}"), f"{where}: message encoding {channel.message_encoding!r} is not cdr; skipped"
+    note = None
+    text = None
+    if schema is not None and schema.encoding == "ros2msg" and schema.data:
+        text = schema.data.decode("utf-8", errors="replace")
+    else:
+        note = f"{where}: no ros2msg schema in the file; decoding with the local {type_name} definition"
+    try:
+        ops = compile_layout(resolve_definitions(text, type_name), type_name)
+    except (MsgDefError, UnsupportedLayout) as exc:
+        return ChannelRole("ignored", reason=channel.topic), f"{where}: schema not usable ({exc}); skipped"
+    paths = {op.path: op for op in ops}
+    required = OBSERVATION_FIELDS if kind == "observation" else ACTION_FIELDS
+    vector = "observation" if kind == "observation" else "action"
+    missing = [f for f in required if f not in paths]
+    if missing or paths[vector].kind != "sequence":
+        return ChannelRole("ignored", reason=channel.topic), (
+            f"{where}: schema lacks {missing or [vector + ' as a sequence']}; skipped"
+        )
+    return ChannelRole(kind, _namespace(channel.topic), tuple(ops)), note
+
+
+@dataclass
+class DecodedTables:
+    """What one batch of blocks held, per namespace."""
+
+    observations: dict[str, ObservationTable] = field(default_factory=dict)
+    actions: dict[str, ActionTable] = field(default_factory=dict)
+    env_ids: dict[str, str] = field(default_factory=dict)  # header.frame_id of a first observation
+    malformed: int = 0  # messages cut short or with a vector of another length than the stream's
+    ignored: dict[str, int] = field(default_factory=dict)  # "topic (type)" -> messages
+
+
+def _stamp_ns(decoded: Decoded, n: int) -> np.ndarray:
+    sec = decoded.columns.get("header.stamp.sec")
+    nsec = decoded.columns.get("header.stamp.nanosec")
+    if sec is None or nsec is None:
+        return np.zeros(n, dtype=np.int64)
+    return sec.astype(np.int64) * 1_000_000_000 + nsec.astype(np.int64)
+
+
+def _vector(sequence: Sequence, width: int | None) -> tuple[np.ndarray, np.ndarray, int]:
+    """(rows with the stream's width, their float32 values, the width)."""
+    if width is None:
+        width = sequence.modal_width()
+    mask, values = sequence.rows_of_width(width)
+    return mask, values.astype(np.float32, copy=False), width
+
+
+def decode_block(
+    block: MessageBlock,
+    roles: dict[int, ChannelRole],
+    widths: dict[tuple[str, str], int],
+) -> DecodedTables:
+    """Decodes the observation and action messages of a block; `widths` fixes each stream's
+    vector length on first sight ((kind, namespace) -> width) and is updated in place."""
+    out = DecodedTables()
+    channel_ids = np.unique(block.channel_id)
+    single = len(channel_ids) == 1
+    for channel_id in channel_ids.tolist():
+        role = roles.get(channel_id)
+        rows = slice(None) if single else np.flatnonzero(block.channel_id == channel_id)
+        if role is None or role.kind == "ignored":
+            label = role.reason if role is not None else f"channel {channel_id} (undeclared)"
+            out.ignored[label] = out.ignored.get(label, 0) + (len(block) if single else len(rows))
+            continue
+        start, length = block.data_start[rows], block.data_length[rows]
+        vector = "observation" if role.kind == "observation" else "action"
+        wanted = set((OBSERVATION_FIELDS if role.kind == "observation" else ACTION_FIELDS) + _OPTIONAL_FIELDS)
+        decoded = decode_bulk(list(role.ops), block.buffer, start, length, wanted)
+        key = (role.kind, role.namespace)
+        mask, values, width = _vector(decoded.sequences[vector], widths.get(key))
+        widths.setdefault(key, width)
+        keep = decoded.valid & mask
+        out.malformed += int((~keep).sum())
+        index = np.flatnonzero(keep)
+        if len(index) < len(keep):
+            # values holds the rows of the right width only; pick the kept ones among them.
+            values = values[np.cumsum(mask)[index] - 1]
+        c = decoded.columns
+        stamp = _stamp_ns(decoded, len(keep))[index]
+        if role.kind == "observation":
+            table = ObservationTable(
+                episode=c["episode"][index].astype(np.uint32),
+                step=c["step"][index].astype(np.uint32),
+                observation=values,
+                reward=c["reward"][index].astype(np.float32),
+                terminated=c["terminated"][index].astype(bool),
+                truncated=c["truncated"][index].astype(bool),
+                stamp_ns=stamp,
+            )
+            previous = out.observations.get(role.namespace)
+            out.observations[role.namespace] = table if previous is None else _concat(previous, table)
+            frame_ids = decoded.strings.get("header.frame_id")
+            if frame_ids is not None and len(index) and role.namespace not in out.env_ids:
+                out.env_ids[role.namespace] = frame_ids.get(int(index[0]))
+        else:
+            n = len(keep)
+            table = ActionTable(
+                episode=c["episode"][index].astype(np.uint32),
+                step=c["step"][index].astype(np.uint32),
+                action=values,
+                policy_version=c.get("policy_version", np.zeros(n, np.uint32))[index].astype(np.uint32),
+                exploratory=c.get("exploratory", np.zeros(n, bool))[index].astype(bool),
+                stamp_ns=stamp,
+            )
+            previous = out.actions.get(role.namespace)
+            out.actions[role.namespace] = table if previous is None else _concat(previous, table)
+    return out
+
+
+def _concat(a, b):
+    from .transitions import concat_tables
+
+    return concat_tables([a, b])

@@ -1,0 +1,230 @@
+"""Joining observations with the actions that answer them into transitions (s, a, r, s', terminated).
+
+Keys are (episode, step). The transition from step t of episode e needs observation (e, t),
+the action answering it, (e, t), and observation (e, t + 1), which carries the reward r and
+the flags of the state it reached. An observation that is terminated or truncated ends its
+episode: nothing leaves it (the next observation is the reset, step 0, reward 0, of a new
+episode). `terminated` stops bootstrapping; a truncated next state does not, so it is kept
+apart (`next_truncated`) and never folded into `terminated`.
+
+Whatever cannot be joined is counted: observation steps missing inside an episode
+(dropped), observations with no answering action, actions with no observation, duplicates
+and episode tails left open when the recording ended. In incremental use (a growing bag)
+rows that may still be joined by later data are handed back as pending, not counted.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+
+@dataclass
+class ObservationTable:
+    episode: np.ndarray  # uint32
+    step: np.ndarray  # uint32
+    observation: np.ndarray  # float32 (n, obs_dim)
+    reward: np.ndarray  # float32
+    terminated: np.ndarray  # bool
+    truncated: np.ndarray  # bool
+    stamp_ns: np.ndarray  # int64, header.stamp
+
+    def __len__(self) -> int:
+        return len(self.episode)
+
+
+@dataclass
+class ActionTable:
+    episode: np.ndarray
+    step: np.ndarray
+    action: np.ndarray  # float32 (n, act_dim), env units
+    policy_version: np.ndarray  # uint32
+    exploratory: np.ndarray  # bool
+    stamp_ns: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.episode)
+
+
+def take_rows(table, rows: np.ndarray):
+    return type(table)(**{f.name: getattr(table, f.name)[rows] for f in fields(table)})
+
+
+def concat_tables(tables: list):
+    tables = [t for t in tables if t is not None]
+    if len(tables) == 1:
+        return tables[0]
+    return type(tables[0])(**{f.name: np.concatenate([getattr(t, f.name) for t in tables]) for f in fields(tables[0])})
+
+
+@dataclass
+class Transitions:
+    obs: np.ndarray  # float32 (n, obs_dim)
+    actions: np.ndarray  # float32 (n, act_dim), as recorded (env units)
+    rewards: np.ndarray  # float32 (n,)
+    next_obs: np.ndarray  # float32 (n, obs_dim)
+    terminated: np.ndarray  # bool (n,): no bootstrapping from next_obs
+    next_truncated: np.ndarray  # bool (n,): the episode was cut by a time limit at next_obs (bootstraps)
+    episode: np.ndarray  # uint32 (n,)
+    step: np.ndarray  # uint32 (n,): step of obs
+    policy_version: np.ndarray  # uint32 (n,)
+    exploratory: np.ndarray  # bool (n,)
+
+    def __len__(self) -> int:
+        return len(self.rewards)
+
+    @classmethod
+    def empty(cls, obs_dim: int = 0, act_dim: int = 0) -> "Transitions":
+        f32 = np.float32
+        return cls(
+            np.zeros((0, obs_dim), f32), np.zeros((0, act_dim), f32), np.zeros(0, f32), np.zeros((0, obs_dim), f32),
+            np.zeros(0, bool), np.zeros(0, bool), np.zeros(0, np.uint32), np.zeros(0, np.uint32),
+            np.zeros(0, np.uint32), np.zeros(0, bool),
+        )
+
+    @classmethod
+    def concatenate(cls, parts: list["Transitions"]) -> "Transitions":
+        parts = [p for p in parts if len(p)]
+        if not parts:
+            return cls.empty()
+        if len(parts) == 1:
+            return parts[0]
+        return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)})
+
+    def replay_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(obs, actions, rewards, next_obs, terminated as float32), ReplayBuffer.add_batch's order.
+
+        Actions stay in env units: normalise them first (ddpg_ros.envs.ActionScaler.to_normalised).
+        """
+        return self.obs, self.actions, self.rewards, self.next_obs, self.terminated.astype(np.float32)
+
+
+@dataclass
+class JoinStats:
+    transitions: int = 0
+    episodes_terminated: int = 0  # episodes that ended in a terminal state
+    episodes_truncated: int = 0  # episodes cut by a time limit
+    dropped_observations: int = 0  # steps missing inside episodes (gaps in the step numbers)
+    observations_without_action: int = 0  # no answering action, so no transition from them
+    actions_without_observation: int = 0
+    duplicate_observations: int = 0
+    duplicate_actions: int = 0
+    open_episode_tails: int = 0  # last observation of an episode cut off by the end of the recording
+
+    def add(self, other: "JoinStats") -> None:
+        for f in fields(self):
+            setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
+
+
+@dataclass
+class JoinResult:
+    transitions: Transitions
+    stats: JoinStats
+    pending_observations: ObservationTable | None = None
+    pending_actions: ActionTable | None = None
+
+
+def _keys(episode: np.ndarray, step: np.ndarray) -> np.ndarray:
+    return (episode.astype(np.uint64) << np.uint64(32)) | step.astype(np.uint64)
+
+
+def _dedupe(keys: np.ndarray) -> tuple[np.ndarray, int]:
+    """Row order sorting by key with the first occurrence of each key kept; number dropped."""
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = sorted_keys[1:] != sorted_keys[:-1]
+    return order[first], int((~first).sum())
+
+
+def _lookup(sorted_keys: np.ndarray, wanted: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(index into sorted_keys, found) for each wanted key."""
+    if len(sorted_keys) == 0:
+        return np.zeros(len(wanted), np.int64), np.zeros(len(wanted), bool)
+    index = np.minimum(np.searchsorted(sorted_keys, wanted), len(sorted_keys) - 1)
+    return index, sorted_keys[index] == wanted
+
+
+def join_transitions(
+    observations: ObservationTable, actions: ActionTable, final: bool = True, keep_episodes: int = 2
+) -> JoinResult:
+    """All transitions these observations and actions make.
+
+    final=False (a growing bag): rows of the newest `keep_episodes` episodes that could still be
+    joined by data yet to come are returned as pending instead of being counted as losses.
+    """
+    stats = JoinStats()
+    obs_order, stats.duplicate_observations = _dedupe(_keys(observations.episode, observations.step))
+    obs = take_rows(observations, obs_order)
+    act_order, stats.duplicate_actions = _dedupe(_keys(actions.episode, actions.step))
+    act = take_rows(actions, act_order)
+    obs_keys = _keys(obs.episode, obs.step)
+    act_keys = _keys(act.episode, act.step)
+
+    ends = obs.terminated | obs.truncated
+    next_index, has_next = _lookup(obs_keys, obs_keys + np.uint64(1))
+    has_next &= obs.step != np.uint32(0xFFFFFFFF)
+    action_index, has_action = _lookup(act_keys, obs_keys)
+    makes = ~ends & has_next & has_action
+
+    # Which rows are beyond hope vs may still be joined by later data (incremental use).
+    newest = int(obs.episode.max()) if len(obs) else 0
+    if len(act):
+        newest = max(newest, int(act.episode.max()))
+    recent = obs.episode.astype(np.int64) > newest - keep_episodes
+    # Only episode tails wait: a row whose successor is here but whose action is not is settled
+    # as unanswered (the recorder writes an action before the observation it causes, so a
+    # later chunk would hardly bring it), which keeps every row joined at most once.
+    pending_obs = np.zeros(len(obs), dtype=bool) if final else (~ends & ~has_next & recent)
+
+    settled = ~pending_obs
+    stats.episodes_terminated = int((obs.terminated & settled).sum())
+    stats.episodes_truncated = int((obs.truncated & ~obs.terminated & settled).sum())
+    # An episode's last recorded row gets no action when the recording stops; that is a tail, not a loss.
+    unanswered = ~ends & ~has_action & has_next & settled
+    stats.observations_without_action = int(unanswered.sum())
+    # A row with no successor but a later step in its episode sits before a gap of dropped steps.
+    same_episode_later = np.zeros(len(obs), dtype=bool)
+    same_episode_later[:-1] = obs.episode[1:] == obs.episode[:-1]
+    before_gap = ~ends & ~has_next & same_episode_later & settled
+    gap_sizes = obs.step[1:][before_gap[:-1]].astype(np.int64) - obs.step[:-1][before_gap[:-1]] - 1
+    stats.dropped_observations = int(gap_sizes.sum())
+    stats.open_episode_tails = int((~ends & ~has_next & ~same_episode_later & settled).sum())
+
+    rows = np.flatnonzero(makes)
+    nxt = next_index[rows]
+    act_rows = action_index[rows]
+    transitions = Transitions(
+        obs=obs.observation[rows],
+        actions=act.action[act_rows],
+        rewards=obs.reward[nxt],
+        next_obs=obs.observation[nxt],
+        terminated=obs.terminated[nxt],
+        next_truncated=obs.truncated[nxt] & ~obs.terminated[nxt],
+        episode=obs.episode[rows],
+        step=obs.step[rows],
+        policy_version=act.policy_version[act_rows],
+        exploratory=act.exploratory[act_rows],
+    )
+    stats.transitions = len(rows)
+
+    # Actions: matched to a settled observation are used up (or counted with it); an action whose
+    # observation is missing is a loss unless that observation may still arrive.
+    _, act_has_obs = _lookup(obs_keys, act_keys)
+    act_for_pending = np.zeros(len(act), dtype=bool)
+    if not final:
+        used_by = action_index[pending_obs & has_action]
+        act_for_pending[used_by] = True
+        act_recent = act.episode.astype(np.int64) > newest - keep_episodes
+        act_for_pending |= ~act_has_obs & act_recent
+    stats.actions_without_observation = int((~act_has_obs & ~act_for_pending).sum())
+
+    if final:
+        return JoinResult(transitions, stats)
+    return JoinResult(
+        transitions,
+        stats,
+        take_rows(obs, np.flatnonzero(pending_obs)),
+        take_rows(act, np.flatnonzero(act_for_pending)),
+    )

@@ -1,0 +1,116 @@
+"""Helpers for the bag tests: CDR bytes made by a serializer that is not ours (rosbags'),
+and a synthetic control loop to record.
+
+The loop is deterministic so expected transitions can be computed independently: in
+episode e, observation t has values obs_value(e, t), reward reward_value(e, t) (0 at t = 0),
+and the action answering it act_value(e, t).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+MSGS_DIR = Path(__file__).resolve().parents[1] / "msgs_schema" / "msg"
+OBS = "ddpg_ros_msgs/msg/Observation"
+ACT = "ddpg_ros_msgs/msg/Action"
+OBS_DIM = 3
+ACT_DIM = 2
+
+
+@functools.lru_cache(maxsize=1)
+def typestore():
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = {}
+    for name in ("Observation", "Action"):
+        types.update(get_types_from_msg((MSGS_DIR / f"{name}.msg").read_text(), f"ddpg_ros_msgs/msg/{name}"))
+    store.register(types)
+    return store
+
+
+def obs_value(e: int, t: int, dim: int = OBS_DIM) -> np.ndarray:
+    return (np.arange(dim, dtype=np.float32) + 1000.0 * e + t).astype(np.float32)
+
+
+def act_value(e: int, t: int, dim: int = ACT_DIM) -> np.ndarray:
+    return (np.arange(dim, dtype=np.float32) * 0.5 - e - 0.01 * t).astype(np.float32)
+
+
+def reward_value(e: int, t: int) -> float:
+    return 0.0 if t == 0 else float(np.float32(-0.25 * t - e))
+
+
+def obs_cdr(e: int, t: int, *, terminated=False, truncated=False, dim: int = OBS_DIM, frame_id="Synthetic-v0") -> bytes:
+    store = typestore()
+    header = store.types["std_msgs/msg/Header"](
+        stamp=store.types["builtin_interfaces/msg/Time"](sec=e, nanosec=t), frame_id=frame_id
+    )
+    msg = store.types[OBS](
+        header=header, episode=e, step=t, observation=obs_value(e, t, dim), reward=np.float32(reward_value(e, t)),
+        terminated=terminated, truncated=truncated,
+    )
+    return bytes(store.serialize_cdr(msg, OBS))
+
+
+def act_cdr(e: int, t: int, *, dim: int = ACT_DIM, version: int = 7) -> bytes:
+    store = typestore()
+    header = store.types["std_msgs/msg/Header"](
+        stamp=store.types["builtin_interfaces/msg/Time"](sec=e, nanosec=t), frame_id=""
+    )
+    msg = store.types[ACT](
+        header=header, episode=e, step=t, action=act_value(e, t, dim), policy_version=version, exploratory=True
+    )
+    return bytes(store.serialize_cdr(msg, ACT))
+
+
+@dataclass
+class Episode:
+    length: int  # observations 0..length; the last one ends the episode
+    end: str = "truncated"  # "terminated" | "truncated" | "open" (recording stops mid-episode)
+
+
+@dataclass
+class Loop:
+    """A recorded loop: the messages in recording order, as (topic, type, cdr, time_ns)."""
+
+    messages: list[tuple[str, str, bytes, int]] = field(default_factory=list)
+    expected: list[tuple[int, int]] = field(default_factory=list)  # (episode, step) of each transition
+
+
+def make_loop(
+    episodes: list[Episode],
+    *,
+    namespace: str = "",
+    drop_obs: set[tuple[int, int]] = frozenset(),
+    drop_act: set[tuple[int, int]] = frozenset(),
+    start_ns: int = 1_000_000_000,
+    period_ns: int = 1_000_000,
+    dim: int = OBS_DIM,
+) -> Loop:
+    loop = Loop()
+    now = start_ns
+    for e, ep in enumerate(episodes):
+        for t in range(ep.length + 1):
+            last = t == ep.length
+            terminated = last and ep.end == "terminated"
+            truncated = last and ep.end == "truncated"
+            if (e, t) not in drop_obs:
+                loop.messages.append((f"{namespace}/observation", OBS, obs_cdr(e, t, terminated=terminated, truncated=truncated, dim=dim), now))
+            now += period_ns // 2
+            if not last:
+                if (e, t) not in drop_act:
+                    loop.messages.append((f"{namespace}/action", ACT, act_cdr(e, t), now))
+                if (e, t) not in drop_obs and (e, t + 1) not in drop_obs and (e, t) not in drop_act:
+                    loop.expected.append((e, t))
+            now += period_ns - period_ns // 2
+    return loop
+
+
+def write_loop(writer, loop: Loop) -> None:
+    for topic, type_name, data, stamp in loop.messages:
+        writer.write(topic, type_name, data, stamp)
