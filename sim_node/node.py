@@ -44,6 +44,8 @@ from sim_node.joints import MujocoJoints
 
 MODES = ("realtime", "lockstep")
 FALLBACKS = ("hold", "zero")
+# Time step of envs without env.dt (MountainCarContinuous) when no rate_hz is given.
+DEFAULT_DT = 0.02
 
 
 def _stamp_ns(t: Time) -> int:
@@ -82,9 +84,12 @@ class SimNode(Node):
         self.env = make_env(self.env_id, seed=self.seed, max_episode_steps=max_episode_steps or None)
         self.dt = float(getattr(self.env.unwrapped, "dt", 0.0) or 0.0)
         if rate_hz <= 0:
-            if self.dt <= 0:
-                raise ConfigError(f"{self.env_id} has no env.dt; set rate_hz")
-            rate_hz = 1.0 / self.dt
+            if self.dt > 0:
+                rate_hz = 1.0 / self.dt
+            elif self.mode == "realtime":
+                raise ConfigError(f"{self.env_id} has no env.dt to take the rate from; set rate_hz")
+            else:
+                rate_hz = 1.0 / DEFAULT_DT  # lockstep needs no rate; it only names a time step
         self.rate_hz = float(rate_hz)
         self.period = 1.0 / self.rate_hz
         # Simulated time advances by env.dt per step (or by the period where the env has none).

@@ -34,9 +34,9 @@ class Samples:
         v = self.values()
         if len(v) == 0:
             return {"count": 0}
-        p50, p99, p999 = np.percentile(v, [50, 99, 99.9])
-        return {"count": self.count, "p50": p50 * scale, "p99": p99 * scale,
-                "p999": p999 * scale, "max": self.max * scale, "mean": float(v.mean()) * scale}
+        p50, p99, p999 = (float(x) * scale for x in np.percentile(v, [50, 99, 99.9]))
+        return {"count": self.count, "p50": p50, "p99": p99, "p999": p999,
+                "max": self.max * scale, "mean": float(v.mean()) * scale}
 
 
 class ReasonCounter(Counter):

@@ -1,0 +1,162 @@
+"""Helpers for the ROS tests: real node processes, and an rclpy probe in the test process.
+
+Every test that starts nodes takes its own ROS_DOMAIN_ID and localhost-only discovery, so
+tests running side by side (and other sessions on the machine) never see each other.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+
+# Spread over 1..100 by pid so that two pytest runs at once rarely share a domain.
+_domains = itertools.count(os.getpid() % 97)
+
+
+def new_domain() -> int:
+    return 1 + next(_domains) % 100
+
+
+def ros_env(domain: int) -> dict:
+    return {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
+            "PYTHONUNBUFFERED": "1"}
+
+
+def param_args(params: dict) -> list[str]:
+    out = []
+    for key, value in params.items():
+        if isinstance(value, bool):
+            value = "true" if value else "false"
+        elif isinstance(value, float):
+            value = repr(value)
+        out += ["-p", f"{key}:={value}"]
+    return out
+
+
+class NodeProcess:
+    """One node executable as a user starts it: `EXE --ros-args -p k:=v -r __ns:=NS`."""
+
+    def __init__(self, exe: str, domain: int, tmp: Path, params: dict | None = None,
+                 namespace: str | None = None, executable_path: str | None = None):
+        self.name = exe + (namespace or "").replace("/", "_")
+        self.log_path = tmp / f"{self.name}.log"
+        cmd = [executable_path or str(BIN / exe), "--ros-args", *param_args(params or {})]
+        if namespace:
+            cmd += ["-r", f"__ns:={namespace}"]
+        self._log = open(self.log_path, "w")
+        self.proc = subprocess.Popen(cmd, env=ros_env(domain), stdout=self._log, stderr=subprocess.STDOUT,
+                                     cwd=tmp)
+
+    def log(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text()
+
+    def wait(self, timeout: float) -> int:
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.stop()
+            raise AssertionError(f"{self.name} did not finish in {timeout} s:\n{self.log()[-3000:]}")
+
+    def stop(self, timeout: float = 15.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._log.close()
+        return self.proc.returncode
+
+
+def read_json(path: Path) -> dict:
+    return json.loads(Path(path).read_text())
+
+
+def make_checkpoint(path: Path, env_id: str, seed: int = 0) -> Path:
+    """An untrained actor for `env_id`, saved as policy_node loads it."""
+    import gymnasium as gym
+    import torch
+
+    from ddpg_ros.checkpoint import PolicyMeta, save_policy
+    from ddpg_ros.config import make_config
+    from ddpg_ros.networks import Actor
+
+    env = gym.make(env_id)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    low, high = env.action_space.low.tolist(), env.action_space.high.tolist()
+    env.close()
+    cfg = make_config("modern")
+    torch.manual_seed(seed)
+    actor = Actor(obs_dim, act_dim, cfg.network)
+    save_policy(path, actor, PolicyMeta(env_id, obs_dim, act_dim, low, high, cfg, step=seed))
+    return path
+
+
+class Probe:
+    """An rclpy node inside the test, on its own context and domain."""
+
+    def __init__(self, domain: int, namespace: str = ""):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        self.rclpy = rclpy
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain)
+        self.node = rclpy.create_node("probe", namespace=namespace or None, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def record(self, msg_type, topic: str) -> list:
+        from ddpg_ros.ros import qos
+
+        got: list = []
+        self.node.create_subscription(msg_type, topic, lambda m: got.append((time.monotonic(), m)),
+                                      qos.RECORDER_SUBSCRIBER)
+        return got
+
+    def subscribe(self, msg_type, topic: str, callback):
+        from ddpg_ros.ros import qos
+
+        return self.node.create_subscription(msg_type, topic, callback, qos.RECORDER_SUBSCRIBER)
+
+    def publisher(self, msg_type, topic: str):
+        from ddpg_ros.ros import qos
+
+        return self.node.create_publisher(msg_type, topic, qos.STREAM_PUBLISHER)
+
+    def spin_for(self, seconds: float) -> None:
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=min(0.05, max(0.0, end - time.monotonic())))
+
+    def spin_until(self, predicate, timeout: float, message: str = "condition") -> None:
+        end = time.monotonic() + timeout
+        while not predicate():
+            if time.monotonic() > end:
+                raise AssertionError(f"timed out after {timeout} s waiting for {message}")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def call(self, srv_type, name: str, timeout: float = 10.0):
+        client = self.node.create_client(srv_type, name)
+        self.spin_until(lambda: client.service_is_ready(), timeout, f"service {name}")
+        future = client.call_async(srv_type.Request())
+        self.spin_until(future.done, timeout, f"answer of {name}")
+        return future.result()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.rclpy.shutdown(context=self.context)

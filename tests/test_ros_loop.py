@@ -1,0 +1,147 @@
+"""sim_node and policy_node as real processes: both modes, the rate, namespaces, joint_states."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from ddpg_ros_msgs.msg import Action, Observation
+from sensor_msgs.msg import JointState
+
+from ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
+
+pytestmark = pytest.mark.timeout(180)
+
+
+def stamp_ns(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def check_pairs(observations: list, actions: list, env_id: str) -> int:
+    """Every answerable observation got exactly one action echoing its (episode, step, stamp)."""
+    obs = {(m.episode, m.step): m for _, m in observations}
+    acts: dict = {}
+    for _, a in actions:
+        key = (a.episode, a.step)
+        assert key not in acts, f"two actions answer episode {a.episode} step {a.step}"
+        acts[key] = a
+    for key, a in acts.items():
+        assert key in obs, f"action for {key} answers no observation"
+        assert stamp_ns(a) == stamp_ns(obs[key]), f"action for {key} does not echo the stamp"
+        assert a.header.frame_id == env_id
+    answerable = [k for k, m in obs.items() if not (m.terminated or m.truncated)]
+    missing = [k for k in answerable if k not in acts]
+    assert not missing, f"{len(missing)} observations got no action, first {missing[:5]}"
+    return len(acts)
+
+
+def run_loop(tmp_path, env_id: str, mode: str, steps: int, extra_sim: dict | None = None,
+             namespace: str = ""):
+    domain = new_domain()
+    ckpt = make_checkpoint(tmp_path / "actor.safetensors", env_id)
+    probe = Probe(domain, namespace)
+    observations = probe.record(Observation, "observation")
+    actions = probe.record(Action, "action")
+    joints = probe.record(JointState, "joint_states")
+    policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt),
+                                                           "stats_file": str(tmp_path / "policy.json")},
+                         namespace=namespace or None)
+    # The probe must be matched before the sim starts, or it misses the first observations.
+    probe.spin_until(lambda: probe.node.count_publishers("action") > 0, 30, "policy_node")
+    sim_params = {"env_id": env_id, "mode": mode, "max_steps": steps, "max_episode_steps": 200,
+                  "stats_file": str(tmp_path / "sim.json"), **(extra_sim or {})}
+    sim = NodeProcess("sim_node", domain, tmp_path, sim_params, namespace=namespace or None)
+    try:
+        probe.spin_until(lambda: sim.proc.poll() is not None, 150, "sim_node to finish its steps")
+        probe.spin_for(0.3)  # the last answers in flight
+        assert sim.wait(5) == 0, sim.log()
+    finally:
+        sim.stop()
+        assert policy.stop() == 0, policy.log()
+        probe.close()
+    return read_json(tmp_path / "sim.json"), read_json(tmp_path / "policy.json"), observations, actions, joints
+
+
+def test_lockstep_runs_500_steps_with_matching_actions(tmp_path):
+    sim, policy, observations, actions, joints = run_loop(tmp_path, "HalfCheetah-v5", "lockstep", 520)
+    assert sim["steps"] == 520
+    assert sim["episodes"] >= 3  # 200-step episodes: resets are crossed
+    assert check_pairs(observations, actions, "HalfCheetah-v5") >= 500
+    # In lockstep every step waits for its answer: a miss means a 0.1 s stall, rare even on CI.
+    assert sim["deadline_misses"] <= 5, sim
+    assert sim["rejected"].get("stale", 0) == 0 and sim["rejected"].get("unknown_step", 0) == 0, sim
+    assert sim["latency_ms"]["count"] >= 500
+    assert policy["answered"] >= 500 and policy["policy_version"] == 1
+    assert policy["skipped"].get("wrong_size", 0) == 0
+    # joint_states: MuJoCo's joint names with qpos and qvel, one message per observation.
+    assert len(joints) >= 500
+    names = joints[-1][1].name
+    assert "bthigh" in names and "ffoot" in names and len(names) == 9
+    assert len(joints[-1][1].position) == len(joints[-1][1].velocity) == 9
+    assert all(np.all(np.isfinite(m.observation)) for _, m in observations)
+
+
+# Rate tolerance: the mean observation rate seen by an outside subscriber is within 5% of
+# rate_hz over 6 s. The sim schedules ticks on absolute deadlines, so scheduler noise on a
+# busy 2-core CI shows up as jitter (and possibly misses), not as drift in the mean.
+RATE_TOLERANCE = 0.05
+
+
+def test_realtime_holds_its_rate_with_matching_actions(tmp_path):
+    rate = 100.0
+    sim, policy, observations, actions, _ = run_loop(
+        tmp_path, "Hopper-v5", "realtime", 600, {"rate_hz": rate})
+    assert sim["steps"] == 600
+    times = np.array([t for t, _ in observations])
+    measured = (len(times) - 1) / (times[-1] - times[0])
+    assert abs(measured - rate) <= RATE_TOLERANCE * rate, f"observations at {measured:.2f} Hz, asked {rate}"
+    assert abs(sim["achieved_rate_hz"] - rate) <= RATE_TOLERANCE * rate, sim
+    check_pairs(observations, actions, "Hopper-v5")
+    # The policy answers in about a millisecond against a 10 ms period; allow a loaded CI
+    # machine 10% misses rather than fail on a scheduling hiccup.
+    assert sim["deadline_misses"] <= 0.1 * sim["ticks"], sim
+    assert sim["latency_ms"]["p50"] < 10.0, sim
+
+
+def test_two_namespaces_run_side_by_side_without_cross_talk(tmp_path):
+    domain = new_domain()
+    loops = {"/robot1": "Pendulum-v1", "/robot2": "MountainCarContinuous-v0"}
+    procs, probes, records = [], [], {}
+    try:
+        for ns, env_id in loops.items():
+            d = tmp_path / ns.strip("/")
+            d.mkdir()
+            ckpt = make_checkpoint(d / "actor.safetensors", env_id)
+            probe = Probe(domain, ns)
+            records[ns] = (probe.record(Observation, "observation"), probe.record(Action, "action"))
+            probes.append(probe)
+            procs.append(NodeProcess("policy_node", domain, d, {"checkpoint": str(ckpt),
+                                     "stats_file": str(d / "policy.json")}, namespace=ns))
+        for probe in probes:
+            probe.spin_until(lambda: probe.node.count_publishers("action") > 0, 30, "policy_node")
+        sims = []
+        for ns, env_id in loops.items():
+            d = tmp_path / ns.strip("/")
+            sims.append(NodeProcess("sim_node", domain, d, {
+                "env_id": env_id, "mode": "lockstep", "max_steps": 500,
+                "stats_file": str(d / "sim.json")}, namespace=ns))
+        procs += sims
+        while any(s.proc.poll() is None for s in sims):
+            for probe in probes:
+                probe.spin_for(0.05)
+        for s in sims:
+            assert s.wait(5) == 0, s.log()
+    finally:
+        codes = [p.stop() for p in procs]
+        for probe in probes:
+            probe.close()
+    assert codes == [0] * len(codes)
+    for ns, env_id in loops.items():
+        d = tmp_path / ns.strip("/")
+        sim, policy = read_json(d / "sim.json"), read_json(d / "policy.json")
+        observations, actions = records[ns]
+        assert {m.header.frame_id for _, m in observations} == {env_id}
+        check_pairs(observations, actions, env_id)
+        assert sim["steps"] == 500 and sim["env_id"] == env_id
+        # Cross-talk would show as answers to unknown steps and wrong-size observations.
+        assert not any(sim["rejected"].get(r) for r in ("unknown_step", "stamp_mismatch", "wrong_length")), sim
+        assert not policy["skipped"].get("wrong_size"), policy
