@@ -53,6 +53,8 @@ def take_rows(table, rows: np.ndarray):
 
 def concat_tables(tables: list):
     tables = [t for t in tables if t is not None]
+    if not tables:
+        return None
     if len(tables) == 1:
         return tables[0]
     return type(tables[0])(**{f.name: np.concatenate([getattr(t, f.name) for t in tables]) for f in fields(tables[0])})

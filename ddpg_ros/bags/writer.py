@@ -21,6 +21,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
 
+from mcap.data_stream import RecordBuilder
+from mcap.records import Channel, Schema
 from mcap.writer import CompressionType, Writer as McapWriter
 
 from .. import __version__
@@ -233,20 +235,28 @@ class BagWriter:
         return self._file
 
     def _register(self, file: _OpenFile, entry: _Topic) -> None:
+        """Schema and channel records, written twice: once between chunks, straight to the file, so
+        that no corrupt chunk can take a topic's definition with it; and once through the library
+        (which puts them in the next chunk and in the summary). MCAP allows identical repeats."""
         info = entry.info
+        self.flush()  # the standalone copies must not land inside the chunk being built
+        standalone = RecordBuilder()
         schema_id = file.schema_ids.get(info.type_name)
         if schema_id is None:
-            schema_id = file.mcap.register_schema(info.type_name, "ros2msg", entry.schema_text.encode())
+            data = entry.schema_text.encode()
+            schema_id = file.mcap.register_schema(info.type_name, "ros2msg", data)
             file.schema_ids[info.type_name] = schema_id
-        file.channel_ids[info.name] = file.mcap.register_channel(
-            topic=info.name,
-            message_encoding="cdr",
-            schema_id=schema_id,
-            metadata={
-                "offered_qos_profiles": qos_list_to_yaml(info.offered_qos_profiles),
-                "topic_type_hash": info.type_description_hash,
-            },
+            Schema(id=schema_id, name=info.type_name, encoding="ros2msg", data=data).write(standalone)
+        metadata = {
+            "offered_qos_profiles": qos_list_to_yaml(info.offered_qos_profiles),
+            "topic_type_hash": info.type_description_hash,
+        }
+        channel_id = file.mcap.register_channel(
+            topic=info.name, message_encoding="cdr", schema_id=schema_id, metadata=metadata
         )
+        file.channel_ids[info.name] = channel_id
+        Channel(id=channel_id, topic=info.name, message_encoding="cdr", schema_id=schema_id, metadata=metadata).write(standalone)
+        file.stream.write(standalone.end())
 
     def _finish_file(self, file: _OpenFile) -> None:
         file.mcap.add_metadata("rosbag2", {"ROS_DISTRO": "jazzy", "serialized_metadata": self._metadata_text()})

@@ -1,0 +1,202 @@
+"""Bad bags: truncated, corrupt, garbage, foreign, stale metadata, and a writer killed with SIGKILL.
+
+Each is skipped with a clear message (logged and in the stats) and the valid data around it kept.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+from bags_support import Episode, make_loop, write_loop
+from ddpg_ros.bags import BagWriter, load_transitions
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _count_messages_in_whole_chunks(path: Path) -> tuple[int, int]:
+    """(messages, chunks) in the complete chunks of a possibly cut-off file, read by the mcap library."""
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader, breakup_chunk
+    from mcap.records import Message
+
+    messages = chunks = 0
+    with open(path, "rb") as f:
+        try:
+            for record in StreamReader(f, emit_chunks=True).records:
+                if isinstance(record, Chunk):
+                    chunks += 1
+                    messages += sum(isinstance(r, Message) for r in breakup_chunk(record))
+                elif isinstance(record, Message):
+                    messages += 1
+        except Exception:  # the cut-off end: everything before it has been counted
+            pass
+    return messages, chunks
+
+
+def _bag(tmp_path: Path, name: str, episodes, **options) -> tuple[Path, object]:
+    loop = make_loop(episodes)
+    path = tmp_path / name
+    with BagWriter(path, chunk_size=2048, **options) as writer:
+        write_loop(writer, loop)
+    return path, loop
+
+
+def test_truncated_file_keeps_the_chunks_before_the_cut(tmp_path, caplog):
+    path, loop = _bag(tmp_path, "cut", [Episode(200, "truncated")])
+    mcap = next(path.glob("*.mcap"))
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[: len(data) * 2 // 3])
+    expected_messages, chunks = _count_messages_in_whole_chunks(mcap)
+    assert chunks >= 3
+    with caplog.at_level(logging.WARNING, logger="ddpg_ros.bags"):
+        transitions, stats = load_transitions([path])
+    assert stats.observations + stats.actions == expected_messages
+    assert 0 < len(transitions) < len(loop.expected)
+    assert any("truncated at byte" in p and "data before it is kept" in p for p in stats.problems)
+    assert any("truncated at byte" in r.getMessage() for r in caplog.records)
+
+
+def test_corrupt_chunk_is_skipped_and_the_others_kept(tmp_path):
+    path, loop = _bag(tmp_path, "flip", [Episode(200, "truncated")])
+    mcap = next(path.glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    total_messages, chunks = _count_messages_in_whole_chunks(mcap)
+    # Find the second chunk record (opcode 6 after the header) and garble its compressed bytes.
+    from ddpg_ros.bags.mcap_scan import McapScanner
+
+    offsets = []
+    pos = 8
+    while pos < len(data):
+        op, length = data[pos], int.from_bytes(data[pos + 1:pos + 9], "little")
+        if op == 6:
+            offsets.append(pos)
+        if op == 0x0F:
+            break
+        pos += 9 + length
+    target = offsets[1]
+    for i in range(target + 80, target + 120):
+        data[i] ^= 0x5A
+    mcap.write_bytes(bytes(data))
+    transitions, stats = load_transitions([path])
+    assert stats.chunks_skipped == 1 and stats.chunks_read == chunks - 1
+    assert any(f"chunk at byte {target}" in p and "chunk skipped" in p for p in stats.problems)
+    assert 0 < stats.observations + stats.actions < total_messages
+    assert len(transitions) > len(loop.expected) // 2
+    assert stats.join.dropped_observations > 0  # the lost chunk shows up as a gap, not as bad data
+    assert McapScanner  # imported for the reader's own view; nothing else needed
+
+
+def test_garbage_and_empty_files_beside_a_good_bag(tmp_path, caplog):
+    path, loop = _bag(tmp_path, "mixed", [Episode(50, "terminated")])
+    (path / "zz_garbage.mcap").write_bytes(os.urandom(5000))
+    (path / "zz_empty.mcap").write_bytes(b"")
+    (path / "zz_magic_only.mcap").write_bytes(b"\x89MCAP0\r\n\x01\xff\xff")
+    with caplog.at_level(logging.WARNING, logger="ddpg_ros.bags"):
+        transitions, stats = load_transitions([path, tmp_path / "does_not_exist"])
+    assert len(transitions) == len(loop.expected)
+    skipped = stats.files_skipped
+    assert "not an MCAP file (bad magic)" in skipped[str(path / "zz_garbage.mcap")]
+    assert "empty" in skipped[str(path / "zz_empty.mcap")]
+    assert any("zz_magic_only.mcap: truncated" in p for p in stats.problems)
+    assert any("does_not_exist: no such file" in p for p in stats.problems)
+    assert any("bad magic" in r.getMessage() for r in caplog.records)
+
+
+def test_foreign_bag_is_skipped_and_named(tmp_path):
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    String = store.types["std_msgs/msg/String"]
+    foreign = tmp_path / "foreign"
+    with Writer(foreign, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conn = writer.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+        for i in range(20):
+            writer.write(conn, i, bytes(store.serialize_cdr(String(data=f"hello {i}"), "std_msgs/msg/String")))
+    good, loop = _bag(tmp_path, "good", [Episode(30, "truncated")])
+    transitions, stats = load_transitions([foreign, good])
+    assert len(transitions) == len(loop.expected)
+    (reason,) = [r for p, r in stats.files_skipped.items() if p.startswith(str(foreign))]
+    assert "no ddpg_ros_msgs Observation/Action topics" in reason and "/chatter" in reason
+    assert stats.ignored_topics == {"/chatter (std_msgs/msg/String)": 20}
+
+
+def test_missing_and_stale_metadata(tmp_path):
+    path, loop = _bag(tmp_path, "meta", [Episode(120, "truncated")] * 3, max_file_size=8000)
+    files = sorted(path.glob("*.mcap"))
+    assert len(files) >= 3
+    (path / "metadata.yaml").write_text(
+        (path / "metadata.yaml").read_text().replace(f"- {files[-1].name}\n", "", 1)
+    )  # stale: the last file not listed
+    transitions, stats = load_transitions([path])
+    assert len(transitions) == len(loop.expected)
+    (path / "metadata.yaml").unlink()
+    transitions, stats = load_transitions([path])
+    assert len(transitions) == len(loop.expected)
+    assert any("metadata.yaml: missing" in p for p in stats.problems)
+    (path / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed")
+    transitions, stats = load_transitions([path])
+    assert len(transitions) == len(loop.expected)
+    assert any("metadata.yaml: unreadable" in p for p in stats.problems)
+
+
+_KILLED_WRITER = textwrap.dedent(
+    """
+    import sys, time
+    sys.path[:0] = [{repo!r}, {tests!r}]
+    from bags_support import Episode, make_loop
+    from ddpg_ros.bags import BagWriter
+
+    loop = make_loop([Episode(400, "truncated")] * 50)
+    writer = BagWriter({bag!r}, chunk_size=4096, chunk_interval_s=0.05, max_file_size=60_000)
+    for i, (topic, type_name, data, stamp) in enumerate(loop.messages):
+        writer.write(topic, type_name, data, stamp)
+        if i == 3000:
+            print("running", flush=True)
+        if i % 50 == 0:
+            time.sleep(0.001)
+    print("finished without being killed", flush=True)
+    """
+)
+
+
+def test_sigkilled_writer_leaves_a_readable_bag(tmp_path):
+    bag = tmp_path / "killed"
+    script = _KILLED_WRITER.format(repo=str(REPO), tests=str(REPO / "tests"), bag=str(bag))
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "running"
+        time.sleep(0.3)
+        os.kill(proc.pid, signal.SIGKILL)
+        assert proc.wait(timeout=10) == -signal.SIGKILL
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    files = sorted(bag.glob("*.mcap"))
+    assert len(files) >= 2  # it had split, and was killed while writing a later file
+    expected = 0
+    chunks = 0
+    for f in files:
+        m, c = _count_messages_in_whole_chunks(f)
+        expected += m
+        chunks += c
+    transitions, stats = load_transitions([bag])
+    # Every message of every finished chunk, and the closed files, are read.
+    assert stats.observations + stats.actions == expected
+    assert stats.chunks_read == chunks
+    assert len(transitions) > 1000
+    assert stats.malformed_messages == 0 and stats.join.duplicate_observations == 0
+    # The independent reader agrees on the files that were closed before the kill.
+    from mcap.reader import make_reader
+
+    with open(files[0], "rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages()) == _count_messages_in_whole_chunks(files[0])[0]
