@@ -52,9 +52,10 @@ def take_rows(table, rows: np.ndarray):
 
 
 def concat_tables(tables: list):
-    tables = [t for t in tables if t is not None]
+    present = [t for t in tables if t is not None]
+    tables = [t for t in present if len(t)]  # empty ones may have unknown (0) vector widths
     if not tables:
-        return None
+        return present[0] if present else None
     if len(tables) == 1:
         return tables[0]
     return type(tables[0])(**{f.name: np.concatenate([getattr(t, f.name) for t in tables]) for f in fields(tables[0])})
