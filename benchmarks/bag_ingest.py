@@ -3,6 +3,7 @@
 Makes a bag of N transitions with our writer (CDR bytes from rosbags' serializer, zstd
 chunks), then, one after the other in the same run and on the same file:
   rosbags   rosbags.rosbag2.Reader + Typestore.deserialize_cdr, message by message
+            (also timed decode-only, without building the transitions)
   mcap_ros2 mcap's reader with mcap_ros2's DecoderFactory, message by message
   ours      ddpg_ros.bags.load_transitions (bulk numpy decoding)
 The other two decode into Python objects; their columns then go through the same
@@ -109,6 +110,23 @@ def ingest_rosbags(bag: Path) -> int:
     return join_from_objects(observations, actions)
 
 
+def decode_only_rosbags(bag: Path) -> int:
+    """rosbags' reader + deserializer alone, no join: the most favourable figure for rosbags.
+    (In this synthetic bag every action yields one transition, so the count still checks.)"""
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    actions = 0
+    with Reader(bag) as reader:
+        for conn in reader.connections:
+            store.register(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+        for conn, _, data in reader.messages():
+            store.deserialize_cdr(data, conn.msgtype)
+            actions += conn.msgtype == ACTION_TYPE
+    return actions
+
+
 def ingest_mcap_ros2(bag: Path) -> int:
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -134,7 +152,7 @@ def main() -> None:
     parser.add_argument("--act-dim", type=int, default=6)
     parser.add_argument("--episode-length", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=3, help="our reader is timed best of this many runs")
-    parser.add_argument("--skip", nargs="*", default=[], choices=["rosbags", "mcap_ros2"])
+    parser.add_argument("--skip", nargs="*", default=[], choices=["rosbags", "rosbags_decode_only", "mcap_ros2"])
     args = parser.parse_args()
 
     workdir = Path(tempfile.mkdtemp(prefix="bag_ingest_"))
@@ -146,7 +164,12 @@ def main() -> None:
         print(f"bag: {expected} transitions, obs dim {args.obs_dim}, act dim {args.act_dim}, "
               f"{size / 1e6:.1f} MB zstd, written in {time.perf_counter() - t0:.1f} s")
         results: dict[str, float] = {}
-        readers = [("rosbags", ingest_rosbags, 1), ("mcap_ros2", ingest_mcap_ros2, 1), ("ours", ingest_ours, args.repeats)]
+        readers = [
+            ("rosbags", ingest_rosbags, 1),
+            ("rosbags_decode_only", decode_only_rosbags, 1),
+            ("mcap_ros2", ingest_mcap_ros2, 1),
+            ("ours", ingest_ours, args.repeats),
+        ]
         for name, ingest, repeats in readers:
             if name in args.skip:
                 continue
@@ -158,8 +181,8 @@ def main() -> None:
             if count != expected:
                 raise SystemExit(f"{name} found {count} transitions, expected {expected}")
             results[name] = expected / best
-            print(f"{name:>10}: {results[name]:>12,.0f} transitions/s ({best:.3f} s)")
-        for name in ("rosbags", "mcap_ros2"):
+            print(f"{name:>19}: {results[name]:>12,.0f} transitions/s ({best:.3f} s)")
+        for name in ("rosbags", "rosbags_decode_only", "mcap_ros2"):
             if name in results:
                 print(f"ours / {name}: {results['ours'] / results[name]:.1f}x")
     finally:

@@ -24,9 +24,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 def _count_messages_in_whole_chunks(path: Path) -> tuple[int, int]:
     """(messages, chunks) in the complete chunks of a possibly cut-off file, read by the mcap library."""
-    from mcap.records import Chunk
+    from mcap.records import Chunk, Message
     from mcap.stream_reader import StreamReader, breakup_chunk
-    from mcap.records import Message
 
     messages = chunks = 0
     with open(path, "rb") as f:
@@ -70,9 +69,7 @@ def test_corrupt_chunk_is_skipped_and_the_others_kept(tmp_path):
     mcap = next(path.glob("*.mcap"))
     data = bytearray(mcap.read_bytes())
     total_messages, chunks = _count_messages_in_whole_chunks(mcap)
-    # Find the second chunk record (opcode 6 after the header) and garble its compressed bytes.
-    from ddpg_ros.bags.mcap_scan import McapScanner
-
+    # Walk the top-level records to the second chunk (opcode 6) and garble its compressed bytes.
     offsets = []
     pos = 8
     while pos < len(data):
@@ -92,7 +89,6 @@ def test_corrupt_chunk_is_skipped_and_the_others_kept(tmp_path):
     assert 0 < stats.observations + stats.actions < total_messages
     assert len(transitions) > len(loop.expected) // 2
     assert stats.join.dropped_observations > 0  # the lost chunk shows up as a gap, not as bad data
-    assert McapScanner  # imported for the reader's own view; nothing else needed
 
 
 def test_garbage_and_empty_files_beside_a_good_bag(tmp_path, caplog):
