@@ -45,8 +45,7 @@ def test_poll_on_an_empty_directory_then_a_new_bag(tmp_path):
     with BagWriter(tmp_path / "sub") as writer:
         for topic, type_name, data, stamp in loop.messages:
             writer.write(topic, type_name, data, stamp)
-    # A watched directory of bag directories is read through its bags' own paths.
-    ingestor = BagIngestor([tmp_path / "sub"])
+    # A watched folder of bag directories picks up a bag that appears in it.
     assert len(ingestor.poll()) == 10
     assert len(ingestor.poll()) == 0
     assert len(ingestor.close()) == 0

@@ -137,7 +137,7 @@ class BagIngestor:
 
     def poll(self, final: bool = False) -> Transitions:
         """Transitions from data not seen by earlier polls; final=True settles all that waits."""
-        for root in self.paths:
+        for root in (bag for path in self.paths for bag in _bags_under(path)):
             files, notes = discover_files(root)
             for note in notes:
                 self._problem(note)
@@ -255,6 +255,20 @@ class BagIngestor:
         if not parts:
             return Transitions.empty(self.obs_dim or 0, self.act_dim or 0)
         return Transitions.concatenate(parts)
+
+
+def _is_bag(path: Path) -> bool:
+    return (path / "metadata.yaml").is_file() or any(path.glob("*.mcap"))
+
+
+def _bags_under(path: Path) -> list[Path]:
+    """A bag directory or file is itself; a folder of bag directories (a run folder a recorder
+    adds bags to) is each of them, as found at this poll."""
+    if path.is_dir() and not _is_bag(path):
+        bags = sorted((p for p in path.iterdir() if p.is_dir() and _is_bag(p)), key=lambda p: p.name)
+        if bags:
+            return bags
+    return [path]
 
 
 def _empty_observations(dim: int) -> ObservationTable:
