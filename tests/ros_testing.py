@@ -49,6 +49,10 @@ class NodeProcess:
                  namespace: str | None = None, executable_path: str | None = None):
         self.name = exe + (namespace or "").replace("/", "_")
         self.log_path = tmp / f"{self.name}.log"
+        n = 1
+        while self.log_path.exists():
+            n += 1
+            self.log_path = tmp / f"{self.name}.{n}.log"
         cmd = [executable_path or str(BIN / exe), "--ros-args", *param_args(params or {})]
         if namespace:
             cmd += ["-r", f"__ns:={namespace}"]
@@ -57,7 +61,8 @@ class NodeProcess:
                                      cwd=tmp)
 
     def log(self) -> str:
-        self._log.flush()
+        if not self._log.closed:
+            self._log.flush()
         return self.log_path.read_text()
 
     def wait(self, timeout: float) -> int:

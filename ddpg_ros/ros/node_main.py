@@ -6,6 +6,7 @@ node cannot run with (unknown env id, unreadable checkpoint, bad parameter), 1 o
 
 from __future__ import annotations
 
+import os
 import sys
 from typing import Callable
 
@@ -31,7 +32,7 @@ def run_node(make_node: Callable, args: list[str] | None = None) -> int:
         pass
     except (ConfigError, EnvError, CheckpointError) as exc:
         # A bad configuration is the user's to fix: one clear line, no traceback.
-        name = node.get_name() if node is not None else "ddpg_ros"
+        name = node.get_name() if node is not None else os.path.basename(sys.argv[0])
         print(f"[FATAL] [{name}]: {exc}", file=sys.stderr, flush=True)
         code = 2
     finally:

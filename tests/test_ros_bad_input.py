@@ -1,0 +1,253 @@
+"""Every bad input of the loop gets a counted reason, and the loop keeps running.
+
+The test process plays the other side: it is the policy for sim_node, the sim for
+policy_node, and sends what a broken peer would send.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from ddpg_ros_msgs.msg import Action, Observation
+from diagnostic_msgs.msg import DiagnosticArray
+from std_srvs.srv import Trigger
+
+from ddpg_ros.checkpoint import atomic_write_bytes
+from ddpg_ros.policy import Policy
+from ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
+
+pytestmark = pytest.mark.timeout(120)
+
+ACT_DIM = 6  # HalfCheetah-v5
+
+
+def answer(obs: Observation, values, episode=None, step=None, stamp=None) -> Action:
+    a = Action()
+    a.header = stamp if stamp is not None else obs.header
+    a.episode = obs.episode if episode is None else episode
+    a.step = obs.step if step is None else step
+    a.action = [float(v) for v in values]
+    return a
+
+
+def test_sim_rejects_bad_actions_and_never_steps_with_them(tmp_path):
+    domain = new_domain()
+    probe = Probe(domain)
+    pub = probe.publisher(Action, "action")
+    diags = probe.record(DiagnosticArray, "/diagnostics")
+    observations: list[Observation] = []
+    script = {
+        # step: (what the broken policy sends, the reason the sim must count)
+        0: ("wrong length", lambda o: [answer(o, [0.1] * (ACT_DIM - 1))]),
+        1: ("NaN", lambda o: [answer(o, [math.nan] + [0.0] * (ACT_DIM - 1))]),
+        2: ("inf", lambda o: [answer(o, [0.0] * (ACT_DIM - 1) + [math.inf])]),
+        3: ("out of bounds", lambda o: [answer(o, [5.0] * ACT_DIM)]),
+        4: ("stale", lambda o: [answer(o, [0.0] * ACT_DIM, step=o.step - 3)]),
+        5: ("unknown step", lambda o: [answer(o, [0.0] * ACT_DIM, step=o.step + 50)]),
+    }
+    reset_at = 12
+
+    def on_obs(o: Observation):
+        observations.append(o)
+        if o.episode == 0 and o.step in script:
+            for a in script[o.step][1](o):
+                pub.publish(a)
+        elif not (o.terminated or o.truncated):
+            pub.publish(answer(o, [0.5] * ACT_DIM))
+
+    probe.subscribe(Observation, "observation", on_obs)
+    sim = NodeProcess("sim_node", domain, tmp_path, {
+        "env_id": "HalfCheetah-v5", "mode": "lockstep", "action_timeout": 0.2, "fallback": "zero",
+        "diagnostics_period": 0.5, "stats_file": str(tmp_path / "sim.json")})
+    try:
+        probe.spin_until(lambda: any(o.step >= reset_at for o in observations), 60, f"step {reset_at}")
+        response = probe.call(Trigger, "/sim_node/reset")
+        assert response.success
+        probe.spin_until(lambda: any(o.episode == 1 for o in observations), 10, "episode 1 after reset")
+        probe.spin_until(lambda: any(o.episode == 1 and o.step >= 3 for o in observations), 10, "steps")
+        probe.spin_for(1.2)  # one more diagnostics message
+    finally:
+        code = sim.stop()
+        probe.close()
+    assert code == 0, sim.log()
+    stats = read_json(tmp_path / "sim.json")
+    rejected = stats["rejected"]
+    assert rejected.get("wrong_length") == 1, stats
+    assert rejected.get("non_finite") == 2, stats
+    assert rejected.get("clamped") == 1, stats
+    assert rejected.get("stale") == 1, stats
+    assert rejected.get("unknown_step") == 1, stats
+    # Rejected answers leave the step without a valid action: a miss and the zero fallback.
+    assert stats["deadline_misses"] >= 5, stats
+    assert stats["non_finite_observations"] == 0
+    assert all(np.all(np.isfinite(o.observation)) for o in observations)
+    first = [o for o in observations if o.episode == 1 and o.step == 0]
+    assert first and first[0].reward == 0.0
+    log = sim.log()
+    assert "wrong_length" in log and "non_finite" in log
+    # /diagnostics carries the same counters.
+    values = {kv.key: kv.value for _, d in diags[-1:] for s in d.status for kv in s.values}
+    assert values.get("rejected_non_finite") == "2", values
+    assert "latency_ms_p99" in values and "deadline_misses" in values
+
+
+def obs_msg(probe: Probe, values, episode=0, step=0, age_s: float = 0.0, env_id="HalfCheetah-v5"):
+    o = Observation()
+    now = probe.node.get_clock().now().nanoseconds - int(age_s * 1e9)
+    o.header.stamp.sec, o.header.stamp.nanosec = divmod(now, 1_000_000_000)
+    o.header.frame_id = env_id
+    o.episode, o.step = episode, step
+    o.observation = [float(v) for v in values]
+    return o
+
+
+class PolicyHarness:
+    def __init__(self, tmp_path, params: dict | None = None):
+        self.domain = new_domain()
+        self.ckpt = make_checkpoint(tmp_path / "actor.safetensors", "HalfCheetah-v5", seed=1)
+        self.probe = Probe(self.domain)
+        self.pub = self.probe.publisher(Observation, "observation")
+        self.actions = self.probe.record(Action, "action")
+        self.node = NodeProcess("policy_node", self.domain, tmp_path, {
+            "checkpoint": str(self.ckpt), "watch_period": 0.2, "stats_file": str(tmp_path / "policy.json"),
+            **(params or {})})
+        self.probe.spin_until(lambda: self.pub.get_subscription_count() > 0
+                              and self.probe.node.count_publishers("action") > 0, 30, "policy_node")
+        # Discovery is matched both ways only some time after the graph shows it: repeat a
+        # warm-up observation (episode 99) until it is answered, so no test message is lost.
+        deadline = time.monotonic() + 20
+        while not any(a.episode == 99 for _, a in self.actions):
+            assert time.monotonic() < deadline, "policy_node never answered\n" + self.node.log()
+            self.pub.publish(obs_msg(self.probe, GOOD, episode=99))
+            self.probe.spin_for(0.2)
+        self.step = 0
+
+    def _answers(self, step: int) -> list[Action]:
+        return [a for _, a in self.actions if (a.episode, a.step) == (0, step)]
+
+    def ask(self, values, expect_answer: bool, **kw) -> Action | None:
+        self.step += 1
+        step = self.step
+        msg = obs_msg(self.probe, values, step=step, **kw)
+        self.pub.publish(msg)
+        if expect_answer:
+            self.probe.spin_until(lambda: self._answers(step), 10, f"answer to step {step}")
+            a = self._answers(step)[0]
+            assert (a.header.stamp.sec, a.header.stamp.nanosec) == (msg.header.stamp.sec, msg.header.stamp.nanosec)
+            return a
+        self.probe.spin_for(0.7)
+        assert not self._answers(step), f"observation step {step} should not be answered"
+        return None
+
+    def close(self) -> int:
+        code = self.node.stop()
+        self.probe.close()
+        return code
+
+
+GOOD = [0.1] * 17
+
+
+def wait_for_log(h: "PolicyHarness", text: str, count: int = 1, timeout: float = 10.0) -> None:
+    h.probe.spin_until(lambda: h.node.log().count(text) >= count, timeout, f"{text!r} in the log")
+
+
+def test_policy_refuses_bad_observations_and_survives_bad_checkpoints(tmp_path):
+    h = PolicyHarness(tmp_path)
+    try:
+        first = h.ask(GOOD, True)
+        assert first.policy_version == 1 and not first.exploratory
+        assert np.all(np.abs(first.action) <= 1.0) and len(first.action) == 6
+        h.ask([0.1] * 11, False)                       # wrong size
+        h.ask([math.nan] + [0.0] * 16, False)          # NaN
+        h.ask(GOOD, False, age_s=5.0)                  # too old (max_observation_age 0.5 s)
+        assert h.ask(GOOD, True).policy_version == 1   # still running
+
+        # Broken files replace the checkpoint: each is noticed and reported, the old actor stays.
+        atomic_write_bytes(h.ckpt, b"\x00" * 100)                   # truncated / garbage
+        wait_for_log(h, "reload failed", 1)
+        atomic_write_bytes(h.ckpt, b"\x80\x04\x95" + b"\x00" * 64)  # a pickle
+        wait_for_log(h, "refuses to unpickle")
+        make_checkpoint(h.ckpt, "Pendulum-v1")                       # other sizes
+        wait_for_log(h, "the running one has obs_dim=17")
+        a = h.ask(GOOD, True)
+        assert a.policy_version == 1 and np.allclose(a.action, first.action)
+
+        # A good new checkpoint is picked up by the file watch, between two answers.
+        make_checkpoint(h.ckpt, "HalfCheetah-v5", seed=2)
+        wait_for_log(h, "policy version 2")
+        second = h.ask(GOOD, True)
+        assert second.policy_version == 2 and not np.allclose(second.action, first.action)
+    finally:
+        code = h.close()
+    assert code == 0, h.node.log()
+    stats = read_json(tmp_path / "policy.json")
+    assert stats["skipped"] == {"wrong_size": 1, "non_finite": 1, "too_old": 1}, stats
+    assert stats["reload_failures"] == 3 and stats["reloads"] == 1, stats
+    assert stats["compute_us"]["count"] == stats["answered"]
+    log = h.node.log()
+    assert "has 11 values, the actor" in log and "expects 17" in log
+    assert "5.0" in log or "old" in log
+
+
+def test_policy_reload_service(tmp_path):
+    h = PolicyHarness(tmp_path, {"watch_checkpoint": False})
+    try:
+        first = h.ask(GOOD, True)
+        atomic_write_bytes(h.ckpt, b"\x00" * 100)
+        response = h.probe.call(Trigger, "/policy_node/reload")
+        assert not response.success and "keeping policy version 1" in response.message
+        assert "not a valid ddpg_ros checkpoint" in response.message
+        assert h.ask(GOOD, True).policy_version == 1
+        make_checkpoint(h.ckpt, "HalfCheetah-v5", seed=2)
+        h.probe.spin_for(0.5)
+        assert h.ask(GOOD, True).policy_version == 1  # no watch: only the service reloads
+        response = h.probe.call(Trigger, "/policy_node/reload")
+        assert response.success and "policy version 2" in response.message, response.message
+        second = h.ask(GOOD, True)
+        assert second.policy_version == 2 and not np.allclose(second.action, first.action)
+    finally:
+        assert h.close() == 0, h.node.log()
+
+
+@pytest.mark.parametrize("kind", ["gaussian", "ou", "param"])
+def test_policy_exploration_stays_in_bounds_and_is_flagged(tmp_path, kind):
+    h = PolicyHarness(tmp_path, {"exploration": kind, "exploration_sigma": 0.3})
+    try:
+        answers = [h.ask(GOOD, True) for _ in range(8)]
+    finally:
+        assert h.close() == 0, h.node.log()
+    assert all(a.exploratory for a in answers)
+    acts = np.array([a.action for a in answers])
+    assert np.all(np.abs(acts) <= 1.0)
+    # The noise is there: the answers differ from the actor's own action ...
+    clean = Policy.load(h.ckpt)(np.array(GOOD, dtype=np.float32))
+    assert np.all(np.abs(acts - clean).max(axis=1) > 1e-3)
+    # ... and action noise changes from step to step, while parameter noise keeps one
+    # perturbation for the whole episode (Plappert et al.).
+    spread = np.ptp(acts, axis=0).max()
+    assert spread > 1e-3 if kind != "param" else spread < 1e-6
+
+
+def test_bad_configuration_exits_with_a_clear_message(tmp_path):
+    domain = new_domain()
+    pickled = tmp_path / "actor.pt"
+    pickled.write_bytes(b"PK\x03\x04" + b"\x00" * 64)
+    cases = [
+        ("sim_node", {"env_id": "NoSuchEnv-v9"}, "NoSuchEnv-v9"),
+        ("sim_node", {"env_id": "CartPole-v1"}, "continuous Box"),
+        ("sim_node", {"mode": "fast"}, "mode must be one of"),
+        ("policy_node", {}, "'checkpoint' is required"),
+        ("policy_node", {"checkpoint": str(pickled)}, "refuses to unpickle"),
+        ("policy_node", {"checkpoint": str(tmp_path / "missing.safetensors")}, "cannot read checkpoint"),
+    ]
+    procs = [NodeProcess(exe, domain, tmp_path, params) for exe, params, _ in cases]
+    for proc, (exe, params, text) in zip(procs, cases):
+        code = proc.wait(60)
+        assert code == 2, f"{exe} {params}: exit {code}\n{proc.log()}"
+        assert text in proc.log(), proc.log()
+        assert "Traceback" not in proc.log()
+        proc.stop()
