@@ -1,0 +1,103 @@
+"""The install layout: the message package, the ament index, `ros2 run`-style lookup, setup.bash."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ros_testing import ROOT, NodeProcess, make_checkpoint, new_domain, read_json
+
+PREFIX = Path(sys.prefix)
+
+
+def test_messages_follow_the_contract():
+    from ddpg_ros_msgs.msg import Action, Observation
+
+    assert Observation.get_fields_and_field_types() == {
+        "header": "std_msgs/Header", "episode": "uint32", "step": "uint32",
+        "observation": "sequence<float>", "reward": "float", "terminated": "boolean", "truncated": "boolean",
+    }
+    assert Action.get_fields_and_field_types() == {
+        "header": "std_msgs/Header", "episode": "uint32", "step": "uint32",
+        "action": "sequence<float>", "policy_version": "uint32", "exploratory": "boolean",
+    }
+
+
+def test_message_package_is_installed_with_its_definitions(ament_prefix):
+    from ament_index_python.packages import get_package_share_directory
+
+    share = Path(get_package_share_directory("ddpg_ros_msgs"))
+    for name in ("Observation", "Action"):
+        assert (share / "msg" / f"{name}.msg").read_text() == (ROOT / "msgs_schema" / "msg" / f"{name}.msg").read_text()
+    assert (share / "package.xml").is_file()
+
+
+def ros2run_executable_paths(package: str) -> list[str]:
+    """What `ros2 run PACKAGE EXE` searches (ros2pkg.api.get_executable_paths, Jazzy)."""
+    from ament_index_python.packages import get_package_prefix
+
+    base = os.path.join(get_package_prefix(package), "lib", package)
+    paths = []
+    for dirpath, dirnames, filenames in os.walk(base):
+        dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+        for filename in sorted(filenames):
+            path = os.path.join(dirpath, filename)
+            if os.access(path, os.X_OK):
+                paths.append(path)
+    return paths
+
+
+def ros2run_find(package: str, executable: str) -> str:
+    matches = [p for p in ros2run_executable_paths(package) if os.path.basename(p) == executable]
+    assert len(matches) == 1, f"ros2 run {package} {executable} finds {matches}"
+    return matches[0]
+
+
+@pytest.fixture
+def ament_prefix(monkeypatch):
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(PREFIX))
+
+
+def test_ament_index_knows_ddpg_ros(ament_prefix):
+    from ament_index_python.packages import get_package_prefix, get_package_share_directory
+
+    assert Path(get_package_prefix("ddpg_ros")) == PREFIX
+    assert (Path(get_package_share_directory("ddpg_ros")) / "package.xml").read_text().count("<name>ddpg_ros</name>") == 1
+    found = {os.path.basename(p) for p in ros2run_executable_paths("ddpg_ros")}
+    assert {"sim_node", "policy_node", "launcher"} <= found
+
+
+def test_nodes_found_like_ros2run_run_the_loop(ament_prefix, tmp_path):
+    domain = new_domain()
+    ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
+    policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt)},
+                         executable_path=ros2run_find("ddpg_ros", "policy_node"))
+    sim = NodeProcess("sim_node", domain, tmp_path, {
+        "env_id": "Pendulum-v1", "mode": "lockstep", "max_steps": 100, "stats_file": str(tmp_path / "sim.json")},
+        executable_path=ros2run_find("ddpg_ros", "sim_node"))
+    try:
+        assert sim.wait(90) == 0, sim.log()
+    finally:
+        sim.stop()
+        assert policy.stop() == 0, policy.log()
+    stats = read_json(tmp_path / "sim.json")
+    assert stats["steps"] == 100 and stats["latency_ms"]["count"] >= 95
+
+
+def test_setup_bash_activates_the_venv_and_sets_ament_prefix_path():
+    setup = ROOT / "setup.bash"
+    assert setup.is_file(), "run `make setup` first: it writes setup.bash"
+    env = {k: v for k, v in os.environ.items() if k not in ("AMENT_PREFIX_PATH", "VIRTUAL_ENV")}
+    script = ("source setup.bash && source setup.bash && python -c 'import sys; print(sys.prefix)' "
+              "&& echo $AMENT_PREFIX_PATH && python -c 'from ament_index_python.packages import "
+              "get_package_prefix as g; print(g(\"ddpg_ros\"))'")
+    out = subprocess.run(["bash", "-c", script], cwd=ROOT, env=env, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    prefix, ament, found = out.stdout.split()
+    assert Path(prefix) == PREFIX
+    assert ament == str(PREFIX)  # sourcing twice does not repeat it
+    assert Path(found) == PREFIX
