@@ -51,12 +51,14 @@ class ReplayBuffer:
     def add_batch(self, obs, actions, rewards, next_obs, terminated) -> None:
         """Append many transitions at once (arrays with a leading batch axis)."""
         n = len(rewards)
-        if n > self.capacity:  # only the newest `capacity` survive a wrap anyway
+        start = self.position
+        if n > self.capacity:  # only the newest `capacity` survive, where single adds would put them
+            skipped = n - self.capacity
             obs, actions, rewards, next_obs, terminated = (
-                x[-self.capacity:] for x in (obs, actions, rewards, next_obs, terminated)
+                x[skipped:] for x in (obs, actions, rewards, next_obs, terminated)
             )
-            n = self.capacity
-        idx = (self.position + np.arange(n)) % self.capacity
+            start = (start + skipped) % self.capacity
+        idx = (start + np.arange(len(rewards))) % self.capacity
         for view, values in zip(self._views, (obs, actions, rewards, next_obs, terminated)):
             view[idx] = values
         self.position = int((self.position + n) % self.capacity)

@@ -1,0 +1,114 @@
+"""`trainer gym` and `trainer eval` as a user runs them: real processes, real gymnasium."""
+
+import csv
+import pickle
+
+import pytest
+import torch
+
+from ddpg_ros.checkpoint import load_policy
+
+# A run short enough for every test: 300 random steps, then 300 steps with updates.
+SHORT = ["--env", "Pendulum-v1", "--steps", "600", "--eval-every", "300", "--eval-episodes", "2",
+         "--learning-starts", "300", "--hidden", "32", "32", "--batch-size", "32", "--no-progress"]
+
+
+def _curve(out):
+    with (out / "learning_curve.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def test_gym_run_writes_curve_plot_and_loadable_checkpoints(tmp_path, trainer):
+    out = tmp_path / "run"
+    result = trainer("gym", *SHORT, "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    rows = _curve(out)
+    assert [int(r["step"]) for r in rows] == [300, 600]
+    assert {"step", "eval_return_mean", "eval_return_std"} <= set(rows[0])
+    assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    actor, meta = load_policy(out / "actor.safetensors")
+    assert meta.env_id == "Pendulum-v1" and meta.step == 600 and meta.action_high == [2.0]
+    assert "final noise-free return" in result.stdout
+    evaluated = trainer("eval", str(out / "actor.safetensors"), "--episodes", "2")
+    assert evaluated.returncode == 0 and "Pendulum-v1: return" in evaluated.stdout
+
+
+def test_same_seed_same_curve_other_seed_other_curve(tmp_path, trainer):
+    runs = {}
+    for name, seed in (("a", "3"), ("b", "3"), ("c", "4")):
+        result = trainer("gym", *SHORT, "--seed", seed, "--out", str(tmp_path / name))
+        assert result.returncode == 0, result.stderr
+        runs[name] = [(r["eval_return_mean"], r["eval_return_std"]) for r in _curve(tmp_path / name)]
+    assert runs["a"] == runs["b"]
+    assert runs["a"] != runs["c"]
+
+
+def test_resume_continues_the_curve(tmp_path, trainer):
+    out = tmp_path / "run"
+    assert trainer("gym", *SHORT, "--out", str(out)).returncode == 0
+    more = [a if a != "600" else "900" for a in SHORT]
+    result = trainer("gym", *more, "--out", str(out), "--resume", str(out / "checkpoint.safetensors"))
+    assert result.returncode == 0, result.stderr
+    assert [int(r["step"]) for r in _curve(out)] == [300, 600, 900]
+
+
+@pytest.mark.parametrize("env_id, message", [
+    ("NoSuchEnv-v0", "cannot make gymnasium env 'NoSuchEnv-v0'"),
+    ("CartPole-v1", "Discrete action space; DDPG needs a continuous Box"),
+])
+def test_bad_env_fails_clearly_and_writes_nothing(tmp_path, trainer, env_id, message):
+    out = tmp_path / "run"
+    result = trainer("gym", "--env", env_id, "--steps", "10", "--out", str(out))
+    assert result.returncode == 2
+    assert message in result.stderr and "Traceback" not in result.stderr
+    assert not out.exists()
+
+
+def test_existing_run_is_not_overwritten_unasked(tmp_path, trainer):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "learning_curve.csv").write_text("precious\n")
+    result = trainer("gym", *SHORT, "--out", str(out))
+    assert result.returncode == 2 and "already holds a run" in result.stderr
+    assert (out / "learning_curve.csv").read_text() == "precious\n"
+
+
+def _bad_checkpoints(tmp_path, good_dir):
+    good = (good_dir / "checkpoint.safetensors").read_bytes()
+    truncated = tmp_path / "truncated.safetensors"
+    truncated.write_bytes(good[: len(good) // 3])
+    pickled = tmp_path / "pickled.pt"
+    torch.save({"actor": torch.zeros(3)}, pickled)
+    raw_pickle = tmp_path / "raw.pkl"
+    raw_pickle.write_bytes(pickle.dumps({"actor": [1, 2, 3]}))
+    return {"truncated or corrupt": truncated, "refuses to unpickle": pickled, "refuses to unpickle ": raw_pickle}
+
+
+def test_bad_checkpoints_fail_clearly_and_leave_the_run_untouched(tmp_path, trainer):
+    good_dir = tmp_path / "good"
+    assert trainer("gym", *SHORT, "--out", str(good_dir)).returncode == 0
+    before = {p.name: p.read_bytes() for p in good_dir.iterdir()}
+    for message, path in _bad_checkpoints(tmp_path, good_dir).items():
+        resumed = trainer("gym", *SHORT, "--out", str(good_dir), "--resume", str(path))
+        assert resumed.returncode == 2 and message.strip() in resumed.stderr, resumed.stderr
+        evaluated = trainer("eval", str(path))
+        assert evaluated.returncode == 2 and message.strip() in evaluated.stderr, evaluated.stderr
+    assert {p.name: p.read_bytes() for p in good_dir.iterdir()} == before
+
+
+def test_checkpoint_with_wrong_shapes_fails_clearly(tmp_path, trainer):
+    good_dir = tmp_path / "good"
+    assert trainer("gym", *SHORT, "--out", str(good_dir)).returncode == 0
+    # A Pendulum actor (3 inputs) evaluated on MountainCar (2 inputs).
+    result = trainer("eval", str(good_dir / "actor.safetensors"), "--env", "MountainCarContinuous-v0")
+    assert result.returncode == 2 and "is for obs 3 / act 1" in result.stderr
+
+
+@pytest.mark.slow
+def test_pendulum_is_learned_in_20k_steps(tmp_path, trainer):
+    out = tmp_path / "pendulum"
+    result = trainer("gym", "--env", "Pendulum-v1", "--steps", "20000", "--eval-every", "5000",
+                     "--eval-episodes", "10", "--seed", "0", "--no-progress", "--out", str(out), timeout=1200)
+    assert result.returncode == 0, result.stderr
+    final = _curve(out)[-1]
+    assert float(final["eval_return_mean"]) >= -300, final

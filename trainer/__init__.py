@@ -1,0 +1,1 @@
+"""Training entry points: in-process on gymnasium (`trainer gym`), offline from bags (`trainer bags`)."""

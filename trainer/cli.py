@@ -1,0 +1,156 @@
+"""`trainer`: train DDPG in-process on gymnasium (`gym`) or evaluate a policy file (`eval`).
+
+Every bad input is reported as `trainer: error: ...` with exit status 2, before
+anything on disk is touched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ddpg_ros.checkpoint import CheckpointError, load_policy, load_training
+from ddpg_ros.config import NOISE_KINDS, PRESETS, make_config
+from ddpg_ros.envs import EnvError, make_env
+
+
+def add_algorithm_options(parser: argparse.ArgumentParser) -> None:
+    """DDPG options shared by every training subcommand; unset ones take the preset's value."""
+    g = parser.add_argument_group("algorithm (defaults: the preset's)")
+    g.add_argument("--preset", choices=sorted(PRESETS), default="modern",
+                   help="paper: Lillicrap et al. 2015 (400-300, batch norm, OU); modern: 256-256 as in SB3/CleanRL")
+    g.add_argument("--noise", choices=NOISE_KINDS, help="exploration noise")
+    g.add_argument("--noise-sigma", type=float, help="action-noise sigma in the normalised action space")
+    g.add_argument("--param-noise-delta", type=float, help="target action distance of parameter noise")
+    g.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths, e.g. --hidden 256 256")
+    g.add_argument("--batch-norm", action=argparse.BooleanOptionalAction, default=None)
+    g.add_argument("--actor-lr", type=float)
+    g.add_argument("--critic-lr", type=float)
+    g.add_argument("--critic-weight-decay", type=float)
+    g.add_argument("--gamma", type=float)
+    g.add_argument("--tau", type=float)
+    g.add_argument("--batch-size", type=int)
+    g.add_argument("--buffer-size", type=int)
+    g.add_argument("--learning-starts", type=int, help="uniform random actions before the first update")
+    g.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
+
+
+def config_from_args(args: argparse.Namespace):
+    network = {}
+    if args.hidden:
+        network["hidden"] = tuple(args.hidden)
+    if args.batch_norm is not None:
+        network["batch_norm"] = args.batch_norm
+    return make_config(
+        args.preset, network=network or None, noise=args.noise, noise_sigma=args.noise_sigma,
+        param_noise_delta=args.param_noise_delta, actor_lr=args.actor_lr, critic_lr=args.critic_lr,
+        critic_weight_decay=args.critic_weight_decay, gamma=args.gamma, tau=args.tau,
+        batch_size=args.batch_size, buffer_size=args.buffer_size, learning_starts=args.learning_starts,
+    )
+
+
+def _check_out_dir(out: Path, overwrite: bool, resuming: bool) -> None:
+    from trainer.gym_loop import CURVE_CSV, POLICY_FILE, TRAINING_FILE
+
+    existing = [n for n in (CURVE_CSV, POLICY_FILE, TRAINING_FILE) if (out / n).exists()]
+    if existing and not (overwrite or resuming):
+        raise FileExistsError(
+            f"--out {out} already holds a run ({', '.join(existing)}); pass --overwrite, --resume, or another --out"
+        )
+
+
+def cmd_gym(args: argparse.Namespace) -> int:
+    import torch
+
+    from trainer.gym_loop import train_gym
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    agent, start_step = None, 0
+    if args.resume:
+        agent, meta, progress = load_training(args.resume)
+        if meta.env_id != args.env:
+            raise CheckpointError(f"{args.resume} was trained on {meta.env_id}, not --env {args.env}")
+        config, start_step = meta.config, int(progress.get("step", 0))
+        if start_step >= args.steps:
+            raise ValueError(f"{args.resume} is already at step {start_step}; --steps {args.steps} adds nothing")
+    else:
+        config = config_from_args(args)
+    make_env(args.env).close()  # fail on a bad env id before anything is written
+    _check_out_dir(args.out, args.overwrite, resuming=args.resume is not None)
+    result = train_gym(
+        args.env, args.steps, config, args.out, seed=args.seed, eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes, agent=agent, start_step=start_step, progress=not args.no_progress,
+    )
+    print(f"final noise-free return {result.eval_return_mean:.2f} +- {result.eval_return_std:.2f} "
+          f"over {args.eval_episodes} episodes; {result.steps_per_s:.0f} steps/s; outputs in {args.out}")
+    return 0
+
+
+def cmd_eval(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ddpg_ros.policy import Policy
+
+    actor, meta = load_policy(args.checkpoint)
+    policy = Policy(actor, meta)
+    env = make_env(args.env or meta.env_id)
+    if env.observation_space.shape != (meta.obs_dim,) or env.action_space.shape != (meta.act_dim,):
+        raise CheckpointError(
+            f"{args.checkpoint} is for obs {meta.obs_dim} / act {meta.act_dim}, "
+            f"{env.spec.id} has {env.observation_space.shape} / {env.action_space.shape}"
+        )
+    returns = []
+    for i in range(args.episodes):
+        obs, _ = env.reset(seed=args.seed + i)
+        total, done = 0.0, False
+        while not done:
+            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    print(f"{env.spec.id}: return {np.mean(returns):.2f} +- {np.std(returns):.2f} over {args.episodes} episodes")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="trainer", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    gym_p = sub.add_parser("gym", help="Algorithm 1 in-process on a gymnasium env")
+    gym_p.add_argument("--env", default="Pendulum-v1", help="gymnasium id with a Box action space")
+    gym_p.add_argument("--steps", type=int, default=20_000, help="total environment steps")
+    gym_p.add_argument("--seed", type=int, default=0)
+    gym_p.add_argument("--eval-every", type=int, default=5000, help="steps between noise-free evaluations")
+    gym_p.add_argument("--eval-episodes", type=int, default=10)
+    gym_p.add_argument("--out", type=Path, default=Path("runs/gym"), help="run folder")
+    gym_p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
+    gym_p.add_argument("--resume", type=Path, help="training checkpoint to continue from")
+    gym_p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_algorithm_options(gym_p)
+    gym_p.set_defaults(func=cmd_gym)
+
+    eval_p = sub.add_parser("eval", help="noise-free episodes of a policy file")
+    eval_p.add_argument("checkpoint", type=Path)
+    eval_p.add_argument("--env", help="default: the env id in the checkpoint")
+    eval_p.add_argument("--episodes", type=int, default=10)
+    eval_p.add_argument("--seed", type=int, default=0)
+    eval_p.set_defaults(func=cmd_eval)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    for name in ("steps", "eval_every", "eval_episodes", "episodes"):
+        if getattr(args, name, 1) is not None and getattr(args, name, 1) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be at least 1")
+    try:
+        return args.func(args)
+    except (EnvError, CheckpointError, FileExistsError, ValueError) as exc:
+        parser.exit(2, f"trainer: error: {exc}\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
