@@ -19,11 +19,15 @@ def stamp_ns(msg) -> int:
 def check_pairs(observations: list, actions: list, env_id: str) -> int:
     """Every answerable observation got exactly one action echoing its (episode, step, stamp)."""
     obs = {(m.episode, m.step): m for _, m in observations}
+    # The probe is an outside observer that may match the sim a moment after the policy
+    # did; answers to observations from before its first one are not checkable here.
+    first = min(obs)
     acts: dict = {}
     for _, a in actions:
         key = (a.episode, a.step)
         assert key not in acts, f"two actions answer episode {a.episode} step {a.step}"
-        acts[key] = a
+        if key >= first:
+            acts[key] = a
     for key, a in acts.items():
         assert key in obs, f"action for {key} answers no observation"
         assert stamp_ns(a) == stamp_ns(obs[key]), f"action for {key} does not echo the stamp"
