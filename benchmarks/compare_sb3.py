@@ -1,0 +1,128 @@
+"""Our DDPG against Stable-Baselines3's on the same env, budget, seeds and hyper-parameters.
+
+Both run one after the other in this process, with the modern preset's settings
+(256-256, batch 256, lr 3e-4, tau 0.005, Gaussian noise 0.1, uniform random actions
+for --learning-starts steps). Prints each run's final noise-free return, training
+wall-clock and environment steps per second, the ratios, and the floor: the update
+steps per second of a bare loop of our update step, with no environment at all.
+
+    pip install -e '.[bench]'
+    python benchmarks/compare_sb3.py --env HalfCheetah-v5 --steps 100000 --seeds 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ddpg_ros.agent import DDPGAgent
+from ddpg_ros.config import make_config
+from ddpg_ros.envs import make_env
+from ddpg_ros.replay import ReplayBuffer
+from trainer.gym_loop import EVAL_SEED_OFFSET, train_gym
+
+
+def run_ours(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> dict:
+    with tempfile.TemporaryDirectory() as out:
+        result = train_gym(env_id, steps, config, Path(out), seed=seed, eval_every=steps,
+                           eval_episodes=eval_episodes, progress=False)
+    return {"return": result.eval_return_mean, "return_std": result.eval_return_std,
+            "wall_s": result.train_wall_s, "steps_per_s": steps / result.train_wall_s}
+
+
+def run_sb3(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> dict:
+    from stable_baselines3 import DDPG
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    env = make_env(env_id)
+    half_range = (env.action_space.high - env.action_space.low) / 2.0
+    model = DDPG(
+        "MlpPolicy", env, learning_rate=config.actor_lr, buffer_size=min(config.buffer_size, steps),
+        learning_starts=config.learning_starts, batch_size=config.batch_size, tau=config.tau,
+        gamma=config.gamma, train_freq=1, gradient_steps=1,
+        action_noise=NormalActionNoise(np.zeros_like(half_range), config.noise_sigma * half_range),
+        policy_kwargs={"net_arch": list(config.network.hidden)}, seed=seed, device="cpu", verbose=0,
+    )
+    start = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    wall = time.perf_counter() - start
+    eval_env = make_env(env_id)
+    returns = []
+    for i in range(eval_episodes):  # the same evaluation seeds as trainer.gym_loop.evaluate
+        obs, _ = eval_env.reset(seed=seed + EVAL_SEED_OFFSET + i)
+        total, done = 0.0, False
+        while not done:
+            action, _ = model.predict(obs, deterministic=True)
+            obs, reward, terminated, truncated, _ = eval_env.step(action)
+            total += float(reward)
+            done = terminated or truncated
+        returns.append(total)
+    return {"return": float(np.mean(returns)), "return_std": float(np.std(returns)),
+            "wall_s": wall, "steps_per_s": steps / wall}
+
+
+def update_floor(env_id: str, config, updates: int) -> float:
+    """Update steps per second of our update step alone, on a full buffer of random data."""
+    env = make_env(env_id)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    agent = DDPGAgent(obs_dim, act_dim, config, seed=0)
+    replay = ReplayBuffer(obs_dim, act_dim, 10_000, config.batch_size)
+    rng = np.random.default_rng(0)
+    replay.add_batch(rng.standard_normal((10_000, obs_dim)), rng.uniform(-1, 1, (10_000, act_dim)),
+                     rng.standard_normal(10_000), rng.standard_normal((10_000, obs_dim)), np.zeros(10_000))
+    for _ in range(50):
+        agent.update(replay.sample())
+    start = time.perf_counter()
+    for _ in range(updates):
+        agent.update(replay.sample())
+    return updates / (time.perf_counter() - start)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--env", default="HalfCheetah-v5")
+    parser.add_argument("--steps", type=int, default=100_000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0])
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--learning-starts", type=int, default=10_000)
+    parser.add_argument("--floor-updates", type=int, default=2000)
+    parser.add_argument("--threads", type=int, help="torch threads for both (default: torch's)")
+    parser.add_argument("--json", type=Path, help="also write the figures here")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    config = make_config("modern", noise="gaussian", noise_sigma=0.1, learning_starts=args.learning_starts)
+
+    rows = []
+    for seed in args.seeds:
+        for name, run in (("ours", run_ours), ("sb3", run_sb3)):
+            print(f"[{name}] {args.env} seed {seed}: {args.steps} steps ...", flush=True)
+            figures = run(args.env, args.steps, seed, config, args.eval_episodes)
+            rows.append({"impl": name, "seed": seed, **figures})
+            print(f"[{name}] return {figures['return']:.1f}, {figures['steps_per_s']:.1f} steps/s", flush=True)
+    floor = update_floor(args.env, config, args.floor_updates)
+
+    print(f"\n{args.env}, {args.steps} steps, threads {torch.get_num_threads()}, "
+          f"hidden {config.network.hidden}, batch {config.batch_size}, lr {config.actor_lr}")
+    print(f"{'impl':<6}{'seed':>5}{'return':>12}{'+-':>9}{'wall_s':>10}{'steps/s':>10}")
+    for r in rows:
+        print(f"{r['impl']:<6}{r['seed']:>5}{r['return']:>12.1f}{r['return_std']:>9.1f}"
+              f"{r['wall_s']:>10.1f}{r['steps_per_s']:>10.1f}")
+    mean = {impl: {k: np.mean([r[k] for r in rows if r["impl"] == impl]) for k in ("return", "steps_per_s")}
+            for impl in ("ours", "sb3")}
+    print(f"\nmean return: ours {mean['ours']['return']:.1f}, sb3 {mean['sb3']['return']:.1f}")
+    print(f"steps/s ratio ours/sb3: {mean['ours']['steps_per_s'] / mean['sb3']['steps_per_s']:.2f}x")
+    print(f"floor (bare update loop): {floor:.1f} updates/s; ours reaches "
+          f"{mean['ours']['steps_per_s'] / floor:.0%} of it, sb3 {mean['sb3']['steps_per_s'] / floor:.0%}")
+    if args.json:
+        args.json.write_text(json.dumps({"runs": rows, "floor_updates_per_s": floor}, indent=2))
+
+
+if __name__ == "__main__":
+    main()

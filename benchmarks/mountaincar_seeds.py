@@ -1,0 +1,54 @@
+"""Is MountainCarContinuous-v0 solved (mean return >= 90 over 100 noise-free episodes) seed after seed?
+
+The paper's "solved" criterion, checked for several seeds with one noise setting.
+OU noise with sigma 0.5 gives the temporally correlated pushes that find the goal;
+with the paper's 0.2 the car rarely leaves the valley and the policy learns to idle.
+
+    python benchmarks/mountaincar_seeds.py --seeds 0 1 2 3 4 --steps 30000
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import torch
+
+from ddpg_ros.config import make_config
+from trainer.gym_loop import CURVE_CSV, train_gym
+
+SOLVED = 90.0
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    parser.add_argument("--steps", type=int, default=30_000)
+    parser.add_argument("--eval-every", type=int, default=10_000)
+    parser.add_argument("--eval-episodes", type=int, default=100)
+    parser.add_argument("--noise", default="ou")
+    parser.add_argument("--noise-sigma", type=float, default=0.5)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=Path("runs/mountaincar"))
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    config = make_config("modern", noise=args.noise, noise_sigma=args.noise_sigma)
+
+    finals = {}
+    for seed in args.seeds:
+        out = args.out / f"seed{seed}"
+        result = train_gym("MountainCarContinuous-v0", args.steps, config, out, seed=seed,
+                           eval_every=args.eval_every, eval_episodes=args.eval_episodes, progress=False)
+        with (out / CURVE_CSV).open() as f:
+            curve = [(int(r["step"]), float(r["eval_return_mean"])) for r in csv.DictReader(f)]
+        finals[seed] = result.eval_return_mean
+        print(f"seed {seed}: " + ", ".join(f"{s}: {m:.1f}" for s, m in curve), flush=True)
+    solved = [s for s, r in finals.items() if r >= SOLVED]
+    print(f"\n{args.noise} sigma {args.noise_sigma}, {args.steps} steps, {args.eval_episodes} eval episodes")
+    print(f"final returns: " + ", ".join(f"seed {s}: {r:.1f}" for s, r in finals.items()))
+    print(f"solved (>= {SOLVED}): {len(solved)} of {len(finals)} seeds")
+
+
+if __name__ == "__main__":
+    main()
