@@ -1,0 +1,264 @@
+"""The recorder node: the loop's topics, as serialized messages, into a rosbag2 bag (MCAP).
+
+    recorder --ros-args -p output:=runs/x/bag -p topics:="['joint_states', '/diagnostics']"
+    ros2 run ddpg_ros recorder --ros-args -r __ns:=/robot1 -p max_file_duration:=60.0
+
+It subscribes with raw=True (the CDR bytes as they arrived; nothing is decoded) to
+`observation` and `action` (relative names, so a namespace or a remap moves them with the
+loop) and to every topic named in the `topics` parameter, and hands each message to
+ddpg_ros.bags.BagWriter (rclpy-free) with its receive time.
+
+Losing nothing: every subscription is reliable with a deep keep-last queue (qos_depth,
+default 10000: ten seconds of a 1 kHz topic), which the loop's reliable publishers (depth
+1000) back up. Where publishers already exist their offered QoS decides (best effort if any
+offers only that, since a reliable subscription would not match it; transient local only if
+all offer it); the extra topics are subscribed to once a publisher appears, as rosbag2 does.
+What the publishers offered is written into the bag (metadata.yaml and the MCAP channel),
+taken from the graph when a topic's first message arrives.
+
+Stopping: SIGINT and SIGTERM stop the spin, the messages already received are taken from
+the queues, and the bag is closed (.mcap summary and final metadata.yaml). A timer closes
+the chunk in progress every `flush_period` seconds, so a SIGKILL loses at most that much.
+One thread runs everything (the writer is not thread-safe): a single-threaded executor.
+
+Exit codes: 0 after a stop by signal, 2 for a parameter or output path it cannot use.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import signal
+import sys
+import time
+from collections import Counter
+from datetime import datetime
+from pathlib import Path
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.signals import SignalHandlerOptions
+
+from ddpg_ros.bags import BagWriter, BagWriterError, QosProfile
+from ddpg_ros.ros import names
+from ddpg_ros.ros.node_main import ConfigError, declare
+
+COMPRESSIONS = ("zstd", "lz4", "none")
+LOOP_TOPICS = {names.OBSERVATION: "ddpg_ros_msgs/msg/Observation", names.ACTION: "ddpg_ros_msgs/msg/Action"}
+
+
+def default_bag_name() -> str:
+    """rosbag2's default: rosbag2_YYYY_MM_DD-HH_MM_SS."""
+    return datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
+
+
+def import_message(type_name: str):
+    """'pkg/msg/Type' -> the rclpy message class (a raw subscription still needs its type support)."""
+    parts = type_name.split("/")
+    if len(parts) != 3 or parts[1] != "msg":
+        raise ValueError(f"not a message type: {type_name!r}")
+    return getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
+
+
+def subscription_qos(offered: list, depth: int) -> QoSProfile:
+    """A lossless subscription QoS that matches every publisher in `offered` (rclpy profiles).
+
+    Reliable unless a publisher offers best effort only (a reliable reader never matches a
+    best-effort writer); transient local only if every publisher offers it (a transient-local
+    reader never matches a volatile writer); keep last `depth`.
+    """
+    reliability = ReliabilityPolicy.RELIABLE
+    durability = DurabilityPolicy.VOLATILE
+    if offered:
+        if any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in offered):
+            reliability = ReliabilityPolicy.BEST_EFFORT
+        if all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered):
+            durability = DurabilityPolicy.TRANSIENT_LOCAL
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability, durability=durability)
+
+
+class Recorder(Node):
+    def __init__(self):
+        super().__init__("recorder")
+        p = lambda *a: declare(self, *a)  # noqa: E731
+        output = p("output", "", "bag directory to create (must not exist or be empty); '' = rosbag2_<date>-<time>")
+        extra = self.declare_parameter("topics", Parameter.Type.STRING_ARRAY).value or []
+        compression = p("compression", "zstd", "chunk compression: zstd | lz4 | none")
+        chunk_size = p("chunk_size", 1 << 20, "bytes (uncompressed) at which a chunk is closed")
+        max_file_size = p("max_file_size", 0, "split into a new .mcap at this many bytes; 0 = never")
+        max_file_duration = p("max_file_duration", 0.0, "split into a new .mcap after this many seconds; 0 = never")
+        self.flush_period = p("flush_period", 0.5, "seconds between chunk flushes (what a SIGKILL can lose at most)")
+        discovery_period = p("discovery_period", 0.5, "seconds between looks for publishers of the extra topics")
+        self.qos_depth = p("qos_depth", 10000, "queue depth of every subscription")
+        self.stats_file = p("stats_file", "", "write message counts as JSON here at exit")
+        self.record_loop = p("record_loop", True, "record observation and action (false: only 'topics')")
+
+        if compression not in COMPRESSIONS:
+            raise ConfigError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
+        for name, value in (("chunk_size", chunk_size), ("qos_depth", self.qos_depth)):
+            if value < 1:
+                raise ConfigError(f"{name} must be at least 1, got {value}")
+        for name, value in (("max_file_size", max_file_size), ("max_file_duration", max_file_duration)):
+            if value < 0:
+                raise ConfigError(f"{name} must be >= 0 (0 = never split), got {value}")
+        if not self.flush_period > 0:
+            raise ConfigError(f"flush_period must be > 0, got {self.flush_period}")
+        wanted = ([names.OBSERVATION, names.ACTION] if self.record_loop else []) + [t for t in extra if t]
+        if not wanted:
+            raise ConfigError("nothing to record: record_loop is false and 'topics' is empty")
+        try:
+            self.topics = {self.resolve_topic_name(t): t for t in wanted}  # resolved -> as given
+        except Exception as exc:  # rclpy raises its own InvalidTopicNameException types
+            raise ConfigError(f"bad topic name in {wanted}: {exc}") from exc
+
+        self.path = Path(output or default_bag_name()).expanduser()
+        try:
+            self.writer = BagWriter(
+                self.path, compression=compression, chunk_size=chunk_size, max_file_size=max_file_size,
+                max_file_duration_s=max_file_duration, chunk_interval_s=self.flush_period,
+                custom_data={"recorder": self.get_fully_qualified_name()},
+            )
+        except (BagWriterError, OSError) as exc:
+            raise ConfigError(f"output {str(self.path)!r}: {exc}") from exc
+
+        use_sim_time = self.get_parameter("use_sim_time").value
+        self._now = (lambda: self.get_clock().now().nanoseconds) if use_sim_time else time.time_ns
+        self.counts: Counter[str] = Counter()
+        self.subscriptions_: dict[str, object] = {}
+        self.declared: set[str] = set()
+        self.incompatible: Counter[str] = Counter()
+
+        for resolved, given in self.topics.items():
+            if given in LOOP_TOPICS:
+                # The loop's topics are known: subscribe now, so the first message is not missed.
+                self._subscribe(resolved, LOOP_TOPICS[given])
+        self.create_timer(self.flush_period, self.writer.flush)
+        if len(self.subscriptions_) < len(self.topics):
+            self.create_timer(discovery_period, self._discover)
+            self._discover()
+        self.get_logger().info(
+            f"recording {sorted(self.topics)} into {self.path} (compression {compression}, "
+            f"split at {max_file_size or '-'} bytes / {max_file_duration or '-'} s, flush every {self.flush_period} s)")
+
+    # --- subscriptions ---------------------------------------------------------------
+    def _offered(self, topic: str) -> list:
+        return [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
+
+    def _subscribe(self, topic: str, type_name: str) -> None:
+        msg_type = import_message(type_name)
+        qos = subscription_qos(self._offered(topic), self.qos_depth)
+        events = SubscriptionEventCallbacks(incompatible_qos=lambda event, t=topic: self._on_incompatible(t, event))
+        self.subscriptions_[topic] = self.create_subscription(
+            msg_type, topic, self._callback(topic, type_name), qos, raw=True, event_callbacks=events)
+        self.get_logger().info(f"subscribed to {topic} ({type_name}, {qos.reliability.name.lower()}, "
+                               f"{qos.durability.name.lower()}, depth {qos.depth})")
+
+    def _on_incompatible(self, topic: str, event) -> None:
+        self.incompatible[topic] += 1
+        self.get_logger().error(f"{topic}: a publisher offers QoS incompatible with this recorder's "
+                                f"({event.last_policy_kind}); its messages are not recorded")
+
+    def _discover(self) -> None:
+        for topic in self.topics:
+            if topic in self.subscriptions_:
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            type_name = infos[0].topic_type
+            try:
+                self._subscribe(topic, type_name)
+            except (ImportError, AttributeError, ValueError) as exc:
+                self.get_logger().error(f"{topic}: cannot record type {type_name}: {exc}", throttle_duration_sec=10.0)
+
+    def _declare(self, topic: str, type_name: str) -> None:
+        """At the first message: the bag's topic entry, with the QoS its publishers offer."""
+        offered = self._offered(topic)
+        if not offered:  # the publisher left already: what we subscribed with is the best guess
+            offered = [self.subscriptions_[topic].qos_profile]
+        self.writer.add_topic(topic, type_name, [QosProfile.from_rclpy(q) for q in offered])
+        self.declared.add(topic)
+
+    def _callback(self, topic: str, type_name: str):
+        write = self.writer.write
+        counts = self.counts
+        now = self._now
+
+        def on_message(data: bytes) -> None:
+            if topic not in self.declared:
+                self._declare(topic, type_name)
+            write(topic, type_name, data, now())
+            counts[topic] += 1
+
+        return on_message
+
+    # --- running -------------------------------------------------------------------
+    def statistics(self) -> dict:
+        return {"bag": str(self.path), "messages": dict(self.counts), "total": sum(self.counts.values()),
+                "files": [str(f) for f in self.writer.files], "incompatible_qos": dict(self.incompatible)}
+
+    def close(self) -> None:
+        self.writer.close()
+        s = self.statistics()
+        self.get_logger().info(f"closed {self.path}: {s['total']} messages {s['messages']} in {len(s['files'])} files")
+        if self.stats_file:
+            path = Path(self.stats_file)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_suffix(path.suffix + f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(s, indent=2))
+            os.replace(tmp, path)
+
+
+def _drain(executor, node: Recorder, quiet_s: float = 0.2, limit_s: float = 2.0) -> None:
+    """Take what the queues still hold: spin until nothing arrived for `quiet_s`."""
+    end = time.monotonic() + limit_s
+    last_total, quiet_since = -1, time.monotonic()
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.02)
+        total = sum(node.counts.values())
+        if total != last_total:
+            last_total, quiet_since = total, time.monotonic()
+        elif time.monotonic() - quiet_since >= quiet_s:
+            return
+
+
+def main(args: list[str] | None = None) -> int:
+    # Our own signal handling: rclpy's would shut the context down at once, and what the
+    # subscription queues still hold would be lost. Here a signal only ends the spin.
+    stop: list[int] = []
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda signum, frame: stop.append(signum))
+    node = None
+    code = 0
+    try:
+        node = Recorder()
+        executor = SingleThreadedExecutor(context=node.context)
+        executor.add_node(node)
+        while not stop and rclpy.ok(context=node.context):
+            executor.spin_once(timeout_sec=0.1)
+        if rclpy.ok(context=node.context):
+            _drain(executor, node)
+    except ConfigError as exc:
+        print(f"[FATAL] [recorder]: {exc}", file=sys.stderr, flush=True)
+        code = 2
+    finally:
+        if node is not None:
+            try:
+                node.close()
+            except Exception as exc:
+                print(f"[recorder] error while closing the bag: {exc!r}", file=sys.stderr, flush=True)
+                code = code or 1
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
