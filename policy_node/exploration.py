@@ -11,6 +11,7 @@ import torch
 
 from ddpg_ros.noise import GaussianNoise, OrnsteinUhlenbeckNoise, ParameterNoise
 from ddpg_ros.policy import Policy
+from policy_node.fast_actor import NumpyActor
 
 KINDS = ("none", "gaussian", "ou", "param")
 
@@ -24,6 +25,10 @@ class Exploration:
             raise ValueError(f"exploration_sigma must be > 0 for {kind!r} exploration, got {sigma}")
         self.kind = kind
         self.policy = policy
+        # The numpy copy of the actor where it translates exactly; torch otherwise.
+        fast = NumpyActor.compile(policy.actor, policy.meta.obs_dim)
+        self.forward = fast if fast is not None else policy.normalised_action
+        self.backend = "numpy" if fast is not None else "torch"
         self.episode = None
         act_dim, obs_dim = policy.meta.act_dim, policy.meta.obs_dim
         rng = np.random.default_rng(seed)
@@ -63,7 +68,7 @@ class Exploration:
                 self.noise.adapt(torch.from_numpy(self._window[:n].copy()))
             self._obs.numpy()[0] = obs
             return self.noise.perturbed(self._obs)[0].numpy().astype(np.float64)
-        action = self.policy.normalised_action(obs)
+        action = self.forward(obs)
         if self.noise is not None:
             action = np.clip(action + self.noise(), -1.0, 1.0)
         return action

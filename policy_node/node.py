@@ -70,7 +70,6 @@ class PolicyNode(Node):
 
         self.action_pub = self.create_publisher(Action, names.ACTION, qos.STREAM_PUBLISHER)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
-        self.create_subscription(Observation, names.OBSERVATION, self._on_observation, qos.CONTROL_SUBSCRIBER)
         self.create_service(Trigger, names.RELOAD, self._on_reload)
         if watch:
             self.create_timer(watch_period, self._poll_checkpoint)
@@ -83,7 +82,8 @@ class PolicyNode(Node):
         meta = self.policy.meta
         self.get_logger().info(
             f"loaded {self.reloader.path} (env {meta.env_id}, obs_dim {meta.obs_dim}, act_dim {meta.act_dim},"
-            f" trained {meta.step} steps), exploration={self.exploration_kind}")
+            f" trained {meta.step} steps), exploration={self.exploration_kind},"
+            f" inference={self.exploration.backend}")
 
     def _make_exploration(self) -> Exploration:
         return Exploration(self.exploration_kind, self.exploration_sigma, self.policy,
@@ -167,7 +167,7 @@ class PolicyNode(Node):
             "policy_version": self.policy_version, "answered": self.answered,
             "skipped": dict(self.skipped), "reloads": self.reloader.loads - 1,
             "reload_failures": self.reloader.failures, "last_reload_error": self.reloader.last_error,
-            "exploration": self.exploration_kind,
+            "exploration": self.exploration_kind, "inference_backend": self.exploration.backend,
             "compute_us": self.compute.summary(1e6), "inference_us": self.inference.summary(1e6),
         }
 
@@ -190,6 +190,9 @@ class PolicyNode(Node):
     def run(self) -> None:
         executor = SingleThreadedExecutor(context=self.context)
         executor.add_node(self)
+        # Subscribe last, right before spinning: with a depth-1 queue, observations that
+        # arrive while the node is still starting up would be dropped unanswered.
+        self.create_subscription(Observation, names.OBSERVATION, self._on_observation, qos.CONTROL_SUBSCRIBER)
         executor.spin()
 
     def close(self) -> None:

@@ -103,7 +103,7 @@ class SimNode(Node):
                           if self.joints else None)
         self.clock_pub = self.create_publisher(Clock, names.CLOCK, 10) if self.publish_clock else None
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
-        self.create_subscription(Action, names.ACTION, self._on_action, qos.CONTROL_SUBSCRIBER)
+        self.action_sub = self.create_subscription(Action, names.ACTION, self._on_action, qos.CONTROL_SUBSCRIBER)
         self.create_service(Trigger, names.RESET, self._on_reset)
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
@@ -243,9 +243,10 @@ class SimNode(Node):
         """Wait until a policy is matched both ways, so the first observations are not lost."""
         last_log = 0.0
         while rclpy.ok(context=self.context):
-            if self.count_subscribers(names.OBSERVATION) > 0 and self.count_publishers(names.ACTION) > 0:
-                # Graph entries can show up a little before the data path is matched.
-                end = time.monotonic() + 0.3
+            # Matched endpoints both ways (not just graph entries), then a moment more: the
+            # peer may still be matching our writer when we already see its reader.
+            if self.obs_pub.get_subscription_count() > 0 and self.action_sub.get_publisher_count() > 0:
+                end = time.monotonic() + 0.5
                 while time.monotonic() < end:
                     self.executor_.spin_once(timeout_sec=end - time.monotonic())
                 return
