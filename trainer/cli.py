@@ -1,4 +1,4 @@
-"""`trainer`: train DDPG in-process on gymnasium (`gym`) or evaluate a policy file (`eval`).
+"""`trainer`: train DDPG in-process on gymnasium (`gym`), offline from bags (`bags`), or evaluate a policy file (`eval`).
 
 Every bad input is reported as `trainer: error: ...` with exit status 2, before
 anything on disk is touched.
@@ -88,6 +88,66 @@ def cmd_gym(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_bags(args: argparse.Namespace) -> int:
+    import torch
+
+    from ddpg_ros.bags import BagIngestor
+    from trainer.bags_loop import BagsRunOptions, BagsTrainer, NoDataError, env_id_of
+
+    if not args.paths and args.watch is None:
+        raise ValueError("give bag PATHs to train from, or --watch DIR")
+    missing = [str(p) for p in args.paths if not p.exists()]
+    if missing:
+        raise ValueError(f"no such bag: {', '.join(missing)}")
+    if args.max_updates_per_transition is not None and not args.max_updates_per_transition > 0:
+        raise ValueError("--max-updates-per-transition must be > 0")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    agent, start_update, start_exports = None, 0, 0
+    if args.resume:
+        agent, meta, progress = load_training(args.resume)
+        config = meta.config
+        start_update, start_exports = int(progress.get("update", 0)), int(progress.get("exports", 0))
+        if start_update >= args.updates:
+            raise ValueError(f"{args.resume} is already at update {start_update}; --updates {args.updates} adds nothing")
+    else:
+        config = config_from_args(args)
+    paths = list(args.paths) + ([args.watch] if args.watch is not None else [])
+    # Read what is there before anything is written: bad bags are reported, and the env id
+    # comes from the data (header.frame_id) unless --env names it.
+    ingestor = BagIngestor(paths)
+    data = ingestor.poll(final=args.watch is None)
+    env_id = args.env or env_id_of(ingestor)
+    if env_id is None:
+        problems = "".join(f"\n  {p}" for p in ingestor.stats.problems)
+        if args.watch is None:
+            raise NoDataError(f"no observations/actions in {', '.join(map(str, args.paths))}{problems}")
+        raise ValueError(f"--watch {args.watch} holds no data yet: name the env with --env{problems}")
+    if args.resume and meta.env_id != env_id:
+        raise CheckpointError(f"{args.resume} was trained on {meta.env_id}, the bags / --env are {env_id}")
+    make_env(env_id).close()  # fail on a bad env id before anything is written
+    if args.watch is None and len(data) < config.batch_size:
+        problems = "".join(f"\n  {p}" for p in ingestor.stats.problems)
+        raise NoDataError(f"{len(data)} usable transitions in {', '.join(map(str, args.paths))}; "
+                          f"a batch needs {config.batch_size}{problems}")
+    _check_out_dir(args.out, args.overwrite, resuming=args.resume is not None)
+    options = BagsRunOptions(
+        updates=args.updates, export_every=args.export_every, eval_every=args.eval_every or 0,
+        eval_episodes=args.eval_episodes, log_every=args.log_every, seed=args.seed, watch=args.watch is not None,
+        poll_every_s=args.poll_every, max_updates_per_transition=args.max_updates_per_transition,
+        target_return=args.target_return, time_limit_s=args.time_limit, progress=not args.no_progress,
+    )
+    trainer = BagsTrainer(paths, args.out, config, env_id, options, agent=agent, start_update=start_update,
+                          start_exports=start_exports, ingestor=ingestor, preloaded=data)
+    result = trainer.run()
+    final = (f"; final noise-free return {result.eval_return_mean:.2f} +- {result.eval_return_std:.2f}"
+             if result.eval_return_mean is not None else "")
+    print(f"stopped ({result.stopped_by}) after {result.updates} updates on {result.transitions} transitions "
+          f"({result.updates_per_s:.0f} updates/s){final}; {result.exports} actor exports; outputs in {args.out}",
+          flush=True)
+    return 130 if result.stopped_by == "interrupted" else 0
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -131,6 +191,30 @@ def build_parser() -> argparse.ArgumentParser:
     add_algorithm_options(gym_p)
     gym_p.set_defaults(func=cmd_gym)
 
+    bags_p = sub.add_parser("bags", help="offline from rosbag2/MCAP bags; --watch: the actor-learner loop")
+    bags_p.add_argument("paths", type=Path, nargs="*", metavar="PATH",
+                        help="bag directories, .mcap files, or folders of bag directories")
+    bags_p.add_argument("--watch", type=Path, metavar="DIR",
+                        help="keep reading new data from DIR (a bag or a folder of bags) while training")
+    bags_p.add_argument("--env", help="gymnasium id (default: the env id recorded in the bags)")
+    bags_p.add_argument("--updates", type=int, default=10_000, help="total gradient updates")
+    bags_p.add_argument("--export-every", type=int, default=1000, help="updates between actor exports")
+    bags_p.add_argument("--eval-every", type=int, help="updates between noise-free evaluations (default: none)")
+    bags_p.add_argument("--eval-episodes", type=int, default=5)
+    bags_p.add_argument("--log-every", type=int, default=500, help="updates between learning statistics")
+    bags_p.add_argument("--seed", type=int, default=0)
+    bags_p.add_argument("--poll-every", type=float, default=1.0, help="--watch: seconds between looks for new data")
+    bags_p.add_argument("--max-updates-per-transition", type=float,
+                        help="--watch: wait for data beyond this many updates per transition ingested")
+    bags_p.add_argument("--target-return", type=float, help="stop once the evaluation mean reaches this")
+    bags_p.add_argument("--time-limit", type=float, help="stop after this many seconds")
+    bags_p.add_argument("--out", type=Path, default=Path("runs/bags"), help="run folder")
+    bags_p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
+    bags_p.add_argument("--resume", type=Path, help="training checkpoint to continue from")
+    bags_p.add_argument("--no-progress", action="store_true", help="no progress bar; statistics as lines")
+    add_algorithm_options(bags_p)
+    bags_p.set_defaults(func=cmd_bags)
+
     eval_p = sub.add_parser("eval", help="noise-free episodes of a policy file")
     eval_p.add_argument("checkpoint", type=Path)
     eval_p.add_argument("--env", help="default: the env id in the checkpoint")
@@ -143,7 +227,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    for name in ("steps", "eval_every", "eval_episodes", "episodes"):
+    for name in ("steps", "eval_every", "eval_episodes", "episodes", "updates", "export_every", "log_every"):
         if getattr(args, name, 1) is not None and getattr(args, name, 1) < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1")
     try:

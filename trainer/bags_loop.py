@@ -1,0 +1,311 @@
+"""Offline DDPG from recorded bags, and the actor-learner loop (`trainer bags --watch`).
+
+The learner side of the closed loop: transitions come from rosbag2/MCAP bags (read with
+ddpg_ros.bags, no rclpy), actions are normalised from env units into the agent's [-1, 1],
+and every `export_every` updates the actor is exported atomically to `actor.safetensors`,
+which policy_node reloads. With `watch`, the bags are polled for new chunks (the recorder
+closes one every flush period and splits into new files) between updates, so the data
+keeps growing with the policy that collects it.
+
+Optionally, every `eval_every` updates the actor is evaluated noise-free on the env, in
+this process (Algorithm 1's evaluation episodes); the returns go to the learning curve
+(CSV and PNG: return against environment steps, i.e. transitions ingested). Learning
+statistics (critic and actor loss, mean Q of a batch) are read from the agent only every
+`log_every` updates and written to `train_stats.csv`.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ddpg_ros.agent import DDPGAgent
+from ddpg_ros.bags import BagIngestor, Transitions
+from ddpg_ros.checkpoint import save_policy, save_training
+from ddpg_ros.config import DDPGConfig
+from ddpg_ros.envs import ActionScaler, make_env
+from ddpg_ros.replay import ReplayBuffer
+from trainer.curve import LearningCurve
+from trainer.gym_loop import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE, evaluate, policy_meta
+
+STATS_CSV = "train_stats.csv"
+STATS_FIELDS = ("update", "transitions", "critic_loss", "actor_loss", "q_mean", "updates_per_s", "wall_s")
+
+
+class NoDataError(ValueError):
+    """The bags held no usable transitions (the problems found say why)."""
+
+
+@dataclass
+class BagsRunOptions:
+    updates: int
+    export_every: int = 1000
+    eval_every: int = 0  # 0: no evaluation
+    eval_episodes: int = 5
+    log_every: int = 500
+    seed: int = 0
+    watch: bool = False
+    poll_every_s: float = 1.0
+    # At most this many updates per transition ingested (None: no limit). With --watch it
+    # keeps a fast learner from overfitting the first few episodes while the loop records.
+    max_updates_per_transition: float | None = None
+    target_return: float | None = None  # stop once the evaluation mean reaches it
+    time_limit_s: float | None = None
+    progress: bool = True
+
+
+@dataclass
+class BagsResult:
+    updates: int
+    transitions: int
+    wall_s: float
+    updates_per_s: float
+    exports: int
+    eval_return_mean: float | None = None
+    eval_return_std: float | None = None
+    stopped_by: str = "updates"
+    curve: list[dict] = field(default_factory=list)
+
+
+class EpisodeReturns:
+    """Returns of the episodes in the recorded data (the exploring policy's), as they complete."""
+
+    def __init__(self):
+        self._partial: dict[int, float] = {}
+        self.completed: list[float] = []
+
+    def add(self, t: Transitions) -> None:
+        if not len(t):
+            return
+        ends = t.terminated | t.next_truncated
+        episodes, inverse = np.unique(t.episode, return_inverse=True)
+        sums = np.bincount(inverse, weights=t.rewards.astype(np.float64))
+        ended = set(t.episode[ends].tolist())
+        for e, s in zip(episodes.tolist(), sums.tolist()):
+            total = self._partial.pop(e, 0.0) + s
+            if e in ended:
+                self.completed.append(total)
+            else:
+                self._partial[e] = total
+
+    def recent(self, n: int = 10) -> float:
+        return float(np.mean(self.completed[-n:])) if self.completed else float("nan")
+
+
+class BagsTrainer:
+    def __init__(self, paths: list[Path], out: Path, config: DDPGConfig, env_id: str,
+                 options: BagsRunOptions, agent: DDPGAgent | None = None, start_update: int = 0,
+                 start_exports: int = 0, ingestor: BagIngestor | None = None,
+                 preloaded: Transitions | None = None, log=tqdm.write):
+        """`ingestor`/`preloaded`: bags already read (by the CLI, to check them before writing)."""
+        self.paths = [Path(p) for p in paths]
+        self.out = Path(out)
+        self.config = config
+        self.env_id = env_id
+        self.opt = options
+        self.log = log
+        self.env = make_env(env_id, seed=options.seed)
+        self.obs_dim = self.env.observation_space.shape[0]
+        self.act_dim = self.env.action_space.shape[0]
+        self.scaler = ActionScaler(self.env.action_space.low, self.env.action_space.high)
+        self.resumed = agent is not None
+        self.agent = agent or DDPGAgent(self.obs_dim, self.act_dim, config, seed=options.seed)
+        self.replay = ReplayBuffer(self.obs_dim, self.act_dim, config.buffer_size, config.batch_size,
+                                   seed=options.seed)
+        self.ingestor = ingestor or BagIngestor(self.paths)
+        self._preloaded = preloaded
+        self.update = start_update
+        self.exports = start_exports
+        self.transitions = 0
+        self.episodes = EpisodeReturns()
+        self._problems_shown = 0
+        self._streams_shown: set[str] = set()
+        self._dims_checked = False
+        self.min_transitions = max(config.batch_size, config.learning_starts)
+
+    # --- data ------------------------------------------------------------------------
+    def ingest(self, final: bool = False) -> int:
+        if self._preloaded is not None:
+            new, self._preloaded = self._preloaded, None
+        else:
+            new = self.ingestor.poll(final=final)
+        self._report()
+        if not len(new):
+            return 0
+        if (self.ingestor.obs_dim, self.ingestor.act_dim) != (self.obs_dim, self.act_dim):
+            raise NoDataError(
+                f"the bags hold obs dim {self.ingestor.obs_dim} / act dim {self.ingestor.act_dim}, "
+                f"{self.env_id} has {self.obs_dim} / {self.act_dim}")
+        actions = np.clip(self.scaler.to_normalised(new.actions), -1.0, 1.0).astype(np.float32)
+        obs, _, rewards, next_obs, terminated = new.replay_arrays()
+        self.replay.add_batch(obs, actions, rewards, next_obs, terminated)
+        self.transitions += len(new)
+        self.episodes.add(new)
+        return len(new)
+
+    def _report(self) -> None:
+        stats = self.ingestor.stats
+        for problem in stats.problems[self._problems_shown:]:
+            self.log(f"trainer: skipped: {problem}")
+        self._problems_shown = len(stats.problems)
+        for key, info in stats.streams.items():
+            if key not in self._streams_shown and info.env_id:
+                self._streams_shown.add(key)
+                note = "" if info.env_id == self.env_id else f" (training for {self.env_id}: sizes must match)"
+                self.log(f"trainer: reading {info.bag} {info.namespace or '/'}: env {info.env_id}, "
+                         f"obs dim {info.obs_dim}, act dim {info.act_dim}{note}")
+
+    # --- outputs ---------------------------------------------------------------------
+    def _meta(self):
+        return policy_meta(self.env, self.env_id, self.config, self.update, version=self.exports)
+
+    def export(self) -> None:
+        """The actor for policy_node (atomic), and the training checkpoint for --resume."""
+        self.exports += 1
+        meta = self._meta()
+        save_policy(self.out / POLICY_FILE, self.agent.actor, meta)
+        save_training(self.out / TRAINING_FILE, self.agent, meta,
+                      {"update": self.update, "exports": self.exports, "transitions": self.transitions})
+
+    @torch.no_grad()
+    def q_mean(self) -> float:
+        obs = self.replay.sample()[0]
+        was_training = self.agent.critic.training
+        self.agent.critic.eval()
+        q = float(self.agent.critic(obs, self.agent.actor(obs)).mean())
+        self.agent.critic.train(was_training)
+        return q
+
+    # --- the loop --------------------------------------------------------------------
+    def _starved(self) -> bool:
+        if len(self.replay) < self.min_transitions:
+            return True
+        limit = self.opt.max_updates_per_transition
+        return limit is not None and self.update >= limit * self.transitions
+
+    def run(self) -> BagsResult:
+        opt = self.opt
+        self.out.mkdir(parents=True, exist_ok=True)
+        curve = LearningCurve(self.out / CURVE_CSV, resume=self.resumed) if opt.eval_every else None
+        stats_path = self.out / STATS_CSV
+        new_stats = not (self.resumed and stats_path.exists())
+        stats_file = stats_path.open("w" if new_stats else "a", newline="")
+        stats_writer = csv.DictWriter(stats_file, STATS_FIELDS)
+        if new_stats:
+            stats_writer.writeheader()
+        # An actor exists before the first update, so a policy_node can start collecting.
+        self.export()
+        self.log(f"trainer: exported the {'resumed' if self.resumed else 'initial'} actor to {self.out / POLICY_FILE}")
+
+        start = time.monotonic()
+        self.ingest(final=not opt.watch)
+        if not opt.watch:
+            self.min_transitions = self.config.batch_size  # all the data there will be is here
+            self.log(f"trainer: {self.ingestor.stats.summary()}")
+        bar = tqdm(total=opt.updates, initial=self.update, disable=not opt.progress, unit="upd",
+                   dynamic_ncols=True, mininterval=1.0)
+        next_poll = time.monotonic() + opt.poll_every_s
+        window_start, window_update = time.monotonic(), self.update
+        last_eval: tuple[float, float] | None = None
+        stopped_by = "updates"
+        waiting_logged = False
+        try:
+            while self.update < opt.updates:
+                now = time.monotonic()
+                if opt.time_limit_s is not None and now - start >= opt.time_limit_s:
+                    stopped_by = "time limit"
+                    break
+                if opt.watch and (now >= next_poll or self._starved()):
+                    if self._starved():
+                        if not waiting_logged and len(self.replay) < self.min_transitions:
+                            self.log(f"trainer: waiting for data: {len(self.replay)} transitions, updates start "
+                                     f"at {self.min_transitions}")
+                            waiting_logged = True
+                        time.sleep(min(opt.poll_every_s, 0.2))
+                    self.ingest()
+                    next_poll = time.monotonic() + opt.poll_every_s
+                    bar.set_postfix_str(f"data {self.transitions}", refresh=False)
+                    if self._starved():
+                        continue
+                self.agent.update(self.replay.sample())
+                self.update += 1
+                bar.update(1)
+                u = self.update
+                if u % opt.log_every == 0:
+                    elapsed = time.monotonic() - window_start
+                    row = dict(update=u, transitions=self.transitions,
+                               critic_loss=round(float(self.agent.last_critic_loss), 5),
+                               actor_loss=round(float(self.agent.last_actor_loss), 5),
+                               q_mean=round(self.q_mean(), 4),
+                               updates_per_s=round((u - window_update) / max(elapsed, 1e-9), 1),
+                               wall_s=round(time.monotonic() - start, 2))
+                    window_start, window_update = time.monotonic(), u
+                    stats_writer.writerow(row)
+                    stats_file.flush()
+                    bar.set_postfix_str(f"data {self.transitions} critic {row['critic_loss']:.3g} "
+                                        f"actor {row['actor_loss']:.3g} Q {row['q_mean']:.3g}", refresh=False)
+                    if not opt.progress:
+                        self.log(f"update {u:>7d}  data {self.transitions:>7d}  critic loss {row['critic_loss']:9.4f}"
+                                 f"  actor loss {row['actor_loss']:9.3f}  Q {row['q_mean']:9.3f}"
+                                 f"  ({row['updates_per_s']:.0f} upd/s)")
+                if u % opt.export_every == 0:
+                    self.export()
+                if curve is not None and u % opt.eval_every == 0:
+                    last_eval = self._evaluate(curve, start)
+                    if opt.target_return is not None and last_eval[0] >= opt.target_return:
+                        stopped_by = f"target return {opt.target_return:g} reached"
+                        break
+        except KeyboardInterrupt:
+            stopped_by = "interrupted"
+        finally:
+            bar.close()
+            stats_file.close()
+        wall = time.monotonic() - start
+        if opt.watch:
+            try:
+                self.ingest(final=True)
+            except NoDataError:
+                pass
+        self.export()
+        if curve is not None and (last_eval is None or self.update % opt.eval_every) and self.update > 0 \
+                and stopped_by != "interrupted":
+            last_eval = self._evaluate(curve, start)
+        self.env.close()
+        return BagsResult(
+            updates=self.update, transitions=self.transitions, wall_s=wall,
+            updates_per_s=self.update / max(wall, 1e-9), exports=self.exports,
+            eval_return_mean=last_eval[0] if last_eval else None,
+            eval_return_std=last_eval[1] if last_eval else None,
+            stopped_by=stopped_by, curve=list(curve.rows) if curve else [],
+        )
+
+    def _evaluate(self, curve: LearningCurve, start: float) -> tuple[float, float]:
+        returns = evaluate(self.agent, self.env, self.scaler, self.opt.eval_episodes, self.opt.seed)
+        wall = time.monotonic() - start
+        row = dict(step=self.transitions, episodes=len(self.episodes.completed),
+                   eval_return_mean=float(returns.mean()), eval_return_std=float(returns.std()),
+                   train_return_recent=self.episodes.recent(),
+                   wall_s=round(wall, 2), steps_per_s=round(self.transitions / max(wall, 1e-9), 1))
+        curve.append(**row)
+        curve.plot(self.out / CURVE_PNG, f"DDPG ({self.config.preset}) from bags on {self.env_id}")
+        explore = row["train_return_recent"]
+        self.log(f"update {self.update:>7d}  data {self.transitions:>7d} steps  eval return "
+                 f"{row['eval_return_mean']:9.2f} +- {row['eval_return_std']:7.2f}"
+                 + (f"  (exploring loop: {explore:9.2f})" if not math.isnan(explore) else "")
+                 + f"  t={wall:.0f}s")
+        return row["eval_return_mean"], row["eval_return_std"]
+
+
+def env_id_of(ingestor: BagIngestor) -> str | None:
+    """The env id (the observations' header.frame_id) of the first stream read so far."""
+    for info in ingestor.stats.streams.values():
+        if info.env_id and not info.skipped:
+            return info.env_id
+    return None
