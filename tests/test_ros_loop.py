@@ -149,3 +149,37 @@ def test_two_namespaces_run_side_by_side_without_cross_talk(tmp_path):
         # Cross-talk would show as answers to unknown steps and wrong-size observations.
         assert not any(sim["rejected"].get(r) for r in ("unknown_step", "stamp_mismatch", "wrong_length")), sim
         assert not policy["skipped"].get("wrong_size"), policy
+
+
+def test_simulated_time_on_clock_drives_the_stamps(tmp_path):
+    from rosgraph_msgs.msg import Clock
+
+    domain = new_domain()
+    ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
+    probe = Probe(domain)
+    observations = probe.record(Observation, "observation")
+    clock = probe.record(Clock, "/clock")
+    # The policy follows /clock, so the age of an observation is measured in simulated time.
+    policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt), "use_sim_time": True,
+                                                           "stats_file": str(tmp_path / "policy.json")})
+    probe.spin_until(lambda: probe.node.count_publishers("action") > 0, 30, "policy_node")
+    sim = NodeProcess("sim_node", domain, tmp_path, {
+        "env_id": "Pendulum-v1", "mode": "lockstep", "publish_clock": True, "max_steps": 150,
+        "max_episode_steps": 100, "stats_file": str(tmp_path / "sim.json")})
+    try:
+        probe.spin_until(lambda: sim.proc.poll() is not None, 90, "sim_node to finish")
+        probe.spin_for(0.3)
+        assert sim.wait(5) == 0, sim.log()
+    finally:
+        sim.stop()
+        assert policy.stop() == 0, policy.log()
+        probe.close()
+    stats, pstats = read_json(tmp_path / "sim.json"), read_json(tmp_path / "policy.json")
+    assert stats["deadline_misses"] <= 2 and not pstats["skipped"].get("too_old"), (stats, pstats)
+    stamps = [stamp_ns(m) for _, m in observations]
+    # Pendulum's dt is 0.05 s: each step advances simulated time by it; a reset does not step.
+    expected = [0 if m.step == 0 else 50_000_000 for _, m in observations[1:]]
+    assert np.diff(stamps).tolist() == expected
+    assert stats["episodes"] == 2
+    clocks = {c.clock.sec * 1_000_000_000 + c.clock.nanosec for _, c in clock}
+    assert set(stamps) <= clocks
