@@ -111,8 +111,10 @@ class PolicyHarness:
         self.probe = Probe(self.domain)
         self.pub = self.probe.publisher(Observation, "observation")
         self.actions = self.probe.record(Action, "action")
+        self.diagnostics = self.probe.record(DiagnosticArray, "/diagnostics")
         self.node = NodeProcess("policy_node", self.domain, tmp_path, {
-            "checkpoint": str(self.ckpt), "watch_period": 0.2, "stats_file": str(tmp_path / "policy.json"),
+            "checkpoint": str(self.ckpt), "watch_period": 0.2, "diagnostics_period": 0.3,
+            "stats_file": str(tmp_path / "policy.json"),
             **(params or {})})
         self.probe.spin_until(lambda: self.pub.get_subscription_count() > 0
                               and self.probe.node.count_publishers("action") > 0, 30, "policy_node")
@@ -181,6 +183,14 @@ def test_policy_refuses_bad_observations_and_survives_bad_checkpoints(tmp_path):
         wait_for_log(h, "policy version 2")
         second = h.ask(GOOD, True)
         assert second.policy_version == 2 and not np.allclose(second.action, first.action)
+        # /diagnostics tells the same story.
+        h.probe.spin_for(0.8)
+        status = h.diagnostics[-1][1].status[0]
+        values = {kv.key: kv.value for kv in status.values}
+        assert status.name == "/policy_node: policy"
+        assert values["skipped_wrong_size"] == "1" and values["skipped_too_old"] == "1"
+        assert values["policy_version"] == "2" and values["reload_failures"] == "3"
+        assert float(values["compute_us_p99"]) > 0 and values["inference_backend"] == "numpy"
     finally:
         code = h.close()
     assert code == 0, h.node.log()
