@@ -43,6 +43,7 @@ BUILD_DEPS=(
 "$PY" -m pip --disable-pip-version-check -q install "${BUILD_DEPS[@]}"
 
 # The venv's bin first: its cmake, and the python the generators run with.
+mkdir -p "$BUILD"
 export PATH=$PREFIX/bin:$PATH
 echo "building ddpg_ros_msgs into $PREFIX"
 cmake -S msgs_schema -B "$BUILD" -DCMAKE_BUILD_TYPE=Release \
