@@ -104,8 +104,11 @@ class PolicyNode(Node):
             age = (self.get_clock().now().nanoseconds
                    - (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)) * 1e-9
             if age > self.max_age:
+                hint = ""
+                if abs(age) > 1e6:  # decades: stamps and this clock are not the same time base
+                    hint = " (does the sim publish simulated time? then set use_sim_time:=true here)"
                 self._skip(TOO_OLD, f"observation episode {msg.episode} step {msg.step} is {age:.3f} s old "
-                           f"(max_observation_age {self.max_age} s): not answered")
+                           f"(max_observation_age {self.max_age} s): not answered{hint}")
                 return
         obs = np.frombuffer(msg.observation, dtype=np.float32)
         meta = self.policy.meta
