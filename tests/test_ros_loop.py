@@ -16,8 +16,9 @@ def stamp_ns(msg) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
-def check_pairs(observations: list, actions: list, env_id: str) -> int:
-    """Every answerable observation got exactly one action echoing its (episode, step, stamp)."""
+def check_pairs(observations: list, actions: list, env_id: str, unanswered_allowed: int = 0) -> int:
+    """Every action echoes the (episode, step, stamp) of an observation, at most one per step, and
+    all but `unanswered_allowed` answerable observations got one."""
     obs = {(m.episode, m.step): m for _, m in observations}
     # The probe is an outside observer that may match the sim a moment after the policy
     # did; answers to observations from before its first one are not checkable here.
@@ -34,7 +35,7 @@ def check_pairs(observations: list, actions: list, env_id: str) -> int:
         assert a.header.frame_id == env_id
     answerable = [k for k, m in obs.items() if not (m.terminated or m.truncated)]
     missing = [k for k in answerable if k not in acts]
-    assert not missing, f"{len(missing)} observations got no action, first {missing[:5]}"
+    assert len(missing) <= unanswered_allowed, f"{len(missing)} observations got no action, first {missing[:5]}"
     return len(acts)
 
 
@@ -99,7 +100,9 @@ def test_realtime_holds_its_rate_with_matching_actions(tmp_path):
     measured = (len(times) - 1) / (times[-1] - times[0])
     assert abs(measured - rate) <= RATE_TOLERANCE * rate, f"observations at {measured:.2f} Hz, asked {rate}"
     assert abs(sim["achieved_rate_hz"] - rate) <= RATE_TOLERANCE * rate, sim
-    check_pairs(observations, actions, "Hopper-v5")
+    # A policy that falls behind skips to the newest observation (depth-1 queue): each one
+    # it skipped is a deadline miss at the sim, never a wrong answer.
+    check_pairs(observations, actions, "Hopper-v5", unanswered_allowed=sim["deadline_misses"])
     # The policy answers in about a millisecond against a 10 ms period; allow a loaded CI
     # machine 10% misses rather than fail on a scheduling hiccup.
     assert sim["deadline_misses"] <= 0.1 * sim["ticks"], sim
