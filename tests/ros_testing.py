@@ -18,12 +18,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
-# Spread over 1..100 by pid so that two pytest runs at once rarely share a domain.
-_domains = itertools.count(os.getpid() % 97)
+# Spread over 1..85 by pid so that two pytest runs at once rarely share a domain
+# (86..101 belong to the recorder and trainer tests: tests/recording_support.py).
+_domains = itertools.count(os.getpid() % 83)
 
 
 def new_domain() -> int:
-    return 1 + next(_domains) % 100
+    return 1 + next(_domains) % 85
 
 
 def ros_env(domain: int) -> dict:

@@ -10,11 +10,14 @@ not slow publishers down.
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 # What the sim and the policy publish on observation / action / joint_states.
+# Transient local: a recorder that matches a moment after the loop started (discovery can
+# take a second or two under load) still gets the first `depth` messages; volatile control
+# subscribers are not affected (they never receive history).
 STREAM_PUBLISHER = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=1000,
     reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
 
 # What a control loop subscribes with: newest sample only.

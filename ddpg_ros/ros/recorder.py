@@ -13,6 +13,8 @@ default 10000: ten seconds of a 1 kHz topic), which the loop's reliable publishe
 1000) back up. Where publishers already exist their offered QoS decides (best effort if any
 offers only that, since a reliable subscription would not match it; transient local only if
 all offer it); the extra topics are subscribed to once a publisher appears, as rosbag2 does.
+The loop's topics are subscribed to at once with the loop's publisher QoS (transient local),
+so a recorder matched a moment after the loop started still gets its first messages.
 What the publishers offered is written into the bag (metadata.yaml and the MCAP channel),
 taken from the graph when a topic's first message arrives.
 
@@ -46,6 +48,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from ddpg_ros.bags import BagWriter, BagWriterError, QosProfile
 from ddpg_ros.ros import names
+from ddpg_ros.ros import qos as loop_qos
 from ddpg_ros.ros.node_main import ConfigError, declare
 
 COMPRESSIONS = ("zstd", "lz4", "none")
@@ -65,16 +68,18 @@ def import_message(type_name: str):
     return getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
 
 
-def subscription_qos(offered: list, depth: int) -> QoSProfile:
+def subscription_qos(offered: list, depth: int, expected: QoSProfile | None = None) -> QoSProfile:
     """A lossless subscription QoS that matches every publisher in `offered` (rclpy profiles).
 
     Reliable unless a publisher offers best effort only (a reliable reader never matches a
     best-effort writer); transient local only if every publisher offers it (a transient-local
-    reader never matches a volatile writer); keep last `depth`.
+    reader never matches a volatile writer); keep last `depth`. With no publisher yet, the
+    `expected` publishers' reliability and durability (the loop's own, for its topics).
     """
-    reliability = ReliabilityPolicy.RELIABLE
-    durability = DurabilityPolicy.VOLATILE
+    reliability = expected.reliability if expected is not None else ReliabilityPolicy.RELIABLE
+    durability = expected.durability if expected is not None else DurabilityPolicy.VOLATILE
     if offered:
+        reliability, durability = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
         if any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in offered):
             reliability = ReliabilityPolicy.BEST_EFFORT
         if all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered):
@@ -132,11 +137,12 @@ class Recorder(Node):
         self.subscriptions_: dict[str, object] = {}
         self.declared: set[str] = set()
         self.incompatible: Counter[str] = Counter()
+        self.lost: Counter[str] = Counter()
 
         for resolved, given in self.topics.items():
             if given in LOOP_TOPICS:
                 # The loop's topics are known: subscribe now, so the first message is not missed.
-                self._subscribe(resolved, LOOP_TOPICS[given])
+                self._subscribe(resolved, LOOP_TOPICS[given], expected=loop_qos.STREAM_PUBLISHER)
         self.create_timer(self.flush_period, self.writer.flush)
         if len(self.subscriptions_) < len(self.topics):
             self.create_timer(discovery_period, self._discover)
@@ -149,14 +155,27 @@ class Recorder(Node):
     def _offered(self, topic: str) -> list:
         return [info.qos_profile for info in self.get_publishers_info_by_topic(topic)]
 
-    def _subscribe(self, topic: str, type_name: str) -> None:
+    def _subscribe(self, topic: str, type_name: str, expected: QoSProfile | None = None) -> None:
         msg_type = import_message(type_name)
-        qos = subscription_qos(self._offered(topic), self.qos_depth)
-        events = SubscriptionEventCallbacks(incompatible_qos=lambda event, t=topic: self._on_incompatible(t, event))
+        qos = subscription_qos(self._offered(topic), self.qos_depth, expected)
+        events = SubscriptionEventCallbacks(
+            incompatible_qos=lambda event, t=topic: self._on_incompatible(t, event),
+            matched=lambda event, t=topic: self._on_matched(t, event),
+            message_lost=lambda event, t=topic: self._on_lost(t, event))
         self.subscriptions_[topic] = self.create_subscription(
             msg_type, topic, self._callback(topic, type_name), qos, raw=True, event_callbacks=events)
         self.get_logger().info(f"subscribed to {topic} ({type_name}, {qos.reliability.name.lower()}, "
                                f"{qos.durability.name.lower()}, depth {qos.depth})")
+
+    def _on_matched(self, topic: str, event) -> None:
+        if event.current_count_change > 0:
+            self.get_logger().info(f"{topic}: publisher matched ({event.current_count} now)")
+
+    def _on_lost(self, topic: str, event) -> None:
+        # The middleware saw messages it could not deliver (never with reliable publishers).
+        self.lost[topic] += event.total_count_change
+        self.get_logger().error(f"{topic}: {event.total_count_change} messages lost in the middleware "
+                                f"({event.total_count} in all)", throttle_duration_sec=1.0)
 
     def _on_incompatible(self, topic: str, event) -> None:
         self.incompatible[topic] += 1
@@ -200,7 +219,8 @@ class Recorder(Node):
     # --- running -------------------------------------------------------------------
     def statistics(self) -> dict:
         return {"bag": str(self.path), "messages": dict(self.counts), "total": sum(self.counts.values()),
-                "files": [str(f) for f in self.writer.files], "incompatible_qos": dict(self.incompatible)}
+                "files": [str(f) for f in self.writer.files], "incompatible_qos": dict(self.incompatible),
+                "lost_in_middleware": dict(self.lost)}
 
     def close(self) -> None:
         self.writer.close()

@@ -1,0 +1,109 @@
+"""Helpers for the recorder and trainer-bags tests: a recorded real loop, and an independent
+bag reader (the mcap library's own reader with mcap_ros2's decoder, not ours).
+
+These tests take ROS domains 86..101 (tests/ros_testing.py's loop tests take 1..85), each
+test its own, with localhost-only discovery.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from ros_testing import NodeProcess, make_checkpoint, read_json
+
+_domains = itertools.count(os.getpid() % 16)
+
+
+def new_domain() -> int:
+    return 86 + next(_domains) % 16
+
+
+def wait_for_log(node: NodeProcess, text: str, timeout: float, count: int = 1) -> None:
+    end = time.monotonic() + timeout
+    while node.log().count(text) < count:
+        if node.proc.poll() is not None:
+            raise AssertionError(f"{node.name} exited ({node.proc.returncode}) before logging {text!r}:\n"
+                                 f"{node.log()[-3000:]}")
+        if time.monotonic() > end:
+            raise AssertionError(f"{node.name} did not log {text!r} in {timeout} s:\n{node.log()[-3000:]}")
+        time.sleep(0.05)
+
+
+@dataclass
+class RecordedLoop:
+    bag: Path
+    sim: dict  # sim_node's stats_file
+    policy: dict  # policy_node's stats_file
+    recorder: dict  # the recorder's stats_file
+    recorder_exit: int
+    recorder_log: str
+
+
+def record_loop(tmp: Path, *, env_id: str = "Pendulum-v1", steps: int = 1000, max_episode_steps: int = 100,
+                exploration: str = "none", sigma: float = 0.1, extra_topics: list[str] | None = None,
+                recorder_params: dict | None = None, namespace: str | None = None,
+                stop_signal: str = "SIGINT", checkpoint: Path | None = None, seed: int = 0) -> RecordedLoop:
+    """sim_node (lockstep, `steps` steps), policy_node and the recorder as real processes.
+
+    Start order makes the count exact: the sim first (it waits for a policy), then the
+    recorder, which must have matched the sim's publishers before the policy starts and
+    the sim with it.
+    """
+    import signal
+
+    domain = new_domain()
+    bag = tmp / "bag"
+    ckpt = checkpoint or make_checkpoint(tmp / "actor.safetensors", env_id, seed=seed)
+    sim = NodeProcess("sim_node", domain, tmp, {
+        "env_id": env_id, "mode": "lockstep", "max_steps": steps, "max_episode_steps": max_episode_steps,
+        "seed": seed, "action_timeout": 1.0, "stats_file": str(tmp / "sim.json")}, namespace=namespace)
+    recorder = NodeProcess("recorder", domain, tmp, {
+        "output": str(bag), "stats_file": str(tmp / "recorder.json"),
+        **({"topics": extra_topics} if extra_topics else {}), **(recorder_params or {})}, namespace=namespace)
+    policy = None
+    try:
+        wait_for_log(recorder, "observation: publisher matched", 60)
+        for topic in extra_topics or []:
+            wait_for_log(recorder, f"{topic}: publisher matched", 60)
+        policy = NodeProcess("policy_node", domain, tmp, {
+            "checkpoint": str(ckpt), "exploration": exploration, "exploration_sigma": sigma, "seed": seed,
+            "stats_file": str(tmp / "policy.json")}, namespace=namespace)
+        assert sim.wait(180) == 0, sim.log()
+        time.sleep(0.5)  # the last answers in flight
+        assert policy.stop() == 0, policy.log()
+        if recorder.proc.poll() is None:
+            recorder.proc.send_signal(getattr(signal, stop_signal))
+        recorder_exit = recorder.wait(30)
+    finally:
+        for node in (sim, policy, recorder):
+            if node is not None:
+                node.stop()
+    return RecordedLoop(bag, read_json(tmp / "sim.json"), read_json(tmp / "policy.json"),
+                        read_json(tmp / "recorder.json"), recorder_exit, recorder.log())
+
+
+def read_with_mcap(bag: Path) -> dict[str, list]:
+    """Every message of a bag's .mcap files, decoded by mcap_ros2, per topic, in file order.
+
+    Uses the mcap library's non-seeking reader, which reads record by record and needs no
+    summary, so a file cut off by a crash reads up to the cut (what follows it is ignored).
+    """
+    from mcap.reader import NonSeekingReader
+    from mcap_ros2.decoder import DecoderFactory
+
+    messages: dict[str, list] = {}
+    for path in sorted(Path(bag).glob("*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1])):
+        with path.open("rb") as f:
+            reader = NonSeekingReader(f, decoder_factories=[DecoderFactory()])
+            try:
+                # File order: in log-time order the reader would hold everything until the end,
+                # and a truncated end would take it all.
+                for _schema, channel, message, decoded in reader.iter_decoded_messages(log_time_order=False):
+                    messages.setdefault(channel.topic, []).append((message.log_time, decoded))
+            except Exception as exc:  # the truncated end of a killed recording
+                messages.setdefault("__errors__", []).append(f"{path.name}: {type(exc).__name__}: {exc}")
+    return messages

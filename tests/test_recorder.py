@@ -1,0 +1,123 @@
+"""The recorder as a real process on the real loop (sim_node + policy_node), its bags read back
+by readers that are not ours: the mcap library with mcap_ros2's decoder, and rosbags."""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import pytest
+import yaml
+
+from ddpg_ros.bags import load_transitions
+from recording_support import new_domain, read_with_mcap, record_loop, wait_for_log
+from ros_testing import NodeProcess, make_checkpoint
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def test_every_published_message_is_in_the_bag(tmp_path):
+    """HalfCheetah in lockstep: observation, action and the extra topic joint_states, counted
+    against what sim_node and policy_node say they published; stopped with SIGTERM."""
+    loop = record_loop(tmp_path, env_id="HalfCheetah-v5", steps=1200, max_episode_steps=250,
+                       exploration="gaussian", extra_topics=["joint_states"], stop_signal="SIGTERM")
+    assert loop.recorder_exit == 0, loop.recorder_log
+    sim, policy = loop.sim, loop.policy
+    # Each episode starts with a reset observation, then one per step.
+    published_obs = sim["steps"] + sim["episodes"]
+    # The policy answers every step's observation, and maybe the last one the sim never applies.
+    assert sim["episodes"] == 5 and sim["steps"] == 1200 and policy["answered"] in (1200, 1201)
+
+    messages = read_with_mcap(loop.bag)
+    assert "__errors__" not in messages, messages.get("__errors__")
+    observations = [m for _, m in messages["/observation"]]
+    actions = [m for _, m in messages["/action"]]
+    joints = [m for _, m in messages["/joint_states"]]
+    assert len(observations) == published_obs
+    assert len(actions) == policy["answered"]
+    assert len(joints) == published_obs  # one per observation
+    obs_keys = [(m.episode, m.step) for m in observations]
+    assert len(set(obs_keys)) == len(obs_keys)
+    assert {(a.episode, a.step) for a in actions} <= set(obs_keys)
+    assert all(m.header.frame_id == "HalfCheetah-v5" and len(m.observation) == 17 for m in observations)
+    assert all(len(a.action) == 6 and a.exploratory for a in actions)
+    assert len(joints[0].name) == len(joints[0].position) > 0
+
+    # metadata.yaml: final counts, and the QoS the publishers offered (reliable), per topic.
+    info = yaml.safe_load((loop.bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    counts = {t["topic_metadata"]["name"]: t["message_count"] for t in info["topics_with_message_count"]}
+    assert counts == {"/observation": published_obs, "/action": policy["answered"], "/joint_states": published_obs}
+    for t in info["topics_with_message_count"]:
+        assert [q["reliability"] for q in t["topic_metadata"]["offered_qos_profiles"]] == ["reliable"]
+    assert loop.recorder["messages"] == counts
+
+    # rosbags, a third reader, opens it through metadata.yaml as `ros2 bag` would.
+    from rosbags.rosbag2 import Reader
+
+    with Reader(loop.bag) as reader:
+        assert reader.message_count == 2 * published_obs + policy["answered"]
+
+    # And our transitions: every step of every episode, nothing dropped.
+    transitions, stats = load_transitions([loop.bag])
+    assert len(transitions) == 1200 and not stats.problems
+    assert stats.join.episodes_truncated == 4 and stats.join.open_episode_tails == 1  # 1200 = 4 x 250 + 200
+    assert stats.join.dropped_observations == 0
+
+
+def test_sigkill_leaves_a_readable_bag(tmp_path):
+    """Realtime at 100 Hz in a namespace, split every 2 s; SIGKILL the recorder mid-run.
+    Everything older than a flush period or so before the kill must be readable."""
+    domain = new_domain()
+    ns = "/robot7"
+    ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
+    bag = tmp_path / "bag"
+    sim = NodeProcess("sim_node", domain, tmp_path, {"env_id": "Pendulum-v1", "mode": "realtime", "rate_hz": 100.0,
+                                                     "max_episode_steps": 100}, namespace=ns)
+    recorder = NodeProcess("recorder", domain, tmp_path, {"output": str(bag), "flush_period": 0.5,
+                                                          "max_file_duration": 2.0}, namespace=ns)
+    policy = None
+    try:
+        wait_for_log(recorder, f"{ns}/observation: publisher matched", 60)
+        policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt)}, namespace=ns)
+        wait_for_log(recorder, f"{ns}/action: publisher matched", 60)
+        time.sleep(5.5)
+        killed_at = time.time_ns()
+        recorder.proc.send_signal(signal.SIGKILL)
+        assert recorder.wait(10) == -signal.SIGKILL
+    finally:
+        for node in (sim, policy, recorder):
+            if node is not None:
+                node.stop()
+
+    files = sorted(bag.glob("*.mcap"))
+    assert len(files) >= 2, files  # split by duration; the finished files are complete
+    messages = read_with_mcap(bag)
+    observations = [m for _, m in messages[f"{ns}/observation"]]
+    assert observations, messages.get("__errors__")
+    keys = [(m.episode, m.step) for m in observations]
+    assert keys[0] == (0, 0)
+    # A contiguous prefix of the run: no step missing before the cut.
+    expected = [(e, t) for e in range(keys[-1][0] + 1) for t in range(101)][: len(keys)]
+    assert keys == expected
+    last_ns = max(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in observations)
+    assert killed_at - last_ns < 1.5e9, f"lost {(killed_at - last_ns) / 1e9:.2f} s before the kill"
+    # metadata.yaml lists the files started so far; our reader keeps what the files hold.
+    assert (bag / "metadata.yaml").exists()
+    transitions, stats = load_transitions([bag])
+    assert len(transitions) >= len(observations) - 10
+
+
+def test_bad_parameters_exit_2_without_touching_the_output(tmp_path):
+    domain = new_domain()
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    (taken / "x").write_text("not a bag")
+    cases = [({"output": str(tmp_path / "a"), "compression": "bzip9"}, "compression must be one of"),
+             ({"output": str(taken)}, "exists and is not an empty directory"),
+             ({"output": str(tmp_path / "b"), "record_loop": False}, "nothing to record")]
+    nodes = [NodeProcess("recorder", domain, tmp_path, params) for params, _ in cases]
+    for node, (params, message) in zip(nodes, cases):
+        assert node.wait(60) == 2, node.log()
+        assert message in node.log()
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+    assert [p.name for p in taken.iterdir()] == ["x"]
