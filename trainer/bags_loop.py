@@ -134,6 +134,8 @@ class BagsTrainer:
     def ingest(self, final: bool = False) -> int:
         if self._preloaded is not None:
             new, self._preloaded = self._preloaded, None
+        elif self.opt.watch and not final and not any(has_bag_data(p) for p in self.paths):
+            return 0  # the recorder has not written its first file yet
         else:
             new = self.ingestor.poll(final=final)
         self._report()
@@ -205,6 +207,9 @@ class BagsTrainer:
         self.log(f"trainer: exported the {'resumed' if self.resumed else 'initial'} actor to {self.out / POLICY_FILE}")
 
         start = time.monotonic()
+        last_eval: tuple[float, float] | None = None
+        if curve is not None and not self.resumed:
+            last_eval = self._evaluate(curve, start)  # the starting point of the curve: the initial actor
         self.ingest(final=not opt.watch)
         if not opt.watch:
             self.min_transitions = self.config.batch_size  # all the data there will be is here
@@ -213,7 +218,6 @@ class BagsTrainer:
                    dynamic_ncols=True, mininterval=1.0)
         next_poll = time.monotonic() + opt.poll_every_s
         window_start, window_update = time.monotonic(), self.update
-        last_eval: tuple[float, float] | None = None
         stopped_by = "updates"
         waiting_logged = False
         try:
@@ -301,6 +305,16 @@ class BagsTrainer:
                  + (f"  (exploring loop: {explore:9.2f})" if not math.isnan(explore) else "")
                  + f"  t={wall:.0f}s")
         return row["eval_return_mean"], row["eval_return_std"]
+
+
+def has_bag_data(path: Path) -> bool:
+    """A file, or a folder holding .mcap files in it or in its bag directories (what --watch waits for)."""
+    path = Path(path)
+    if path.is_file():
+        return True
+    if not path.is_dir():
+        return False
+    return any(path.glob("*.mcap")) or any(path.glob("*/*.mcap"))
 
 
 def env_id_of(ingestor: BagIngestor) -> str | None:

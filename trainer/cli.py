@@ -91,8 +91,10 @@ def cmd_gym(args: argparse.Namespace) -> int:
 def cmd_bags(args: argparse.Namespace) -> int:
     import torch
 
-    from ddpg_ros.bags import BagIngestor
-    from trainer.bags_loop import BagsRunOptions, BagsTrainer, NoDataError, env_id_of
+    import logging
+
+    from ddpg_ros.bags import BagIngestor, Transitions
+    from trainer.bags_loop import BagsRunOptions, BagsTrainer, NoDataError, env_id_of, has_bag_data
 
     if not args.paths and args.watch is None:
         raise ValueError("give bag PATHs to train from, or --watch DIR")
@@ -115,8 +117,12 @@ def cmd_bags(args: argparse.Namespace) -> int:
     paths = list(args.paths) + ([args.watch] if args.watch is not None else [])
     # Read what is there before anything is written: bad bags are reported, and the env id
     # comes from the data (header.frame_id) unless --env names it.
+    logging.getLogger("ddpg_ros.bags").addHandler(logging.NullHandler())  # problems are printed by the loop
     ingestor = BagIngestor(paths)
-    data = ingestor.poll(final=args.watch is None)
+    if args.watch is None or any(has_bag_data(p) for p in paths):
+        data = ingestor.poll(final=args.watch is None)
+    else:
+        data = Transitions.empty()
     env_id = args.env or env_id_of(ingestor)
     if env_id is None:
         problems = "".join(f"\n  {p}" for p in ingestor.stats.problems)
@@ -125,7 +131,12 @@ def cmd_bags(args: argparse.Namespace) -> int:
         raise ValueError(f"--watch {args.watch} holds no data yet: name the env with --env{problems}")
     if args.resume and meta.env_id != env_id:
         raise CheckpointError(f"{args.resume} was trained on {meta.env_id}, the bags / --env are {env_id}")
-    make_env(env_id).close()  # fail on a bad env id before anything is written
+    env = make_env(env_id)  # fail on a bad env id before anything is written
+    dims = (env.observation_space.shape[0], env.action_space.shape[0])
+    env.close()
+    if ingestor.obs_dim is not None and (ingestor.obs_dim, ingestor.act_dim) != dims:
+        raise NoDataError(f"the bags hold obs dim {ingestor.obs_dim} / act dim {ingestor.act_dim}, "
+                          f"{env_id} has {dims[0]} / {dims[1]}")
     if args.watch is None and len(data) < config.batch_size:
         problems = "".join(f"\n  {p}" for p in ingestor.stats.problems)
         raise NoDataError(f"{len(data)} usable transitions in {', '.join(map(str, args.paths))}; "

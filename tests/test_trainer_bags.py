@@ -1,0 +1,195 @@
+"""`trainer bags` as a user runs it: from bags the real loop recorded, the actor-learner loop
+with --watch and policy_node hot-reloading, bad bags, --resume and bad arguments."""
+
+from __future__ import annotations
+
+import csv
+import os
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from bags_support import Episode, make_loop, typestore, write_loop
+from ddpg_ros.agent import DDPGAgent
+from ddpg_ros.bags import BagWriter, load_transitions
+from ddpg_ros.checkpoint import load_policy
+from ddpg_ros.config import make_config
+from recording_support import new_domain, record_loop, wait_for_log
+from ros_testing import ROOT, NodeProcess, read_json
+
+pytestmark = pytest.mark.timeout(300)
+
+SMALL = ["--threads", "1", "--no-progress"]
+
+
+def _stats(out: Path) -> list[dict]:
+    with (out / "train_stats.csv").open() as f:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def test_learns_from_a_bag_the_real_loop_recorded(tmp_path, trainer):
+    (tmp_path / "rec").mkdir()
+    loop = record_loop(tmp_path / "rec", env_id="Pendulum-v1", steps=3000, max_episode_steps=200,
+                       exploration="gaussian", sigma=0.5)
+    assert loop.recorder_exit == 0
+    out = tmp_path / "run"
+    result = trainer("bags", str(loop.bag), "--updates", "1500", "--log-every", "250", "--eval-every", "1500",
+                     "--eval-episodes", "2", "--out", str(out), *SMALL)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "3000 transitions; episodes: 0 terminated, 15 truncated" in result.stdout
+    assert re.search(r"stopped \(updates\) after 1500 updates on 3000 transitions", result.stdout)
+
+    rows = _stats(out)
+    assert [int(r["update"]) for r in rows] == list(range(250, 1501, 250))
+    transitions, _ = load_transitions([loop.bag])
+    # The critic fits the recorded data: its TD error ends far below the rewards' own variance
+    # (a misjoined reward, next state or action scale would leave it near that variance).
+    assert rows[-1]["critic_loss"] < 0.1 * float(np.var(transitions.rewards))
+    # Pendulum's rewards are all <= 0: Q of the data's states goes down from ~0 as it learns.
+    assert rows[-1]["q_mean"] < rows[0]["q_mean"] < 0 and rows[-1]["q_mean"] < -10
+
+    actor, meta = load_policy(out / "actor.safetensors")
+    assert meta.env_id == "Pendulum-v1" and meta.step == 1500 and meta.action_high == [2.0]
+    initial = DDPGAgent(3, 1, make_config("modern"), seed=0).actor
+    changed = [not torch.equal(a, b) for a, b in zip(actor.state_dict().values(), initial.state_dict().values())]
+    assert all(changed)
+    assert (out / "checkpoint.safetensors").exists() and (out / "learning_curve.png").exists()
+    with (out / "learning_curve.csv").open() as f:
+        curve = list(csv.DictReader(f))
+    assert [int(r["step"]) for r in curve] == [0, 3000]  # the initial actor, then after 1500 updates
+
+
+def test_watch_closes_the_loop_policy_node_reloads_each_export(tmp_path):
+    """trainer bags --watch beside a live loop: it reads the recorder's split files as they come,
+    and policy_node reloads the actors it exports, which then act in the recorded data."""
+    domain = new_domain()
+    bags, out = tmp_path / "bags", tmp_path / "run"
+    bags.mkdir()
+    log = open(tmp_path / "trainer.log", "w")
+    trainer = subprocess.Popen(
+        [sys.executable, "-m", "trainer.cli", "bags", "--watch", str(bags), "--env", "Pendulum-v1", "--out", str(out),
+         "--updates", "1200", "--export-every", "200", "--log-every", "200", "--max-updates-per-transition", "0.5",
+         "--learning-starts", "500", "--poll-every", "0.3", *SMALL],
+        cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    nodes = []
+    try:
+        end = time.monotonic() + 60
+        while not (out / "actor.safetensors").exists():
+            assert trainer.poll() is None and time.monotonic() < end, (tmp_path / "trainer.log").read_text()
+            time.sleep(0.1)
+        sim = NodeProcess("sim_node", domain, tmp_path, {"env_id": "Pendulum-v1", "mode": "lockstep"})
+        recorder = NodeProcess("recorder", domain, tmp_path, {"output": str(bags / "loop"), "max_file_duration": 1.0,
+                                                              "flush_period": 0.3})
+        policy = NodeProcess("policy_node", domain, tmp_path, {
+            "checkpoint": str(out / "actor.safetensors"), "exploration": "gaussian", "exploration_sigma": 0.3,
+            "watch_period": 0.2, "stats_file": str(tmp_path / "policy.json")})
+        nodes = [sim, recorder, policy]
+        wait_for_log(recorder, "/observation: publisher matched", 60)
+        assert trainer.wait(200) == 0, (tmp_path / "trainer.log").read_text()
+    finally:
+        if trainer.poll() is None:
+            trainer.kill()
+        log.close()
+        for node in nodes:
+            node.stop()
+    text = (tmp_path / "trainer.log").read_text()
+    assert "stopped (updates) after 1200 updates" in text, text
+    policy_stats = read_json(tmp_path / "policy.json")
+    assert policy_stats["reloads"] >= 2 and policy_stats["reload_failures"] == 0, policy_stats
+    assert len(list((bags / "loop").glob("*.mcap"))) >= 2
+    rows = _stats(out)
+    data = [r["transitions"] for r in rows]
+    assert data == sorted(data) and data[0] < data[-1], data  # ingested while training
+    assert all(r["update"] <= 0.5 * r["transitions"] for r in rows)
+    transitions, stats = load_transitions([bags / "loop"])
+    # Actions from reloaded actors (policy_version > 1) were recorded: the loop is closed.
+    assert int(transitions.policy_version.max()) >= 2
+    assert stats.join.dropped_observations == 0
+
+
+def _reacher_bag(path: Path, episodes: int = 2, length: int = 300) -> Path:
+    """A synthetic loop with Reacher-v5's sizes (obs 10, act 2), written with our writer."""
+    loop = make_loop([Episode(length, "truncated")] * episodes, dim=10)
+    with BagWriter(path, chunk_size=4096) as writer:
+        write_loop(writer, loop)
+    return path
+
+
+def _foreign_bag(path: Path) -> Path:
+    store = typestore()
+    String = store.types["std_msgs/msg/String"]
+    with BagWriter(path) as writer:
+        for i in range(50):
+            writer.write("/chatter", "std_msgs/msg/String",
+                         bytes(store.serialize_cdr(String(data=f"hello {i}"), "std_msgs/msg/String")), 10**9 + i)
+    return path
+
+
+def test_bad_bags_are_skipped_with_a_message_and_the_valid_ones_used(tmp_path, trainer):
+    good = _reacher_bag(tmp_path / "good")
+    cut = _reacher_bag(tmp_path / "cut")
+    cut_file = next(cut.glob("*.mcap"))
+    data = cut_file.read_bytes()
+    cut_file.write_bytes(data[: len(data) // 2])
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(os.urandom(5000))
+    foreign = _foreign_bag(tmp_path / "foreign")
+    out = tmp_path / "run"
+    result = trainer("bags", str(good), str(cut), str(garbage), str(foreign), "--env", "Reacher-v5",
+                     "--updates", "40", "--log-every", "20", "--batch-size", "32", "--hidden", "32", "32",
+                     "--out", str(out), *SMALL)
+    assert result.returncode == 0, result.stdout + result.stderr
+    skipped = [line for line in result.stdout.splitlines() if line.startswith("trainer: skipped:")]
+    assert any(str(garbage) in line for line in skipped), skipped
+    assert any(str(foreign) in line and "no ddpg_ros_msgs Observation/Action topics" in line for line in skipped)
+    assert any(str(cut) in line and "truncated" in line for line in skipped), skipped
+    used = int(re.search(r"(\d+) transitions; episodes", result.stdout).group(1))
+    assert 600 < used < 1200  # all of the good bag, and the chunks before the cut
+    assert "after 40 updates on" in result.stdout
+    assert load_policy(out / "actor.safetensors")[1].env_id == "Reacher-v5"
+
+    # Nothing usable at all: an error before anything is written.
+    nothing = tmp_path / "nothing"
+    result = trainer("bags", str(garbage), str(foreign), "--env", "Reacher-v5", "--out", str(nothing), *SMALL)
+    assert result.returncode == 2
+    assert "trainer: error: 0 usable transitions" in result.stderr and str(garbage) in result.stderr
+    assert not nothing.exists()
+
+
+def test_resume_continues_updates_and_statistics(tmp_path, trainer):
+    bag = _reacher_bag(tmp_path / "good")
+    out = tmp_path / "run"
+    common = ["--env", "Reacher-v5", "--log-every", "25", "--batch-size", "32", "--hidden", "32", "32",
+              "--out", str(out), *SMALL]
+    assert trainer("bags", str(bag), "--updates", "50", *common).returncode == 0
+    again = trainer("bags", str(bag), "--updates", "50", *common)
+    assert again.returncode == 2 and "already holds a run" in again.stderr
+    result = trainer("bags", str(bag), "--updates", "100", "--resume", str(out / "checkpoint.safetensors"), *common)
+    assert result.returncode == 0, result.stderr
+    assert [int(r["update"]) for r in _stats(out)] == [25, 50, 75, 100]
+    assert load_policy(out / "actor.safetensors")[1].step == 100
+
+
+@pytest.mark.parametrize("args, message", [
+    ([], "give bag PATHs to train from, or --watch DIR"),
+    (["/no/such/bag"], "no such bag: /no/such/bag"),
+    (["--watch", "WATCH"], "holds no data yet: name the env with --env"),
+    (["BAG", "--env", "NoSuchEnv-v0"], "cannot make gymnasium env 'NoSuchEnv-v0'"),
+    (["BAG", "--env", "Pendulum-v1"], "obs dim 10 / act dim 2, Pendulum-v1 has 3 / 1"),
+    (["BAG", "--updates", "0"], "--updates must be at least 1"),
+])
+def test_bad_arguments_fail_clearly_and_write_nothing(tmp_path, trainer, args, message):
+    bag = _reacher_bag(tmp_path / "good", episodes=1, length=100)
+    (tmp_path / "watch").mkdir()
+    args = [str(bag) if a == "BAG" else str(tmp_path / "watch") if a == "WATCH" else a for a in args]
+    out = tmp_path / "run"
+    result = trainer("bags", *args, "--out", str(out), *SMALL)
+    assert result.returncode == 2, result.stdout + result.stderr
+    assert message in result.stderr
+    assert not out.exists()
