@@ -17,9 +17,13 @@ $(STAMP): $(SETUP_INPUTS)
 test: setup
 	$(VENV)/bin/python -m pytest $(PYTEST_ARGS)
 
+# The closed loop: sim_node (lockstep) -> policy_node (exploring, hot-reloading) -> recorder
+# -> trainer bags --watch -> a new actor every few hundred updates. ENV picks the env,
+# DEMO_ARGS passes more options to trainer/demo.py (e.g. DEMO_ARGS="--time-limit 600").
+ENV ?= Pendulum-v1
+DEMO_ARGS ?=
 demo: setup
-	$(VENV)/bin/trainer gym --env Pendulum-v1 --steps 15000 --eval-every 2500 --eval-episodes 5 \
-		--seed 0 --out runs/demo --overwrite
+	$(VENV)/bin/python -m trainer.demo --env $(ENV) $(DEMO_ARGS)
 
 clean:
 	rm -rf $(VENV) build runs

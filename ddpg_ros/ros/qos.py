@@ -10,12 +10,13 @@ not slow publishers down.
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 # What the sim and the policy publish on observation / action / joint_states.
-# Transient local: a recorder that matches a moment after the loop started (discovery can
-# take a second or two under load) still gets the first `depth` messages; volatile control
-# subscribers are not affected (they never receive history).
+# Transient local with a deep history: a recorder that matches a few seconds after the loop
+# started (discovery took up to 3 s in the demo, where all nodes start at once) still gets
+# every message from the first one (10 s at 1 kHz; ~2 MB of memory per publisher); volatile
+# control subscribers are not affected (they never receive history).
 STREAM_PUBLISHER = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=1000,
+    depth=10000,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.TRANSIENT_LOCAL,
 )
