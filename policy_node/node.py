@@ -5,6 +5,11 @@ and measure the round trip. Inference runs in the subscription callback on one t
 (Policy preallocates its input), and its compute time is measured and published.
 The actor is swapped only between two callbacks: a reload (file change or the ~/reload
 service) runs on the same thread, so no observation is ever answered by half of each.
+
+The hot path waits on a lean wait set (ddpg_ros.ros.lean: the observation subscription
+only, its handler called directly); checkpoint polls, diagnostics, services, parameters
+and garbage collection run in slack time, right after an answer went out or when no
+observation came for a while.
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ from std_srvs.srv import Trigger
 
 from ddpg_ros.checkpoint import CheckpointError
 from ddpg_ros.ros import diagnostics, names, qos
+from ddpg_ros.ros.lean import GcControl, LeanWait
 from ddpg_ros.ros.node_main import ConfigError, declare, run_node
 from ddpg_ros.ros.stats import ReasonCounter, Samples
 from policy_node.exploration import Exploration
@@ -53,6 +59,10 @@ class PolicyNode(Node):
         watch_period = p("watch_period", 0.5, "seconds between checks of the checkpoint file")
         diag_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
         self.stats_file = p("stats_file", "", "write the final statistics as JSON here at exit")
+        self.lean_wait = p("lean_wait", True, "wait for observations on a lean wait set (false: executor spin)")
+        self.gc_control = GcControl(p("gc_in_slack", True, "garbage-collect only in slack time"))
+        self.housekeeping_period = p("housekeeping_period", 0.1, "seconds between executor spins in slack time")
+        self.watch_period, self.diag_period = watch_period, diag_period
         if not checkpoint:
             raise ConfigError("parameter 'checkpoint' is required (-p checkpoint:=/path/actor.safetensors)")
 
@@ -71,9 +81,11 @@ class PolicyNode(Node):
         self.action_pub = self.create_publisher(Action, names.ACTION, qos.STREAM_PUBLISHER)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
         self.create_service(Trigger, names.RELOAD, self._on_reload)
-        if watch:
-            self.create_timer(watch_period, self._poll_checkpoint)
-        self.create_timer(diag_period, self._publish_diagnostics)
+        self.watch = watch
+        if not self.lean_wait:
+            if watch:
+                self.create_timer(watch_period, self._poll_checkpoint)
+            self.create_timer(diag_period, self._publish_diagnostics)
 
         self.answered = 0
         self.skipped = ReasonCounter()
@@ -172,6 +184,7 @@ class PolicyNode(Node):
             "reload_failures": self.reloader.failures, "last_reload_error": self.reloader.last_error,
             "exploration": self.exploration_kind, "inference_backend": self.exploration.backend,
             "compute_us": self.compute.summary(1e6), "inference_us": self.inference.summary(1e6),
+            "gc_collections": self.gc_control.collections, "gc_max_ms": self.gc_control.max_collect_s * 1e3,
         }
 
     def _publish_diagnostics(self) -> None:
@@ -195,10 +208,34 @@ class PolicyNode(Node):
         executor.add_node(self)
         # Subscribe last, right before spinning: with a depth-1 queue, observations that
         # arrive while the node is still starting up would be dropped unanswered.
-        self.create_subscription(Observation, names.OBSERVATION, self._on_observation, qos.CONTROL_SUBSCRIBER)
-        executor.spin()
+        sub = self.create_subscription(Observation, names.OBSERVATION, self._on_observation,
+                                       qos.CONTROL_SUBSCRIBER)
+        if not self.lean_wait:
+            executor.spin()
+            return
+        lean = LeanWait(self.context, [sub])
+        self.gc_control.start()
+        now = time.monotonic()
+        next_housekeeping, next_watch, next_diag = now, now + self.watch_period, now + self.diag_period
+        while rclpy.ok(context=self.context):
+            # Wake at least every housekeeping period, so slack work runs while nothing comes.
+            lean.wait(self.housekeeping_period)
+            # Slack: an answer just went out (or nothing came); the next observation is
+            # a period away. Each item below runs only when due.
+            now = time.monotonic()
+            if now >= next_housekeeping:
+                executor.spin_once(timeout_sec=0.0)  # services, parameters
+                next_housekeeping = now + self.housekeeping_period
+            if self.watch and now >= next_watch:
+                self._poll_checkpoint()
+                next_watch = now + self.watch_period
+            if now >= next_diag:
+                self._publish_diagnostics()
+                next_diag = now + self.diag_period
+            self.gc_control.slack(now)
 
     def close(self) -> None:
+        self.gc_control.stop()
         if self.stats_file:
             path = Path(self.stats_file)
             path.parent.mkdir(parents=True, exist_ok=True)

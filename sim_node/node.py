@@ -1,8 +1,11 @@
 """The simulator node: steps a gymnasium environment and publishes what it sees.
 
-One thread runs everything: the loop waits in the executor (handling action messages,
-services and timers) until the next deadline, then steps. Keeping the step and the
-callbacks on one thread means no locks and no action can change under a step.
+One thread runs everything: the loop waits for actions on a lean wait set
+(ddpg_ros.ros.lean: the action subscription only, its handler called directly) until the
+next deadline, then steps; services and parameters are served by the executor in slack
+time (once the current step is answered), and so are diagnostics and garbage collection.
+Keeping the step and the callbacks on one thread means no locks and no action can change
+under a step.
 
 realtime: a tick every 1/rate_hz seconds. The tick applies the action that answers the
     current observation, steps the physics and publishes the next observation. No valid
@@ -36,6 +39,7 @@ from std_srvs.srv import Trigger
 
 from ddpg_ros.envs import make_env
 from ddpg_ros.ros import diagnostics, names, qos
+from ddpg_ros.ros.lean import GcControl, LeanWait
 from ddpg_ros.ros.node_main import ConfigError, declare, run_node
 from ddpg_ros.ros.stats import ReasonCounter, Samples
 from sim_node import action_gate
@@ -73,6 +77,11 @@ class SimNode(Node):
         self.wait_for_policy = p("wait_for_policy", True, "start only once a policy subscribes and publishes")
         self.diagnostics_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
         self.stats_file = p("stats_file", "", "write the final statistics as JSON here at exit")
+        self.latency_file = p("latency_file", "", "write every round-trip latency (seconds, .npy) here at exit")
+        stats_window = p("stats_window", 20000, "latency samples kept for percentiles (the most recent)")
+        self.lean_wait = p("lean_wait", True, "wait for actions on a lean wait set (false: executor spin_once)")
+        self.gc_control = GcControl(p("gc_in_slack", True, "garbage-collect only in slack time"))
+        self.housekeeping_period = p("housekeeping_period", 0.1, "seconds between executor spins in slack time")
 
         if self.mode not in MODES:
             raise ConfigError(f"mode must be one of {MODES}, got {self.mode!r}")
@@ -80,6 +89,8 @@ class SimNode(Node):
             raise ConfigError(f"fallback must be one of {FALLBACKS}, got {self.fallback!r}")
         if self.action_timeout <= 0:
             raise ConfigError(f"action_timeout must be > 0, got {self.action_timeout}")
+        if stats_window < 1:
+            raise ConfigError(f"stats_window must be >= 1, got {stats_window}")
 
         self.env = make_env(self.env_id, seed=self.seed, max_episode_steps=max_episode_steps or None)
         self.dt = float(getattr(self.env.unwrapped, "dt", 0.0) or 0.0)
@@ -107,6 +118,7 @@ class SimNode(Node):
         self.create_service(Trigger, names.RESET, self._on_reset)
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
+        self.lean = LeanWait(self.context, [self.action_sub])
 
         # Loop state.
         self.episode = -1
@@ -124,8 +136,8 @@ class SimNode(Node):
         self.episode_return = 0.0
 
         # Statistics.
-        self.latency = Samples(20_000)
-        self.tick_lateness = Samples(20_000)
+        self.latency = Samples(stats_window)
+        self.tick_lateness = Samples(stats_window)
         self.first_tick = None
         self.last_tick = None
         self.ticks = 0
@@ -258,15 +270,41 @@ class SimNode(Node):
     def _done(self) -> bool:
         return self.max_steps > 0 and self.total_steps >= self.max_steps
 
+    def _wait(self, timeout: float) -> None:
+        """Wait for an action (or anything else, without the lean wait) up to `timeout` s."""
+        if self.lean_wait:
+            self.lean.wait(timeout)
+        else:
+            self.executor_.spin_once(timeout_sec=timeout)
+
+    def _slack(self, now: float) -> bool:
+        """What can wait for slack time: services and parameters, diagnostics, garbage
+        collection. True when something ran (the loop then looks at its state again)."""
+        ran = False
+        if self.lean_wait and now >= self.next_housekeeping:
+            self.executor_.spin_once(timeout_sec=0.0)
+            self.next_housekeeping = now + self.housekeeping_period
+            ran = True
+        if now >= self.next_diag:
+            self._publish_diagnostics()
+            self.next_diag = now + self.diagnostics_period
+            ran = True
+        collections = self.gc_control.collections
+        self.gc_control.slack(now)
+        return ran or self.gc_control.collections != collections
+
     def run(self) -> None:
         if self.wait_for_policy:
             self._wait_for_policy()
-        next_diag = time.monotonic() + self.diagnostics_period
+        self.gc_control.start()
+        self.next_diag = time.monotonic() + self.diagnostics_period
+        self.next_housekeeping = time.monotonic() + self.housekeeping_period
         self._reset_env()
         now = time.monotonic()
         next_tick = now + self.period
         deadline = now + self.action_timeout
         self.first_tick = now
+        half_period = 0.5 * self.period
         while rclpy.ok(context=self.context) and not self._done():
             now = time.monotonic()
             if self.mode == "lockstep":
@@ -277,6 +315,7 @@ class SimNode(Node):
                     deadline = self.last_tick + self.action_timeout
                     continue
                 wake = deadline
+                slack = True  # the policy is computing; nothing of ours is on its path
             else:
                 if now >= next_tick:
                     self.tick_lateness.add(now - next_tick)
@@ -290,12 +329,13 @@ class SimNode(Node):
                         next_tick += behind * self.period
                     continue
                 wake = next_tick
-            if now >= next_diag:
-                # Published between steps, where there is slack before the next deadline.
-                self._publish_diagnostics()
-                next_diag = now + self.diagnostics_period
+                # Slack: the current step is answered (or will not be before the tick), or
+                # half a period has gone by without an answer.
+                slack = (self.answer is not None or self.episode_over or self.reset_requested
+                         or now - self.published_at > half_period) and wake - now > 0.1 * self.period
+            if slack and self._slack(now):
                 continue
-            self.executor_.spin_once(timeout_sec=max(0.0, wake - now))
+            self._wait(max(0.0, wake - now))
         if rclpy.ok(context=self.context):
             self._publish_diagnostics()
 
@@ -310,6 +350,7 @@ class SimNode(Node):
             "rejected": dict(self.rejected), "non_finite_observations": self.non_finite_observations,
             "latency_ms": self.latency.summary(1e3), "tick_lateness_ms": self.tick_lateness.summary(1e3),
             "episode_returns": self.episode_returns[-100:],
+            "gc_collections": self.gc_control.collections, "gc_max_ms": self.gc_control.max_collect_s * 1e3,
         }
 
     def _publish_diagnostics(self) -> None:
@@ -329,6 +370,13 @@ class SimNode(Node):
         self.diag_pub.publish(diagnostics.array(self, [status]))
 
     def close(self) -> None:
+        self.gc_control.stop()
+        if self.latency_file:
+            path = Path(self.latency_file)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npy")
+            np.save(tmp, self.latency.values())
+            os.replace(tmp, path)
         if self.stats_file:
             path = Path(self.stats_file)
             path.parent.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,7 @@
 """Helpers for the recorder and trainer-bags tests: a recorded real loop, and an independent
 bag reader (the mcap library's own reader with mcap_ros2's decoder, not ours).
 
-These tests take ROS domains 86..101 (tests/ros_testing.py's loop tests take 1..85), each
+These tests take ROS domains 86..101 (tests/ros_testing.py's loop tests take 1..69), each
 test its own, with localhost-only discovery.
 """
 

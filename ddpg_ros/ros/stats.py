@@ -30,12 +30,12 @@ class Samples:
         return self._ring[: min(self.count, len(self._ring))]
 
     def summary(self, scale: float = 1.0) -> dict[str, float]:
-        """count, p50, p99, p999, max (of the kept window; max of the whole run), times `scale`."""
+        """count, p50, p90, p99, p999, max (of the kept window; max of the whole run), times `scale`."""
         v = self.values()
         if len(v) == 0:
             return {"count": 0}
-        p50, p99, p999 = (float(x) * scale for x in np.percentile(v, [50, 99, 99.9]))
-        return {"count": self.count, "p50": p50, "p99": p99, "p999": p999,
+        p50, p90, p99, p999 = (float(x) * scale for x in np.percentile(v, [50, 90, 99, 99.9]))
+        return {"count": self.count, "p50": p50, "p90": p90, "p99": p99, "p999": p999,
                 "max": self.max * scale, "mean": float(v.mean()) * scale}
 
 

@@ -1,0 +1,63 @@
+"""The `latency` tool as a user runs it (through the ament layout, as `ros2 run` finds it):
+a short run, its JSON, table and histogram, and the budget's exit codes. Statistics only
+are checked here, never latency figures: those belong to the tool's own runs and CI gate."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+
+import pytest
+
+from fault_support import new_domain
+from ros_testing import ros_env
+from test_ros_install import ros2run_find
+
+pytestmark = pytest.mark.timeout(240)
+
+KEYS = {"p50_ms", "p90_ms", "p99_ms", "p999_ms", "max_ms", "misses"}
+
+
+def run_latency(tmp_path, *args, domain=None):
+    domain = domain if domain is not None else new_domain()
+    tmp_path.mkdir(parents=True, exist_ok=True)
+    exe = ros2run_find("ddpg_ros", "latency")
+    return subprocess.run([exe, "--out", str(tmp_path), "--env", "Pendulum-v1", *args],
+                          env={**ros_env(domain), "AMENT_PREFIX_PATH": ""}, capture_output=True, text=True,
+                          timeout=200, cwd=tmp_path)
+
+
+def test_short_run_writes_json_table_and_histogram(tmp_path, monkeypatch):
+    monkeypatch.setenv("AMENT_PREFIX_PATH", __import__("sys").prefix)
+    out = run_latency(tmp_path, "--rate", "100", "--steps", "300", "--record", "--json", str(tmp_path / "r.json"),
+                      "--max-p99-ms", "1000", "--max-misses", "300")
+    assert out.returncode == 0, out.stdout + out.stderr
+    result = json.loads((tmp_path / "r.json").read_text())
+    for part in ("loop", "floor"):
+        assert KEYS <= set(result[part]), result[part]
+        d = result[part]
+        assert 0 < d["p50_ms"] <= d["p90_ms"] <= d["p99_ms"] <= d["p999_ms"] <= d["max_ms"]
+    # Every step answered or counted a miss (the reset after Pendulum's 200-step limit is neither).
+    assert result["loop"]["count"] + result["loop"]["misses"] >= 295, result["loop"]
+    assert result["floor"]["count"] + result["floor"]["misses"] == 300
+    assert set(result["ratio"]) == KEYS - {"misses"}
+    assert result["load_average_start"] and result["config"]["record"] is True
+    # The recorder lost nothing: one observation per step plus each reset, every answer.
+    messages = result["recorder"]["messages"]
+    assert messages["/observation"] == 300 + result["episodes"]
+    assert messages["/action"] == result["policy_answered"]
+    assert (tmp_path / "latency.png").stat().st_size > 10_000
+    assert "loop / floor" in out.stdout and "within budget" in out.stdout
+
+
+def test_budget_exceeded_exits_1_and_bad_options_exit_2(tmp_path, monkeypatch):
+    monkeypatch.setenv("AMENT_PREFIX_PATH", __import__("sys").prefix)
+    out = run_latency(tmp_path, "--steps", "100", "--no-floor", "--max-p99-ms", "0.000001")
+    assert out.returncode == 1, out.stdout + out.stderr
+    assert "budget exceeded: loop p99" in out.stderr
+    assert json.loads((tmp_path / "latency.json").read_text())["budget"]["failures"]
+    for args, text in ((["--rate", "0"], "--rate must be > 0"),
+                       (["--env", "NoSuchEnv-v0"], "NoSuchEnv-v0"),
+                       (["--set", "nobody.x=1"], "no node named")):
+        bad = run_latency(tmp_path / "bad", *args)
+        assert bad.returncode == 2 and text in bad.stderr, bad.stderr
