@@ -21,7 +21,11 @@ taken from the graph when a topic's first message arrives.
 Stopping: SIGINT and SIGTERM stop the spin, the messages already received are taken from
 the queues, and the bag is closed (.mcap summary and final metadata.yaml). A timer closes
 the chunk in progress every `flush_period` seconds, so a SIGKILL loses at most that much.
-One thread runs everything (the writer is not thread-safe): a single-threaded executor.
+One thread runs everything (the writer is not thread-safe): rclpy's C++ EventsExecutor
+(rclpy.experimental; a third of the CPU of the Python executor, which at 2 kHz took three
+quarters of a core), or the SingleThreadedExecutor when extra topics are to be discovered
+(the EventsExecutor does not see subscriptions made after it started) or with
+DDPG_ROS_RECORDER_EXECUTOR=single.
 
 Exit codes: 0 after a stop by signal, 2 for a parameter or output path it cannot use.
 """
@@ -131,8 +135,8 @@ class Recorder(Node):
         except (BagWriterError, OSError) as exc:
             raise ConfigError(f"output {str(self.path)!r}: {exc}") from exc
 
-        use_sim_time = self.get_parameter("use_sim_time").value
-        self._now = (lambda: self.get_clock().now().nanoseconds) if use_sim_time else time.time_ns
+        self.use_sim_time = self.get_parameter("use_sim_time").value
+        self._now = (lambda: self.get_clock().now().nanoseconds) if self.use_sim_time else time.time_ns
         self.counts: Counter[str] = Counter()
         self.subscriptions_: dict[str, object] = {}
         self.declared: set[str] = set()
@@ -234,6 +238,19 @@ class Recorder(Node):
             os.replace(tmp, path)
 
 
+def make_executor(context, events: bool = True):
+    """rclpy's C++ EventsExecutor where this rclpy has it (a fraction of the Python executor's
+    overhead per message; still one thread), else the SingleThreadedExecutor."""
+    if events and os.environ.get("DDPG_ROS_RECORDER_EXECUTOR", "events") == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+
+            return EventsExecutor(context=context)
+        except ImportError:
+            pass
+    return SingleThreadedExecutor(context=context)
+
+
 def _drain(executor, node: Recorder, quiet_s: float = 0.2, limit_s: float = 2.0) -> None:
     """Take what the queues still hold: spin until nothing arrived for `quiet_s`."""
     end = time.monotonic() + limit_s
@@ -258,7 +275,9 @@ def main(args: list[str] | None = None) -> int:
     code = 0
     try:
         node = Recorder()
-        executor = SingleThreadedExecutor(context=node.context)
+        # The EventsExecutor takes a node's entities when the node is added and does not see
+        # later ones, so extra topics (subscribed to once their publishers appear) need the other.
+        executor = make_executor(node.context, events=len(node.subscriptions_) == len(node.topics))
         executor.add_node(node)
         while not stop and rclpy.ok(context=node.context):
             executor.spin_once(timeout_sec=0.1)
