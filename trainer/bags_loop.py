@@ -273,8 +273,10 @@ class BagsTrainer:
             stats_file.close()
         wall = time.monotonic() - start
         if opt.watch:
+            # What completed since the last poll. Not final: the recorder may still be writing,
+            # and its open file is not truncated, only unfinished.
             try:
-                self.ingest(final=True)
+                self.ingest()
             except NoDataError:
                 pass
         self.export()

@@ -17,7 +17,8 @@ evaluation reaches --target-return, after --updates, or at --time-limit; then th
 stopped (SIGINT, through the launcher) and the run folder keeps the bags, the final actor
 and training checkpoint, and the learning curve (CSV and PNG).
 
-Exit status 0 when everything ran and stopped cleanly, 1 otherwise.
+Exit status 0 when everything ran and stopped cleanly, 130 after a Ctrl-C (SIGINT or SIGTERM)
+that stopped everything cleanly, 1 otherwise.
 """
 
 from __future__ import annotations
@@ -214,7 +215,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"[demo] noise-free return: first evaluation {first:.1f}, best {best:.1f}, "
               f"last {float(rows[-1]['eval_return_mean']):.1f}", flush=True)
     print("[demo] all processes stopped cleanly" if ok else "[demo] FAILED", flush=True)
-    return 0 if ok else 1
+    if not ok:
+        return 1
+    return 130 if stop else 0
 
 
 if __name__ == "__main__":
