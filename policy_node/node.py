@@ -59,6 +59,8 @@ class PolicyNode(Node):
         watch_period = p("watch_period", 0.5, "seconds between checks of the checkpoint file")
         diag_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
         self.stats_file = p("stats_file", "", "write the final statistics as JSON here at exit")
+        self.stale_after = p("stale_after", 1.0, "seconds without an observation after which the input is "
+                             "reported stale on /diagnostics (WARN)")
         self.lean_wait = p("lean_wait", True, "wait for observations on a lean wait set (false: executor spin)")
         self.gc_control = GcControl(p("gc_in_slack", True, "garbage-collect only in slack time"))
         self.housekeeping_period = p("housekeeping_period", 0.1, "seconds between executor spins in slack time")
@@ -88,6 +90,9 @@ class PolicyNode(Node):
             self.create_timer(diag_period, self._publish_diagnostics)
 
         self.answered = 0
+        self.last_observation_at: float | None = None  # monotonic
+        self.stale = False
+        self.stale_episodes = 0  # times the input went stale
         self.skipped = ReasonCounter()
         self.compute = Samples(20_000)    # callback entry to publish, seconds
         self.inference = Samples(20_000)  # the actor (and noise) alone, seconds
@@ -109,6 +114,7 @@ class PolicyNode(Node):
 
     def _on_observation(self, msg: Observation) -> None:
         t0 = time.perf_counter()
+        self.last_observation_at = time.monotonic()
         if msg.terminated or msg.truncated:
             self.skipped[TERMINAL] += 1
             return
@@ -181,21 +187,40 @@ class PolicyNode(Node):
             "env_id": self.policy.meta.env_id, "checkpoint": str(self.reloader.path),
             "policy_version": self.policy_version, "answered": self.answered,
             "skipped": dict(self.skipped), "reloads": self.reloader.loads - 1,
+            "stale_episodes": self.stale_episodes,
             "reload_failures": self.reloader.failures, "last_reload_error": self.reloader.last_error,
             "exploration": self.exploration_kind, "inference_backend": self.exploration.backend,
             "compute_us": self.compute.summary(1e6), "inference_us": self.inference.summary(1e6),
             "gc_collections": self.gc_control.collections, "gc_max_ms": self.gc_control.max_collect_s * 1e3,
         }
 
+    def _check_stale(self) -> float | None:
+        """Seconds since the last observation (None before the first); logs going stale and back."""
+        if self.last_observation_at is None:
+            return None
+        silent = time.monotonic() - self.last_observation_at
+        if silent > self.stale_after and not self.stale:
+            self.stale = True
+            self.stale_episodes += 1
+            self.get_logger().warning(f"stale input: no observation for {silent:.1f} s (is the sim running?)")
+        elif silent <= self.stale_after and self.stale:
+            self.stale = False
+            self.get_logger().info("observations again: input no longer stale")
+        return silent
+
     def _publish_diagnostics(self) -> None:
+        silent = self._check_stale()
         s = self.statistics()
         values = {k: v for k, v in s.items() if not isinstance(v, dict)}
         values.update(diagnostics.flatten("compute_us", s["compute_us"]))
         values.update(diagnostics.flatten("inference_us", s["inference_us"]))
         values.update(diagnostics.flatten("skipped", s["skipped"]))
         bad = sum(v for k, v in self.skipped.items() if k != TERMINAL)
+        values["seconds_since_observation"] = -1.0 if silent is None else silent
         level, message = diagnostics.OK, "ok"
-        if self.reloader.last_error:
+        if self.stale:
+            level, message = diagnostics.WARN, f"stale input: no observation for {silent:.1f} s"
+        elif self.reloader.last_error:
             level, message = diagnostics.WARN, "last reload failed: " + self.reloader.last_error
         elif bad:
             level, message = diagnostics.WARN, f"{bad} observations not answered"

@@ -114,7 +114,8 @@ class SimNode(Node):
                           if self.joints else None)
         self.clock_pub = self.create_publisher(Clock, names.CLOCK, 10) if self.publish_clock else None
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
-        self.action_sub = self.create_subscription(Action, names.ACTION, self._on_action, qos.CONTROL_SUBSCRIBER)
+        self.action_sub = self.create_subscription(Action, names.ACTION, self._on_action,
+                                                   qos.ACTION_GATE_SUBSCRIBER)
         self.create_service(Trigger, names.RESET, self._on_reset)
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
@@ -134,6 +135,7 @@ class SimNode(Node):
         self.last_action = self.gate.zero()
         self.reset_requested = False
         self.episode_return = 0.0
+        self.joints_pending = None
 
         # Statistics.
         self.latency = Samples(stats_window)
@@ -144,6 +146,8 @@ class SimNode(Node):
         self.misses = 0
         self.overruns = 0
         self.rejected = ReasonCounter()
+        self.next_reject_log: dict[str, float] = {}  # per reason: when the next line may be logged
+        self.unlogged_rejections = ReasonCounter()
         self.non_finite_observations = 0
         self.episode_returns: list[float] = []
         self.get_logger().info(
@@ -174,10 +178,17 @@ class SimNode(Node):
         if reason is not None:
             self.rejected[reason] += 1
             if reason != action_gate.TERMINAL:
-                self.get_logger().warning(
-                    f"action for episode {msg.episode} step {msg.step} ({len(msg.action)} values): {reason}"
-                    f" (current: episode {self.current[0]} step {self.current[1]})",
-                    throttle_duration_sec=1.0)
+                # One line a second per reason, decided before any formatting: a flood of bad
+                # actions must cost the loop a counter increment each, not a log call.
+                self.unlogged_rejections[reason] += 1
+                if received >= self.next_reject_log.get(reason, 0.0):
+                    self.next_reject_log[reason] = received + 1.0
+                    more = self.unlogged_rejections[reason] - 1
+                    self.unlogged_rejections[reason] = 0
+                    self.get_logger().warning(
+                        f"action for episode {msg.episode} step {msg.step} ({len(msg.action)} values): {reason}"
+                        f" (current: episode {self.current[0]} step {self.current[1]})"
+                        + (f"; {more} more rejected since the last report" if more > 0 else ""))
 
     def _on_reset(self, request, response):
         self.reset_requested = True
@@ -208,11 +219,16 @@ class SimNode(Node):
         self.episode_over = bool(terminated or truncated)
         self.published_at = time.monotonic()
         self.obs_pub.publish(msg)
-        if self.joint_pub is not None:
-            js = JointState(name=self.joints.names, position=self.joints.positions(),
-                            velocity=self.joints.velocities())
-            js.header.stamp = stamp
-            self.joint_pub.publish(js)
+        # joint_states (for tools, not for the policy) waits for slack time: the physics
+        # does not move before the next tick, which publishes it first if slack never came.
+        self.joints_pending = stamp if self.joint_pub is not None else None
+
+    def _publish_joints(self) -> None:
+        js = JointState(name=self.joints.names, position=self.joints.positions(),
+                        velocity=self.joints.velocities())
+        js.header.stamp = self.joints_pending
+        self.joints_pending = None
+        self.joint_pub.publish(js)
 
     def _reset_env(self) -> None:
         if self.episode >= 0:
@@ -227,6 +243,8 @@ class SimNode(Node):
     def _tick(self) -> None:
         """Apply the answer (or the fallback), step, publish."""
         self.ticks += 1
+        if self.joints_pending is not None:
+            self._publish_joints()
         if self.reset_requested or self.episode_over:
             self._reset_env()
             return
@@ -281,6 +299,9 @@ class SimNode(Node):
         """What can wait for slack time: services and parameters, diagnostics, garbage
         collection. True when something ran (the loop then looks at its state again)."""
         ran = False
+        if self.joints_pending is not None:
+            self._publish_joints()
+            ran = True
         if self.lean_wait and now >= self.next_housekeeping:
             self.executor_.spin_once(timeout_sec=0.0)
             self.next_housekeeping = now + self.housekeeping_period
@@ -337,6 +358,8 @@ class SimNode(Node):
                 continue
             self._wait(max(0.0, wake - now))
         if rclpy.ok(context=self.context):
+            if self.joints_pending is not None:
+                self._publish_joints()
             self._publish_diagnostics()
 
     # --- statistics ----------------------------------------------------------------

@@ -322,6 +322,11 @@ class McapScanner:
         if pending_chunk is not None:
             self._emit_chunk(pending_chunk, pending_indexes, result)
         self.offset = base + pos
+        if not live and not self.finished and not self.broken and not any("truncated at byte" in p for p in result.problems):
+            # Cut off between two records (a killed writer's last flush): nothing is broken,
+            # but the file is unfinished, which a reader of a finished bag is told.
+            result.problems.append(f"{self.path}: truncated at byte {self.offset} (no data end or footer: "
+                                   f"the writer stopped mid-file); the data before it is kept")
         return self._merge_unchunked(result)
 
     def _emit_chunk(self, chunk: tuple[int, bytes], indexes: list[bytes], result: ScanResult) -> None:

@@ -39,3 +39,14 @@ RECORDER_SUBSCRIBER = QoSProfile(
 
 DIAGNOSTICS_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                              reliability=ReliabilityPolicy.RELIABLE)
+
+# What sim_node subscribes to `action` with: every answer is checked against the current
+# observation (episode, step, stamp), so a short queue costs nothing, and a flood of bad or
+# foreign actions cannot push the policy's valid answer out of a depth-1 queue unseen;
+# each message is taken, rejected with a reason and counted.
+ACTION_GATE_SUBSCRIBER = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=100,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
