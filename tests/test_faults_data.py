@@ -1,0 +1,142 @@
+"""Faults of the data path, with real processes: the recorder SIGKILLed mid-run (the trainer
+learns from what is readable and says the bag was cut), and the trainer SIGKILLed again
+and again while it exports actors (policy_node never loads a half-written one; the trainer
+resumes from its last checkpoint)."""
+
+from __future__ import annotations
+
+import random
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from bags_support import Episode, make_loop, write_loop
+from ddpg_ros.bags import BagWriter, load_transitions
+from ddpg_ros.checkpoint import load_policy
+from fault_support import new_domain
+from recording_support import read_with_mcap, wait_for_log
+from ros_testing import ROOT, NodeProcess, make_checkpoint, read_json
+
+pytestmark = pytest.mark.timeout(240)
+
+SMALL = ["--threads", "1", "--no-progress", "--batch-size", "32", "--hidden", "32", "32"]
+
+
+def trainer_cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "trainer.cli", *args]
+
+
+def test_recorder_sigkilled_trainer_ingests_the_readable_part_and_reports_the_cut(tmp_path):
+    domain = new_domain()
+    ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
+    bag = tmp_path / "bag"
+    sim = NodeProcess("sim_node", domain, tmp_path, {"env_id": "Pendulum-v1", "mode": "realtime", "rate_hz": 100.0,
+                                                     "max_episode_steps": 100})
+    recorder = NodeProcess("recorder", domain, tmp_path, {"output": str(bag), "flush_period": 0.5,
+                                                          "max_file_duration": 1.5})
+    policy = None
+    try:
+        wait_for_log(recorder, "observation: publisher matched", 60)
+        policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt)})
+        wait_for_log(recorder, "action: publisher matched", 60)
+        time.sleep(4.0)
+        recorder.proc.send_signal(signal.SIGKILL)
+        assert recorder.wait(10) == -signal.SIGKILL
+    finally:
+        for node in (sim, policy, recorder):
+            if node is not None:
+                node.stop()
+    files = sorted(bag.glob("*.mcap"))
+    assert len(files) >= 2, files  # the finished ones are complete files
+    readable = read_with_mcap(bag)  # an independent reader: what the files hold
+    observations = readable["/observation"]
+    assert len(observations) >= 200, len(observations)
+    transitions, stats = load_transitions([bag])
+    assert len(transitions) >= len(observations) - 10 - len(observations) // 100  # minus episode ends
+
+    out = tmp_path / "run"
+    result = subprocess.run(trainer_cmd("bags", str(bag), "--updates", "40", "--out", str(out), *SMALL),
+                            cwd=ROOT, capture_output=True, text=True, timeout=180)
+    text = result.stdout + result.stderr
+    assert result.returncode == 0, text
+    assert "truncated" in text, text  # the cut is reported ...
+    used = int(re.search(r"after \d+ updates on (\d+) transitions", text).group(1))
+    assert used == len(transitions), (used, len(transitions))  # ... and everything before it used
+    assert (out / "actor.safetensors").exists()
+
+
+def reacher_bag(path: Path) -> Path:
+    """A synthetic loop with Reacher-v5's sizes (obs 10, act 2), written with our writer."""
+    with BagWriter(path, chunk_size=4096) as writer:
+        write_loop(writer, make_loop([Episode(300, "truncated")] * 2, dim=10))
+    return path
+
+
+def test_trainer_killed_mid_export_policy_never_loads_a_half_written_actor_and_trainer_resumes(tmp_path):
+    """An export every 5 updates of a tiny net: the trainer spends most of its time writing
+    files, so SIGKILLs at random moments land in the middle of exports."""
+    bag = reacher_bag(tmp_path / "bag")
+    out = tmp_path / "run"
+    actor, training = out / "actor.safetensors", out / "checkpoint.safetensors"
+    common = ["--env", "Reacher-v5", "--export-every", "5", "--log-every", "50", "--out", str(out), *SMALL]
+    rng = random.Random(0)
+    logs = []
+
+    def start(*extra: str) -> subprocess.Popen:
+        log = open(tmp_path / f"trainer{len(logs)}.log", "w")
+        logs.append(log)
+        return subprocess.Popen(trainer_cmd("bags", str(bag), "--updates", "1000000", *common, *extra),
+                                cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+
+    domain = new_domain()
+    trainer = start()
+    policy = None
+    steps_at_kill = []
+    try:
+        end = time.monotonic() + 120
+        while not actor.exists():
+            assert trainer.poll() is None and time.monotonic() < end, (tmp_path / "trainer0.log").read_text()
+            time.sleep(0.05)
+        policy = NodeProcess("policy_node", domain, tmp_path, {
+            "checkpoint": str(actor), "watch_period": 0.02, "stats_file": str(tmp_path / "policy.json")})
+        wait_for_log(policy, "loaded", 60)
+        for kill in range(3):
+            # Once this trainer is exporting (a new file in place), kill it at a random moment.
+            seen = actor.stat().st_ino
+            end = time.monotonic() + 120
+            while actor.stat().st_ino == seen:
+                assert trainer.poll() is None and time.monotonic() < end, \
+                    (tmp_path / f"trainer{kill}.log").read_text()
+                time.sleep(0.02)
+            time.sleep(rng.uniform(0.2, 1.0))
+            assert trainer.poll() is None, (tmp_path / f"trainer{kill}.log").read_text()
+            trainer.send_signal(signal.SIGKILL)
+            trainer.wait(10)
+            steps_at_kill.append(load_policy(actor)[1].step)  # the file in place is always whole
+            # The last resume runs to its time limit and ends cleanly, exporting once more.
+            trainer = start("--resume", str(training), *(["--time-limit", "3"] if kill == 2 else []))
+        assert trainer.wait(120) == 0, (tmp_path / f"trainer{len(logs) - 1}.log").read_text()
+        time.sleep(0.5)  # policy_node picks up the last export
+    finally:
+        if trainer.poll() is None:
+            trainer.kill()
+            trainer.wait()
+        for log in logs:
+            log.close()
+        code = policy.stop() if policy is not None else None
+    assert code == 0, policy.log()
+    stats = read_json(tmp_path / "policy.json")
+    # Many reloads while the trainer was being killed, not one of them of a broken file.
+    assert stats["reloads"] >= 8, stats
+    assert stats["reload_failures"] == 0 and not stats["last_reload_error"], stats
+    assert "reload failed" not in policy.log()
+    # Each resume went on from the last checkpoint: the exported actor's step only grows.
+    final_step = load_policy(actor)[1].step
+    assert steps_at_kill == sorted(steps_at_kill) and final_step > steps_at_kill[-1] > 0, (steps_at_kill, final_step)
+    for i in range(1, len(logs)):
+        assert "resumed" in (tmp_path / f"trainer{i}.log").read_text()
