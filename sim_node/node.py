@@ -38,7 +38,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from ddpg_ros.envs import make_env
-from ddpg_ros.ros import diagnostics, names, qos
+from ddpg_ros.ros import diagnostics, discovery, names, qos
 from ddpg_ros.ros.lean import GcControl, LeanWait
 from ddpg_ros.ros.node_main import ConfigError, declare, run_node
 from ddpg_ros.ros.stats import ReasonCounter, Samples
@@ -153,7 +153,7 @@ class SimNode(Node):
         self.get_logger().info(
             f"{self.env_id}: mode={self.mode} rate={self.rate_hz:.1f} Hz fallback={self.fallback} "
             f"obs_dim={self.env.observation_space.shape[0]} act_dim={self.gate.act_dim}"
-            + (f" joints={len(self.joints.names)}" if self.joints else ""))
+            + (f" joints={len(self.joints.names)}" if self.joints else "") + f"; {discovery.describe()}")
 
     # --- callbacks -----------------------------------------------------------------
     def _on_action(self, msg: Action) -> None:

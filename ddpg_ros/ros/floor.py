@@ -26,6 +26,7 @@ import rclpy
 from ddpg_ros_msgs.msg import Action, Observation
 
 from ddpg_ros.ros import qos
+from ddpg_ros.ros.discovery import localhost_by_default
 from ddpg_ros.ros.lean import GcControl, LeanWait
 
 PING = "latency_floor/ping"
@@ -146,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--match-timeout", type=float, default=60.0)
     args = parser.parse_args(argv)
+    localhost_by_default()
     rclpy.init()
     try:
         return echo(args) if args.role == "echo" else ping(args)

@@ -39,6 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ddpg_ros.ros.discovery import localhost_by_default
 from ddpg_ros.ros.launcher import LaunchError, NodeSpec, apply_overrides, command
 
 PERCENTILES = (("p50_ms", 50), ("p90_ms", 90), ("p99_ms", 99), ("p999_ms", 99.9))
@@ -319,7 +320,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"latency: error: --domain must be in 0..232 (0..101 is safe on Linux), got {domain}", file=sys.stderr)
         return 2
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain), "PYTHONUNBUFFERED": "1"}
-    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    localhost_by_default(env)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     json_path = args.json or out / "latency.json"

@@ -13,6 +13,8 @@ from typing import Callable
 import rclpy
 from rclpy.executors import ExternalShutdownException
 
+from ddpg_ros.ros.discovery import localhost_by_default
+
 
 class ConfigError(ValueError):
     """A parameter value the node cannot run with; the message says which and why."""
@@ -22,6 +24,7 @@ def run_node(make_node: Callable, args: list[str] | None = None) -> int:
     from ddpg_ros.checkpoint import CheckpointError
     from ddpg_ros.envs import EnvError
 
+    localhost_by_default()  # discovery stays on this host unless the user set a range
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     code = 0

@@ -52,6 +52,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from ddpg_ros.bags import BagWriter, BagWriterError, QosProfile
 from ddpg_ros.ros import names
+from ddpg_ros.ros.discovery import localhost_by_default
 from ddpg_ros.ros import qos as loop_qos
 from ddpg_ros.ros.node_main import ConfigError, declare
 
@@ -268,6 +269,7 @@ def main(args: list[str] | None = None) -> int:
     # Our own signal handling: rclpy's would shut the context down at once, and what the
     # subscription queues still hold would be lost. Here a signal only ends the spin.
     stop: list[int] = []
+    localhost_by_default()  # discovery stays on this host unless the user set a range
     rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda signum, frame: stop.append(signum))
