@@ -158,7 +158,7 @@ class BagsTrainer:
             self.log(f"trainer: skipped: {problem}")
         self._problems_shown = len(stats.problems)
         for key, info in stats.streams.items():
-            if key not in self._streams_shown and info.env_id:
+            if key not in self._streams_shown and info.env_id and info.act_dim is not None:
                 self._streams_shown.add(key)
                 note = "" if info.env_id == self.env_id else f" (training for {self.env_id}: sizes must match)"
                 self.log(f"trainer: reading {info.bag} {info.namespace or '/'}: env {info.env_id}, "

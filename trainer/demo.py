@@ -126,6 +126,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--exploration", default="gaussian", choices=("none", "gaussian", "ou", "param"))
     parser.add_argument("--exploration-sigma", type=float, default=0.2)
     parser.add_argument("--split-s", type=float, default=30.0, help="the recorder starts a new .mcap this often")
+    parser.add_argument("--loop-nice", type=int, default=10,
+                        help="nice value of the three nodes: in lockstep they would take every cycle the "
+                             "trainer leaves, and the trainer is what the demo waits for (0: same priority)")
     parser.add_argument("--namespace", default="/demo")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("trainer_args", nargs="*", help="after --: more `trainer bags` options (e.g. --preset paper)")
@@ -167,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
             return 1
         launcher = subprocess.Popen(
             [sys.executable, "-m", "ddpg_ros.ros.launcher", str(run / "loop.yaml")], env=env, cwd=run,
-            stdout=launcher_log, stderr=subprocess.STDOUT, start_new_session=True)
+            stdout=launcher_log, stderr=subprocess.STDOUT, start_new_session=True,
+            preexec_fn=(lambda: os.nice(args.loop_nice)) if args.loop_nice else None)
         while trainer.poll() is None and not stop:
             if launcher.poll() is not None:
                 print(f"[demo] the loop stopped (launcher exit code {launcher.returncode}); "
@@ -205,7 +209,9 @@ def main(argv: list[str] | None = None) -> int:
         published = sim["steps"] + sim["episodes"]
         recorded = rec["messages"].get(f"{args.namespace.rstrip('/')}/observation", 0)
         print(f"[demo] the sim published {published} observations in {sim['steps']} steps "
-              f"({sim['achieved_rate_hz']:.0f} steps/s); the recorder has {recorded} of them", flush=True)
+              f"({sim['achieved_rate_hz']:.0f} steps/s); the recorder has {recorded} of them"
+              + ("" if recorded >= published else " (the nodes stop together: one in flight at the stop can miss it)"),
+              flush=True)
     except (OSError, KeyError, TypeError, ValueError):
         pass
     print(f"[demo] final actor {run / 'trainer' / 'actor.safetensors'}, training checkpoint "
