@@ -4,6 +4,7 @@ by readers that are not ours: the mcap library with mcap_ros2's decoder, and ros
 from __future__ import annotations
 
 import signal
+import sys
 import time
 
 import pytest
@@ -107,7 +108,12 @@ def test_sigkill_leaves_a_readable_bag(tmp_path):
     assert len(transitions) >= len(observations) - 10
 
 
-def test_bad_parameters_exit_2_without_touching_the_output(tmp_path):
+def test_bad_parameters_exit_2_without_touching_the_output(tmp_path, monkeypatch):
+    """Also: `ros2 run ddpg_ros recorder` finds this recorder through the ament index."""
+    from test_ros_install import ros2run_find
+
+    monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
+    found = ros2run_find("ddpg_ros", "recorder")
     domain = new_domain()
     taken = tmp_path / "taken"
     taken.mkdir()
@@ -115,7 +121,8 @@ def test_bad_parameters_exit_2_without_touching_the_output(tmp_path):
     cases = [({"output": str(tmp_path / "a"), "compression": "bzip9"}, "compression must be one of"),
              ({"output": str(taken)}, "exists and is not an empty directory"),
              ({"output": str(tmp_path / "b"), "record_loop": False}, "nothing to record")]
-    nodes = [NodeProcess("recorder", domain, tmp_path, params) for params, _ in cases]
+    nodes = [NodeProcess("recorder", domain, tmp_path, params, executable_path=found if i == 0 else None)
+             for i, (params, _) in enumerate(cases)]
     for node, (params, message) in zip(nodes, cases):
         assert node.wait(60) == 2, node.log()
         assert message in node.log()
