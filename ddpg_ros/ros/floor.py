@@ -27,7 +27,7 @@ from ddpg_ros_msgs.msg import Action, Observation
 
 from ddpg_ros.ros import qos
 from ddpg_ros.ros.discovery import localhost_by_default
-from ddpg_ros.ros.lean import GcControl, LeanWait
+from ddpg_ros.ros.lean import GcControl, LeanWait, realtime_priority_from_env
 
 PING = "latency_floor/ping"
 PONG = "latency_floor/pong"
@@ -148,6 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--match-timeout", type=float, default=60.0)
     args = parser.parse_args(argv)
     localhost_by_default()
+    print(realtime_priority_from_env(), flush=True)
     rclpy.init()
     try:
         return echo(args) if args.role == "echo" else ping(args)

@@ -221,10 +221,12 @@ def measure_loop(args, env: dict, work: Path, checkpoint: Path) -> dict:
         if code != 0:
             raise RunError(f"{name} exited with {code}:\n{kids.log_tail(name)}")
     sim_stats = json.loads(sim_json.read_text())
+    scheduling = next((line.split("]: ", 1)[-1] for line in (work / "sim_node.log").read_text().splitlines()
+                       if "scheduling:" in line), "")
     policy_stats = json.loads(policy_json.read_text()) if policy_json.exists() else {}
     samples = np.load(lat_file)
     out = {"summary": summarize(samples, sim_stats["deadline_misses"]), "samples": samples,
-           "sim": sim_stats, "policy": policy_stats}
+           "sim": sim_stats, "policy": policy_stats, "scheduling": scheduling}
     if args.record:
         rec = json.loads(rec_json.read_text()) if rec_json.exists() else {}
         out["recorder"] = rec
@@ -299,6 +301,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--set", "-s", action="append", default=[], metavar="NODE.PARAM=VALUE",
                         help="a node parameter, e.g. sim_node.fallback=zero (repeatable)")
     parser.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID or by pid)")
+    parser.add_argument("--rt-priority", type=int, default=None, metavar="N",
+                        help="SCHED_FIFO priority 1..99 for the loop's and the floor's processes alike "
+                             "($DDPG_ROS_RT_PRIORITY; needs CAP_SYS_NICE; default: as the environment says)")
     parser.add_argument("--no-floor", action="store_true", help="skip the floor (ratios are then NaN)")
     budget = parser.add_argument_group("budget (exit 1 when exceeded)")
     budget.add_argument("--max-p99-ratio", type=float, help="loop p99 at most this times the floor's p99")
@@ -321,6 +326,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain), "PYTHONUNBUFFERED": "1"}
     localhost_by_default(env)
+    if args.rt_priority is not None:
+        env["DDPG_ROS_RT_PRIORITY"] = str(args.rt_priority)
     out = args.out
     out.mkdir(parents=True, exist_ok=True)
     json_path = args.json or out / "latency.json"
@@ -356,6 +363,7 @@ def main(argv: list[str] | None = None) -> int:
     result = {
         "config": {"env": args.env, "rate_hz": args.rate, "steps": args.steps, "floor_steps": args.floor_steps,
                    "record": args.record, "checkpoint": str(checkpoint), "domain": domain, "set": args.set,
+                   "rt_priority": env.get("DDPG_ROS_RT_PRIORITY", ""), "scheduling": loop.get("scheduling", ""),
                    "cpus": os.cpu_count()},
         "loop": loop["summary"], "floor": floor["summary"],
         "ratio": ratios(loop["summary"], floor["summary"]),
@@ -382,6 +390,7 @@ def main(argv: list[str] | None = None) -> int:
           f"p99 {comp.get('p99', float('nan')):.1f}; load average {load_start} -> {result['load_average_end']}")
     if args.record:
         print(f"recorder: {result.get('recorder', {}).get('messages')} in {loop.get('bag')}")
+    print(f"sim_node {result['config']['scheduling'] or 'scheduling: ?'}")
     print(f"latency: wrote {json_path} and {png_path}")
     if failures:
         for f in failures:

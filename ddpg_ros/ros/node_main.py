@@ -14,6 +14,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 
 from ddpg_ros.ros.discovery import localhost_by_default
+from ddpg_ros.ros.lean import realtime_priority_from_env
 
 
 class ConfigError(ValueError):
@@ -25,11 +26,13 @@ def run_node(make_node: Callable, args: list[str] | None = None) -> int:
     from ddpg_ros.envs import EnvError
 
     localhost_by_default()  # discovery stays on this host unless the user set a range
+    scheduling = realtime_priority_from_env()  # before rclpy.init: its threads inherit it
     rclpy.init(args=sys.argv if args is None else args)
     node = None
     code = 0
     try:
         node = make_node()
+        node.get_logger().info(scheduling)
         node.run()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
