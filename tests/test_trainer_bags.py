@@ -121,6 +121,20 @@ def _reacher_bag(path: Path, episodes: int = 2, length: int = 300) -> Path:
     return path
 
 
+def _garble_second_chunk(mcap: Path) -> None:
+    """Flip bytes inside the second chunk record (opcode 6) of an .mcap file."""
+    data = bytearray(mcap.read_bytes())
+    pos, chunks = 8, []
+    while pos < len(data) and data[pos] != 0x0F:  # up to the footer
+        op, length = data[pos], int.from_bytes(data[pos + 1:pos + 9], "little")
+        if op == 6:
+            chunks.append(pos)
+        pos += 9 + length
+    for i in range(chunks[1] + 80, chunks[1] + 120):
+        data[i] ^= 0x5A
+    mcap.write_bytes(bytes(data))
+
+
 def _foreign_bag(path: Path) -> Path:
     store = typestore()
     String = store.types["std_msgs/msg/String"]
@@ -137,11 +151,13 @@ def test_bad_bags_are_skipped_with_a_message_and_the_valid_ones_used(tmp_path, t
     cut_file = next(cut.glob("*.mcap"))
     data = cut_file.read_bytes()
     cut_file.write_bytes(data[: len(data) // 2])
+    flipped = _reacher_bag(tmp_path / "flipped")
+    _garble_second_chunk(next(flipped.glob("*.mcap")))
     garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(os.urandom(5000))
     foreign = _foreign_bag(tmp_path / "foreign")
     out = tmp_path / "run"
-    result = trainer("bags", str(good), str(cut), str(garbage), str(foreign), "--env", "Reacher-v5",
+    result = trainer("bags", str(good), str(cut), str(flipped), str(garbage), str(foreign), "--env", "Reacher-v5",
                      "--updates", "40", "--log-every", "20", "--batch-size", "32", "--hidden", "32", "32",
                      "--out", str(out), *SMALL)
     assert result.returncode == 0, result.stdout + result.stderr
@@ -149,8 +165,9 @@ def test_bad_bags_are_skipped_with_a_message_and_the_valid_ones_used(tmp_path, t
     assert any(str(garbage) in line for line in skipped), skipped
     assert any(str(foreign) in line and "no ddpg_ros_msgs Observation/Action topics" in line for line in skipped)
     assert any(str(cut) in line and "truncated" in line for line in skipped), skipped
+    assert any(str(flipped) in line and "chunk skipped" in line for line in skipped), skipped
     used = int(re.search(r"(\d+) transitions; episodes", result.stdout).group(1))
-    assert 600 < used < 1200  # all of the good bag, and the chunks before the cut
+    assert 1200 < used < 1800  # all of the good bag, the chunks before the cut, all chunks but one
     assert "after 40 updates on" in result.stdout
     assert load_policy(out / "actor.safetensors")[1].env_id == "Reacher-v5"
 
