@@ -10,11 +10,13 @@ ddpg_ros.bags.BagWriter (rclpy-free) with its receive time.
 
 Losing nothing: every subscription is reliable with a deep keep-last queue (qos_depth,
 default 10000: ten seconds of a 1 kHz topic), which the loop's reliable publishers (depth
-1000) back up. Where publishers already exist their offered QoS decides (best effort if any
+10000) back up. Where publishers already exist their offered QoS decides (best effort if any
 offers only that, since a reliable subscription would not match it; transient local only if
 all offer it); the extra topics are subscribed to once a publisher appears, as rosbag2 does.
 The loop's topics are subscribed to at once with the loop's publisher QoS (transient local),
-so a recorder matched a moment after the loop started still gets its first messages.
+so a recorder matched a few seconds after the loop started (all nodes starting at once, as
+the demo does, took up to 3 s to match) still gets the first messages from the publishers'
+history.
 What the publishers offered is written into the bag (metadata.yaml and the MCAP channel),
 taken from the graph when a topic's first message arrives.
 
