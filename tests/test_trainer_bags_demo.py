@@ -1,0 +1,59 @@
+"""`make demo`'s script, short: the closed loop runs, learns a little, and ends cleanly."""
+
+from __future__ import annotations
+
+import csv
+import os
+import re
+import subprocess
+import sys
+
+import pytest
+
+from ddpg_ros.checkpoint import load_policy
+from recording_support import new_domain
+from ros_testing import ROOT, ros_env
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_demo_runs_the_closed_loop_and_stops_every_process(tmp_path):
+    result = subprocess.run(
+        [sys.executable, "-m", "trainer.demo", "--out", str(tmp_path), "--time-limit", "25", "--eval-every", "400",
+         "--eval-episodes", "2", "--export-every", "100", "--split-s", "5"],
+        cwd=ROOT, env={**ros_env(new_domain()), "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+        timeout=180)
+    out = result.stdout
+    assert result.returncode == 0, out + result.stderr
+    assert "[demo] all processes stopped cleanly" in out
+    (run,) = tmp_path.glob("demo-*")
+    launcher_log = (run / "logs" / "launcher.log").read_text()
+    pids = [int(p) for p in re.findall(r"started \S+ \(pid (\d+)\)", launcher_log)]
+    assert len(pids) == 3 and not any(_alive(p) for p in pids), launcher_log[-2000:]
+
+    # The printed curve is the CSV's, starting with the initial actor.
+    with (run / "trainer" / "learning_curve.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) >= 2 and float(rows[0]["step"]) == 0 and float(rows[-1]["step"]) > 0
+    assert "learning curve (noise-free evaluation of the exported actor):" in out
+    assert f"{float(rows[-1]['eval_return_mean']):.1f}" in out
+    assert (run / "trainer" / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
+
+    # The loop ran on the trainer's actors: policy_node reloaded them, the recorder kept all.
+    policy = __import__("json").loads((run / "logs" / "policy.json").read_text())
+    assert policy["reloads"] >= 2 and policy["reload_failures"] == 0
+    assert "the recorder has" in out
+    published, recorded = map(int, re.search(r"published (\d+) observations .* the recorder has (\d+)", out).groups())
+    assert published > 1000 and recorded >= published - 1
+    assert len(list((run / "bags" / "loop").glob("*.mcap"))) >= 2  # split every 5 s
+    actor, meta = load_policy(run / "trainer" / "actor.safetensors")
+    assert meta.env_id == "Pendulum-v1" and meta.step > 0
+    assert (run / "trainer" / "checkpoint.safetensors").exists()
