@@ -41,6 +41,11 @@ def run_node(make_node: Callable, args: list[str] | None = None) -> int:
         name = node.get_name() if node is not None else os.path.basename(sys.argv[0])
         print(f"[FATAL] [{name}]: {exc}", file=sys.stderr, flush=True)
         code = 2
+    except Exception:
+        # A SIGINT shuts the context down under a running lean loop (ddpg_ros.ros.lean): the
+        # next rcl call fails with "context is not valid". That is a requested stop.
+        if node is None or rclpy.ok(context=node.context):
+            raise
     finally:
         if node is not None:
             try:
