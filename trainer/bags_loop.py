@@ -123,6 +123,7 @@ class BagsTrainer:
         self._preloaded = preloaded
         self.update = start_update
         self.exports = start_exports
+        self._exported_at: int | None = None
         self.transitions = 0
         self.episodes = EpisodeReturns()
         self._problems_shown = 0
@@ -171,6 +172,7 @@ class BagsTrainer:
     def export(self) -> None:
         """The actor for policy_node (atomic), and the training checkpoint for --resume."""
         self.exports += 1
+        self._exported_at = self.update
         meta = self._meta()
         save_policy(self.out / POLICY_FILE, self.agent.actor, meta)
         save_training(self.out / TRAINING_FILE, self.agent, meta,
@@ -279,7 +281,8 @@ class BagsTrainer:
                 self.ingest()
             except NoDataError:
                 pass
-        self.export()
+        if self.update != self._exported_at:
+            self.export()
         if curve is not None and (last_eval is None or self.update % opt.eval_every) and self.update > 0 \
                 and stopped_by != "interrupted":
             last_eval = self._evaluate(curve, start)
