@@ -128,3 +128,50 @@ def test_bad_parameters_exit_2_without_touching_the_output(tmp_path, monkeypatch
         assert message in node.log()
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
     assert [p.name for p in taken.iterdir()] == ["x"]
+
+
+def test_extra_topics_take_the_qos_their_publishers_offer(tmp_path):
+    """A best-effort publisher (a reliable reader would never match it) and a latched,
+    transient-local one that published before the recorder existed: both recorded, and the
+    offered QoS written into metadata.yaml as the publishers offered it."""
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    from ros_testing import Probe
+
+    domain = new_domain()
+    probe = Probe(domain)
+    bag = tmp_path / "bag"
+    try:
+        fast = probe.node.create_publisher(String, "chatter", QoSProfile(
+            depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST))
+        latched = probe.node.create_publisher(String, "/latched", QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+        latched.publish(String(data="published before the recorder started"))
+        recorder = NodeProcess("recorder", domain, tmp_path, {
+            "output": str(bag), "record_loop": False, "topics": ["chatter", "/latched"],
+            "stats_file": str(tmp_path / "recorder.json")})
+        try:
+            probe.spin_until(lambda: "/chatter: publisher matched" in recorder.log()
+                             and "/latched: publisher matched" in recorder.log(), 60, "the recorder's subscriptions")
+            probe.spin_for(0.5)
+            for i in range(100):
+                fast.publish(String(data=f"message {i}"))
+                probe.spin_for(0.005)
+            probe.spin_for(1.0)
+        finally:
+            assert recorder.stop() == 0, recorder.log()
+    finally:
+        probe.close()
+    log = recorder.log()
+    assert "subscribed to /chatter (std_msgs/msg/String, best_effort, volatile" in log
+    assert "subscribed to /latched (std_msgs/msg/String, reliable, transient_local" in log
+    messages = read_with_mcap(bag)
+    assert [m.data for _, m in messages["/latched"]] == ["published before the recorder started"]
+    chatter = [int(m.data.split()[1]) for _, m in messages["/chatter"]]
+    assert chatter == sorted(set(chatter)) and len(chatter) >= 95  # best effort: localhost hardly drops any
+    info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    offered = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]
+               for t in info["topics_with_message_count"]}
+    assert offered["/chatter"]["reliability"] == "best_effort"
+    assert offered["/latched"]["durability"] == "transient_local"
