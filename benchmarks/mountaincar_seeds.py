@@ -46,7 +46,7 @@ def main() -> None:
         print(f"seed {seed}: " + ", ".join(f"{s}: {m:.1f}" for s, m in curve), flush=True)
     solved = [s for s, r in finals.items() if r >= SOLVED]
     print(f"\n{args.noise} sigma {args.noise_sigma}, {args.steps} steps, {args.eval_episodes} eval episodes")
-    print(f"final returns: " + ", ".join(f"seed {s}: {r:.1f}" for s, r in finals.items()))
+    print("final returns: " + ", ".join(f"seed {s}: {r:.1f}" for s, r in finals.items()))
     print(f"solved (>= {SOLVED}): {len(solved)} of {len(finals)} seeds")
 
 

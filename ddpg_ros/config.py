@@ -24,8 +24,9 @@ class NetworkConfig:
     # Index of the critic's hidden layer that receives the action: 0 joins it at the
     # input (modern), 1 at the second layer (the paper).
     critic_action_layer: int = 0
-    # Final layers uniform in +-final_init (the paper's 3e-3); others fan-in uniform.
-    final_init: float = 3e-3
+    # Final layers uniform in +-final_init (the paper's 3e-3); None: fan-in uniform like
+    # every other layer (torch's default, which CleanRL and Stable-Baselines3 keep).
+    final_init: float | None = None
 
 
 @dataclass(frozen=True)
@@ -68,7 +69,7 @@ class DDPGConfig:
 PRESETS: dict[str, DDPGConfig] = {
     "paper": DDPGConfig(
         preset="paper",
-        network=NetworkConfig(hidden=(400, 300), batch_norm=True, critic_action_layer=1),
+        network=NetworkConfig(hidden=(400, 300), batch_norm=True, critic_action_layer=1, final_init=3e-3),
         actor_lr=1e-4,
         critic_lr=1e-3,
         critic_weight_decay=1e-2,

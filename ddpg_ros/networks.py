@@ -23,8 +23,10 @@ def _fan_in_init(layer: nn.Linear) -> nn.Linear:
     return layer
 
 
-def _final_init(layer: nn.Linear, bound: float) -> nn.Linear:
-    # Small final weights keep initial actions and Q values near zero.
+def _final_init(layer: nn.Linear, bound: float | None) -> nn.Linear:
+    # Small final weights keep initial actions and Q values near zero (the paper's choice).
+    if bound is None:
+        return _fan_in_init(layer)
     nn.init.uniform_(layer.weight, -bound, bound)
     nn.init.uniform_(layer.bias, -bound, bound)
     return layer

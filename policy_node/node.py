@@ -15,7 +15,6 @@ observation came for a while.
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
@@ -28,7 +27,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from ddpg_ros.checkpoint import CheckpointError
+from ddpg_ros.checkpoint import CheckpointError, atomic_write_bytes
 from ddpg_ros.ros import diagnostics, names, qos
 from ddpg_ros.ros.lean import GcControl, LeanWait
 from ddpg_ros.ros.node_main import ConfigError, declare, run_node
@@ -262,11 +261,7 @@ class PolicyNode(Node):
     def close(self) -> None:
         self.gc_control.stop()
         if self.stats_file:
-            path = Path(self.stats_file)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(path.suffix + f".{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(self.statistics(), indent=2))
-            os.replace(tmp, path)
+            atomic_write_bytes(Path(self.stats_file), json.dumps(self.statistics(), indent=2).encode())
 
 
 def main(args: list[str] | None = None) -> int:

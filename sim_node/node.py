@@ -20,9 +20,9 @@ t to receiving the action that echoes its stamp.
 from __future__ import annotations
 
 import array
+import io
 import json
 import math
-import os
 import time
 from pathlib import Path
 
@@ -37,6 +37,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
+from ddpg_ros.checkpoint import atomic_write_bytes
 from ddpg_ros.envs import make_env
 from ddpg_ros.ros import diagnostics, discovery, names, qos
 from ddpg_ros.ros.lean import GcControl, LeanWait
@@ -75,6 +76,8 @@ class SimNode(Node):
         self.publish_clock = p("publish_clock", False, "publish simulated time on /clock and stamp with it")
         self.max_steps = p("max_steps", 0, "stop after this many physics steps; 0 = run until stopped")
         self.wait_for_policy = p("wait_for_policy", True, "start only once a policy subscribes and publishes")
+        self.min_subscribers = p("min_subscribers", 1,
+                                 "with wait_for_policy: observation subscribers to wait for (2: policy and recorder)")
         self.diagnostics_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
         self.stats_file = p("stats_file", "", "write the final statistics as JSON here at exit")
         self.latency_file = p("latency_file", "", "write every round-trip latency (seconds, .npy) here at exit")
@@ -275,7 +278,8 @@ class SimNode(Node):
         while rclpy.ok(context=self.context):
             # Matched endpoints both ways (not just graph entries), then a moment more: the
             # peer may still be matching our writer when we already see its reader.
-            if self.obs_pub.get_subscription_count() > 0 and self.action_sub.get_publisher_count() > 0:
+            if (self.obs_pub.get_subscription_count() >= self.min_subscribers
+                    and self.action_sub.get_publisher_count() > 0):
                 end = time.monotonic() + 0.5
                 while time.monotonic() < end:
                     self.executor_.spin_once(timeout_sec=end - time.monotonic())
@@ -395,17 +399,11 @@ class SimNode(Node):
     def close(self) -> None:
         self.gc_control.stop()
         if self.latency_file:
-            path = Path(self.latency_file)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_name(path.name + f".{os.getpid()}.tmp.npy")
-            np.save(tmp, self.latency.values())
-            os.replace(tmp, path)
+            buffer = io.BytesIO()
+            np.save(buffer, self.latency.values())
+            atomic_write_bytes(Path(self.latency_file), buffer.getvalue())
         if self.stats_file:
-            path = Path(self.stats_file)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(path.suffix + f".{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(self.statistics(), indent=2))
-            os.replace(tmp, path)
+            atomic_write_bytes(Path(self.stats_file), json.dumps(self.statistics(), indent=2).encode())
         s = self.statistics()
         self.get_logger().info(
             f"stopped after {s['steps']} steps, {s['episodes']} episodes: rate {s['achieved_rate_hz']:.2f} Hz, "

@@ -14,7 +14,6 @@ import textwrap
 import time
 from pathlib import Path
 
-import pytest
 
 from bags_support import Episode, make_loop, write_loop
 from ddpg_ros.bags import BagWriter, load_transitions

@@ -31,6 +31,9 @@ def test_paper_preset_is_lillicrap_section_7():
 def test_modern_preset_has_no_batch_norm_and_param_noise_brings_layer_norm():
     modern = make_config("modern")
     assert modern.network.hidden == (256, 256) and not modern.network.batch_norm
+    # Final layers keep torch's fan-in init, as CleanRL and SB3 do: +-1/sqrt(256), not +-3e-3.
+    head = Critic(3, 1, modern.network).head
+    assert 3e-3 < head.weight.abs().max() <= 1 / 16
     actor = Actor(3, 1, make_config("modern", noise="param").network)
     assert any(isinstance(m, nn.LayerNorm) for m in actor.modules())
     assert all(p.dim() in (1, 2) for p in perturbable_parameters(actor))

@@ -52,7 +52,9 @@ def run_loop(tmp_path, env_id: str, mode: str, steps: int, extra_sim: dict | Non
                          namespace=namespace or None)
     # The probe must be matched before the sim starts, or it misses the first observations.
     probe.spin_until(lambda: probe.node.count_publishers("action") > 0, 30, "policy_node")
+    # min_subscribers 2: the sim starts once both the policy and the probe are matched.
     sim_params = {"env_id": env_id, "mode": mode, "max_steps": steps, "max_episode_steps": 200,
+                  "min_subscribers": 2,
                   "stats_file": str(tmp_path / "sim.json"), **(extra_sim or {})}
     sim = NodeProcess("sim_node", domain, tmp_path, sim_params, namespace=namespace or None)
     try:
@@ -129,7 +131,7 @@ def test_two_namespaces_run_side_by_side_without_cross_talk(tmp_path):
         for ns, env_id in loops.items():
             d = tmp_path / ns.strip("/")
             sims.append(NodeProcess("sim_node", domain, d, {
-                "env_id": env_id, "mode": "lockstep", "max_steps": 500,
+                "env_id": env_id, "mode": "lockstep", "max_steps": 500, "min_subscribers": 2,
                 "stats_file": str(d / "sim.json")}, namespace=ns))
         procs += sims
         while any(s.proc.poll() is None for s in sims):
@@ -147,7 +149,10 @@ def test_two_namespaces_run_side_by_side_without_cross_talk(tmp_path):
         sim, policy = read_json(d / "sim.json"), read_json(d / "policy.json")
         observations, actions = records[ns]
         assert {m.header.frame_id for _, m in observations} == {env_id}
-        check_pairs(observations, actions, env_id)
+        # Two lockstep loops saturate both cores; a policy starved past action_timeout is a
+        # counted miss with the fallback applied, not cross-talk, so misses may go unanswered.
+        check_pairs(observations, actions, env_id, unanswered_allowed=sim["deadline_misses"])
+        assert sim["deadline_misses"] <= 0.2 * sim["steps"], sim
         assert sim["steps"] == 500 and sim["env_id"] == env_id
         # Cross-talk would show as answers to unknown steps and wrong-size observations.
         assert not any(sim["rejected"].get(r) for r in ("unknown_step", "stamp_mismatch", "wrong_length")), sim
@@ -168,6 +173,7 @@ def test_simulated_time_on_clock_drives_the_stamps(tmp_path):
     probe.spin_until(lambda: probe.node.count_publishers("action") > 0, 30, "policy_node")
     sim = NodeProcess("sim_node", domain, tmp_path, {
         "env_id": "Pendulum-v1", "mode": "lockstep", "publish_clock": True, "max_steps": 150,
+        "min_subscribers": 2,
         "max_episode_steps": 100, "stats_file": str(tmp_path / "sim.json")})
     try:
         probe.spin_until(lambda: sim.proc.poll() is not None, 90, "sim_node to finish")

@@ -15,7 +15,7 @@ rows that may still be joined by later data are handed back as pending, not coun
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import numpy as np
 

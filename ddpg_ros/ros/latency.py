@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from ddpg_ros.ros.discovery import localhost_by_default
-from ddpg_ros.ros.launcher import LaunchError, NodeSpec, apply_overrides, command
+from ddpg_ros.ros.launcher import LaunchError, NodeSpec, apply_overrides, command, stop_processes
 
 PERCENTILES = (("p50_ms", 50), ("p90_ms", 90), ("p99_ms", 99), ("p999_ms", 99.9))
 COLUMNS = ("p50_ms", "p90_ms", "p99_ms", "p999_ms", "max_ms", "misses")
@@ -135,17 +135,8 @@ class Children:
         return path.read_text()[-n:] if path.exists() else ""
 
     def stop(self, grace_s: float = 10.0) -> dict[str, int]:
-        for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-            running = [p for _, p, _ in self.procs if p.poll() is None]
-            for p in running:
-                try:
-                    p.send_signal(sig)
-                except ProcessLookupError:
-                    pass
-            end = time.monotonic() + wait_s
-            while running and time.monotonic() < end and any(p.poll() is None for p in running):
-                time.sleep(0.05)
-        codes = {name: p.wait() for name, p, _ in self.procs}
+        codes = dict(zip((name for name, _, _ in self.procs),
+                         stop_processes([p for _, p, _ in self.procs], signal.SIGINT, grace_s)))
         for _, _, log in self.procs:
             log.close()
         return codes

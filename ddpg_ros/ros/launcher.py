@@ -165,20 +165,25 @@ class Supervisor:
         return f"signal {signal.Signals(-code).name}" if code < 0 else f"exit code {code}"
 
     def _stop_all(self, first_signal: int) -> list[int]:
-        """Ask each running child to stop (SIGINT), then SIGTERM, then SIGKILL; their exit codes."""
-        for sig, wait_s in ((first_signal, self.grace_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-            running = [p for _, p in self.children if p.poll() is None]
-            if not running:
-                break
-            for p in running:
-                try:
-                    p.send_signal(sig)
-                except ProcessLookupError:
-                    pass
-            end = time.monotonic() + wait_s
-            while time.monotonic() < end and any(p.poll() is None for p in running):
-                time.sleep(0.05)
-        return [p.wait() for _, p in self.children]
+        return stop_processes([p for _, p in self.children], first_signal, self.grace_s)
+
+
+def stop_processes(procs: list[subprocess.Popen], first_signal: int = signal.SIGINT,
+                   grace_s: float = 10.0) -> list[int]:
+    """Ask each running process to stop (`first_signal`), then SIGTERM, then SIGKILL; their exit codes."""
+    for sig, wait_s in ((first_signal, grace_s), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+        running = [p for p in procs if p.poll() is None]
+        if not running:
+            break
+        for p in running:
+            try:
+                p.send_signal(sig)
+            except ProcessLookupError:
+                pass
+        end = time.monotonic() + wait_s
+        while time.monotonic() < end and any(p.poll() is None for p in running):
+            time.sleep(0.05)
+    return [p.wait() for p in procs]
 
 
 def main(argv: list[str] | None = None) -> int:
