@@ -44,7 +44,9 @@ def test_recorder_sigkilled_trainer_ingests_the_readable_part_and_reports_the_cu
         wait_for_log(recorder, "observation: publisher matched", 60)
         policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt)})
         wait_for_log(recorder, "action: publisher matched", 60)
-        time.sleep(4.0)
+        # The loop starts once the policy has matched both ways; 6 s leave a loaded
+        # machine a few seconds of 100 Hz stepping after that.
+        time.sleep(6.0)
         recorder.proc.send_signal(signal.SIGKILL)
         assert recorder.wait(10) == -signal.SIGKILL
     finally:

@@ -137,6 +137,8 @@ def test_two_namespaces_run_side_by_side_without_cross_talk(tmp_path):
         while any(s.proc.poll() is None for s in sims):
             for probe in probes:
                 probe.spin_for(0.05)
+        for probe in probes:
+            probe.spin_for(0.5)  # the last answers in flight
         for s in sims:
             assert s.wait(5) == 0, s.log()
     finally:
