@@ -8,6 +8,9 @@ steps per second of a bare loop of our update step, with no environment at all.
 
     pip install -e '.[bench]'
     python benchmarks/compare_sb3.py --env HalfCheetah-v5 --steps 100000 --seeds 0
+
+`--ours-noise gaussian param` also trains ours with adaptive parameter-space noise
+(which SB3 lacks); the speed ratio is always ours-gaussian against SB3, like for like.
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from trainer.gym_loop import EVAL_SEED_OFFSET, train_gym
 
 
 def run_ours(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> dict:
+    torch.manual_seed(seed)
     with tempfile.TemporaryDirectory() as out:
         result = train_gym(env_id, steps, config, Path(out), seed=seed, eval_every=steps,
                            eval_episodes=eval_episodes, progress=False)
@@ -41,12 +45,13 @@ def run_sb3(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> d
     from stable_baselines3.common.noise import NormalActionNoise
 
     env = make_env(env_id)
-    half_range = (env.action_space.high - env.action_space.low) / 2.0
+    act_dim = env.action_space.shape[0]
     model = DDPG(
         "MlpPolicy", env, learning_rate=config.actor_lr, buffer_size=min(config.buffer_size, steps),
         learning_starts=config.learning_starts, batch_size=config.batch_size, tau=config.tau,
         gamma=config.gamma, train_freq=1, gradient_steps=1,
-        action_noise=NormalActionNoise(np.zeros_like(half_range), config.noise_sigma * half_range),
+        # SB3 adds the noise to the action scaled to [-1, 1], where ours adds it too.
+        action_noise=NormalActionNoise(np.zeros(act_dim), np.full(act_dim, config.noise_sigma)),
         policy_kwargs={"net_arch": list(config.network.hidden)}, seed=seed, device="cpu", verbose=0,
     )
     start = time.perf_counter()
@@ -93,33 +98,49 @@ def main() -> None:
     parser.add_argument("--learning-starts", type=int, default=10_000)
     parser.add_argument("--floor-updates", type=int, default=2000)
     parser.add_argument("--threads", type=int, help="torch threads for both (default: torch's)")
+    parser.add_argument("--ours-noise", nargs="+", default=["gaussian"], choices=["gaussian", "ou", "param"],
+                        help="exploration noises to train ours with (each a run per seed)")
+    parser.add_argument("--sb3", action=argparse.BooleanOptionalAction, default=True,
+                        help="also train SB3 (--no-sb3: ours only)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
     config = make_config("modern", noise="gaussian", noise_sigma=0.1, learning_starts=args.learning_starts)
+    runs = [(f"ours-{noise}", run_ours, make_config("modern", noise=noise, noise_sigma=0.1 if noise != "ou" else 0.2,
+                                                     learning_starts=args.learning_starts))
+            for noise in args.ours_noise]
+    if args.sb3:
+        runs.append(("sb3", run_sb3, config))
 
     rows = []
     for seed in args.seeds:
-        for name, run in (("ours", run_ours), ("sb3", run_sb3)):
+        for name, run, run_config in runs:
             print(f"[{name}] {args.env} seed {seed}: {args.steps} steps ...", flush=True)
-            figures = run(args.env, args.steps, seed, config, args.eval_episodes)
+            figures = run(args.env, args.steps, seed, run_config, args.eval_episodes)
             rows.append({"impl": name, "seed": seed, **figures})
             print(f"[{name}] return {figures['return']:.1f}, {figures['steps_per_s']:.1f} steps/s", flush=True)
+            if args.json:  # after every run, so a long benchmark that dies keeps what it measured
+                args.json.write_text(json.dumps({"runs": rows}, indent=2))
     floor = update_floor(args.env, config, args.floor_updates)
 
     print(f"\n{args.env}, {args.steps} steps, threads {torch.get_num_threads()}, "
           f"hidden {config.network.hidden}, batch {config.batch_size}, lr {config.actor_lr}")
-    print(f"{'impl':<6}{'seed':>5}{'return':>12}{'+-':>9}{'wall_s':>10}{'steps/s':>10}")
+    print(f"{'impl':<15}{'seed':>5}{'return':>12}{'+-':>9}{'wall_s':>10}{'steps/s':>10}")
     for r in rows:
-        print(f"{r['impl']:<6}{r['seed']:>5}{r['return']:>12.1f}{r['return_std']:>9.1f}"
+        print(f"{r['impl']:<15}{r['seed']:>5}{r['return']:>12.1f}{r['return_std']:>9.1f}"
               f"{r['wall_s']:>10.1f}{r['steps_per_s']:>10.1f}")
-    mean = {impl: {k: np.mean([r[k] for r in rows if r["impl"] == impl]) for k in ("return", "steps_per_s")}
-            for impl in ("ours", "sb3")}
-    print(f"\nmean return: ours {mean['ours']['return']:.1f}, sb3 {mean['sb3']['return']:.1f}")
-    print(f"steps/s ratio ours/sb3: {mean['ours']['steps_per_s'] / mean['sb3']['steps_per_s']:.2f}x")
-    print(f"floor (bare update loop): {floor:.1f} updates/s; ours reaches "
-          f"{mean['ours']['steps_per_s'] / floor:.0%} of it, sb3 {mean['sb3']['steps_per_s'] / floor:.0%}")
+    print()
+    mean = {}
+    for name, _, _ in runs:
+        returns = [r["return"] for r in rows if r["impl"] == name]
+        mean[name] = float(np.mean([r["steps_per_s"] for r in rows if r["impl"] == name]))
+        spread = np.std(returns, ddof=1) if len(returns) > 1 else float("nan")
+        print(f"{name:<15} return over {len(returns)} seeds: {np.mean(returns):8.1f} +- {spread:6.1f} (std), "
+              f"{mean[name]:6.1f} steps/s = {mean[name] / floor:.0%} of the floor")
+    print(f"floor (bare update loop): {floor:.1f} updates/s")
+    if "sb3" in mean and "ours-gaussian" in mean:
+        print(f"steps/s ratio ours-gaussian/sb3: {mean['ours-gaussian'] / mean['sb3']:.2f}x")
     if args.json:
         args.json.write_text(json.dumps({"runs": rows, "floor_updates_per_s": floor}, indent=2))
 
