@@ -16,7 +16,7 @@ from torch import nn
 
 from ddpg_ros.config import DDPGConfig
 from ddpg_ros.networks import Actor, Critic
-from ddpg_ros.noise import GaussianNoise, OrnsteinUhlenbeckNoise, ParameterNoise
+from ddpg_ros.noise import ParameterNoise, make_noise
 
 
 def _adam(params, lr: float, weight_decay: float = 0.0) -> torch.optim.Adam:
@@ -55,18 +55,10 @@ class DDPGAgent:
 
         self.rng = np.random.default_rng(seed)
         self.noise_generator = torch.Generator().manual_seed(seed + 1)
-        self.noise = self._make_noise()
+        sigma = config.param_noise_delta if config.noise == "param" else config.noise_sigma
+        self.noise = make_noise(config.noise, act_dim, sigma, self.rng, actor=self.actor,
+                                generator=self.noise_generator, ou_theta=config.ou_theta)
         self._obs_in = torch.zeros((1, obs_dim), dtype=torch.float32)
-
-    def _make_noise(self):
-        c = self.config
-        if c.noise == "ou":
-            return OrnsteinUhlenbeckNoise(self.act_dim, c.noise_sigma, self.rng, theta=c.ou_theta)
-        if c.noise == "gaussian":
-            return GaussianNoise(self.act_dim, c.noise_sigma, self.rng)
-        if c.noise == "param":
-            return ParameterNoise(self.actor, c.param_noise_delta, self.noise_generator)
-        return None
 
     # --- acting -------------------------------------------------------------------
     @torch.inference_mode()

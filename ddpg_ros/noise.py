@@ -81,3 +81,22 @@ class ParameterNoise:
         self.sigma = self.sigma / self.adaptation if distance > self.target_delta else self.sigma * self.adaptation
         self.last_distance = distance
         return distance
+
+
+def make_noise(kind: str, act_dim: int, sigma: float, rng: np.random.Generator, actor: Actor | None = None,
+               generator: torch.Generator | None = None, ou_theta: float = 0.15):
+    """The exploration noise named `kind` (ou, gaussian, param or none, which gives None).
+
+    For "param", `sigma` is the target action-space distance of the perturbation of `actor`.
+    """
+    if kind == "gaussian":
+        return GaussianNoise(act_dim, sigma, rng)
+    if kind == "ou":
+        return OrnsteinUhlenbeckNoise(act_dim, sigma, rng, theta=ou_theta)
+    if kind == "param":
+        if actor is None or generator is None:
+            raise ValueError("parameter noise needs the actor it perturbs and a torch generator")
+        return ParameterNoise(actor, sigma, generator)
+    if kind == "none":
+        return None
+    raise ValueError(f"unknown noise {kind!r}; choose one of ou, gaussian, param, none")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ddpg_ros.noise import GaussianNoise, OrnsteinUhlenbeckNoise, ParameterNoise
+from ddpg_ros.noise import make_noise
 from ddpg_ros.policy import Policy
 from policy_node.fast_actor import NumpyActor
 
@@ -31,15 +31,10 @@ class Exploration:
         self.backend = "numpy" if fast is not None else "torch"
         self.episode = None
         act_dim, obs_dim = policy.meta.act_dim, policy.meta.obs_dim
-        rng = np.random.default_rng(seed)
-        self.noise = None
-        if kind == "gaussian":
-            self.noise = GaussianNoise(act_dim, sigma, rng)
-        elif kind == "ou":
-            self.noise = OrnsteinUhlenbeckNoise(act_dim, sigma, rng, theta=ou_theta)
-        elif kind == "param":
-            # sigma is the target action-space distance of the perturbation (Plappert et al.).
-            self.noise = ParameterNoise(policy.actor, sigma, torch.Generator().manual_seed(seed))
+        # For param noise, sigma is the target action-space distance of the perturbation.
+        self.noise = make_noise(kind, act_dim, sigma, np.random.default_rng(seed), actor=policy.actor,
+                                generator=torch.Generator().manual_seed(seed), ou_theta=ou_theta)
+        if kind == "param":
             self.noise.reset()
             self._obs = torch.zeros((1, obs_dim), dtype=torch.float32)
             self._window = np.zeros((adapt_window, obs_dim), dtype=np.float32)

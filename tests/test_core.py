@@ -8,7 +8,7 @@ from torch import nn
 from ddpg_ros.agent import DDPGAgent
 from ddpg_ros.config import make_config
 from ddpg_ros.networks import Actor, Critic, perturbable_parameters
-from ddpg_ros.noise import GaussianNoise, OrnsteinUhlenbeckNoise, ParameterNoise
+from ddpg_ros.noise import GaussianNoise, OrnsteinUhlenbeckNoise, ParameterNoise, make_noise
 from ddpg_ros.replay import ReplayBuffer
 
 
@@ -89,6 +89,21 @@ def test_ou_noise_is_correlated_and_mean_reverting():
     gaussian = GaussianNoise(1, 0.3, np.random.default_rng(1))
     white = np.array([gaussian()[0] for _ in range(2000)])
     assert white.std() == pytest.approx(0.3, rel=0.1)
+
+
+def test_make_noise_builds_each_kind_and_refuses_the_rest():
+    rng = np.random.default_rng(0)
+    actor = Actor(3, 2, make_config("modern", noise="param").network)
+    assert isinstance(make_noise("gaussian", 2, 0.1, rng), GaussianNoise)
+    ou = make_noise("ou", 2, 0.2, rng, ou_theta=0.3)
+    assert isinstance(ou, OrnsteinUhlenbeckNoise) and ou.theta == 0.3
+    param = make_noise("param", 2, 0.2, rng, actor=actor, generator=torch.Generator())
+    assert isinstance(param, ParameterNoise) and param.target_delta == 0.2
+    assert make_noise("none", 2, 0.1, rng) is None
+    with pytest.raises(ValueError, match="needs the actor"):
+        make_noise("param", 2, 0.2, rng)
+    with pytest.raises(ValueError, match="unknown noise 'brown'"):
+        make_noise("brown", 2, 0.1, rng)
 
 
 def test_parameter_noise_adapts_sigma_towards_target_distance():
