@@ -1,7 +1,7 @@
 """A trained actor ready to deploy: observation in, bounded action out.
 
-Inference is a preallocated, single-threaded path: the input tensor is reused and
-nothing else is allocated beyond torch's own outputs.
+Inference runs on the numpy copy of the actor (ddpg_ros.fast_actor) where it translates
+exactly, and on torch with a reused input tensor otherwise.
 """
 
 from __future__ import annotations
@@ -13,6 +13,7 @@ import torch
 
 from ddpg_ros.checkpoint import PolicyMeta, load_policy
 from ddpg_ros.envs import ActionScaler
+from ddpg_ros.fast_actor import NumpyActor
 
 
 class Policy:
@@ -22,6 +23,8 @@ class Policy:
         self.scaler = ActionScaler(meta.action_low, meta.action_high)
         self._obs = torch.zeros((1, meta.obs_dim), dtype=torch.float32)
         self._obs_view = self._obs.numpy()[0]
+        self._fast = NumpyActor.compile(self.actor, meta.obs_dim)
+        self.backend = "numpy" if self._fast is not None else "torch"
 
     @classmethod
     def load(cls, path: Path) -> "Policy":
@@ -35,6 +38,8 @@ class Policy:
             raise ValueError(
                 f"observation has shape {np.shape(obs)}, the actor expects ({self.meta.obs_dim},)"
             )
+        if self._fast is not None:
+            return self._fast(obs)
         self._obs_view[:] = obs
         return self.actor(self._obs)[0].numpy().astype(np.float64)
 

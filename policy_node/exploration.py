@@ -11,7 +11,6 @@ import torch
 
 from ddpg_ros.noise import make_noise
 from ddpg_ros.policy import Policy
-from policy_node.fast_actor import NumpyActor
 
 KINDS = ("none", "gaussian", "ou", "param")
 
@@ -25,10 +24,7 @@ class Exploration:
             raise ValueError(f"exploration_sigma must be > 0 for {kind!r} exploration, got {sigma}")
         self.kind = kind
         self.policy = policy
-        # The numpy copy of the actor where it translates exactly; torch otherwise.
-        fast = NumpyActor.compile(policy.actor, policy.meta.obs_dim)
-        self.forward = fast if fast is not None else policy.normalised_action
-        self.backend = "numpy" if fast is not None else "torch"
+        self.backend = policy.backend
         self.episode = None
         act_dim, obs_dim = policy.meta.act_dim, policy.meta.obs_dim
         # For param noise, sigma is the target action-space distance of the perturbation.
@@ -63,7 +59,7 @@ class Exploration:
                 self.noise.adapt(torch.from_numpy(self._window[:n].copy()))
             self._obs.numpy()[0] = obs
             return self.noise.perturbed(self._obs)[0].numpy().astype(np.float64)
-        action = self.forward(obs)
+        action = self.policy.normalised_action(obs)
         if self.noise is not None:
             action = np.clip(action + self.noise(), -1.0, 1.0)
         return action

@@ -1,0 +1,55 @@
+"""The deployed policy: the numpy copy of the actor agrees with torch, or is not used."""
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from ddpg_ros.checkpoint import PolicyMeta
+from ddpg_ros.config import make_config
+from ddpg_ros.networks import Actor
+from ddpg_ros.policy import Policy
+
+
+def _policy(config, obs_dim=5, act_dim=2, train_batch_norm=False) -> Policy:
+    torch.manual_seed(0)
+    actor = Actor(obs_dim, act_dim, config.network)
+    if train_batch_norm:  # move the running statistics away from (0, 1)
+        actor.train()
+        with torch.no_grad():
+            for _ in range(20):
+                actor(torch.randn(64, obs_dim) * 4 + 2)
+    meta = PolicyMeta(env_id="Test-v0", obs_dim=obs_dim, act_dim=act_dim, action_low=[-2.0] * act_dim,
+                      action_high=[2.0] * act_dim, config=config, step=0, policy_version=1)
+    return Policy(actor, meta)
+
+
+@pytest.mark.parametrize("preset, noise, batch_norm", [
+    ("modern", "gaussian", False), ("paper", "ou", True), ("modern", "param", False),
+])
+def test_numpy_path_matches_torch(preset, noise, batch_norm):
+    policy = _policy(make_config(preset, noise=noise), train_batch_norm=batch_norm)
+    assert policy.backend == "numpy"
+    obs = np.random.default_rng(1).normal(2.0, 4.0, (50, 5))
+    with torch.inference_mode():
+        expected = policy.actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
+    got = np.stack([policy.normalised_action(o) for o in obs])
+    np.testing.assert_allclose(got, expected, atol=1e-5)
+    assert np.all(np.abs(policy(obs[0])) <= 2.0)  # scaled into the env's bounds
+
+
+def test_an_untranslatable_layer_falls_back_to_torch():
+    policy = _policy(make_config("modern"))
+    policy.actor.body[1] = nn.ELU()  # numpy has no translation for it
+    fallback = Policy(policy.actor, policy.meta)
+    assert fallback.backend == "torch"
+    obs = np.ones(5)
+    with torch.inference_mode():
+        expected = policy.actor(torch.ones(1, 5))[0].numpy()
+    np.testing.assert_allclose(fallback.normalised_action(obs), expected, atol=1e-6)
+
+
+def test_wrong_observation_shape_is_refused():
+    policy = _policy(make_config("modern"))
+    with pytest.raises(ValueError, match=r"shape \(4,\), the actor expects \(5,\)"):
+        policy.normalised_action(np.zeros(4))
