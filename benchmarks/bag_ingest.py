@@ -31,7 +31,8 @@ from ddpg_ros.bags.transitions import ActionTable, ObservationTable, join_transi
 MSGS_DIR = Path(__file__).resolve().parents[1] / "msgs_schema" / "msg"
 
 
-def rosbags_typestore(bag: Path | None = None):
+def rosbags_typestore():
+    """A rosbags typestore with our messages, from the .msg files (for writing the bag)."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
@@ -95,15 +96,22 @@ def join_from_objects(observations: list, actions: list) -> int:
     return len(join_transitions(obs, act).transitions)
 
 
-def ingest_rosbags(bag: Path) -> int:
-    from rosbags.rosbag2 import Reader
+def typestore_from_bag(reader):
+    """A typestore with the types of the bag's own schemas, as a foreign reader must build it."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     store = get_typestore(Stores.ROS2_JAZZY)
+    for conn in reader.connections:
+        store.register(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+    return store
+
+
+def ingest_rosbags(bag: Path) -> int:
+    from rosbags.rosbag2 import Reader
+
     observations, actions = [], []
     with Reader(bag) as reader:
-        for conn in reader.connections:  # types from the bag's own schemas, as a foreign reader must
-            store.register(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+        store = typestore_from_bag(reader)
         for conn, _, data in reader.messages():
             msg = store.deserialize_cdr(data, conn.msgtype)
             (observations if conn.msgtype == OBSERVATION_TYPE else actions).append(msg)
@@ -114,13 +122,10 @@ def decode_only_rosbags(bag: Path) -> int:
     """rosbags' reader + deserializer alone, no join: the most favourable figure for rosbags.
     (In this synthetic bag every action yields one transition, so the count still checks.)"""
     from rosbags.rosbag2 import Reader
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    store = get_typestore(Stores.ROS2_JAZZY)
     actions = 0
     with Reader(bag) as reader:
-        for conn in reader.connections:
-            store.register(get_types_from_msg(conn.msgdef.data, conn.msgtype))
+        store = typestore_from_bag(reader)
         for conn, _, data in reader.messages():
             store.deserialize_cdr(data, conn.msgtype)
             actions += conn.msgtype == ACTION_TYPE
