@@ -89,6 +89,55 @@ def update_floor(env_id: str, config, updates: int) -> float:
     return updates / (time.perf_counter() - start)
 
 
+def summarise(rows: list[dict], floor: float) -> None:
+    """The per-run table, then per implementation: mean return over seeds and steps/s."""
+    print(f"{'impl':<15}{'seed':>5}{'return':>12}{'+-':>9}{'wall_s':>10}{'steps/s':>10}")
+    for r in rows:
+        print(f"{r['impl']:<15}{r['seed']:>5}{r['return']:>12.1f}{r['return_std']:>9.1f}"
+              f"{r['wall_s']:>10.1f}{r['steps_per_s']:>10.1f}")
+    print()
+    speed = {}
+    for name in dict.fromkeys(r["impl"] for r in rows):
+        returns = [r["return"] for r in rows if r["impl"] == name]
+        speed[name] = float(np.mean([r["steps_per_s"] for r in rows if r["impl"] == name]))
+        spread = np.std(returns, ddof=1) if len(returns) > 1 else float("nan")
+        print(f"{name:<15} return over {len(returns)} seeds: {np.mean(returns):8.1f} +- {spread:6.1f} (std), "
+              f"{speed[name]:6.1f} steps/s = {speed[name] / floor:.0%} of the floor")
+    print(f"floor (bare update loop): {floor:.1f} updates/s")
+    if "sb3" in speed and "ours-gaussian" in speed:
+        print(f"steps/s ratio ours-gaussian/sb3: {speed['ours-gaussian'] / speed['sb3']:.2f}x")
+
+
+def plot(rows: list[dict], floor: float, path: Path, title: str) -> None:
+    """Final return per seed and steps/s per run, one column per implementation."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(dict.fromkeys(r["impl"] for r in rows))
+    fig, (ax_return, ax_speed) = plt.subplots(1, 2, figsize=(10, 4), dpi=110)
+    for x, name in enumerate(names):
+        mine = [r for r in rows if r["impl"] == name]
+        for ax, key in ((ax_return, "return"), (ax_speed, "steps_per_s")):
+            values = [r[key] for r in mine]
+            ax.scatter([x] * len(values), values, alpha=0.7)
+            ax.hlines(np.mean(values), x - 0.25, x + 0.25, color="black")
+        for r in mine:
+            ax_return.annotate(f"s{r['seed']}", (x, r["return"]), xytext=(6, -3), textcoords="offset points",
+                               fontsize=7)
+    ax_speed.axhline(floor, color="grey", linestyle="--", label=f"floor {floor:.0f} updates/s")
+    ax_speed.legend(loc="lower right")
+    for ax, label in ((ax_return, "final noise-free return"), (ax_speed, "environment steps/s")):
+        ax.set_xticks(range(len(names)), names)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="HalfCheetah-v5")
@@ -103,7 +152,20 @@ def main() -> None:
     parser.add_argument("--sb3", action=argparse.BooleanOptionalAction, default=True,
                         help="also train SB3 (--no-sb3: ours only)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
+    parser.add_argument("--plot", type=Path, help="also plot returns and steps/s into this PNG")
+    parser.add_argument("--from-json", type=Path, nargs="+", metavar="JSON",
+                        help="train nothing: summarise (and --plot) the figures of earlier --json files")
     args = parser.parse_args()
+
+    if args.from_json:
+        saved = [json.loads(path.read_text()) for path in args.from_json]
+        rows = [r for s in saved for r in s["runs"]]
+        floor = float(np.mean([s["floor_updates_per_s"] for s in saved if "floor_updates_per_s" in s]))
+        summarise(rows, floor)
+        if args.plot:
+            plot(rows, floor, args.plot, f"{args.env}: ours vs Stable-Baselines3 DDPG")
+        return
+
     if args.threads:
         torch.set_num_threads(args.threads)
     config = make_config("modern", noise="gaussian", noise_sigma=0.1, learning_starts=args.learning_starts)
@@ -126,23 +188,11 @@ def main() -> None:
 
     print(f"\n{args.env}, {args.steps} steps, threads {torch.get_num_threads()}, "
           f"hidden {config.network.hidden}, batch {config.batch_size}, lr {config.actor_lr}")
-    print(f"{'impl':<15}{'seed':>5}{'return':>12}{'+-':>9}{'wall_s':>10}{'steps/s':>10}")
-    for r in rows:
-        print(f"{r['impl']:<15}{r['seed']:>5}{r['return']:>12.1f}{r['return_std']:>9.1f}"
-              f"{r['wall_s']:>10.1f}{r['steps_per_s']:>10.1f}")
-    print()
-    mean = {}
-    for name, _, _ in runs:
-        returns = [r["return"] for r in rows if r["impl"] == name]
-        mean[name] = float(np.mean([r["steps_per_s"] for r in rows if r["impl"] == name]))
-        spread = np.std(returns, ddof=1) if len(returns) > 1 else float("nan")
-        print(f"{name:<15} return over {len(returns)} seeds: {np.mean(returns):8.1f} +- {spread:6.1f} (std), "
-              f"{mean[name]:6.1f} steps/s = {mean[name] / floor:.0%} of the floor")
-    print(f"floor (bare update loop): {floor:.1f} updates/s")
-    if "sb3" in mean and "ours-gaussian" in mean:
-        print(f"steps/s ratio ours-gaussian/sb3: {mean['ours-gaussian'] / mean['sb3']:.2f}x")
+    summarise(rows, floor)
     if args.json:
         args.json.write_text(json.dumps({"runs": rows, "floor_updates_per_s": floor}, indent=2))
+    if args.plot:
+        plot(rows, floor, args.plot, f"{args.env}, {args.steps} steps: ours vs Stable-Baselines3 DDPG")
 
 
 if __name__ == "__main__":
