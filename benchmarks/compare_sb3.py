@@ -104,6 +104,14 @@ def summarise(rows: list[dict], floor: float) -> None:
         print(f"{name:<15} return over {len(returns)} seeds: {np.mean(returns):8.1f} +- {spread:6.1f} (std), "
               f"{speed[name]:6.1f} steps/s = {speed[name] / floor:.0%} of the floor")
     print(f"floor (bare update loop): {floor:.1f} updates/s")
+    sb3_returns = np.array([r["return"] for r in rows if r["impl"] == "sb3"])
+    for name in speed:
+        ours = np.array([r["return"] for r in rows if r["impl"] == name])
+        if name != "sb3" and len(ours) > 1 and len(sb3_returns) > 1:
+            # Seeds vary far more than runs of one seed: judge the difference against its standard error.
+            stderr = np.sqrt(ours.var(ddof=1) / len(ours) + sb3_returns.var(ddof=1) / len(sb3_returns))
+            print(f"return {name} - sb3: {ours.mean() - sb3_returns.mean():+.1f} "
+                  f"(standard error of the difference {stderr:.1f})")
     if "sb3" in speed and "ours-gaussian" in speed:
         print(f"steps/s ratio ours-gaussian/sb3: {speed['ours-gaussian'] / speed['sb3']:.2f}x")
 
