@@ -1,5 +1,7 @@
 """The DDPG building blocks: networks, replay, noise, update step."""
 
+import copy
+
 import numpy as np
 import pytest
 import torch
@@ -165,3 +167,44 @@ def test_actor_climbs_the_critic():
         agent.update(buf.sample())
     actions = [agent.act(rng.standard_normal(2), explore=False)[0] for _ in range(20)]
     assert np.mean(actions) == pytest.approx(0.5, abs=0.1)
+
+
+def _reference_update(nets, opts, batch, gamma, tau):
+    """Algorithm 1's update written plainly, as Stable-Baselines3 and CleanRL do: ordinary
+    backward passes, unfused Adam, and targets moved parameter by parameter."""
+    actor, critic, actor_target, critic_target = nets
+    obs, action, reward, next_obs, terminated = batch
+    with torch.no_grad():
+        target_q = reward + gamma * (1 - terminated) * critic_target(next_obs, actor_target(next_obs))
+    critic_loss = torch.nn.functional.mse_loss(critic(obs, action), target_q)
+    opts[1].zero_grad()
+    critic_loss.backward()
+    opts[1].step()
+    actor_loss = -critic(obs, actor(obs)).mean()
+    opts[0].zero_grad()
+    actor_loss.backward()
+    opts[0].step()
+    with torch.no_grad():
+        for online, target in ((actor, actor_target), (critic, critic_target)):
+            for p, t in zip(online.parameters(), target.parameters()):
+                t.mul_(1 - tau).add_(p, alpha=tau)
+
+
+def test_fused_update_equals_the_plain_algorithm():
+    # The hot-path tricks (fused Adam, autograd.grad for the actor, one _foreach_lerp_)
+    # must not change the mathematics: same weights after the same batches, to rounding.
+    agent = DDPGAgent(5, 2, make_config("modern", critic_weight_decay=0.0), seed=0)
+    nets = [copy.deepcopy(m) for m in (agent.actor, agent.critic, agent.actor_target, agent.critic_target)]
+    opts = [torch.optim.Adam(nets[0].parameters(), lr=agent.config.actor_lr),
+            torch.optim.Adam(nets[1].parameters(), lr=agent.config.critic_lr)]
+    buf = _filled_replay(agent)
+    for _ in range(10):
+        batch = [t.clone() for t in buf.sample()]
+        agent.update(tuple(batch))
+        _reference_update(nets, opts, batch, agent.config.gamma, agent.config.tau)
+    ours = [agent.actor, agent.critic, agent.actor_target, agent.critic_target]
+    for mine, reference in zip(ours, nets):
+        for p, q in zip(mine.parameters(), reference.parameters()):
+            torch.testing.assert_close(p, q, atol=1e-6, rtol=1e-5)
+    # ...and the comparison is not vacuous: the weights did move.
+    assert not torch.allclose(next(agent.actor.parameters()), next(DDPGAgent(5, 2, agent.config, 0).actor.parameters()))
