@@ -135,7 +135,7 @@ def plot(rows: list[dict], floor: float, path: Path, title: str) -> None:
             ax_return.annotate(f"s{r['seed']}", (x, r["return"]), xytext=(6, -3), textcoords="offset points",
                                fontsize=7)
     ax_speed.axhline(floor, color="grey", linestyle="--", label=f"floor {floor:.0f} updates/s")
-    ax_speed.legend(loc="lower right")
+    ax_speed.legend(loc="upper right")
     for ax, label in ((ax_return, "final noise-free return"), (ax_speed, "environment steps/s")):
         ax.set_xticks(range(len(names)), names)
         ax.set_ylabel(label)
