@@ -32,7 +32,6 @@ from trainer.gym_loop import EVAL_SEED_OFFSET, train_gym
 
 
 def run_ours(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> dict:
-    torch.manual_seed(seed)
     with tempfile.TemporaryDirectory() as out:
         result = train_gym(env_id, steps, config, Path(out), seed=seed, eval_every=steps,
                            eval_episodes=eval_episodes, progress=False)
@@ -96,21 +95,21 @@ def summarise(rows: list[dict], floor: float) -> None:
         print(f"{r['impl']:<15}{r['seed']:>5}{r['return']:>12.1f}{r['return_std']:>9.1f}"
               f"{r['wall_s']:>10.1f}{r['steps_per_s']:>10.1f}")
     print()
-    speed = {}
-    for name in dict.fromkeys(r["impl"] for r in rows):
-        returns = [r["return"] for r in rows if r["impl"] == name]
-        speed[name] = float(np.mean([r["steps_per_s"] for r in rows if r["impl"] == name]))
-        spread = np.std(returns, ddof=1) if len(returns) > 1 else float("nan")
-        print(f"{name:<15} return over {len(returns)} seeds: {np.mean(returns):8.1f} +- {spread:6.1f} (std), "
-              f"{speed[name]:6.1f} steps/s = {speed[name] / floor:.0%} of the floor")
+    names = list(dict.fromkeys(r["impl"] for r in rows))
+    returns = {n: np.array([r["return"] for r in rows if r["impl"] == n]) for n in names}
+    speed = {n: float(np.mean([r["steps_per_s"] for r in rows if r["impl"] == n])) for n in names}
+    for name in names:
+        spread = returns[name].std(ddof=1) if len(returns[name]) > 1 else float("nan")
+        print(f"{name:<15} return over {len(returns[name])} seeds: {returns[name].mean():8.1f} +- {spread:6.1f} "
+              f"(std), {speed[name]:6.1f} steps/s = {speed[name] / floor:.0%} of the floor")
     print(f"floor (bare update loop): {floor:.1f} updates/s")
-    sb3_returns = np.array([r["return"] for r in rows if r["impl"] == "sb3"])
-    for name in speed:
-        ours = np.array([r["return"] for r in rows if r["impl"] == name])
-        if name != "sb3" and len(ours) > 1 and len(sb3_returns) > 1:
+    sb3 = returns.get("sb3", np.array([]))
+    for name in names:
+        ours = returns[name]
+        if name != "sb3" and len(ours) > 1 and len(sb3) > 1:
             # Seeds vary far more than runs of one seed: judge the difference against its standard error.
-            stderr = np.sqrt(ours.var(ddof=1) / len(ours) + sb3_returns.var(ddof=1) / len(sb3_returns))
-            print(f"return {name} - sb3: {ours.mean() - sb3_returns.mean():+.1f} "
+            stderr = np.sqrt(ours.var(ddof=1) / len(ours) + sb3.var(ddof=1) / len(sb3))
+            print(f"return {name} - sb3: {ours.mean() - sb3.mean():+.1f} "
                   f"(standard error of the difference {stderr:.1f})")
     if "sb3" in speed and "ours-gaussian" in speed:
         print(f"steps/s ratio ours-gaussian/sb3: {speed['ours-gaussian'] / speed['sb3']:.2f}x")

@@ -11,6 +11,7 @@ import copy
 import numpy as np
 import torch
 
+from ddpg_ros.config import NOISE_KINDS
 from ddpg_ros.networks import Actor, perturbable_parameters
 
 
@@ -99,4 +100,4 @@ def make_noise(kind: str, act_dim: int, sigma: float, rng: np.random.Generator, 
         return ParameterNoise(actor, sigma, generator)
     if kind == "none":
         return None
-    raise ValueError(f"unknown noise {kind!r}; choose one of ou, gaussian, param, none")
+    raise ValueError(f"unknown noise {kind!r}; choose one of {NOISE_KINDS}")

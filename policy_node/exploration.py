@@ -9,17 +9,15 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ddpg_ros.config import NOISE_KINDS
 from ddpg_ros.noise import make_noise
 from ddpg_ros.policy import Policy
-
-KINDS = ("none", "gaussian", "ou", "param")
-
 
 class Exploration:
     def __init__(self, kind: str, sigma: float, policy: Policy, seed: int, ou_theta: float = 0.15,
                  adapt_every: int = 50, adapt_window: int = 256):
-        if kind not in KINDS:
-            raise ValueError(f"exploration must be one of {KINDS}, got {kind!r}")
+        if kind not in NOISE_KINDS:
+            raise ValueError(f"exploration must be one of {NOISE_KINDS}, got {kind!r}")
         if kind != "none" and not sigma > 0:
             raise ValueError(f"exploration_sigma must be > 0 for {kind!r} exploration, got {sigma}")
         self.kind = kind
