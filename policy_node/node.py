@@ -19,7 +19,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
 import torch
 from ddpg_ros_msgs.msg import Action, Observation
 from diagnostic_msgs.msg import DiagnosticArray
@@ -227,7 +226,8 @@ class PolicyNode(Node):
         self.diag_pub.publish(diagnostics.array(self, [status]))
 
     # --- running -------------------------------------------------------------------
-    def run(self) -> None:
+    def run(self, stop) -> None:
+        """Answer observations until `stop` (a StopSignal) is set."""
         executor = SingleThreadedExecutor(context=self.context)
         executor.add_node(self)
         # Subscribe last, right before spinning: with a depth-1 queue, observations that
@@ -235,13 +235,14 @@ class PolicyNode(Node):
         sub = self.create_subscription(Observation, names.OBSERVATION, self._on_observation,
                                        qos.CONTROL_SUBSCRIBER)
         if not self.lean_wait:
-            executor.spin()
+            while not stop:
+                executor.spin_once(timeout_sec=self.housekeeping_period)
             return
         lean = LeanWait(self.context, [sub])
         self.gc_control.start()
         now = time.monotonic()
         next_housekeeping, next_watch, next_diag = now, now + self.watch_period, now + self.diag_period
-        while rclpy.ok(context=self.context):
+        while not stop:
             # Wake at least every housekeeping period, so slack work runs while nothing comes.
             lean.wait(self.housekeeping_period)
             # Slack: an answer just went out (or nothing came); the next observation is

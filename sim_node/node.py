@@ -27,7 +27,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Time
 from ddpg_ros_msgs.msg import Action, Observation
 from diagnostic_msgs.msg import DiagnosticArray
@@ -272,10 +271,10 @@ class SimNode(Node):
             truncated = True
         self._publish(obs, reward, terminated, truncated)
 
-    def _wait_for_policy(self) -> None:
+    def _wait_for_policy(self, stop) -> None:
         """Wait until a policy is matched both ways, so the first observations are not lost."""
         last_log = 0.0
-        while rclpy.ok(context=self.context):
+        while not stop:
             # Matched endpoints both ways (not just graph entries), then a moment more: the
             # peer may still be matching our writer when we already see its reader.
             if (self.obs_pub.get_subscription_count() >= self.min_subscribers
@@ -318,9 +317,10 @@ class SimNode(Node):
         self.gc_control.slack(now)
         return ran or self.gc_control.collections != collections
 
-    def run(self) -> None:
+    def run(self, stop) -> None:
+        """Step the env until max_steps or until `stop` (a StopSignal) is set."""
         if self.wait_for_policy:
-            self._wait_for_policy()
+            self._wait_for_policy(stop)
         self.gc_control.start()
         self.next_diag = time.monotonic() + self.diagnostics_period
         self.next_housekeeping = time.monotonic() + self.housekeeping_period
@@ -330,7 +330,7 @@ class SimNode(Node):
         deadline = now + self.action_timeout
         self.first_tick = now
         half_period = 0.5 * self.period
-        while rclpy.ok(context=self.context) and not self._done():
+        while not stop and not self._done():
             now = time.monotonic()
             if self.mode == "lockstep":
                 due = self.answer is not None or self.episode_over or self.reset_requested or now >= deadline
@@ -361,10 +361,9 @@ class SimNode(Node):
             if slack and self._slack(now):
                 continue
             self._wait(max(0.0, wake - now))
-        if rclpy.ok(context=self.context):
-            if self.joints_pending is not None:
-                self._publish_joints()
-            self._publish_diagnostics()
+        if self.joints_pending is not None:
+            self._publish_joints()
+        self._publish_diagnostics()
 
     # --- statistics ----------------------------------------------------------------
     def statistics(self) -> dict:

@@ -30,7 +30,7 @@ def new_domain() -> int:
 
 def ros_env(domain: int) -> dict:
     return {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-            "PYTHONUNBUFFERED": "1"}
+            "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"}  # a crash leaves its traceback in the log
 
 
 def param_args(params: dict) -> list[str]:

@@ -7,6 +7,7 @@ policy_node, and sends what a broken peer would send.
 from __future__ import annotations
 
 import math
+import signal
 import time
 
 import numpy as np
@@ -261,3 +262,17 @@ def test_bad_configuration_exits_with_a_clear_message(tmp_path):
         assert text in proc.log(), proc.log()
         assert "Traceback" not in proc.log()
         proc.stop()
+
+
+def test_policy_stops_cleanly_on_sigterm(tmp_path):
+    # SIGTERM (what a supervisor sends after SIGINT) ends the loop like SIGINT: exit 0 and
+    # the statistics written, not a kill mid-wait.
+    h = PolicyHarness(tmp_path)
+    try:
+        h.ask(GOOD, True)
+        h.node.proc.send_signal(signal.SIGTERM)
+        code = h.node.wait(15)
+    finally:
+        h.close()
+    assert code == 0, h.node.log()
+    assert read_json(tmp_path / "policy.json")["answered"] >= 2  # the warm-up and the question

@@ -26,23 +26,23 @@ import rclpy
 from ddpg_ros_msgs.msg import Action, Observation
 
 from ddpg_ros.ros import qos
-from ddpg_ros.ros.discovery import localhost_by_default
 from ddpg_ros.ros.lean import GcControl, LeanWait, realtime_priority_from_env
+from ddpg_ros.ros.node_main import init_without_signal_handlers
 
 PING = "latency_floor/ping"
 PONG = "latency_floor/pong"
 
 
-def _matched(node, pub, sub, timeout: float) -> bool:
+def _matched(node, pub, sub, timeout: float, stop) -> bool:
     end = time.monotonic() + timeout
-    while time.monotonic() < end and rclpy.ok(context=node.context):
+    while time.monotonic() < end and not stop:
         if pub.get_subscription_count() > 0 and sub.get_publisher_count() > 0:
             return True
         time.sleep(0.02)
     return False
 
 
-def echo(args) -> int:
+def echo(args, stop) -> int:
     node = rclpy.create_node("latency_floor_echo")
     pub = node.create_publisher(Action, PONG, qos.STREAM_PUBLISHER)
     act_dim = args.act_dim
@@ -60,7 +60,7 @@ def echo(args) -> int:
     gc_control = GcControl()
     gc_control.start()
     try:
-        while rclpy.ok():
+        while not stop:
             if lean.wait(0.05):
                 gc_control.slack(time.monotonic())
     finally:
@@ -69,7 +69,7 @@ def echo(args) -> int:
     return 0
 
 
-def ping(args) -> int:
+def ping(args, stop) -> int:
     node = rclpy.create_node("latency_floor_ping")
     pub = node.create_publisher(Observation, PING, qos.STREAM_PUBLISHER)
     period = 1.0 / args.rate
@@ -85,7 +85,7 @@ def ping(args) -> int:
             late[0] += 1
 
     sub = node.create_subscription(Action, PONG, on_pong, qos.CONTROL_SUBSCRIBER)
-    if not _matched(node, pub, sub, args.match_timeout):
+    if not _matched(node, pub, sub, args.match_timeout, stop):
         print(f"floor ping: no echo matched in {args.match_timeout} s", file=sys.stderr)
         return 1
     lean = LeanWait(node.context, [sub])
@@ -107,7 +107,7 @@ def ping(args) -> int:
                 if state["step"] >= 0 and not np.isnan(samples[state["step"]]):
                     gc_control.slack(now)
                 now = time.monotonic()
-            if not rclpy.ok():
+            if stop:
                 break
             stamp = node.get_clock().now().nanoseconds
             msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp, 1_000_000_000)
@@ -147,13 +147,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True)
     p.add_argument("--match-timeout", type=float, default=60.0)
     args = parser.parse_args(argv)
-    localhost_by_default()
     print(realtime_priority_from_env(), flush=True)
-    rclpy.init()
+    stop = init_without_signal_handlers([])
     try:
-        return echo(args) if args.role == "echo" else ping(args)
-    except KeyboardInterrupt:
-        return 0
+        return echo(args, stop) if args.role == "echo" else ping(args, stop)
     finally:
         if rclpy.ok():
             rclpy.shutdown()

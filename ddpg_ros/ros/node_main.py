@@ -7,11 +7,12 @@ node cannot run with (unknown env id, unreadable checkpoint, bad parameter), 1 o
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from typing import Callable
 
 import rclpy
-from rclpy.executors import ExternalShutdownException
+from rclpy.signals import SignalHandlerOptions
 
 from ddpg_ros.ros.discovery import localhost_by_default
 from ddpg_ros.ros.lean import realtime_priority_from_env
@@ -21,31 +22,53 @@ class ConfigError(ValueError):
     """A parameter value the node cannot run with; the message says which and why."""
 
 
+class StopSignal:
+    """SIGINT and SIGTERM as a flag that a node's loop polls between waits (every loop
+    waits with a timeout). The loop ends the step it is in, and the node closes on its own
+    thread with its context still valid. rclpy's own handlers instead shut the context
+    down from another thread, under a wait set or a `take` that may be running: a race
+    that can crash the process, and it loses what subscription queues still hold."""
+
+    def __init__(self):
+        self.signum: int | None = None
+
+    def install(self) -> "StopSignal":
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+        return self
+
+    def _on_signal(self, signum, frame) -> None:
+        self.signum = signum
+
+    def __bool__(self) -> bool:
+        return self.signum is not None
+
+
+def init_without_signal_handlers(args: list[str] | None) -> StopSignal:
+    """rclpy.init for a node executable, with our StopSignal in place of rclpy's handlers."""
+    stop = StopSignal().install()
+    localhost_by_default()  # discovery stays on this host unless the user set a range
+    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    return stop
+
+
 def run_node(make_node: Callable, args: list[str] | None = None) -> int:
     from ddpg_ros.checkpoint import CheckpointError
     from ddpg_ros.envs import EnvError
 
-    localhost_by_default()  # discovery stays on this host unless the user set a range
     scheduling = realtime_priority_from_env()  # before rclpy.init: its threads inherit it
-    rclpy.init(args=sys.argv if args is None else args)
+    stop = init_without_signal_handlers(args)
     node = None
     code = 0
     try:
         node = make_node()
         node.get_logger().info(scheduling)
-        node.run()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        node.run(stop)
     except (ConfigError, EnvError, CheckpointError) as exc:
         # A bad configuration is the user's to fix: one clear line, no traceback.
         name = node.get_name() if node is not None else os.path.basename(sys.argv[0])
         print(f"[FATAL] [{name}]: {exc}", file=sys.stderr, flush=True)
         code = 2
-    except Exception:
-        # A SIGINT shuts the context down under a running lean loop (ddpg_ros.ros.lean): the
-        # next rcl call fails with "context is not valid". That is a requested stop.
-        if node is None or rclpy.ok(context=node.context):
-            raise
     finally:
         if node is not None:
             try:

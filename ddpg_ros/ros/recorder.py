@@ -37,7 +37,6 @@ from __future__ import annotations
 import importlib
 import json
 import os
-import signal
 import sys
 import time
 from collections import Counter
@@ -50,13 +49,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.event_handler import SubscriptionEventCallbacks
-from rclpy.signals import SignalHandlerOptions
 
 from ddpg_ros.bags import BagWriter, BagWriterError, QosProfile
 from ddpg_ros.ros import names
-from ddpg_ros.ros.discovery import localhost_by_default
 from ddpg_ros.ros import qos as loop_qos
-from ddpg_ros.ros.node_main import ConfigError, declare
+from ddpg_ros.ros.node_main import ConfigError, declare, init_without_signal_handlers
 
 COMPRESSIONS = ("zstd", "lz4", "none")
 LOOP_TOPICS = {names.OBSERVATION: "ddpg_ros_msgs/msg/Observation", names.ACTION: "ddpg_ros_msgs/msg/Action"}
@@ -268,13 +265,8 @@ def _drain(executor, node: Recorder, quiet_s: float = 0.2, limit_s: float = 2.0)
 
 
 def main(args: list[str] | None = None) -> int:
-    # Our own signal handling: rclpy's would shut the context down at once, and what the
-    # subscription queues still hold would be lost. Here a signal only ends the spin.
-    stop: list[int] = []
-    localhost_by_default()  # discovery stays on this host unless the user set a range
-    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda signum, frame: stop.append(signum))
+    # A signal only ends the spin: what the subscription queues still hold is drained.
+    stop = init_without_signal_handlers(args)
     node = None
     code = 0
     try:
@@ -283,10 +275,9 @@ def main(args: list[str] | None = None) -> int:
         # later ones, so extra topics (subscribed to once their publishers appear) need the other.
         executor = make_executor(node.context, events=len(node.subscriptions_) == len(node.topics))
         executor.add_node(node)
-        while not stop and rclpy.ok(context=node.context):
+        while not stop:
             executor.spin_once(timeout_sec=0.1)
-        if rclpy.ok(context=node.context):
-            _drain(executor, node)
+        _drain(executor, node)
     except ConfigError as exc:
         print(f"[FATAL] [recorder]: {exc}", file=sys.stderr, flush=True)
         code = 2
