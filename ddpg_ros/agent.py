@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from ddpg_ros.config import DDPGConfig
+from ddpg_ros.fast_actor import compile_actor
 from ddpg_ros.networks import Actor, Critic
 from ddpg_ros.noise import ParameterNoise, make_noise
 
@@ -58,19 +59,18 @@ class DDPGAgent:
         sigma = config.param_noise_delta if config.noise == "param" else config.noise_sigma
         self.noise = make_noise(config.noise, act_dim, sigma, self.rng, actor=self.actor,
                                 generator=self.noise_generator, ou_theta=config.ou_theta)
-        self._obs_in = torch.zeros((1, obs_dim), dtype=torch.float32)
+        # Acting reads the live weights through numpy views: no torch dispatch per step.
+        self._actor_forward = compile_actor(self.actor, obs_dim)
 
     # --- acting -------------------------------------------------------------------
-    @torch.inference_mode()
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """An action in [-1, 1]^n for one observation, with exploration noise if asked."""
-        self._obs_in[0] = torch.from_numpy(np.asarray(obs, dtype=np.float32))
         if explore and isinstance(self.noise, ParameterNoise):
-            return self.noise.perturbed(self._obs_in)[0].numpy().copy()
-        action = self.actor(self._obs_in)[0].numpy().astype(np.float64)
+            return self.noise.perturbed_action(obs)
+        action = self._actor_forward(obs)
         if explore and self.noise is not None:
-            action = action + self.noise()
-        return np.clip(action, -1.0, 1.0)
+            action += self.noise()
+        return np.clip(action, -1.0, 1.0, out=action)
 
     def reset_noise(self) -> None:
         if self.noise is not None:

@@ -1,9 +1,15 @@
-"""The actor's forward pass in numpy, on preallocated buffers (no rclpy).
+"""The actor's forward pass for one observation at a time, off torch's dispatcher (no rclpy).
 
-For a 17-256-256-6 MLP a torch call costs tens of microseconds of dispatch overhead;
-the same arithmetic in numpy with `out=` buffers is about twice as fast and allocates
-nothing per call, which is what keeps policy_node's p99 compute time low. The compiled
-path is checked against torch when it is built and not used where they disagree.
+For a 17-256-256-6 MLP a torch call costs tens of microseconds of dispatch overhead; the
+same arithmetic in numpy with `out=` buffers is about twice as fast and allocates nothing
+per call. That keeps policy_node's p99 compute time low and is a few percent of every
+training step.
+
+The numpy actor reads the module's own parameter and statistics memory (numpy views, no
+copies), so it follows every in-place change: optimiser steps, soft updates, batch-norm
+statistics, `load_state_dict`, parameter noise. It computes the module's eval-mode output,
+is checked against torch when it is built, and is not used where they disagree; then
+`compile_actor` falls back to torch.
 """
 
 from __future__ import annotations
@@ -14,6 +20,8 @@ from torch import nn
 
 
 class NumpyActor:
+    backend = "numpy"
+
     def __init__(self, ops, in_dim: int):
         self._ops = ops
         self._input = np.zeros(in_dim, dtype=np.float32)
@@ -28,13 +36,12 @@ class NumpyActor:
 
     @classmethod
     def compile(cls, actor: nn.Module, obs_dim: int) -> "NumpyActor | None":
-        """A numpy copy of `actor` (eval mode), or None if it has a layer we do not translate."""
-        modules = [actor.input_norm, *actor.body] if hasattr(actor, "body") else None
-        if modules is None:
+        """The numpy twin of `actor`, or None if it has a layer or tensor we do not translate."""
+        if not hasattr(actor, "body"):
             return None
         ops = []
         width = obs_dim
-        for m in modules:
+        for m in [actor.input_norm, *actor.body]:
             op = _translate(m, width)
             if op is None:
                 return None
@@ -47,15 +54,42 @@ class NumpyActor:
     @torch.inference_mode()
     def _matches(self, actor: nn.Module, obs_dim: int) -> bool:
         probe = torch.randn(8, obs_dim, generator=torch.Generator().manual_seed(0)) * 3
+        was_training = actor.training
         expected = actor.eval()(probe).numpy()
+        actor.train(was_training)
         got = np.stack([self(x) for x in probe.numpy()])
         return bool(np.allclose(got, expected, atol=1e-5, rtol=1e-4))
 
 
-def _translate(m: nn.Module, width: int):
-    def param(t):
-        return t.detach().cpu().numpy().astype(np.float32)
+class TorchActor:
+    """The fallback: the module itself, in its current mode, on a reused input tensor."""
 
+    backend = "torch"
+
+    def __init__(self, actor: nn.Module, obs_dim: int):
+        self.actor = actor
+        self._obs = torch.zeros((1, obs_dim), dtype=torch.float32)
+        self._obs_view = self._obs.numpy()[0]
+
+    @torch.inference_mode()
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        self._obs_view[:] = obs
+        return self.actor(self._obs)[0].numpy().astype(np.float64)
+
+
+def compile_actor(actor: nn.Module, obs_dim: int) -> NumpyActor | TorchActor:
+    """The fastest exact single-observation forward pass of `actor`: numpy, else torch."""
+    return NumpyActor.compile(actor, obs_dim) or TorchActor(actor, obs_dim)
+
+
+def _view(t: torch.Tensor) -> np.ndarray | None:
+    # A view shares memory only for a CPU float32 tensor; anything else is not translated.
+    if t.device.type != "cpu" or t.dtype != torch.float32:
+        return None
+    return t.detach().numpy()
+
+
+def _translate(m: nn.Module, width: int):
     if isinstance(m, nn.Identity):
         return lambda x: x
     if isinstance(m, nn.ReLU):
@@ -63,29 +97,40 @@ def _translate(m: nn.Module, width: int):
     if isinstance(m, nn.Tanh):
         return lambda x: np.tanh(x, out=x)
     if isinstance(m, nn.Linear):
-        weight_t = np.ascontiguousarray(param(m.weight).T)
-        bias = param(m.bias) if m.bias is not None else np.zeros(m.out_features, np.float32)
+        weight = _view(m.weight)
+        bias = _view(m.bias) if m.bias is not None else np.zeros(m.out_features, np.float32)
+        if weight is None or bias is None:
+            return None
         out = np.zeros(m.out_features, dtype=np.float32)
 
         def linear(x):
-            np.dot(x, weight_t, out=out)
+            np.dot(weight, x, out=out)
             return np.add(out, bias, out=out)
         return linear
-    if isinstance(m, nn.BatchNorm1d) and m.running_mean is not None:
-        # Eval-mode batch norm is an affine map with the running statistics.
-        scale = param(m.weight) / np.sqrt(param(m.running_var) + m.eps) if m.affine else \
-            1.0 / np.sqrt(param(m.running_var) + m.eps)
-        shift = (param(m.bias) if m.affine else 0.0) - param(m.running_mean) * scale
-        scale, shift = scale.astype(np.float32), np.asarray(shift, dtype=np.float32)
+    if isinstance(m, nn.BatchNorm1d) and m.track_running_stats:
+        # Eval-mode batch norm: (x - running mean) / sqrt(running var + eps), then the affine map.
+        mean, var = _view(m.running_mean), _view(m.running_var)
+        w = _view(m.weight) if m.affine else np.ones(width, np.float32)
+        b = _view(m.bias) if m.affine else np.zeros(width, np.float32)
+        if any(v is None for v in (mean, var, w, b)):
+            return None
+        eps = np.float32(m.eps)
         out = np.zeros(width, dtype=np.float32)
+        std = np.zeros(width, dtype=np.float32)
 
         def batch_norm(x):
-            np.multiply(x, scale, out=out)
-            return np.add(out, shift, out=out)
+            np.add(var, eps, out=std)
+            np.sqrt(std, out=std)
+            np.subtract(x, mean, out=out)
+            np.divide(out, std, out=out)
+            np.multiply(out, w, out=out)
+            return np.add(out, b, out=out)
         return batch_norm
     if isinstance(m, nn.LayerNorm) and len(m.normalized_shape) == 1:
-        w = param(m.weight) if m.elementwise_affine else np.ones(width, np.float32)
-        b = param(m.bias) if m.elementwise_affine and m.bias is not None else np.zeros(width, np.float32)
+        w = _view(m.weight) if m.elementwise_affine else np.ones(width, np.float32)
+        b = _view(m.bias) if m.elementwise_affine and m.bias is not None else np.zeros(width, np.float32)
+        if w is None or b is None:
+            return None
         eps = np.float32(m.eps)
         out = np.zeros(width, dtype=np.float32)
 

@@ -43,6 +43,7 @@ def _norm(kind: str, width: int) -> nn.Module:
 class Actor(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, net: NetworkConfig):
         super().__init__()
+        self.obs_dim, self.act_dim = obs_dim, act_dim
         hidden_norm = "layer" if net.actor_layer_norm else ("batch" if net.batch_norm else "none")
         self.input_norm = _norm("batch" if net.batch_norm else "none", obs_dim)
         layers: list[nn.Module] = []

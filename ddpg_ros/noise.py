@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from ddpg_ros.config import NOISE_KINDS
+from ddpg_ros.fast_actor import compile_actor
 from ddpg_ros.networks import Actor, perturbable_parameters
 
 
@@ -59,6 +60,8 @@ class ParameterNoise:
         self.adaptation = adaptation
         self.generator = generator
         self.perturbed = copy.deepcopy(actor).eval()
+        # Acting, one observation at a time: it follows each new perturbation in place.
+        self.perturbed_action = compile_actor(self.perturbed, actor.obs_dim)
         self._probe = copy.deepcopy(actor).eval()
         self.last_distance = float("nan")
 

@@ -22,15 +22,15 @@ class Exploration:
             raise ValueError(f"exploration_sigma must be > 0 for {kind!r} exploration, got {sigma}")
         self.kind = kind
         self.policy = policy
-        self.backend = policy.backend
         self.episode = None
         act_dim, obs_dim = policy.meta.act_dim, policy.meta.obs_dim
         # For param noise, sigma is the target action-space distance of the perturbation.
         self.noise = make_noise(kind, act_dim, sigma, np.random.default_rng(seed), actor=policy.actor,
                                 generator=torch.Generator().manual_seed(seed), ou_theta=ou_theta)
+        self.backend = policy.backend
         if kind == "param":
             self.noise.reset()
-            self._obs = torch.zeros((1, obs_dim), dtype=torch.float32)
+            self.backend = self.noise.perturbed_action.backend
             self._window = np.zeros((adapt_window, obs_dim), dtype=np.float32)
             self._seen = 0
             self.adapt_every = adapt_every
@@ -45,7 +45,6 @@ class Exploration:
             if self.noise is not None:
                 self.noise.reset()  # OU state to zero; param noise draws a new perturbation
 
-    @torch.inference_mode()
     def __call__(self, obs: np.ndarray, episode: int) -> np.ndarray:
         """The normalised action for `obs` (shape already checked by the caller)."""
         self._on_episode(episode)
@@ -55,8 +54,7 @@ class Exploration:
             if self._seen % self.adapt_every == 0:
                 n = min(self._seen, len(self._window))
                 self.noise.adapt(torch.from_numpy(self._window[:n].copy()))
-            self._obs.numpy()[0] = obs
-            return self.noise.perturbed(self._obs)[0].numpy().astype(np.float64)
+            return self.noise.perturbed_action(obs)
         action = self.policy.normalised_action(obs)
         if self.noise is not None:
             action = np.clip(action + self.noise(), -1.0, 1.0)

@@ -1,14 +1,17 @@
-"""The deployed policy: the numpy copy of the actor agrees with torch, or is not used."""
+"""The single-observation forward pass: the numpy twin of the actor agrees with torch, also
+while it trains, or is not used."""
 
 import numpy as np
 import pytest
 import torch
 from torch import nn
 
+from ddpg_ros.agent import DDPGAgent
 from ddpg_ros.checkpoint import PolicyMeta
 from ddpg_ros.config import make_config
 from ddpg_ros.networks import Actor
 from ddpg_ros.policy import Policy
+from ddpg_ros.replay import ReplayBuffer
 
 
 def _policy(config, obs_dim=5, act_dim=2, train_batch_norm=False) -> Policy:
@@ -53,3 +56,30 @@ def test_wrong_observation_shape_is_refused():
     policy = _policy(make_config("modern"))
     with pytest.raises(ValueError, match=r"shape \(4,\), the actor expects \(5,\)"):
         policy.normalised_action(np.zeros(4))
+
+
+@pytest.mark.parametrize("preset, noise", [("modern", "gaussian"), ("paper", "ou"), ("modern", "param")])
+def test_acting_follows_the_weights_as_they_train(preset, noise):
+    # The agent acts through numpy views of the actor's memory: each optimiser step, soft
+    # update, batch-norm statistic and new perturbation must show in the next action.
+    agent = DDPGAgent(5, 2, make_config(preset, noise=noise, batch_size=32), seed=0)
+    replay = ReplayBuffer(5, 2, capacity=256, batch_size=32)
+    rng = np.random.default_rng(0)
+    for _ in range(256):
+        replay.add(rng.normal(size=5) * 3, rng.uniform(-1, 1, 2), rng.normal(), rng.normal(size=5) * 3, False)
+    obs = rng.normal(size=5) * 3
+    before = agent.act(obs, explore=False)
+    for _ in range(20):
+        agent.update(replay.sample())
+    after = agent.act(obs, explore=False)
+    with torch.inference_mode():
+        expected = agent.actor(torch.as_tensor(obs[None], dtype=torch.float32))[0].numpy()
+    assert agent._actor_forward.backend == "numpy"
+    assert not np.allclose(after, before, atol=1e-4)
+    np.testing.assert_allclose(after, expected, atol=1e-5)
+    if noise == "param":
+        agent.reset_noise()  # a new perturbation of the trained actor
+        with torch.inference_mode():
+            perturbed = agent.noise.perturbed(torch.as_tensor(obs[None], dtype=torch.float32))[0].numpy()
+        np.testing.assert_allclose(agent.act(obs, explore=True), perturbed, atol=1e-5)
+        assert not np.allclose(perturbed, expected, atol=1e-4)
