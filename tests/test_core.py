@@ -109,14 +109,15 @@ def test_make_noise_builds_each_kind_and_refuses_the_rest():
 
 
 def test_parameter_noise_adapts_sigma_towards_target_distance():
+    torch.manual_seed(0)  # the actor and observations, independent of the tests run before
     actor = Actor(4, 2, make_config("modern", noise="param").network)
     noise = ParameterNoise(actor, target_delta=0.05, generator=torch.Generator().manual_seed(0), initial_sigma=1.0)
     obs = torch.randn(256, 4)
     first = noise.adapt(obs)
     assert first > 0.05 and noise.sigma < 1.0  # too far: shrink
-    for _ in range(600):
-        noise.adapt(obs)
-    assert noise.last_distance == pytest.approx(0.05, rel=0.5)
+    distances = [noise.adapt(obs) for _ in range(600)]
+    # Each adaptation measures one random perturbation: judge the settled median, not one draw.
+    assert np.median(distances[-100:]) == pytest.approx(0.05, rel=0.3)
     noise.reset()
     with torch.no_grad():
         assert not torch.allclose(noise.perturbed(obs), actor.eval()(obs))
