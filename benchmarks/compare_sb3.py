@@ -27,6 +27,7 @@ import torch
 from ddpg_ros.agent import DDPGAgent
 from ddpg_ros.config import make_config
 from ddpg_ros.envs import make_env
+from ddpg_ros.heap import keep_freed_memory
 from ddpg_ros.replay import ReplayBuffer
 from trainer.gym_loop import EVAL_SEED_OFFSET, train_gym
 
@@ -175,6 +176,9 @@ def main() -> None:
 
     if args.threads:
         torch.set_num_threads(args.threads)
+    # The trainer's malloc tuning (ddpg_ros.heap), for both implementations alike: this
+    # compares the code of the two, not their allocators.
+    keep_freed_memory()
     config = make_config("modern", noise="gaussian", noise_sigma=0.1, learning_starts=args.learning_starts)
     runs = [(f"ours-{noise}", run_ours, make_config("modern", noise=noise, noise_sigma=0.1 if noise != "ou" else 0.2,
                                                      learning_starts=args.learning_starts))

@@ -16,6 +16,7 @@ from pathlib import Path
 import torch
 
 from ddpg_ros.config import make_config
+from ddpg_ros.heap import keep_freed_memory
 from trainer.gym_loop import CURVE_CSV, train_gym
 
 SOLVED = 90.0
@@ -33,6 +34,7 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("runs/mountaincar"))
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    keep_freed_memory()  # as `trainer` does
     config = make_config("modern", noise=args.noise, noise_sigma=args.noise_sigma)
 
     finals = {}

@@ -1,9 +1,10 @@
 """The DDPG agent: networks, target networks, optimisers and the update step.
 
 The update step is the hot path of training. It allocates nothing it can avoid,
-reads no value back to the host, computes the actor's gradient without the
-critic's weight gradients (autograd.grad) and moves all target parameters in one
-fused `_foreach_lerp_`.
+reads no value back to the host, takes gradients with autograd.grad (the actor's
+without the critic's weight gradients, and no .grad to store or zero), steps each
+network with one fused Adam kernel (ddpg_ros.optim) and moves all target parameters
+in one fused `_foreach_lerp_`.
 """
 
 from __future__ import annotations
@@ -18,14 +19,7 @@ from ddpg_ros.config import DDPGConfig
 from ddpg_ros.fast_actor import compile_actor
 from ddpg_ros.networks import Actor, Critic
 from ddpg_ros.noise import ParameterNoise, make_noise
-
-
-def _adam(params, lr: float, weight_decay: float = 0.0) -> torch.optim.Adam:
-    # The fused kernel does the whole step in one pass over the parameters.
-    try:
-        return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, fused=True)
-    except (RuntimeError, TypeError):
-        return torch.optim.Adam(params, lr=lr, weight_decay=weight_decay, foreach=True)
+from ddpg_ros.optim import FusedAdam
 
 
 class DDPGAgent:
@@ -38,9 +32,8 @@ class DDPGAgent:
         self.critic_target = copy.deepcopy(self.critic).eval()
         for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
             p.requires_grad_(False)
-        self.actor_opt = _adam(self.actor.parameters(), config.actor_lr)
-        self.critic_opt = _adam(self.critic.parameters(), config.critic_lr, config.critic_weight_decay)
-        self._actor_params = list(self.actor.parameters())
+        self.actor_adam = FusedAdam(self.actor.parameters(), config.actor_lr)
+        self.critic_adam = FusedAdam(self.critic.parameters(), config.critic_lr, config.critic_weight_decay)
         self._online = [*self.actor.parameters(), *self.critic.parameters()]
         self._target = [*self.actor_target.parameters(), *self.critic_target.parameters()]
         # Batch-norm statistics are copied, not averaged: the targets should normalise
@@ -87,14 +80,10 @@ class DDPGAgent:
             target_q = reward + c.gamma * (1.0 - terminated) * next_q
 
         critic_loss = torch.nn.functional.mse_loss(self.critic(obs, action), target_q)
-        self.critic_opt.zero_grad(set_to_none=True)
-        critic_loss.backward()
-        self.critic_opt.step()
+        self.critic_adam.step(torch.autograd.grad(critic_loss, self.critic_adam.params))
 
         actor_loss = -self.critic(obs, self.actor(obs)).mean()
-        for p, g in zip(self._actor_params, torch.autograd.grad(actor_loss, self._actor_params)):
-            p.grad = g
-        self.actor_opt.step()
+        self.actor_adam.step(torch.autograd.grad(actor_loss, self.actor_adam.params))
 
         with torch.no_grad():
             torch._foreach_lerp_(self._target, self._online, c.tau)
@@ -111,4 +100,4 @@ class DDPGAgent:
                 "actor_target": self.actor_target, "critic_target": self.critic_target}
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
-        return {"actor_opt": self.actor_opt, "critic_opt": self.critic_opt}
+        return {"actor_opt": self.actor_adam.optimizer, "critic_opt": self.critic_adam.optimizer}

@@ -13,6 +13,7 @@ from pathlib import Path
 from ddpg_ros.checkpoint import CheckpointError, load_policy, load_training
 from ddpg_ros.config import NOISE_KINDS, PRESETS, make_config
 from ddpg_ros.envs import EnvError, make_env
+from ddpg_ros.heap import keep_freed_memory
 
 
 def add_algorithm_options(parser: argparse.ArgumentParser) -> None:
@@ -241,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("steps", "eval_every", "eval_episodes", "episodes", "updates", "export_every", "log_every"):
         if getattr(args, name, 1) is not None and getattr(args, name, 1) < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1")
+    keep_freed_memory()
     try:
         return args.func(args)
     except (EnvError, CheckpointError, FileExistsError, ValueError) as exc:

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from ddpg_ros.agent import DDPGAgent
@@ -139,9 +138,3 @@ def train_gym(
     eval_env.close()
     return RunResult(last_row["eval_return_mean"], last_row["eval_return_std"], steps - start_step,
                      train_wall, last_row["steps_per_s"])
-
-
-def set_determinism(seed: int, threads: int | None) -> None:
-    torch.manual_seed(seed)
-    if threads:
-        torch.set_num_threads(threads)
