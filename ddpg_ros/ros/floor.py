@@ -33,7 +33,7 @@ PING = "latency_floor/ping"
 PONG = "latency_floor/pong"
 
 
-def _matched(node, pub, sub, timeout: float, stop) -> bool:
+def _matched(pub, sub, timeout: float, stop) -> bool:
     end = time.monotonic() + timeout
     while time.monotonic() < end and not stop:
         if pub.get_subscription_count() > 0 and sub.get_publisher_count() > 0:
@@ -85,7 +85,7 @@ def ping(args, stop) -> int:
             late[0] += 1
 
     sub = node.create_subscription(Action, PONG, on_pong, qos.CONTROL_SUBSCRIBER)
-    if not _matched(node, pub, sub, args.match_timeout, stop):
+    if not _matched(pub, sub, args.match_timeout, stop):
         print(f"floor ping: no echo matched in {args.match_timeout} s", file=sys.stderr)
         return 1
     lean = LeanWait(node.context, [sub])
