@@ -58,7 +58,7 @@ def make_bag(path: Path, transitions: int, obs_dim: int, act_dim: int, episode_l
                 last = t == steps
                 header = Header(stamp=Time(sec=episode, nanosec=t), frame_id="HalfCheetah-v5")
                 obs = Obs(header=header, episode=episode, step=t, observation=rng.standard_normal(obs_dim, dtype=np.float32),
-                          reward=np.float32(0.0 if t == 0 else rng.standard_normal()), terminated=False, truncated=last)
+                          reward=np.float32(0.0 if t == 0 else rng.standard_normal()), terminated=False, truncated=last, fallback_action=False)
                 bag.write("/observation", OBSERVATION_TYPE, bytes(store.serialize_cdr(obs, OBSERVATION_TYPE)), now)
                 now += 500_000
                 if not last:
@@ -83,6 +83,7 @@ def join_from_objects(observations: list, actions: list) -> int:
         np.array([get(m, "reward") for m in observations], np.float32),
         np.array([get(m, "terminated") for m in observations], bool),
         np.array([get(m, "truncated") for m in observations], bool),
+        np.array([get(m, "fallback_action") for m in observations], bool),
         np.zeros(len(observations), np.int64),
     )
     act = ActionTable(

@@ -9,7 +9,8 @@ under a step.
 
 realtime: a tick every 1/rate_hz seconds. The tick applies the action that answers the
     current observation, steps the physics and publishes the next observation. No valid
-    answer by the tick is a deadline miss: counted, and the fallback (hold | zero) applies.
+    answer by the tick is a deadline miss: counted, and the fallback (hold | zero) applies;
+    the observation it leads to says so (fallback_action), so recordings stay true.
 lockstep: steps as soon as the valid answer arrives, or after action_timeout with the
     fallback: as fast as the policy answers, for data collection.
 
@@ -199,7 +200,8 @@ class SimNode(Node):
         return response
 
     # --- the loop ------------------------------------------------------------------
-    def _publish(self, obs: np.ndarray, reward: float, terminated: bool, truncated: bool) -> None:
+    def _publish(self, obs: np.ndarray, reward: float, terminated: bool, truncated: bool,
+                 fallback_action: bool = False) -> None:
         if self.publish_clock:
             stamp_ns = self.sim_time_ns
             self.clock_pub.publish(Clock(clock=_time_msg(stamp_ns)))
@@ -215,6 +217,7 @@ class SimNode(Node):
         msg.reward = float(reward)
         msg.terminated = bool(terminated)
         msg.truncated = bool(truncated)
+        msg.fallback_action = fallback_action
         self.previous, self.previous_published_at = self.current, self.published_at
         self.current = (self.episode, self.step_in_episode, stamp_ns)
         self.answer = None
@@ -251,7 +254,8 @@ class SimNode(Node):
             self._reset_env()
             return
         action = self.answer
-        if action is None:
+        fallback_action = action is None
+        if fallback_action:
             self.misses += 1
             action = self.last_action if self.fallback == "hold" else self.gate.zero()
         # The gate only lets finite actions through and the fallbacks are finite by
@@ -269,7 +273,7 @@ class SimNode(Node):
             self.get_logger().error(f"{self.env_id} produced a non-finite observation; resetting")
             obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
             truncated = True
-        self._publish(obs, reward, terminated, truncated)
+        self._publish(obs, reward, terminated, truncated, fallback_action)
 
     def _wait_for_policy(self, stop) -> None:
         """Wait until a policy is matched both ways, so the first observations are not lost."""

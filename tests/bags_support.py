@@ -45,14 +45,15 @@ def reward_value(e: int, t: int) -> float:
     return 0.0 if t == 0 else float(np.float32(-0.25 * t - e))
 
 
-def obs_cdr(e: int, t: int, *, terminated=False, truncated=False, dim: int = OBS_DIM, frame_id="Synthetic-v0") -> bytes:
+def obs_cdr(e: int, t: int, *, terminated=False, truncated=False, fallback_action=False, dim: int = OBS_DIM,
+            frame_id="Synthetic-v0") -> bytes:
     store = typestore()
     header = store.types["std_msgs/msg/Header"](
         stamp=store.types["builtin_interfaces/msg/Time"](sec=e, nanosec=t), frame_id=frame_id
     )
     msg = store.types[OBS](
         header=header, episode=e, step=t, observation=obs_value(e, t, dim), reward=np.float32(reward_value(e, t)),
-        terminated=terminated, truncated=truncated,
+        terminated=terminated, truncated=truncated, fallback_action=fallback_action,
     )
     return bytes(store.serialize_cdr(msg, OBS))
 
@@ -88,6 +89,7 @@ def make_loop(
     namespace: str = "",
     drop_obs: set[tuple[int, int]] = frozenset(),
     drop_act: set[tuple[int, int]] = frozenset(),
+    fallback: set[tuple[int, int]] = frozenset(),
     start_ns: int = 1_000_000_000,
     period_ns: int = 1_000_000,
     dim: int = OBS_DIM,
@@ -100,12 +102,13 @@ def make_loop(
             terminated = last and ep.end == "terminated"
             truncated = last and ep.end == "truncated"
             if (e, t) not in drop_obs:
-                loop.messages.append((f"{namespace}/observation", OBS, obs_cdr(e, t, terminated=terminated, truncated=truncated, dim=dim), now))
+                data = obs_cdr(e, t, terminated=terminated, truncated=truncated, fallback_action=(e, t) in fallback, dim=dim)
+                loop.messages.append((f"{namespace}/observation", OBS, data, now))
             now += period_ns // 2
             if not last:
                 if (e, t) not in drop_act:
                     loop.messages.append((f"{namespace}/action", ACT, act_cdr(e, t), now))
-                if (e, t) not in drop_obs and (e, t + 1) not in drop_obs and (e, t) not in drop_act:
+                if not {(e, t), (e, t + 1)} & drop_obs and (e, t) not in drop_act and (e, t + 1) not in fallback:
                     loop.expected.append((e, t))
             now += period_ns - period_ns // 2
     return loop

@@ -74,6 +74,50 @@ def test_drops_break_no_transition_across_the_gap_and_are_counted(tmp_path):
     assert stats.join.transitions == len(loop.expected) == 20 - 2 - 3 - 2
 
 
+def test_steps_the_sims_fallback_drove_make_no_transition_and_are_counted(tmp_path):
+    """A deadline miss: the sim applied hold/zero, so the answer recorded for that step, late
+    or missing, is not what led to the next observation."""
+    fallback = {(0, 4), (0, 5), (1, 2)}  # (0, 4) answered late; (0, 5) and (1, 2) never answered
+    loop = make_loop([Episode(8, "truncated"), Episode(6, "terminated")], drop_act={(0, 4), (1, 1)}, fallback=fallback)
+    with BagWriter(tmp_path / "b") as writer:
+        write_loop(writer, loop)
+    transitions, stats = load_transitions([tmp_path / "b"])
+    assert _pairs(transitions) == loop.expected
+    _check_values(transitions)
+    assert not {(e, t + 1) for e, t in _pairs(transitions)} & fallback
+    assert stats.join.fallback_steps == 3
+    assert stats.join.observations_without_action == 0  # (0, 4) and (1, 1) led to fallback steps
+    assert stats.join.transitions == 8 + 6 - 3
+    assert "3 steps the sim's fallback drove" in stats.summary()
+
+
+def test_older_schema_without_the_fallback_flag_still_decodes(tmp_path):
+    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+
+    from bags_support import MSGS_DIR, act_cdr
+
+    text = (MSGS_DIR / "Observation.msg").read_text()
+    older = text[: text.index("# True when no valid answer")]
+    assert "fallback_action" not in older
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg(older, OBS))
+    Obs, Header, Time = store.types[OBS], store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
+    msgdef, _ = store.generate_msgdef(OBS, ros_version=2)
+    with BagWriter(tmp_path / "b") as writer:
+        writer.add_topic("/observation", OBS, definition_text=msgdef)
+        for t in range(4):
+            msg = Obs(header=Header(stamp=Time(sec=0, nanosec=t), frame_id="abc"), episode=0, step=t,
+                      observation=obs_value(0, t), reward=np.float32(reward_value(0, t)), terminated=False,
+                      truncated=t == 3)
+            writer.write("/observation", OBS, bytes(store.serialize_cdr(msg, OBS)), t * 10)
+            if t < 3:
+                writer.write("/action", ACT, act_cdr(0, t), t * 10 + 5)
+    transitions, stats = load_transitions([tmp_path / "b"])
+    assert _pairs(transitions) == [(0, 0), (0, 1), (0, 2)]
+    _check_values(transitions)
+    assert stats.join.fallback_steps == 0 and stats.malformed_messages == 0
+
+
 def test_namespaces_are_separate_loops(tmp_path):
     a = make_loop([Episode(5, "truncated")], namespace="/robot1")
     b = make_loop([Episode(7, "terminated")], namespace="/robot2/sim")
@@ -173,7 +217,7 @@ def test_schema_with_an_extra_field_still_decodes(tmp_path):
         for t in range(6):
             msg = Obs(header=Header(stamp=Time(sec=0, nanosec=0), frame_id="abc"), episode=0, step=t,
                       observation=obs_value(0, t), extra=1.5, reward=np.float32(reward_value(0, t)),
-                      terminated=False, truncated=t == 5)
+                      terminated=False, truncated=t == 5, fallback_action=False)
             writer.write("/observation", OBS, bytes(store.serialize_cdr(msg, OBS)), t * 10)
             if t < 5:
                 writer.write("/action", ACT, act_cdr(0, t), t * 10 + 5)
@@ -193,7 +237,7 @@ def test_big_and_little_endian_cdr(tmp_path, little_endian):
         for t in range(4):
             header = Header(stamp=Time(sec=1, nanosec=t), frame_id="f" * t)  # varying string lengths
             obs = Obs(header=header, episode=0, step=t, observation=obs_value(0, t), reward=np.float32(reward_value(0, t)),
-                      terminated=t == 3, truncated=False)
+                      terminated=t == 3, truncated=False, fallback_action=False)
             writer.write("/observation", OBS, bytes(store.serialize_cdr(obs, OBS, little_endian=little_endian)), t)
             act = Act(header=header, episode=0, step=t, action=act_value(0, t), policy_version=3, exploratory=False)
             writer.write("/action", ACT, bytes(store.serialize_cdr(act, ACT, little_endian=little_endian)), t)

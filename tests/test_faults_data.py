@@ -60,13 +60,13 @@ def test_recorder_sigkilled_trainer_ingests_the_readable_part_and_reports_the_cu
     assert len(observations) >= 200, len(observations)
     transitions, stats = load_transitions([bag])
     # What the independent reader's messages join into, by the contract: observation (e, t),
-    # not an episode end, with observation (e, t + 1) and the action answering (e, t). How
-    # many observations the policy answered depends on the machine's load; the ingest must
-    # find exactly those transitions.
+    # not an episode end, with the action answering (e, t) and observation (e, t + 1), reached
+    # by that action and not by the sim's fallback. How many observations the policy answered
+    # in time depends on the machine's load; the ingest must find exactly those transitions.
     seen = {(m.episode, m.step): m for _, m in observations}
     answered = {(m.episode, m.step) for _, m in readable["/action"]}
-    joinable = [key for key, m in seen.items() if not (m.terminated or m.truncated)
-                and (key[0], key[1] + 1) in seen and key in answered]
+    joinable = [key for key, m in seen.items() if not (m.terminated or m.truncated) and key in answered
+                and (key[0], key[1] + 1) in seen and not seen[key[0], key[1] + 1].fallback_action]
     assert len(transitions) == len(joinable), (len(transitions), len(joinable), stats.summary())
     assert len(transitions) >= len(observations) // 2, stats.summary()  # the loop did run
 

@@ -87,6 +87,10 @@ def test_policy_killed_sim_falls_back_keeps_publishing_and_recovers(tmp_path):
     assert len(keys) == stats["steps"] + stats["episodes"]
     by_key = {(m.episode, m.step): stamp_ns(m) for _, m in bag["/observation"]}
     assert all(by_key.get((a.episode, a.step)) == stamp_ns(a) for _, a in bag["/action"])
+    # Each miss marks the observation it led to, so a trainer knows which steps the fallback drove.
+    flagged = {(m.episode, m.step) for _, m in bag["/observation"] if m.fallback_action}
+    assert len(flagged) == stats["deadline_misses"], (len(flagged), stats)
+    assert {(m.episode, m.step) for _, m in outage if m.step > 0} <= flagged  # resets apply no action
 
 
 def policy_statuses(diags: list, level=None) -> list[DiagnosticStatus]:

@@ -76,7 +76,8 @@ class IngestStats:
             f"{j.transitions} transitions; episodes: {j.episodes_terminated} terminated, {j.episodes_truncated} truncated, "
             f"{j.open_episode_tails} open at the end",
             f"losses: {j.dropped_observations} dropped observations, {j.observations_without_action} observations "
-            f"without action, {j.actions_without_observation} actions without observation, "
+            f"without action, {j.fallback_steps} steps the sim's fallback drove, "
+            f"{j.actions_without_observation} actions without observation, "
             f"{j.duplicate_observations + j.duplicate_actions} duplicates",
         ]
         for info in self.streams.values():
@@ -276,7 +277,7 @@ def _empty_observations(dim: int) -> ObservationTable:
 
     return ObservationTable(
         np.zeros(0, np.uint32), np.zeros(0, np.uint32), np.zeros((0, dim), np.float32), np.zeros(0, np.float32),
-        np.zeros(0, bool), np.zeros(0, bool), np.zeros(0, np.int64),
+        np.zeros(0, bool), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0, np.int64),
     )
 
 

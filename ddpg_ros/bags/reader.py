@@ -25,7 +25,9 @@ from .transitions import ActionTable, ObservationTable
 
 OBSERVATION_FIELDS = ("episode", "step", "observation", "reward", "terminated", "truncated")
 ACTION_FIELDS = ("episode", "step", "action")
-_OPTIONAL_FIELDS = ("header.stamp.sec", "header.stamp.nanosec", "header.frame_id", "policy_version", "exploratory")
+# Absent from older or foreign field lists: defaults apply (no fallback, version 0, not exploratory).
+_OPTIONAL_FIELDS = ("header.stamp.sec", "header.stamp.nanosec", "header.frame_id", "fallback_action",
+                    "policy_version", "exploratory")
 
 
 def _natural_key(path: Path) -> tuple:
@@ -165,6 +167,7 @@ def decode_block(
             values = values[np.cumsum(mask)[index] - 1]
         c = decoded.columns
         stamp = _stamp_ns(decoded, len(keep))[index]
+        n = len(keep)
         if role.kind == "observation":
             table = ObservationTable(
                 episode=c["episode"][index].astype(np.uint32),
@@ -173,6 +176,7 @@ def decode_block(
                 reward=c["reward"][index].astype(np.float32),
                 terminated=c["terminated"][index].astype(bool),
                 truncated=c["truncated"][index].astype(bool),
+                fallback_action=c.get("fallback_action", np.zeros(n, bool))[index].astype(bool),
                 stamp_ns=stamp,
             )
             previous = out.observations.get(role.namespace)
@@ -181,7 +185,6 @@ def decode_block(
             if frame_ids is not None and len(index) and role.namespace not in out.env_ids:
                 out.env_ids[role.namespace] = frame_ids.get(int(index[0]))
         else:
-            n = len(keep)
             table = ActionTable(
                 episode=c["episode"][index].astype(np.uint32),
                 step=c["step"][index].astype(np.uint32),

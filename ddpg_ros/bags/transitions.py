@@ -5,11 +5,13 @@ the action answering it, (e, t), and observation (e, t + 1), which carries the r
 the flags of the state it reached. An observation that is terminated or truncated ends its
 episode: nothing leaves it (the next observation is the reset, step 0, reward 0, of a new
 episode). `terminated` stops bootstrapping; a truncated next state does not, so it is kept
-apart (`next_truncated`) and never folded into `terminated`.
+apart (`next_truncated`) and never folded into `terminated`. An observation the sim reached
+with its fallback action (a deadline miss) makes no transition from its predecessor: the
+action recorded for that step, if one came late, is not the action that was applied.
 
 Whatever cannot be joined is counted: observation steps missing inside an episode
-(dropped), observations with no answering action, actions with no observation, duplicates
-and episode tails left open when the recording ended. In incremental use (a growing bag)
+(dropped), observations with no answering action, steps the fallback drove, actions with no
+observation, duplicates and episode tails left open when the recording ended. In incremental use (a growing bag)
 rows that may still be joined by later data are handed back as pending, not counted.
 """
 
@@ -28,6 +30,7 @@ class ObservationTable:
     reward: np.ndarray  # float32
     terminated: np.ndarray  # bool
     truncated: np.ndarray  # bool
+    fallback_action: np.ndarray  # bool: the sim's fallback, not an answer, led here
     stamp_ns: np.ndarray  # int64, header.stamp
 
     def __len__(self) -> int:
@@ -110,6 +113,7 @@ class JoinStats:
     episodes_truncated: int = 0  # episodes cut by a time limit
     dropped_observations: int = 0  # steps missing inside episodes (gaps in the step numbers)
     observations_without_action: int = 0  # no answering action, so no transition from them
+    fallback_steps: int = 0  # the next observation came from the sim's fallback action
     actions_without_observation: int = 0
     duplicate_observations: int = 0
     duplicate_actions: int = 0
@@ -169,7 +173,8 @@ def join_transitions(
     next_index, has_next = _lookup(obs_keys, obs_keys + np.uint64(1))
     has_next &= obs.step != np.uint32(0xFFFFFFFF)
     action_index, has_action = _lookup(act_keys, obs_keys)
-    makes = ~ends & has_next & has_action
+    next_by_fallback = has_next & obs.fallback_action[next_index]
+    makes = ~ends & has_next & has_action & ~next_by_fallback
 
     # Which rows are beyond hope vs may still be joined by later data (incremental use).
     newest = int(obs.episode.max()) if len(obs) else 0
@@ -185,8 +190,9 @@ def join_transitions(
     stats.episodes_terminated = int((obs.terminated & settled).sum())
     stats.episodes_truncated = int((obs.truncated & ~obs.terminated & settled).sum())
     # An episode's last recorded row gets no action when the recording stops; that is a tail, not a loss.
-    unanswered = ~ends & ~has_action & has_next & settled
+    unanswered = ~ends & ~has_action & ~next_by_fallback & has_next & settled
     stats.observations_without_action = int(unanswered.sum())
+    stats.fallback_steps = int((~ends & next_by_fallback & settled).sum())
     # A row with no successor but a later step in its episode sits before a gap of dropped steps.
     same_episode_later = np.zeros(len(obs), dtype=bool)
     same_episode_later[:-1] = obs.episode[1:] == obs.episode[:-1]

@@ -10,3 +10,7 @@ float32 reward
 # MDP termination (no bootstrapping) and time-limit truncation (bootstrapping) are kept apart.
 bool terminated
 bool truncated
+# True when no valid answer to the previous observation arrived in time (a deadline miss) and
+# the sim applied its fallback (hold or zero) to get here. An answer that came late was not
+# the action applied, so no transition is made from the previous observation.
+bool fallback_action
