@@ -20,6 +20,7 @@ def test_messages_follow_the_contract():
     assert Observation.get_fields_and_field_types() == {
         "header": "std_msgs/Header", "episode": "uint32", "step": "uint32",
         "observation": "sequence<float>", "reward": "float", "terminated": "boolean", "truncated": "boolean",
+        "fallback_action": "boolean",
     }
     assert Action.get_fields_and_field_types() == {
         "header": "std_msgs/Header", "episode": "uint32", "step": "uint32",
