@@ -1,0 +1,91 @@
+"""Actor inference latency: one observation at a time, numpy views against torch, per preset.
+
+DESIGN.md's goal: p99 under 50 us for the 256-256 actor on policy_node's single-threaded
+path. Both backends of ddpg_ros.fast_actor.compile_actor run here one after the other on the
+same module (an untrained actor, HalfCheetah-v5's sizes by default), in two regimes:
+  hot     back-to-back calls: the cost of the arithmetic and the dispatch;
+  idle    one call after each --idle-ms of sleep, as in a control loop between observations:
+          the caches and the core have cooled down, which is what policy_node's
+          `inference_us` on /diagnostics shows in a live loop.
+
+    .venv/bin/python benchmarks/actor_latency.py [--presets modern paper] [--calls 20000]
+        [--idle-ms 10] [--idle-calls 500] [--obs-dim 17] [--act-dim 6]
+
+Exit status 1 when the numpy backend's hot p99 of the modern preset exceeds --goal-us (50).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from ddpg_ros.config import PRESETS, make_config
+from ddpg_ros.fast_actor import NumpyActor, TorchActor
+from ddpg_ros.networks import Actor
+
+
+def percentiles_us(samples_ns: list[int]) -> dict[str, float]:
+    us = np.asarray(samples_ns, dtype=np.float64) / 1e3
+    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)), "max": float(us.max())}
+
+
+def time_calls(forward, obs: np.ndarray, calls: int, idle_s: float) -> dict[str, float]:
+    for _ in range(min(calls, 1000)):  # warm-up: first-call allocations, branch predictors
+        forward(obs)
+    samples = []
+    for _ in range(calls):
+        if idle_s:
+            time.sleep(idle_s)
+        t0 = time.perf_counter_ns()
+        forward(obs)
+        samples.append(time.perf_counter_ns() - t0)
+    return percentiles_us(samples)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--presets", nargs="+", default=["modern", "paper"], choices=sorted(PRESETS))
+    parser.add_argument("--calls", type=int, default=20000, help="back-to-back calls per backend")
+    parser.add_argument("--idle-ms", type=float, default=10.0, help="sleep before each call of the idle regime")
+    parser.add_argument("--idle-calls", type=int, default=500)
+    parser.add_argument("--obs-dim", type=int, default=17)
+    parser.add_argument("--act-dim", type=int, default=6)
+    parser.add_argument("--goal-us", type=float, default=50.0)
+    args = parser.parse_args()
+    torch.set_num_threads(1)  # policy_node's setting: one thread, no pool wake-ups
+
+    obs = np.random.default_rng(0).standard_normal(args.obs_dim).astype(np.float32)
+    numpy_hot_p99 = {}
+    for preset in args.presets:
+        net = make_config(preset).network
+        torch.manual_seed(0)
+        actor = Actor(args.obs_dim, args.act_dim, net).eval()
+        backends = {"torch": TorchActor(actor, args.obs_dim), "numpy": NumpyActor.compile(actor, args.obs_dim)}
+        if backends["numpy"] is None:
+            print(f"{preset}: no numpy translation of this actor; torch only")
+            del backends["numpy"]
+        print(f"{preset} actor {args.obs_dim}-{'-'.join(map(str, net.hidden))}-{args.act_dim}"
+              f" (batch norm: {net.batch_norm}, layer norm: {net.actor_layer_norm})")
+        results = {}
+        for name, forward in backends.items():
+            hot = time_calls(forward, obs, args.calls, 0.0)
+            idle = time_calls(forward, obs, args.idle_calls, args.idle_ms / 1e3)
+            results[name] = hot
+            print(f"  {name:>5}  hot p50 {hot['p50']:6.1f} us  p99 {hot['p99']:6.1f} us  max {hot['max']:7.1f} us"
+                  f"   after {args.idle_ms:g} ms idle: p50 {idle['p50']:6.1f} us  p99 {idle['p99']:6.1f} us")
+        if "numpy" in results:
+            numpy_hot_p99[preset] = results["numpy"]["p99"]
+            print(f"  torch / numpy: p50 {results['torch']['p50'] / results['numpy']['p50']:.2f}x,"
+                  f" p99 {results['torch']['p99'] / results['numpy']['p99']:.2f}x")
+    if "modern" in numpy_hot_p99:
+        met = numpy_hot_p99["modern"] <= args.goal_us
+        print(f"goal: modern actor hot p99 {numpy_hot_p99['modern']:.1f} us {'<=' if met else '>'} {args.goal_us:g} us")
+        return 0 if met else 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
