@@ -48,6 +48,7 @@ from sim_node.action_gate import ActionGate
 from sim_node.joints import MujocoJoints
 
 MODES = ("realtime", "lockstep")
+UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"  # rmw's name for an endpoint whose node is not yet known
 FALLBACKS = ("hold", "zero")
 # Time step of envs without env.dt (MountainCarContinuous) when no rate_hz is given.
 DEFAULT_DT = 0.02
@@ -75,7 +76,7 @@ class SimNode(Node):
         self.publish_joint_states = p("publish_joint_states", True, "publish joint_states (MuJoCo envs)")
         self.publish_clock = p("publish_clock", False, "publish simulated time on /clock and stamp with it")
         self.max_steps = p("max_steps", 0, "stop after this many physics steps; 0 = run until stopped")
-        self.wait_for_policy = p("wait_for_policy", True, "start only once a policy subscribes and publishes")
+        self.wait_for_policy = p("wait_for_policy", True, "start only once one node both subscribes to observation and publishes action")
         self.min_subscribers = p("min_subscribers", 1,
                                  "with wait_for_policy: observation subscribers to wait for (2: policy and recorder)")
         self.diagnostics_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
@@ -275,20 +276,37 @@ class SimNode(Node):
             truncated = True
         self._publish(obs, reward, terminated, truncated, fallback_action)
 
+    def _policy_listens(self) -> bool:
+        """Whether a node that publishes actions also subscribes to our observations.
+
+        A recorder's or a probe's subscription counts toward min_subscribers as well, so the
+        counts alone can be met while the policy's own reader is still being discovered.
+        Endpoints seen before their node's name carry a placeholder name; they prove nothing."""
+        def nodes(endpoints) -> set:
+            return {(i.node_namespace, i.node_name) for i in endpoints if i.node_name != UNKNOWN_NODE_NAME}
+
+        answering = nodes(self.get_publishers_info_by_topic(self.action_sub.topic_name))
+        listening = nodes(self.get_subscriptions_info_by_topic(self.obs_pub.topic_name))
+        return bool(answering & listening)
+
     def _wait_for_policy(self, stop) -> None:
         """Wait until a policy is matched both ways, so the first observations are not lost."""
         last_log = 0.0
         while not stop:
             # Matched endpoints both ways (not just graph entries), then a moment more: the
             # peer may still be matching our writer when we already see its reader.
-            if (self.obs_pub.get_subscription_count() >= self.min_subscribers
-                    and self.action_sub.get_publisher_count() > 0):
+            subscribers = self.obs_pub.get_subscription_count()
+            answerers = self.action_sub.get_publisher_count()
+            if subscribers >= self.min_subscribers and answerers > 0 and self._policy_listens():
                 end = time.monotonic() + 0.5
                 while time.monotonic() < end:
                     self.executor_.spin_once(timeout_sec=end - time.monotonic())
                 return
             if time.monotonic() - last_log > 5.0:
-                self.get_logger().info("waiting for a policy on 'observation' / 'action'")
+                self.get_logger().info(
+                    f"waiting for a policy: a node that subscribes to 'observation' and publishes 'action' "
+                    f"({subscribers} observation subscribers, {answerers} action publishers so far; "
+                    f"wait_for_policy:=false starts without one)")
                 last_log = time.monotonic()
             self.executor_.spin_once(timeout_sec=0.05)
 

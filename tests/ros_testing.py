@@ -113,7 +113,7 @@ def make_checkpoint(path: Path, env_id: str, seed: int = 0) -> Path:
 class Probe:
     """An rclpy node inside the test, on its own context and domain."""
 
-    def __init__(self, domain: int, namespace: str = ""):
+    def __init__(self, domain: int, namespace: str = "", name: str = "probe"):
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -122,7 +122,7 @@ class Probe:
         self.rclpy = rclpy
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain)
-        self.node = rclpy.create_node("probe", namespace=namespace or None, context=self.context)
+        self.node = rclpy.create_node(name, namespace=namespace or None, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 

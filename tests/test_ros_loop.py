@@ -68,6 +68,42 @@ def run_loop(tmp_path, env_id: str, mode: str, steps: int, extra_sim: dict | Non
     return read_json(tmp_path / "sim.json"), read_json(tmp_path / "policy.json"), observations, actions, joints
 
 
+def test_sim_waits_for_a_node_that_reads_and_answers_not_for_the_counts(tmp_path):
+    """A recorder-like listener and a node that only publishes actions meet the subscriber and
+    publisher counts, yet no policy reads and answers: the sim must not step. Once policy_node
+    is there it starts, and the policy gets its observations from the first one on."""
+    domain = new_domain()
+    ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
+    listener = Probe(domain, name="listener")
+    observations = listener.record(Observation, "observation")
+    talker = Probe(domain, name="talker")
+    talker.publisher(Action, "action")
+    # A long action_timeout: a step misses only if its observation never reached the policy.
+    sim = NodeProcess("sim_node", domain, tmp_path, {"env_id": "Pendulum-v1", "mode": "lockstep", "max_steps": 50,
+                                                     "action_timeout": 5.0, "stats_file": str(tmp_path / "sim.json")})
+    policy = None
+    try:
+        listener.spin_until(lambda: listener.node.count_publishers("observation") > 0
+                            and talker.node.count_subscribers("action") > 0, 60, "sim_node")
+        listener.spin_for(3.0)
+        assert not observations, "the sim stepped without a policy"
+        assert sim.proc.poll() is None, sim.log()
+        policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt),
+                                                               "stats_file": str(tmp_path / "policy.json")})
+        listener.spin_until(lambda: sim.proc.poll() is not None, 120, "sim_node to finish its steps")
+        assert sim.wait(5) == 0, sim.log()
+    finally:
+        sim.stop()
+        if policy is not None:
+            assert policy.stop() == 0, policy.log()
+        talker.close()
+        listener.close()
+    assert "waiting for a policy: a node that subscribes to 'observation' and publishes 'action'" in sim.log()
+    stats = read_json(tmp_path / "sim.json")
+    assert stats["steps"] == 50 and stats["deadline_misses"] == 0, stats
+    assert read_json(tmp_path / "policy.json")["answered"] >= 50
+
+
 def test_lockstep_runs_500_steps_with_matching_actions(tmp_path):
     sim, policy, observations, actions, joints = run_loop(tmp_path, "HalfCheetah-v5", "lockstep", 520)
     assert sim["steps"] == 520
