@@ -76,7 +76,8 @@ class SimNode(Node):
         self.publish_joint_states = p("publish_joint_states", True, "publish joint_states (MuJoCo envs)")
         self.publish_clock = p("publish_clock", False, "publish simulated time on /clock and stamp with it")
         self.max_steps = p("max_steps", 0, "stop after this many physics steps; 0 = run until stopped")
-        self.wait_for_policy = p("wait_for_policy", True, "start only once one node both subscribes to observation and publishes action")
+        self.wait_for_policy = p("wait_for_policy", True,
+                                 "start only once one node both subscribes to observation and publishes action")
         self.min_subscribers = p("min_subscribers", 1,
                                  "with wait_for_policy: observation subscribers to wait for (2: policy and recorder)")
         self.diagnostics_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
