@@ -25,22 +25,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from ddpg_ros.bags import ACTION_TYPE, OBSERVATION_TYPE, BagWriter, load_transitions  # noqa: E402
+from ddpg_ros.bags import (  # noqa: E402
+    ACTION_TYPE, OBSERVATION_TYPE, BagWriter, load_transitions, rosbags_typestore,
+)
 from ddpg_ros.bags.transitions import ActionTable, ObservationTable, join_transitions  # noqa: E402
 
-MSGS_DIR = Path(__file__).resolve().parents[1] / "msgs_schema" / "msg"
-
-
-def rosbags_typestore():
-    """A rosbags typestore with our messages, from the .msg files (for writing the bag)."""
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    types = {}
-    for name in ("Observation", "Action"):
-        types.update(get_types_from_msg((MSGS_DIR / f"{name}.msg").read_text(), f"ddpg_ros_msgs/msg/{name}"))
-    store.register(types)
-    return store
 
 
 def make_bag(path: Path, transitions: int, obs_dim: int, act_dim: int, episode_length: int) -> int:

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ddpg_ros.bags import rosbags_typestore
+
 MSGS_DIR = Path(__file__).resolve().parents[1] / "msgs_schema" / "msg"
 OBS = "ddpg_ros_msgs/msg/Observation"
 ACT = "ddpg_ros_msgs/msg/Action"
@@ -21,16 +23,7 @@ OBS_DIM = 3
 ACT_DIM = 2
 
 
-@functools.lru_cache(maxsize=1)
-def typestore():
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
-
-    store = get_typestore(Stores.ROS2_JAZZY)
-    types = {}
-    for name in ("Observation", "Action"):
-        types.update(get_types_from_msg((MSGS_DIR / f"{name}.msg").read_text(), f"ddpg_ros_msgs/msg/{name}"))
-    store.register(types)
-    return store
+typestore = functools.lru_cache(maxsize=1)(rosbags_typestore)  # one per test session
 
 
 def obs_value(e: int, t: int, dim: int = OBS_DIM) -> np.ndarray:

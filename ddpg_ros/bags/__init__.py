@@ -20,7 +20,7 @@ Incrementally, as a recorder splits files (for `trainer bags --watch`)::
 """
 
 from .ingest import BagIngestor, IngestStats, StreamInfo, load_transitions
-from .msgdef import ACTION_TYPE, OBSERVATION_TYPE, full_definition_text
+from .msgdef import ACTION_TYPE, OBSERVATION_TYPE, full_definition_text, rosbags_typestore
 from .qos import QosProfile
 from .transitions import JoinStats, Transitions
 from .writer import BagWriter, BagWriterError
@@ -38,4 +38,5 @@ __all__ = [
     "Transitions",
     "full_definition_text",
     "load_transitions",
+    "rosbags_typestore",
 ]

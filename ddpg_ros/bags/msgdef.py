@@ -103,6 +103,19 @@ def find_msg_text(type_name: str) -> str:
     )
 
 
+def rosbags_typestore():
+    """A rosbags Jazzy typestore that knows our two messages, for reading or writing our bags
+    with rosbags (an optional dependency: `pip install rosbags`)."""
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    types = {}
+    for type_name in (OBSERVATION_TYPE, ACTION_TYPE):
+        types.update(get_types_from_msg(find_msg_text(type_name), type_name))
+    store.register(types)
+    return store
+
+
 # Field types as rosbag2 finds them ("foo_msgs/Bar" in "foo_msgs/Bar[] bar"), at a line start.
 _MSG_FIELD_TYPE = re.compile(r"(?:^|\n)\s*([a-zA-Z0-9_/]+)(?:\[[^\]]*\])?\s+")
 
