@@ -48,8 +48,8 @@ from sim_node.action_gate import ActionGate
 from sim_node.joints import MujocoJoints
 
 MODES = ("realtime", "lockstep")
-UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"  # rmw's name for an endpoint whose node is not yet known
 FALLBACKS = ("hold", "zero")
+UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"  # rmw's name for an endpoint whose node is not yet known
 # Time step of envs without env.dt (MountainCarContinuous) when no rate_hz is given.
 DEFAULT_DT = 0.02
 

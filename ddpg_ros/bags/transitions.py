@@ -11,8 +11,9 @@ action recorded for that step, if one came late, is not the action that was appl
 
 Whatever cannot be joined is counted: observation steps missing inside an episode
 (dropped), observations with no answering action, steps the fallback drove, actions with no
-observation, duplicates and episode tails left open when the recording ended. In incremental use (a growing bag)
-rows that may still be joined by later data are handed back as pending, not counted.
+observation, duplicates and episode tails left open when the recording ended. In incremental
+use (a growing bag) rows that may still be joined by later data are handed back as pending,
+not counted.
 """
 
 from __future__ import annotations
