@@ -89,7 +89,7 @@ def update_floor(env_id: str, config, updates: int) -> float:
     return updates / (time.perf_counter() - start)
 
 
-def summarise(rows: list[dict], floor: float) -> None:
+def summarise(rows: list[dict], floor: float | None) -> None:
     """The per-run table, then per implementation: mean return over seeds and steps/s."""
     print(f"{'impl':<15}{'seed':>5}{'return':>12}{'+-':>9}{'wall_s':>10}{'steps/s':>10}")
     for r in rows:
@@ -101,9 +101,11 @@ def summarise(rows: list[dict], floor: float) -> None:
     speed = {n: float(np.mean([r["steps_per_s"] for r in rows if r["impl"] == n])) for n in names}
     for name in names:
         spread = returns[name].std(ddof=1) if len(returns[name]) > 1 else float("nan")
+        of_floor = f" = {speed[name] / floor:.0%} of the floor" if floor else ""
         print(f"{name:<15} return over {len(returns[name])} seeds: {returns[name].mean():8.1f} +- {spread:6.1f} "
-              f"(std), {speed[name]:6.1f} steps/s = {speed[name] / floor:.0%} of the floor")
-    print(f"floor (bare update loop): {floor:.1f} updates/s")
+              f"(std), {speed[name]:6.1f} steps/s{of_floor}")
+    if floor:
+        print(f"floor (bare update loop): {floor:.1f} updates/s")
     sb3 = returns.get("sb3", np.array([]))
     for name in names:
         ours = returns[name]
@@ -116,7 +118,7 @@ def summarise(rows: list[dict], floor: float) -> None:
         print(f"steps/s ratio ours-gaussian/sb3: {speed['ours-gaussian'] / speed['sb3']:.2f}x")
 
 
-def plot(rows: list[dict], floor: float, path: Path, title: str) -> None:
+def plot(rows: list[dict], floor: float | None, path: Path, title: str) -> None:
     """Final return per seed and steps/s per run, one column per implementation."""
     import matplotlib
 
@@ -134,8 +136,9 @@ def plot(rows: list[dict], floor: float, path: Path, title: str) -> None:
         for r in mine:
             ax_return.annotate(f"s{r['seed']}", (x, r["return"]), xytext=(6, -3), textcoords="offset points",
                                fontsize=7)
-    ax_speed.axhline(floor, color="grey", linestyle="--", label=f"floor {floor:.0f} updates/s")
-    ax_speed.legend(loc="upper right")
+    if floor:
+        ax_speed.axhline(floor, color="grey", linestyle="--", label=f"floor {floor:.0f} updates/s")
+        ax_speed.legend(loc="upper right")
     for ax, label in ((ax_return, "final noise-free return"), (ax_speed, "environment steps/s")):
         ax.set_xticks(range(len(names)), names)
         ax.set_ylabel(label)
@@ -153,7 +156,7 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0])
     parser.add_argument("--eval-episodes", type=int, default=10)
     parser.add_argument("--learning-starts", type=int, default=10_000)
-    parser.add_argument("--floor-updates", type=int, default=2000)
+    parser.add_argument("--floor-updates", type=int, default=2000, help="0: do not measure the floor")
     parser.add_argument("--threads", type=int, help="torch threads for both (default: torch's)")
     parser.add_argument("--ours-noise", nargs="+", default=["gaussian"], choices=["gaussian", "ou", "param"],
                         help="exploration noises to train ours with (each a run per seed)")
@@ -168,7 +171,8 @@ def main() -> None:
     if args.from_json:
         saved = [json.loads(path.read_text()) for path in args.from_json]
         rows = [r for s in saved for r in s["runs"]]
-        floor = float(np.mean([s["floor_updates_per_s"] for s in saved if "floor_updates_per_s" in s]))
+        floors = [s["floor_updates_per_s"] for s in saved if s.get("floor_updates_per_s")]
+        floor = float(np.mean(floors)) if floors else None
         summarise(rows, floor)
         if args.plot:
             plot(rows, floor, args.plot, f"{args.env}: ours vs Stable-Baselines3 DDPG")
@@ -195,13 +199,14 @@ def main() -> None:
             print(f"[{name}] return {figures['return']:.1f}, {figures['steps_per_s']:.1f} steps/s", flush=True)
             if args.json:  # after every run, so a long benchmark that dies keeps what it measured
                 args.json.write_text(json.dumps({"runs": rows}, indent=2))
-    floor = update_floor(args.env, config, args.floor_updates)
+    floor = update_floor(args.env, config, args.floor_updates) if args.floor_updates > 0 else None
 
     print(f"\n{args.env}, {args.steps} steps, threads {torch.get_num_threads()}, "
           f"hidden {config.network.hidden}, batch {config.batch_size}, lr {config.actor_lr}")
     summarise(rows, floor)
     if args.json:
-        args.json.write_text(json.dumps({"runs": rows, "floor_updates_per_s": floor}, indent=2))
+        figures = {"runs": rows, **({"floor_updates_per_s": floor} if floor else {})}
+        args.json.write_text(json.dumps(figures, indent=2))
     if args.plot:
         plot(rows, floor, args.plot, f"{args.env}, {args.steps} steps: ours vs Stable-Baselines3 DDPG")
 
