@@ -158,8 +158,8 @@ def main() -> None:
     parser.add_argument("--learning-starts", type=int, default=10_000)
     parser.add_argument("--floor-updates", type=int, default=2000, help="0: do not measure the floor")
     parser.add_argument("--threads", type=int, help="torch threads for both (default: torch's)")
-    parser.add_argument("--ours-noise", nargs="+", default=["gaussian"], choices=["gaussian", "ou", "param"],
-                        help="exploration noises to train ours with (each a run per seed)")
+    parser.add_argument("--ours-noise", nargs="*", default=["gaussian"], choices=["gaussian", "ou", "param"],
+                        help="exploration noises to train ours with (each a run per seed; none: SB3 only)")
     parser.add_argument("--sb3", action=argparse.BooleanOptionalAction, default=True,
                         help="also train SB3 (--no-sb3: ours only)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
