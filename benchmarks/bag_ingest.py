@@ -31,7 +31,6 @@ from ddpg_ros.bags import (  # noqa: E402
 from ddpg_ros.bags.transitions import ActionTable, ObservationTable, join_transitions  # noqa: E402
 
 
-
 def make_bag(path: Path, transitions: int, obs_dim: int, act_dim: int, episode_length: int) -> int:
     store = rosbags_typestore()
     Obs, Act = store.types[OBSERVATION_TYPE], store.types[ACTION_TYPE]
@@ -47,7 +46,8 @@ def make_bag(path: Path, transitions: int, obs_dim: int, act_dim: int, episode_l
                 last = t == steps
                 header = Header(stamp=Time(sec=episode, nanosec=t), frame_id="HalfCheetah-v5")
                 obs = Obs(header=header, episode=episode, step=t, observation=rng.standard_normal(obs_dim, dtype=np.float32),
-                          reward=np.float32(0.0 if t == 0 else rng.standard_normal()), terminated=False, truncated=last, fallback_action=False)
+                          reward=np.float32(0.0 if t == 0 else rng.standard_normal()), terminated=False, truncated=last,
+                          fallback_action=False)
                 bag.write("/observation", OBSERVATION_TYPE, bytes(store.serialize_cdr(obs, OBSERVATION_TYPE)), now)
                 now += 500_000
                 if not last:

@@ -92,26 +92,12 @@ def test_steps_the_sims_fallback_drove_make_no_transition_and_are_counted(tmp_pa
 
 
 def test_older_schema_without_the_fallback_flag_still_decodes(tmp_path):
-    from rosbags.typesys import Stores, get_typestore, get_types_from_msg
-
-    from bags_support import MSGS_DIR, act_cdr
+    from bags_support import MSGS_DIR
 
     text = (MSGS_DIR / "Observation.msg").read_text()
     older = text[: text.index("# True when no valid answer")]
     assert "fallback_action" not in older
-    store = get_typestore(Stores.ROS2_JAZZY)
-    store.register(get_types_from_msg(older, OBS))
-    Obs, Header, Time = store.types[OBS], store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
-    msgdef, _ = store.generate_msgdef(OBS, ros_version=2)
-    with BagWriter(tmp_path / "b") as writer:
-        writer.add_topic("/observation", OBS, definition_text=msgdef)
-        for t in range(4):
-            msg = Obs(header=Header(stamp=Time(sec=0, nanosec=t), frame_id="abc"), episode=0, step=t,
-                      observation=obs_value(0, t), reward=np.float32(reward_value(0, t)), terminated=False,
-                      truncated=t == 3)
-            writer.write("/observation", OBS, bytes(store.serialize_cdr(msg, OBS)), t * 10)
-            if t < 3:
-                writer.write("/action", ACT, act_cdr(0, t), t * 10 + 5)
+    _write_with_observation_schema(tmp_path / "b", older, 3)
     transitions, stats = load_transitions([tmp_path / "b"])
     assert _pairs(transitions) == [(0, 0), (0, 1), (0, 2)]
     _check_values(transitions)
@@ -198,29 +184,34 @@ def test_mcap_ros2_writer_bare_file_is_read(tmp_path):
     assert stats.chunks_read > 3
 
 
-def test_schema_with_an_extra_field_still_decodes(tmp_path):
-    """Decoding follows the embedded schema, not a layout baked into the reader."""
+def _write_with_observation_schema(path, text: str, steps: int, **fields) -> None:
+    """A bag of one truncated episode of `steps` transitions whose observations are written
+    with the Observation definition `text` (rosbags' serializer) and embed that schema."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+    from bags_support import act_cdr
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    store.register(get_types_from_msg(text, OBS))
+    Obs, Header, Time = store.types[OBS], store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
+    msgdef, _ = store.generate_msgdef(OBS, ros_version=2)
+    with BagWriter(path) as writer:
+        writer.add_topic("/observation", OBS, definition_text=msgdef)
+        for t in range(steps + 1):
+            msg = Obs(header=Header(stamp=Time(sec=0, nanosec=t), frame_id="abc"), episode=0, step=t,
+                      observation=obs_value(0, t), reward=np.float32(reward_value(0, t)), terminated=False,
+                      truncated=t == steps, **fields)
+            writer.write("/observation", OBS, bytes(store.serialize_cdr(msg, OBS)), t * 10)
+            if t < steps:
+                writer.write("/action", ACT, act_cdr(0, t), t * 10 + 5)
+
+
+def test_schema_with_an_extra_field_still_decodes(tmp_path):
+    """Decoding follows the embedded schema, not a layout baked into the reader."""
     from bags_support import MSGS_DIR
 
     text = (MSGS_DIR / "Observation.msg").read_text().replace("float32 reward", "float64 extra\nfloat32 reward")
-    store = get_typestore(Stores.ROS2_JAZZY)
-    store.register(get_types_from_msg(text, OBS))
-    store.register(get_types_from_msg((MSGS_DIR / "Action.msg").read_text(), ACT))
-    from bags_support import act_cdr
-
-    Obs, Header, Time = store.types[OBS], store.types["std_msgs/msg/Header"], store.types["builtin_interfaces/msg/Time"]
-    msgdef, _ = store.generate_msgdef(OBS, ros_version=2)
-    with BagWriter(tmp_path / "b") as writer:
-        writer.add_topic("/observation", OBS, definition_text=msgdef)
-        for t in range(6):
-            msg = Obs(header=Header(stamp=Time(sec=0, nanosec=0), frame_id="abc"), episode=0, step=t,
-                      observation=obs_value(0, t), extra=1.5, reward=np.float32(reward_value(0, t)),
-                      terminated=False, truncated=t == 5, fallback_action=False)
-            writer.write("/observation", OBS, bytes(store.serialize_cdr(msg, OBS)), t * 10)
-            if t < 5:
-                writer.write("/action", ACT, act_cdr(0, t), t * 10 + 5)
+    _write_with_observation_schema(tmp_path / "b", text, 5, extra=1.5, fallback_action=False)
     transitions, _ = load_transitions([tmp_path / "b"])
     assert len(transitions) == 5
     _check_values(transitions)
