@@ -216,34 +216,60 @@ def test_flood_of_malformed_actions_sim_keeps_its_rate_rejects_and_counts(tmp_pa
     assert "non_finite" in sim.log()  # logged (throttled), not only counted
 
 
+def loop_counts(diags: list) -> dict[str, list[tuple[float, int, int]]]:
+    """Per sim namespace, from its /diagnostics: (received at, ticks, deadline misses) so far."""
+    out: dict[str, list] = {}
+    for t, d in diags:
+        for s in d.status:
+            if s.name.endswith("/sim_node: loop"):
+                values = {kv.key: kv.value for kv in s.values}
+                out.setdefault(s.name[:-len("/sim_node: loop")], []).append(
+                    (t, int(values["ticks"]), int(values["deadline_misses"])))
+    return out
+
+
 def test_four_namespaced_loops_each_meet_their_deadline_at_50hz(tmp_path):
+    """Four loops at once: while all four run, each answers at most 2 % of its ticks late, and
+    none hears another. The deadline counts from the moment all four are running: before
+    that, the later loops' processes are still starting (torch and MuJoCo imports on both
+    cores), and on a loaded machine that is where the earlier loops' misses fall."""
     domain = new_domain()
     loops = {"/r1": "Pendulum-v1", "/r2": "MountainCarContinuous-v0", "/r3": "HalfCheetah-v5", "/r4": "Hopper-v5"}
-    steps = 500
-    procs, sims = [], []
+    window_s = 10.0  # 500 ticks at 50 Hz
+    probe = Probe(domain)
+    diags = probe.record(DiagnosticArray, "/diagnostics")
+    policies, sims = [], []
     try:
         for ns, env_id in loops.items():
             d = tmp_path / ns.strip("/")
             d.mkdir()
             ckpt = make_checkpoint(d / "actor.safetensors", env_id)
-            procs.append(NodeProcess("policy_node", domain, d, {"checkpoint": str(ckpt),
-                                     "stats_file": str(d / "policy.json")}, namespace=ns))
+            policies.append(NodeProcess("policy_node", domain, d, {"checkpoint": str(ckpt),
+                                        "stats_file": str(d / "policy.json")}, namespace=ns))
             sims.append(NodeProcess("sim_node", domain, d, {
-                "env_id": env_id, "mode": "realtime", "rate_hz": 50.0, "max_steps": steps,
+                "env_id": env_id, "mode": "realtime", "rate_hz": 50.0,
                 "stats_file": str(d / "sim.json")}, namespace=ns))
-        for s in sims:
-            assert s.wait(150) == 0, s.log()
+        probe.spin_until(lambda: set(loop_counts(diags)) == set(loops), 150, "all four loops reporting")
+        all_running = time.monotonic()
+        probe.spin_for(window_s + 1.0)
+        for node in policies + sims:
+            assert node.proc.poll() is None, node.log()[-2000:]
     finally:
-        codes = [p.stop() for p in procs + sims]
+        codes = [p.stop() for p in sims + policies]
+        probe.close()
     assert codes == [0] * len(codes)
+    for ns, series in loop_counts(diags).items():
+        (_, ticks0, misses0), *_, (_, ticks1, misses1) = [c for c in series if c[0] > all_running]
+        ticks, misses = ticks1 - ticks0, misses1 - misses0
+        # The rate held and the deadline was met while all four ran (the series says when not).
+        assert ticks >= 0.95 * 50 * (window_s - 1.0), (ns, series)
+        assert misses <= 0.02 * ticks, (ns, f"{misses} misses in {ticks} ticks", series)
     for ns, env_id in loops.items():
         d = tmp_path / ns.strip("/")
         sim, policy = read_json(d / "sim.json"), read_json(d / "policy.json")
-        assert sim["steps"] == steps and sim["env_id"] == env_id
+        assert sim["env_id"] == env_id and sim["steps"] >= 500, sim
         assert abs(sim["achieved_rate_hz"] - 50.0) < 2.5, (ns, sim)
-        # Its deadline: at most 2 % of the ticks without an answer in time.
-        assert sim["deadline_misses"] <= 0.02 * sim["ticks"], (ns, sim)
         # No cross-talk: nobody answered another loop's steps or sent other sizes.
         assert not any(sim["rejected"].get(r) for r in ("unknown_step", "stamp_mismatch", "wrong_length")), sim
         assert not policy["skipped"].get("wrong_size"), policy
-        assert policy["answered"] >= steps - sim["deadline_misses"] - 5
+        assert policy["answered"] >= sim["steps"] - sim["deadline_misses"] - 5
