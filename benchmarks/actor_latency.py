@@ -25,24 +25,20 @@ import torch
 from ddpg_ros.config import PRESETS, make_config
 from ddpg_ros.fast_actor import NumpyActor, TorchActor
 from ddpg_ros.networks import Actor
-
-
-def percentiles_us(samples_ns: list[int]) -> dict[str, float]:
-    us = np.asarray(samples_ns, dtype=np.float64) / 1e3
-    return {"p50": float(np.percentile(us, 50)), "p99": float(np.percentile(us, 99)), "max": float(us.max())}
+from ddpg_ros.ros.stats import Samples
 
 
 def time_calls(forward, obs: np.ndarray, calls: int, idle_s: float) -> dict[str, float]:
     for _ in range(min(calls, 1000)):  # warm-up: first-call allocations, branch predictors
         forward(obs)
-    samples = []
+    samples = Samples(calls)  # policy_node's own statistics, so the figures compare
     for _ in range(calls):
         if idle_s:
             time.sleep(idle_s)
         t0 = time.perf_counter_ns()
         forward(obs)
-        samples.append(time.perf_counter_ns() - t0)
-    return percentiles_us(samples)
+        samples.add(time.perf_counter_ns() - t0)
+    return samples.summary(1e-3)  # ns -> us
 
 
 def main() -> int:
