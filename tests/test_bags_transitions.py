@@ -77,7 +77,9 @@ def test_drops_break_no_transition_across_the_gap_and_are_counted(tmp_path):
 def test_steps_the_sims_fallback_drove_make_no_transition_and_are_counted(tmp_path):
     """A deadline miss: the sim applied hold/zero, so the answer recorded for that step, late
     or missing, is not what led to the next observation."""
-    fallback = {(0, 4), (0, 5), (1, 2)}  # (0, 4) answered late; (0, 5) and (1, 2) never answered
+    # Observations the fallback led to: (0, 4) after a late answer to (0, 3), which is in the
+    # bag; (0, 5) and (1, 2) after no answer to (0, 4) and (1, 1).
+    fallback = {(0, 4), (0, 5), (1, 2)}
     loop = make_loop([Episode(8, "truncated"), Episode(6, "terminated")], drop_act={(0, 4), (1, 1)}, fallback=fallback)
     with BagWriter(tmp_path / "b") as writer:
         write_loop(writer, loop)

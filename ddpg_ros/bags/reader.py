@@ -166,8 +166,8 @@ def decode_block(
             # values holds the rows of the right width only; pick the kept ones among them.
             values = values[np.cumsum(mask)[index] - 1]
         c = decoded.columns
-        stamp = _stamp_ns(decoded, len(keep))[index]
         n = len(keep)
+        stamp = _stamp_ns(decoded, n)[index]
         if role.kind == "observation":
             table = ObservationTable(
                 episode=c["episode"][index].astype(np.uint32),
