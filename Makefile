@@ -19,11 +19,11 @@ test: setup
 
 # The closed loop: sim_node (lockstep) -> policy_node (exploring, hot-reloading) -> recorder
 # -> trainer bags --watch -> a new actor every few hundred updates. ENV picks the env,
-# DEMO_ARGS passes more options to trainer/demo.py (e.g. DEMO_ARGS="--time-limit 600").
+# DEMO_ARGS passes more options to demo/run.py (e.g. DEMO_ARGS="--time-limit 600").
 ENV ?= Pendulum-v1
 DEMO_ARGS ?=
 demo: setup
-	$(VENV)/bin/python -m trainer.demo --env $(ENV) $(DEMO_ARGS)
+	$(VENV)/bin/python -m demo --env $(ENV) $(DEMO_ARGS)
 
 clean:
 	rm -rf $(VENV) build runs

@@ -29,7 +29,8 @@ from ddpg_ros.config import make_config
 from ddpg_ros.envs import make_env
 from ddpg_ros.heap import keep_freed_memory
 from ddpg_ros.replay import ReplayBuffer
-from trainer.gym_loop import EVAL_SEED_OFFSET, train_gym
+from trainer.evaluation import EVAL_SEED_OFFSET, episode_returns
+from trainer.gym_loop import train_gym
 
 
 def run_ours(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> dict:
@@ -57,17 +58,9 @@ def run_sb3(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> d
     start = time.perf_counter()
     model.learn(total_timesteps=steps)
     wall = time.perf_counter() - start
-    eval_env = make_env(env_id)
-    returns = []
-    for i in range(eval_episodes):  # the same evaluation seeds as trainer.gym_loop.evaluate
-        obs, _ = eval_env.reset(seed=seed + EVAL_SEED_OFFSET + i)
-        total, done = 0.0, False
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, reward, terminated, truncated, _ = eval_env.step(action)
-            total += float(reward)
-            done = terminated or truncated
-        returns.append(total)
+    first = seed + EVAL_SEED_OFFSET  # the same evaluation seeds as trainer.evaluation.evaluate
+    returns = episode_returns(make_env(env_id), lambda obs: model.predict(obs, deterministic=True)[0],
+                              range(first, first + eval_episodes))
     return {"return": float(np.mean(returns)), "return_std": float(np.std(returns)),
             "wall_s": wall, "steps_per_s": steps / wall}
 

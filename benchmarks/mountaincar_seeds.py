@@ -17,7 +17,8 @@ import torch
 
 from ddpg_ros.config import make_config
 from ddpg_ros.heap import keep_freed_memory
-from trainer.gym_loop import CURVE_CSV, train_gym
+from ddpg_ros.run_files import CURVE_CSV
+from trainer.gym_loop import train_gym
 
 SOLVED = 90.0
 

@@ -16,10 +16,11 @@ import torch
 from torch import nn
 
 from ddpg_ros.config import DDPGConfig
-from ddpg_ros.fast_actor import compile_actor
+from ddpg_ros.fast_actor import numpy_forward
 from ddpg_ros.networks import Actor, Critic
-from ddpg_ros.noise import ParameterNoise, make_noise
+from ddpg_ros.noise import make_noise
 from ddpg_ros.optim import FusedAdam
+from ddpg_ros.replay import ReplaySample
 
 
 class DDPGAgent:
@@ -53,33 +54,30 @@ class DDPGAgent:
         self.noise = make_noise(config.noise, act_dim, sigma, self.rng, actor=self.actor,
                                 generator=self.noise_generator, ou_theta=config.ou_theta)
         # Acting reads the live weights through numpy views: no torch dispatch per step.
-        self._actor_forward = compile_actor(self.actor, obs_dim)
+        self._actor_forward = numpy_forward(self.actor, obs_dim)
 
     # --- acting -------------------------------------------------------------------
     def act(self, obs: np.ndarray, explore: bool) -> np.ndarray:
         """An action in [-1, 1]^n for one observation, with exploration noise if asked."""
-        if explore and isinstance(self.noise, ParameterNoise):
-            return self.noise.perturbed_action(obs)
+        if explore:
+            return self.noise.explore(obs, self._actor_forward)
         action = self._actor_forward(obs)
-        if explore and self.noise is not None:
-            action += self.noise()
         return np.clip(action, -1.0, 1.0, out=action)
 
     def reset_noise(self) -> None:
-        if self.noise is not None:
-            self.noise.reset()
+        self.noise.reset()
 
     # --- learning -----------------------------------------------------------------
-    def update(self, batch: tuple[torch.Tensor, ...]) -> None:
-        obs, action, reward, next_obs, terminated = batch
+    def update(self, batch: ReplaySample) -> None:
         c = self.config
+        obs = batch.obs
         if self._has_batch_norm:
             self.actor.train()
         with torch.no_grad():
-            next_q = self.critic_target(next_obs, self.actor_target(next_obs))
-            target_q = reward + c.gamma * (1.0 - terminated) * next_q
+            next_q = self.critic_target(batch.next_obs, self.actor_target(batch.next_obs))
+            target_q = batch.rewards + c.gamma * (1.0 - batch.terminated) * next_q
 
-        critic_loss = torch.nn.functional.mse_loss(self.critic(obs, action), target_q)
+        critic_loss = torch.nn.functional.mse_loss(self.critic(obs, batch.actions), target_q)
         self.critic_adam.step(torch.autograd.grad(critic_loss, self.critic_adam.params))
 
         actor_loss = -self.critic(obs, self.actor(obs)).mean()

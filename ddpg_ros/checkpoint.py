@@ -13,8 +13,6 @@ and a torch pickle or zip handed to the loader is refused by name.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +21,9 @@ from safetensors import SafetensorError
 from safetensors.torch import load as load_bytes
 from safetensors.torch import save as save_bytes
 
+from ddpg_ros.atomic import atomic_write_bytes
 from ddpg_ros.config import DDPGConfig
+from ddpg_ros.errors import UserInputError
 
 FORMAT_VERSION = 1
 POLICY_KIND = "ddpg_ros.policy"
@@ -31,7 +31,7 @@ TRAINING_KIND = "ddpg_ros.training"
 _META_KEY = "ddpg_ros"
 
 
-class CheckpointError(ValueError):
+class CheckpointError(UserInputError):
     """A checkpoint that cannot be used; the message says why."""
 
 
@@ -70,31 +70,21 @@ class PolicyMeta:
         return meta
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write `data` to `path` so that readers see the old file or the new one, never half."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    dir_fd = os.open(path.parent, os.O_RDONLY)
-    try:
-        os.fsync(dir_fd)
-    finally:
-        os.close(dir_fd)
-
-
 def _write(path: Path, tensors: dict[str, torch.Tensor], kind: str, meta: dict) -> None:
     header = {_META_KEY: json.dumps({"kind": kind, "format_version": FORMAT_VERSION, **meta})}
     tensors = {k: v.detach().contiguous().cpu() for k, v in tensors.items()}
     atomic_write_bytes(path, save_bytes(tensors, metadata=header))
+
+
+def _is_pickle(data: bytes) -> bool:
+    """A torch.save zip ("PK") or a bare pickle (protocol 2-5: 0x80 and the protocol byte).
+
+    A safetensors file starts with its header length (8 bytes, little endian) and then the
+    JSON header's "{": a header of 640 bytes also starts 0x80 0x02, which the "{" tells apart.
+    """
+    if data[:2] == b"PK":
+        return True
+    return data[:1] == b"\x80" and data[1:2] in (b"\x02", b"\x03", b"\x04", b"\x05") and data[8:9] != b"{"
 
 
 def _read(path: Path, kind: str) -> tuple[dict[str, torch.Tensor], dict]:
@@ -103,7 +93,7 @@ def _read(path: Path, kind: str) -> tuple[dict[str, torch.Tensor], dict]:
         data = path.read_bytes()
     except OSError as exc:
         raise CheckpointError(f"cannot read checkpoint {path}: {exc.strerror}") from exc
-    if data[:2] == b"PK" or data[:1] == b"\x80":
+    if _is_pickle(data):
         raise CheckpointError(
             f"{path} is a pickle/torch.save file; ddpg_ros refuses to unpickle checkpoints "
             "(code in a pickle runs on load). Export it as safetensors."
@@ -187,9 +177,7 @@ def save_training(path: Path, agent, meta: PolicyMeta, progress: dict) -> None:
     for name, opt in agent.optimizers().items():
         opt_tensors, opt_meta[name] = _flatten_optimizer(name, opt)
         tensors.update(opt_tensors)
-    extra = {"progress": progress, "optimizers": opt_meta}
-    if agent.config.noise == "param":
-        extra["param_noise_sigma"] = agent.noise.sigma
+    extra = {"progress": progress, "optimizers": opt_meta, "noise_state": agent.noise.state_dict()}
     _write(path, tensors, TRAINING_KIND, {**meta.to_dict(), **extra})
 
 
@@ -208,7 +196,8 @@ def load_training(path: Path):
         if groups is None:
             raise CheckpointError(f"{path}: optimiser '{name}' missing from the metadata")
         _restore_optimizer(name, opt, tensors, groups, path)
-    if "param_noise_sigma" in raw and agent.noise is not None:
-        agent.noise.sigma = float(raw["param_noise_sigma"])
+    # Files written before noise_state named the one value it holds today.
+    legacy = {"sigma": raw["param_noise_sigma"]} if "param_noise_sigma" in raw else {}
+    agent.noise.load_state_dict(raw.get("noise_state", legacy))
     agent.actor.eval()
     return agent, meta, dict(raw.get("progress", {}))

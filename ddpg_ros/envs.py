@@ -5,8 +5,10 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
+from ddpg_ros.errors import UserInputError
 
-class EnvError(ValueError):
+
+class EnvError(UserInputError):
     """An env id that cannot be made or has spaces DDPG cannot act in."""
 
 

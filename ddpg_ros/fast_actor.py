@@ -9,7 +9,7 @@ The numpy actor reads the module's own parameter and statistics memory (numpy vi
 copies), so it follows every in-place change: optimiser steps, soft updates, batch-norm
 statistics, `load_state_dict`, parameter noise. It computes the module's eval-mode output,
 is checked against torch when it is built, and is not used where they disagree; then
-`compile_actor` falls back to torch.
+`numpy_forward` falls back to torch.
 """
 
 from __future__ import annotations
@@ -77,8 +77,9 @@ class TorchActor:
         return self.actor(self._obs)[0].numpy().astype(np.float64)
 
 
-def compile_actor(actor: nn.Module, obs_dim: int) -> NumpyActor | TorchActor:
-    """The fastest exact single-observation forward pass of `actor`: numpy, else torch."""
+def numpy_forward(actor: nn.Module, obs_dim: int) -> NumpyActor | TorchActor:
+    """`actor`'s forward pass for one observation, translated to numpy; torch where it does not
+    translate exactly (the fastest exact one either way)."""
     return NumpyActor.compile(actor, obs_dim) or TorchActor(actor, obs_dim)
 
 

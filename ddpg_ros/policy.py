@@ -13,7 +13,7 @@ import torch
 
 from ddpg_ros.checkpoint import PolicyMeta, load_policy
 from ddpg_ros.envs import ActionScaler
-from ddpg_ros.fast_actor import compile_actor
+from ddpg_ros.fast_actor import numpy_forward
 
 
 class Policy:
@@ -21,7 +21,7 @@ class Policy:
         self.actor = actor.eval()
         self.meta = meta
         self.scaler = ActionScaler(meta.action_low, meta.action_high)
-        self._forward = compile_actor(self.actor, meta.obs_dim)
+        self._forward = numpy_forward(self.actor, meta.obs_dim)
         self.backend = self._forward.backend
 
     @classmethod

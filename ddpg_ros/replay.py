@@ -8,8 +8,20 @@ normal transition whose next state is still valued.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import torch
+
+
+class ReplaySample(NamedTuple):
+    """A batch of transitions, one row per transition (as Stable-Baselines3's ReplayBufferSamples)."""
+
+    obs: torch.Tensor         # (batch, obs_dim)
+    actions: torch.Tensor     # (batch, act_dim), in [-1, 1]
+    rewards: torch.Tensor     # (batch,)
+    next_obs: torch.Tensor    # (batch, obs_dim)
+    terminated: torch.Tensor  # (batch,), 1.0 where the next state is terminal (no bootstrap)
 
 
 class ReplayBuffer:
@@ -24,7 +36,7 @@ class ReplayBuffer:
         self.next_obs = torch.zeros((capacity, obs_dim), dtype=torch.float32)
         self.terminated = torch.zeros(capacity, dtype=torch.float32)
         self._views = [t.numpy() for t in (self.obs, self.actions, self.rewards, self.next_obs, self.terminated)]
-        self._batch = [torch.empty((batch_size, *t.shape[1:]), dtype=t.dtype) for t in self._storage]
+        self._batch = ReplaySample(*(torch.empty((batch_size, *t.shape[1:]), dtype=t.dtype) for t in self._storage))
         self._index = torch.empty(batch_size, dtype=torch.int64)
         self._generator = torch.Generator().manual_seed(seed)
         self.position = 0
@@ -64,8 +76,8 @@ class ReplayBuffer:
         self.position = int((self.position + n) % self.capacity)
         self.size = min(self.size + n, self.capacity)
 
-    def sample(self) -> tuple[torch.Tensor, ...]:
-        """A uniform batch (obs, action, reward, next_obs, terminated).
+    def sample(self) -> ReplaySample:
+        """A uniform batch of transitions.
 
         The tensors are reused by the next call: consume them before sampling again.
         """
@@ -74,4 +86,4 @@ class ReplayBuffer:
         torch.randint(0, self.size, (self.batch_size,), generator=self._generator, out=self._index)
         for source, out in zip(self._storage, self._batch):
             torch.index_select(source, 0, self._index, out=out)
-        return tuple(self._batch)
+        return self._batch

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -26,11 +27,13 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
-from ddpg_ros.checkpoint import CheckpointError, atomic_write_bytes
+from ddpg_ros.atomic import atomic_write_text
+from ddpg_ros.checkpoint import CheckpointError
 from ddpg_ros.ros import diagnostics, names, qos
 from ddpg_ros.ros.lean import GcControl, LeanWait
 from ddpg_ros.ros.node_main import ConfigError, declare, run_node
-from ddpg_ros.ros.stats import ReasonCounter, Samples
+from ddpg_ros.ros.stamps import stamp_ns
+from ddpg_ros.ros.stats import Samples
 from policy_node.exploration import Exploration
 from policy_node.reloader import Reloader
 
@@ -44,32 +47,14 @@ TERMINAL = "terminal"  # nothing to act on: the sim resets next
 class PolicyNode(Node):
     def __init__(self):
         super().__init__("policy_node")
-        p = lambda *a: declare(self, *a)  # noqa: E731
-        checkpoint = p("checkpoint", "", "path of the actor checkpoint (actor.safetensors)")
-        self.exploration_kind = p("exploration", "none", "none | gaussian | ou | param (data collection)")
-        self.exploration_sigma = p("exploration_sigma", 0.1,
-                                   "noise scale in [-1,1] action units; for param, the target distance")
-        self.ou_theta = p("ou_theta", 0.15, "mean reversion of OU noise")
-        self.seed = p("seed", 0, "seed of the exploration noise")
-        self.max_age = p("max_observation_age", 0.5,
-                         "seconds; older observations are not answered (0 = answer all)")
-        watch = p("watch_checkpoint", True, "reload the checkpoint when its file changes")
-        watch_period = p("watch_period", 0.5, "seconds between checks of the checkpoint file")
-        diag_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
-        self.stats_file = p("stats_file", "", "write the final statistics as JSON here at exit")
-        self.stale_after = p("stale_after", 1.0, "seconds without an observation after which the input is "
-                             "reported stale on /diagnostics (WARN)")
-        self.lean_wait = p("lean_wait", True, "wait for observations on a lean wait set (false: executor spin)")
-        self.gc_control = GcControl(p("gc_in_slack", True, "garbage-collect only in slack time"))
-        self.housekeeping_period = p("housekeeping_period", 0.1, "seconds between executor spins in slack time")
-        self.watch_period, self.diag_period = watch_period, diag_period
-        if not checkpoint:
+        self._declare_parameters()
+        if not self.checkpoint:
             raise ConfigError("parameter 'checkpoint' is required (-p checkpoint:=/path/actor.safetensors)")
 
         # One thread: a 256-256 actor gains nothing from intra-op threads, and they would
         # compete with the sim for the cores and make the latency tail worse.
         torch.set_num_threads(1)
-        self.reloader = Reloader(Path(checkpoint).expanduser())
+        self.reloader = Reloader(Path(self.checkpoint).expanduser())
         self.policy = self.reloader.load()  # a bad file at start-up is fatal: CheckpointError
         self.policy_version = 1
         try:
@@ -81,17 +66,16 @@ class PolicyNode(Node):
         self.action_pub = self.create_publisher(Action, names.ACTION, qos.STREAM_PUBLISHER)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
         self.create_service(Trigger, names.RELOAD, self._on_reload)
-        self.watch = watch
         if not self.lean_wait:
-            if watch:
-                self.create_timer(watch_period, self._poll_checkpoint)
-            self.create_timer(diag_period, self._publish_diagnostics)
+            if self.watch:
+                self.create_timer(self.watch_period, self._poll_checkpoint)
+            self.create_timer(self.diag_period, self._publish_diagnostics)
 
         self.answered = 0
         self.last_observation_at: float | None = None  # monotonic
         self.stale = False
         self.stale_episodes = 0  # times the input went stale
-        self.skipped = ReasonCounter()
+        self.skipped = Counter()
         self.compute = Samples(20_000)    # callback entry to publish, seconds
         self.inference = Samples(20_000)  # the actor (and noise) alone, seconds
         meta = self.policy.meta
@@ -99,6 +83,26 @@ class PolicyNode(Node):
             f"loaded {self.reloader.path} (env {meta.env_id}, obs_dim {meta.obs_dim}, act_dim {meta.act_dim},"
             f" trained {meta.step} steps), exploration={self.exploration_kind},"
             f" inference={self.exploration.backend}")
+
+    def _declare_parameters(self) -> None:
+        p = lambda *a: declare(self, *a)  # noqa: E731
+        self.checkpoint = p("checkpoint", "", "path of the actor checkpoint (actor.safetensors)")
+        self.exploration_kind = p("exploration", "none", "none | gaussian | ou | param (data collection)")
+        self.exploration_sigma = p("exploration_sigma", 0.1,
+                                   "noise scale in [-1,1] action units; for param, the target distance")
+        self.ou_theta = p("ou_theta", 0.15, "mean reversion of OU noise")
+        self.seed = p("seed", 0, "seed of the exploration noise")
+        self.max_age = p("max_observation_age", 0.5,
+                         "seconds; older observations are not answered (0 = answer all)")
+        self.watch = p("watch_checkpoint", True, "reload the checkpoint when its file changes")
+        self.watch_period = p("watch_period", 0.5, "seconds between checks of the checkpoint file")
+        self.diag_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
+        self.stats_file = p("stats_file", "", "write the final statistics as JSON here at exit")
+        self.stale_after = p("stale_after", 1.0, "seconds without an observation after which the input is "
+                             "reported stale on /diagnostics (WARN)")
+        self.lean_wait = p("lean_wait", True, "wait for observations on a lean wait set (false: executor spin)")
+        self.gc_control = GcControl(p("gc_in_slack", True, "garbage-collect only in slack time"))
+        self.housekeeping_period = p("housekeeping_period", 0.1, "seconds between executor spins in slack time")
 
     def _make_exploration(self) -> Exploration:
         return Exploration(self.exploration_kind, self.exploration_sigma, self.policy,
@@ -117,8 +121,7 @@ class PolicyNode(Node):
             self.skipped[TERMINAL] += 1
             return
         if self.max_age > 0:
-            age = (self.get_clock().now().nanoseconds
-                   - (msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec)) * 1e-9
+            age = (self.get_clock().now().nanoseconds - stamp_ns(msg.header.stamp)) * 1e-9
             if age > self.max_age:
                 hint = ""
                 if abs(age) > 1e6:  # decades: stamps and this clock are not the same time base
@@ -262,7 +265,7 @@ class PolicyNode(Node):
     def close(self) -> None:
         self.gc_control.stop()
         if self.stats_file:
-            atomic_write_bytes(Path(self.stats_file), json.dumps(self.statistics(), indent=2).encode())
+            atomic_write_text(self.stats_file, json.dumps(self.statistics(), indent=2))
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,6 +1,6 @@
 """Loading a new actor checkpoint without ever losing the one that runs (no rclpy).
 
-`poll()` notices a changed file by (inode, size, mtime); checkpoints are written
+`changed()` notices a changed file by (inode, size, mtime); checkpoints are written
 atomically (a rename), so a changed inode means a complete new file. A file that fails
 to load is remembered by its signature, so a broken file is reported once, not every
 poll, and is retried as soon as it changes again.

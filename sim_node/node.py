@@ -25,10 +25,9 @@ import io
 import json
 import math
 import time
-from pathlib import Path
+from collections import Counter
 
 import numpy as np
-from builtin_interfaces.msg import Time
 from ddpg_ros_msgs.msg import Action, Observation
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
@@ -37,12 +36,13 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
-from ddpg_ros.checkpoint import atomic_write_bytes
+from ddpg_ros.atomic import atomic_write_bytes, atomic_write_text
 from ddpg_ros.envs import make_env
 from ddpg_ros.ros import diagnostics, discovery, names, qos
 from ddpg_ros.ros.lean import GcControl, LeanWait
 from ddpg_ros.ros.node_main import ConfigError, declare, run_node
-from ddpg_ros.ros.stats import ReasonCounter, Samples
+from ddpg_ros.ros.stamps import stamp_ns, time_msg
+from ddpg_ros.ros.stats import Samples
 from sim_node import action_gate
 from sim_node.action_gate import ActionGate
 from sim_node.joints import MujocoJoints
@@ -54,25 +54,34 @@ UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"  # rmw's name for an endpoint whose no
 DEFAULT_DT = 0.02
 
 
-def _stamp_ns(t: Time) -> int:
-    return t.sec * 1_000_000_000 + t.nanosec
-
-
-def _time_msg(ns: int) -> Time:
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
-
-
 class SimNode(Node):
     def __init__(self):
         super().__init__("sim_node")
+        self._declare_parameters()
+        self._check_parameters()
+        self.env = make_env(self.env_id, seed=self.seed, max_episode_steps=self.max_episode_steps or None)
+        self._take_rate()
+        space = self.env.action_space
+        self.gate = ActionGate(space.low, space.high)
+        self.joints = MujocoJoints.of_env(self.env) if self.publish_joint_states else None
+
+        self._create_endpoints()
+        self._init_loop_state()
+        self._init_statistics()
+        self.get_logger().info(
+            f"{self.env_id}: mode={self.mode} rate={self.rate_hz:.1f} Hz fallback={self.fallback} "
+            f"obs_dim={self.env.observation_space.shape[0]} act_dim={self.gate.act_dim}"
+            + (f" joints={len(self.joints.names)}" if self.joints else "") + f"; {discovery.describe()}")
+
+    def _declare_parameters(self) -> None:
         p = lambda *a: declare(self, *a)  # noqa: E731
         self.env_id = p("env_id", "Pendulum-v1", "gymnasium id of an env with a Box action space")
         self.seed = p("seed", 0, "seed of the first reset and of the action space")
         self.mode = p("mode", "realtime", "realtime (fixed rate) | lockstep (step on each answer)")
-        rate_hz = p("rate_hz", 0.0, "loop rate in realtime mode; 0 = 1/env.dt")
+        self.requested_rate_hz = p("rate_hz", 0.0, "loop rate in realtime mode; 0 = 1/env.dt")
         self.action_timeout = p("action_timeout", 0.1, "lockstep: seconds to wait for an answer before the fallback")
         self.fallback = p("fallback", "hold", "action when none valid arrived: hold (last applied) | zero")
-        max_episode_steps = p("max_episode_steps", 0, "time limit of an episode; 0 = the env's own")
+        self.max_episode_steps = p("max_episode_steps", 0, "time limit of an episode; 0 = the env's own")
         self.publish_joint_states = p("publish_joint_states", True, "publish joint_states (MuJoCo envs)")
         self.publish_clock = p("publish_clock", False, "publish simulated time on /clock and stamp with it")
         self.max_steps = p("max_steps", 0, "stop after this many physics steps; 0 = run until stopped")
@@ -83,37 +92,38 @@ class SimNode(Node):
         self.diagnostics_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
         self.stats_file = p("stats_file", "", "write the final statistics as JSON here at exit")
         self.latency_file = p("latency_file", "", "write every round-trip latency (seconds, .npy) here at exit")
-        stats_window = p("stats_window", 20000, "latency samples kept for percentiles (the most recent)")
+        self.stats_window = p("stats_window", 20000, "latency samples kept for percentiles (the most recent)")
         self.lean_wait = p("lean_wait", True, "wait for actions on a lean wait set (false: executor spin_once)")
         self.gc_control = GcControl(p("gc_in_slack", True, "garbage-collect only in slack time"))
         self.housekeeping_period = p("housekeeping_period", 0.1, "seconds between executor spins in slack time")
 
+    def _check_parameters(self) -> None:
         if self.mode not in MODES:
             raise ConfigError(f"mode must be one of {MODES}, got {self.mode!r}")
         if self.fallback not in FALLBACKS:
             raise ConfigError(f"fallback must be one of {FALLBACKS}, got {self.fallback!r}")
         if self.action_timeout <= 0:
             raise ConfigError(f"action_timeout must be > 0, got {self.action_timeout}")
-        if stats_window < 1:
-            raise ConfigError(f"stats_window must be >= 1, got {stats_window}")
+        if self.stats_window < 1:
+            raise ConfigError(f"stats_window must be >= 1, got {self.stats_window}")
 
-        self.env = make_env(self.env_id, seed=self.seed, max_episode_steps=max_episode_steps or None)
+    def _take_rate(self) -> None:
+        """The loop rate: rate_hz, else 1/env.dt (lockstep needs none: it only names a time step)."""
         self.dt = float(getattr(self.env.unwrapped, "dt", 0.0) or 0.0)
+        rate_hz = self.requested_rate_hz
         if rate_hz <= 0:
             if self.dt > 0:
                 rate_hz = 1.0 / self.dt
             elif self.mode == "realtime":
                 raise ConfigError(f"{self.env_id} has no env.dt to take the rate from; set rate_hz")
             else:
-                rate_hz = 1.0 / DEFAULT_DT  # lockstep needs no rate; it only names a time step
+                rate_hz = 1.0 / DEFAULT_DT
         self.rate_hz = float(rate_hz)
         self.period = 1.0 / self.rate_hz
         # Simulated time advances by env.dt per step (or by the period where the env has none).
         self.sim_dt_ns = int(round((self.dt or self.period) * 1e9))
-        space = self.env.action_space
-        self.gate = ActionGate(space.low, space.high)
-        self.joints = MujocoJoints.of_env(self.env) if self.publish_joint_states else None
 
+    def _create_endpoints(self) -> None:
         self.obs_pub = self.create_publisher(Observation, names.OBSERVATION, qos.STREAM_PUBLISHER)
         self.joint_pub = (self.create_publisher(JointState, names.JOINT_STATES, qos.STREAM_PUBLISHER)
                           if self.joints else None)
@@ -126,7 +136,7 @@ class SimNode(Node):
         self.executor_.add_node(self)
         self.lean = LeanWait(self.context, [self.action_sub])
 
-        # Loop state.
+    def _init_loop_state(self) -> None:
         self.episode = -1
         self.step_in_episode = 0
         self.total_steps = 0
@@ -140,32 +150,28 @@ class SimNode(Node):
         self.last_action = self.gate.zero()
         self.reset_requested = False
         self.episode_return = 0.0
-        self.joints_pending = None
+        self.joint_states_stamp = None  # stamp of the joint_states due in slack time (None: none due)
 
-        # Statistics.
-        self.latency = Samples(stats_window)
-        self.tick_lateness = Samples(stats_window)
+    def _init_statistics(self) -> None:
+        self.latency = Samples(self.stats_window)
+        self.tick_lateness = Samples(self.stats_window)
         self.first_tick = None
         self.last_tick = None
         self.ticks = 0
         self.misses = 0
         self.overruns = 0
-        self.rejected = ReasonCounter()
+        self.rejected = Counter()
         self.next_reject_log: dict[str, float] = {}  # per reason: when the next line may be logged
-        self.unlogged_rejections = ReasonCounter()
+        self.unlogged_rejections = Counter()
         self.non_finite_observations = 0
         self.episode_returns: list[float] = []
-        self.get_logger().info(
-            f"{self.env_id}: mode={self.mode} rate={self.rate_hz:.1f} Hz fallback={self.fallback} "
-            f"obs_dim={self.env.observation_space.shape[0]} act_dim={self.gate.act_dim}"
-            + (f" joints={len(self.joints.names)}" if self.joints else "") + f"; {discovery.describe()}")
 
     # --- callbacks -----------------------------------------------------------------
     def _on_action(self, msg: Action) -> None:
         received = time.monotonic()
         if self.current is None:
             return
-        answered = (msg.episode, msg.step, _stamp_ns(msg.header.stamp))
+        answered = (msg.episode, msg.step, stamp_ns(msg.header.stamp))
         reason = self.gate.classify_target(answered, self.current, self.previous)
         if reason == action_gate.LATE:
             self.latency.add(received - self.previous_published_at)
@@ -206,10 +212,10 @@ class SimNode(Node):
                  fallback_action: bool = False) -> None:
         if self.publish_clock:
             stamp_ns = self.sim_time_ns
-            self.clock_pub.publish(Clock(clock=_time_msg(stamp_ns)))
+            self.clock_pub.publish(Clock(clock=time_msg(stamp_ns)))
         else:
             stamp_ns = self.get_clock().now().nanoseconds
-        stamp = _time_msg(stamp_ns)
+        stamp = time_msg(stamp_ns)
         msg = Observation()
         msg.header.stamp = stamp
         msg.header.frame_id = self.env_id
@@ -228,13 +234,13 @@ class SimNode(Node):
         self.obs_pub.publish(msg)
         # joint_states (for tools, not for the policy) waits for slack time: the physics
         # does not move before the next tick, which publishes it first if slack never came.
-        self.joints_pending = stamp if self.joint_pub is not None else None
+        self.joint_states_stamp = stamp if self.joint_pub is not None else None
 
     def _publish_joints(self) -> None:
         js = JointState(name=self.joints.names, position=self.joints.positions(),
                         velocity=self.joints.velocities())
-        js.header.stamp = self.joints_pending
-        self.joints_pending = None
+        js.header.stamp = self.joint_states_stamp
+        self.joint_states_stamp = None
         self.joint_pub.publish(js)
 
     def _reset_env(self) -> None:
@@ -250,7 +256,7 @@ class SimNode(Node):
     def _tick(self) -> None:
         """Apply the answer (or the fallback), step, publish."""
         self.ticks += 1
-        if self.joints_pending is not None:
+        if self.joint_states_stamp is not None:
             self._publish_joints()
         if self.reset_requested or self.episode_over:
             self._reset_env()
@@ -325,7 +331,7 @@ class SimNode(Node):
         """What can wait for slack time: services and parameters, diagnostics, garbage
         collection. True when something ran (the loop then looks at its state again)."""
         ran = False
-        if self.joints_pending is not None:
+        if self.joint_states_stamp is not None:
             self._publish_joints()
             ran = True
         if self.lean_wait and now >= self.next_housekeeping:
@@ -384,7 +390,7 @@ class SimNode(Node):
             if slack and self._slack(now):
                 continue
             self._wait(max(0.0, wake - now))
-        if self.joints_pending is not None:
+        if self.joint_states_stamp is not None:
             self._publish_joints()
         self._publish_diagnostics()
 
@@ -423,9 +429,9 @@ class SimNode(Node):
         if self.latency_file:
             buffer = io.BytesIO()
             np.save(buffer, self.latency.values())
-            atomic_write_bytes(Path(self.latency_file), buffer.getvalue())
+            atomic_write_bytes(self.latency_file, buffer.getvalue())
         if self.stats_file:
-            atomic_write_bytes(Path(self.stats_file), json.dumps(self.statistics(), indent=2).encode())
+            atomic_write_text(self.stats_file, json.dumps(self.statistics(), indent=2))
         s = self.statistics()
         self.get_logger().info(
             f"stopped after {s['steps']} steps, {s['episodes']} episodes: rate {s['achieved_rate_hz']:.2f} Hz, "

@@ -1,26 +1,16 @@
 """Helpers for the recorder and trainer-bags tests: a recorded real loop, and an independent
 bag reader (the mcap library's own reader with mcap_ros2's decoder, not ours).
 
-These tests take ROS domains 86..101 (tests/ros_testing.py's loop tests take 1..69), each
-test its own, with localhost-only discovery.
+Each test takes its own ROS domain (ros_testing.new_domain), with localhost-only discovery.
 """
 
 from __future__ import annotations
 
-import itertools
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ros_testing import NodeProcess, make_checkpoint, read_json
-
-_domains = itertools.count(os.getpid() % 16)
-
-
-def new_domain() -> int:
-    return 86 + next(_domains) % 16
-
+from ros_testing import NodeProcess, make_checkpoint, new_domain, read_json
 
 def wait_for_log(node: NodeProcess, text: str, timeout: float, count: int = 1) -> None:
     end = time.monotonic() + timeout

@@ -18,14 +18,13 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
-# Spread over 1..69 by pid so that two pytest runs at once rarely share a domain
-# (70..85 belong to the fault and latency tests: tests/fault_support.py; 86..101 to the
-# recorder and trainer tests: tests/recording_support.py).
-_domains = itertools.count(os.getpid() % 67)
+# Every test that starts nodes takes the next domain of 1..101 (Linux's safe range), the
+# start spread by pid so that two pytest runs at once rarely share one.
+_domains = itertools.count(os.getpid() % 101)
 
 
 def new_domain() -> int:
-    return 1 + next(_domains) % 69
+    return 1 + next(_domains) % 101
 
 
 def ros_env(domain: int) -> dict:

@@ -1,17 +1,18 @@
 """Checkpoints load safely, round-trip exactly and are written atomically."""
 
+import dataclasses
 import pickle
 
 import numpy as np
 import pytest
 import torch
 
-from ddpg_ros import checkpoint as ckpt
+from ddpg_ros import atomic
 from ddpg_ros.agent import DDPGAgent
 from ddpg_ros.checkpoint import CheckpointError, PolicyMeta, load_policy, load_training, save_policy, save_training
 from ddpg_ros.config import make_config
 from ddpg_ros.policy import Policy
-from ddpg_ros.replay import ReplayBuffer
+from ddpg_ros.replay import ReplayBuffer, ReplaySample
 
 
 def _meta(config, obs_dim=3, act_dim=1):
@@ -47,7 +48,7 @@ def test_training_round_trip_continues_identically(tmp_path, agent):
     save_training(path, agent, _meta(agent.config), {"step": 5})
     restored, meta, progress = load_training(path)
     assert progress == {"step": 5} and meta.step == 10
-    batch = tuple(t.clone() for t in buf.sample())
+    batch = ReplaySample(*(t.clone() for t in buf.sample()))
     agent.update(batch)
     restored.update(batch)
     for a, b in zip(agent.actor.state_dict().values(), restored.actor.state_dict().values()):
@@ -111,10 +112,24 @@ def test_failed_write_leaves_the_old_file_and_no_temporary(tmp_path, agent, monk
     def crash(*_):
         raise OSError("disk full")
 
-    monkeypatch.setattr(ckpt.os, "replace", crash)
+    monkeypatch.setattr(atomic.os, "replace", crash)
     with torch.no_grad():
         next(agent.actor.parameters()).add_(1.0)
     with pytest.raises(OSError, match="disk full"):
         save_policy(path, agent.actor, _meta(agent.config))
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["actor.safetensors"]
+
+
+def test_a_header_length_that_starts_like_a_pickle_still_loads(tmp_path):
+    # safetensors files start with their header length; every 256th length begins 0x80,
+    # as a pickle does. Lengths differing by one byte each cover every first byte.
+    config = make_config("modern", network={"hidden": (4,)})
+    actor = DDPGAgent(3, 1, config, seed=0).actor
+    first_bytes = set()
+    for pad in range(256):
+        path = tmp_path / f"actor{pad}.safetensors"
+        save_policy(path, actor, dataclasses.replace(_meta(config), env_id="E" * (pad + 1)))
+        first_bytes.add(path.read_bytes()[0])
+        assert load_policy(path)[1].env_id == "E" * (pad + 1)
+    assert 0x80 in first_bytes

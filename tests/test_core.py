@@ -10,8 +10,8 @@ from torch import nn
 from ddpg_ros.agent import DDPGAgent
 from ddpg_ros.config import make_config
 from ddpg_ros.networks import Actor, Critic, perturbable_parameters
-from ddpg_ros.noise import GaussianNoise, OrnsteinUhlenbeckNoise, ParameterNoise, make_noise
-from ddpg_ros.replay import ReplayBuffer
+from ddpg_ros.noise import GaussianNoise, NoNoise, OrnsteinUhlenbeckNoise, ParameterNoise, make_noise
+from ddpg_ros.replay import ReplayBuffer, ReplaySample
 
 
 def test_paper_preset_is_lillicrap_section_7():
@@ -101,7 +101,7 @@ def test_make_noise_builds_each_kind_and_refuses_the_rest():
     assert isinstance(ou, OrnsteinUhlenbeckNoise) and ou.theta == 0.3
     param = make_noise("param", 2, 0.2, rng, actor=actor, generator=torch.Generator())
     assert isinstance(param, ParameterNoise) and param.target_delta == 0.2
-    assert make_noise("none", 2, 0.1, rng) is None
+    assert isinstance(make_noise("none", 2, 0.1, rng), NoNoise)
     with pytest.raises(ValueError, match="needs the actor"):
         make_noise("param", 2, 0.2, rng)
     with pytest.raises(ValueError, match="unknown noise 'brown'"):
@@ -113,9 +113,9 @@ def test_parameter_noise_adapts_sigma_towards_target_distance():
     actor = Actor(4, 2, make_config("modern", noise="param").network)
     noise = ParameterNoise(actor, target_delta=0.05, generator=torch.Generator().manual_seed(0), initial_sigma=1.0)
     obs = torch.randn(256, 4)
-    first = noise.adapt(obs)
+    first = noise.adapt(lambda: obs)
     assert first > 0.05 and noise.sigma < 1.0  # too far: shrink
-    distances = [noise.adapt(obs) for _ in range(600)]
+    distances = [noise.adapt(lambda: obs) for _ in range(600)]
     # Each adaptation measures one random perturbation: judge the settled median, not one draw.
     assert np.median(distances[-100:]) == pytest.approx(0.05, rel=0.3)
     noise.reset()
@@ -200,8 +200,8 @@ def test_fused_update_equals_the_plain_algorithm():
             torch.optim.Adam(nets[1].parameters(), lr=agent.config.critic_lr)]
     buf = _filled_replay(agent)
     for _ in range(10):
-        batch = [t.clone() for t in buf.sample()]
-        agent.update(tuple(batch))
+        batch = ReplaySample(*(t.clone() for t in buf.sample()))
+        agent.update(batch)
         _reference_update(nets, opts, batch, agent.config.gamma, agent.config.tau)
     ours = [agent.actor, agent.critic, agent.actor_target, agent.critic_target]
     for mine, reference in zip(ours, nets):

@@ -6,7 +6,7 @@ import os
 import subprocess
 
 from ddpg_ros.ros.discovery import describe, localhost_by_default
-from fault_support import new_domain
+from ros_testing import new_domain
 from ros_testing import BIN
 
 

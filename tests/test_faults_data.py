@@ -18,7 +18,7 @@ import pytest
 from bags_support import Episode, make_loop, write_loop
 from ddpg_ros.bags import BagWriter, load_transitions
 from ddpg_ros.checkpoint import load_policy
-from fault_support import new_domain
+from ros_testing import new_domain
 from recording_support import read_with_mcap, wait_for_log
 from ros_testing import ROOT, NodeProcess, make_checkpoint, read_json
 

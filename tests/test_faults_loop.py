@@ -14,7 +14,7 @@ import pytest
 from ddpg_ros_msgs.msg import Action, Observation
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
-from fault_support import new_domain
+from ros_testing import new_domain
 from recording_support import read_with_mcap, wait_for_log
 from ros_testing import NodeProcess, Probe, make_checkpoint, read_json
 

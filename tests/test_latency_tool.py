@@ -9,7 +9,7 @@ import subprocess
 
 import pytest
 
-from fault_support import new_domain
+from ros_testing import new_domain
 from ros_testing import ros_env
 from test_ros_install import ros2run_find
 

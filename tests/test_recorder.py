@@ -11,8 +11,8 @@ import pytest
 import yaml
 
 from ddpg_ros.bags import load_transitions
-from recording_support import new_domain, read_with_mcap, record_loop, wait_for_log
-from ros_testing import NodeProcess, make_checkpoint
+from recording_support import read_with_mcap, record_loop, wait_for_log
+from ros_testing import NodeProcess, make_checkpoint, new_domain
 
 pytestmark = pytest.mark.timeout(240)
 

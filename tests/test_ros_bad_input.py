@@ -16,7 +16,7 @@ from ddpg_ros_msgs.msg import Action, Observation
 from diagnostic_msgs.msg import DiagnosticArray
 from std_srvs.srv import Trigger
 
-from ddpg_ros.checkpoint import atomic_write_bytes
+from ddpg_ros.atomic import atomic_write_bytes
 from ddpg_ros.policy import Policy
 from ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
 

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from ddpg_ros.ros.launcher import LaunchError, apply_overrides, parse_description
+from ddpg_ros.ros.launch_description import LaunchError, apply_overrides, parse_description
 from ddpg_ros.ros.stats import Samples
 from sim_node import action_gate as g
 from sim_node.action_gate import ActionGate

@@ -20,8 +20,8 @@ from ddpg_ros.agent import DDPGAgent
 from ddpg_ros.bags import BagWriter, load_transitions
 from ddpg_ros.checkpoint import load_policy
 from ddpg_ros.config import make_config
-from recording_support import new_domain, record_loop, wait_for_log
-from ros_testing import ROOT, NodeProcess, read_json
+from recording_support import record_loop, wait_for_log
+from ros_testing import ROOT, NodeProcess, new_domain, read_json
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -11,7 +11,7 @@ import sys
 import pytest
 
 from ddpg_ros.checkpoint import load_policy
-from recording_support import new_domain
+from ros_testing import new_domain
 from ros_testing import ROOT, ros_env
 
 pytestmark = pytest.mark.timeout(240)
@@ -27,7 +27,7 @@ def _alive(pid: int) -> bool:
 
 def test_demo_runs_the_closed_loop_and_stops_every_process(tmp_path):
     result = subprocess.run(
-        [sys.executable, "-m", "trainer.demo", "--out", str(tmp_path), "--time-limit", "25", "--eval-every", "400",
+        [sys.executable, "-m", "demo", "--out", str(tmp_path), "--time-limit", "25", "--eval-every", "400",
          "--eval-episodes", "2", "--export-every", "100", "--split-s", "5"],
         cwd=ROOT, env={**ros_env(new_domain()), "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
         timeout=180)

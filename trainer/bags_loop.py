@@ -27,20 +27,29 @@ import torch
 from tqdm import tqdm
 
 from ddpg_ros.agent import DDPGAgent
-from ddpg_ros.bags import BagIngestor, Transitions
+from ddpg_ros.bags import BagIngestor, Transitions, has_bag_data
 from ddpg_ros.checkpoint import save_policy, save_training
 from ddpg_ros.config import DDPGConfig
 from ddpg_ros.envs import ActionScaler, make_env
+from ddpg_ros.errors import UserInputError
 from ddpg_ros.replay import ReplayBuffer
+from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, STATS_CSV, TRAINING_FILE
 from trainer.curve import LearningCurve
-from trainer.gym_loop import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE, evaluate, policy_meta
+from trainer.evaluation import evaluate
+from trainer.gym_loop import policy_meta
 
-STATS_CSV = "train_stats.csv"
 STATS_FIELDS = ("update", "transitions", "critic_loss", "actor_loss", "q_mean", "updates_per_s", "wall_s")
 
 
-class NoDataError(ValueError):
+class NoDataError(UserInputError):
     """The bags held no usable transitions (the problems found say why)."""
+
+
+def check_bag_dims(ingestor: BagIngestor, env_id: str, dims: tuple[int, int]) -> None:
+    """NoDataError when the bags read so far hold other (obs dim, act dim) than the env's `dims`."""
+    if ingestor.obs_dim is not None and (ingestor.obs_dim, ingestor.act_dim) != dims:
+        raise NoDataError(f"the bags hold obs dim {ingestor.obs_dim} / act dim {ingestor.act_dim}, "
+                          f"{env_id} has {dims[0]} / {dims[1]}")
 
 
 @dataclass
@@ -99,6 +108,42 @@ class EpisodeReturns:
         return float(np.mean(self.completed[-n:])) if self.completed else float("nan")
 
 
+class TrainStats:
+    """train_stats.csv: losses and mean Q every --log-every updates, with the update rate since the last row."""
+
+    def __init__(self, path: Path, append: bool, start: float):
+        """`start`: the run's start (monotonic), from which wall_s counts."""
+        new = not (append and path.exists())
+        self.file = path.open("w" if new else "a", newline="")
+        self.writer = csv.DictWriter(self.file, STATS_FIELDS)
+        if new:
+            self.writer.writeheader()
+        self.start = start
+        self.begin(0)
+
+    def begin(self, update: int) -> None:
+        """Updates start now, at `update`: the first row's rate counts from here."""
+        self.window_start, self.window_update = time.monotonic(), update
+
+    def write(self, update: int, transitions: int, critic_loss: float, actor_loss: float, q_mean: float) -> dict:
+        now = time.monotonic()
+        since = update - self.window_update
+        row = dict(update=update, transitions=transitions, critic_loss=round(critic_loss, 5),
+                   actor_loss=round(actor_loss, 5), q_mean=round(q_mean, 4),
+                   updates_per_s=round(since / max(now - self.window_start, 1e-9), 1),
+                   wall_s=round(now - self.start, 2))
+        self.window_start, self.window_update = time.monotonic(), update
+        self.writer.writerow(row)
+        self.file.flush()
+        return row
+
+    def __enter__(self) -> "TrainStats":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.file.close()
+
+
 class BagsTrainer:
     def __init__(self, paths: list[Path], out: Path, config: DDPGConfig, env_id: str,
                  options: BagsRunOptions, agent: DDPGAgent | None = None, start_update: int = 0,
@@ -128,8 +173,9 @@ class BagsTrainer:
         self.episodes = EpisodeReturns()
         self._problems_shown = 0
         self._streams_shown: set[str] = set()
-        self._dims_checked = False
         self.min_transitions = max(config.batch_size, config.learning_starts)
+        self.last_eval: tuple[float, float] | None = None  # (mean, std) of the latest evaluation
+        self._waiting_logged = False
 
     # --- data ------------------------------------------------------------------------
     def ingest(self, final: bool = False) -> int:
@@ -142,10 +188,7 @@ class BagsTrainer:
         self._report()
         if not len(new):
             return 0
-        if (self.ingestor.obs_dim, self.ingestor.act_dim) != (self.obs_dim, self.act_dim):
-            raise NoDataError(
-                f"the bags hold obs dim {self.ingestor.obs_dim} / act dim {self.ingestor.act_dim}, "
-                f"{self.env_id} has {self.obs_dim} / {self.act_dim}")
+        check_bag_dims(self.ingestor, self.env_id, (self.obs_dim, self.act_dim))
         actions = np.clip(self.scaler.to_normalised(new.actions), -1.0, 1.0).astype(np.float32)
         obs, _, rewards, next_obs, terminated = new.replay_arrays()
         self.replay.add_batch(obs, actions, rewards, next_obs, terminated)
@@ -180,7 +223,7 @@ class BagsTrainer:
 
     @torch.no_grad()
     def q_mean(self) -> float:
-        obs = self.replay.sample()[0]
+        obs = self.replay.sample().obs
         was_training = self.agent.critic.training
         self.agent.critic.eval()
         q = float(self.agent.critic(obs, self.agent.actor(obs)).mean())
@@ -194,104 +237,105 @@ class BagsTrainer:
         limit = self.opt.max_updates_per_transition
         return limit is not None and self.update >= limit * self.transitions
 
-    def run(self) -> BagsResult:
-        opt = self.opt
-        self.out.mkdir(parents=True, exist_ok=True)
-        curve = LearningCurve(self.out / CURVE_CSV, resume=self.resumed) if opt.eval_every else None
-        stats_path = self.out / STATS_CSV
-        new_stats = not (self.resumed and stats_path.exists())
-        stats_file = stats_path.open("w" if new_stats else "a", newline="")
-        stats_writer = csv.DictWriter(stats_file, STATS_FIELDS)
-        if new_stats:
-            stats_writer.writeheader()
-        # An actor exists before the first update, so a policy_node can start collecting.
-        self.export()
-        self.log(f"trainer: exported the {'resumed' if self.resumed else 'initial'} actor to {self.out / POLICY_FILE}")
+    def _poll_watched(self, bar) -> bool:
+        """--watch: read what the recorder added (waiting a little if starved); True if updates may go on."""
+        if self._starved():
+            if not self._waiting_logged and len(self.replay) < self.min_transitions:
+                self.log(f"trainer: waiting for data: {len(self.replay)} transitions, updates start "
+                         f"at {self.min_transitions}")
+                self._waiting_logged = True
+            time.sleep(min(self.opt.poll_every_s, 0.2))
+        self.ingest()
+        bar.set_postfix_str(f"data {self.transitions}", refresh=False)
+        return not self._starved()
 
-        start = time.monotonic()
-        last_eval: tuple[float, float] | None = None
-        if curve is not None and not self.resumed:
-            last_eval = self._evaluate(curve, start)  # the starting point of the curve: the initial actor
-        self.ingest(final=not opt.watch)
-        if not opt.watch:
-            self.min_transitions = self.config.batch_size  # all the data there will be is here
-            self.log(f"trainer: {self.ingestor.stats.summary()}")
+    def _log_statistics(self, stats: "TrainStats", bar) -> None:
+        u = self.update
+        row = stats.write(u, self.transitions, float(self.agent.last_critic_loss),
+                          float(self.agent.last_actor_loss), self.q_mean())
+        bar.set_postfix_str(f"data {self.transitions} critic {row['critic_loss']:.3g} "
+                            f"actor {row['actor_loss']:.3g} Q {row['q_mean']:.3g}", refresh=False)
+        if not self.opt.progress:
+            self.log(f"update {u:>7d}  data {self.transitions:>7d}  critic loss {row['critic_loss']:9.4f}"
+                     f"  actor loss {row['actor_loss']:9.3f}  Q {row['q_mean']:9.3f}"
+                     f"  ({row['updates_per_s']:.0f} upd/s)")
+
+    def _train(self, curve: LearningCurve | None, stats: "TrainStats", start: float) -> str:
+        """Updates until a stop condition; what stopped them."""
+        opt = self.opt
         bar = tqdm(total=opt.updates, initial=self.update, disable=not opt.progress, unit="upd",
                    dynamic_ncols=True, mininterval=1.0)
         next_poll = time.monotonic() + opt.poll_every_s
-        window_start, window_update = time.monotonic(), self.update
-        stopped_by = "updates"
-        waiting_logged = False
+        stats.begin(self.update)
         try:
             while self.update < opt.updates:
                 now = time.monotonic()
                 if opt.time_limit_s is not None and now - start >= opt.time_limit_s:
-                    stopped_by = "time limit"
-                    break
+                    return "time limit"
                 if opt.watch and (now >= next_poll or self._starved()):
-                    if self._starved():
-                        if not waiting_logged and len(self.replay) < self.min_transitions:
-                            self.log(f"trainer: waiting for data: {len(self.replay)} transitions, updates start "
-                                     f"at {self.min_transitions}")
-                            waiting_logged = True
-                        time.sleep(min(opt.poll_every_s, 0.2))
-                    self.ingest()
+                    may_update = self._poll_watched(bar)
                     next_poll = time.monotonic() + opt.poll_every_s
-                    bar.set_postfix_str(f"data {self.transitions}", refresh=False)
-                    if self._starved():
+                    if not may_update:
                         continue
                 self.agent.update(self.replay.sample())
                 self.update += 1
                 bar.update(1)
-                u = self.update
-                if u % opt.log_every == 0:
-                    elapsed = time.monotonic() - window_start
-                    row = dict(update=u, transitions=self.transitions,
-                               critic_loss=round(float(self.agent.last_critic_loss), 5),
-                               actor_loss=round(float(self.agent.last_actor_loss), 5),
-                               q_mean=round(self.q_mean(), 4),
-                               updates_per_s=round((u - window_update) / max(elapsed, 1e-9), 1),
-                               wall_s=round(time.monotonic() - start, 2))
-                    window_start, window_update = time.monotonic(), u
-                    stats_writer.writerow(row)
-                    stats_file.flush()
-                    bar.set_postfix_str(f"data {self.transitions} critic {row['critic_loss']:.3g} "
-                                        f"actor {row['actor_loss']:.3g} Q {row['q_mean']:.3g}", refresh=False)
-                    if not opt.progress:
-                        self.log(f"update {u:>7d}  data {self.transitions:>7d}  critic loss {row['critic_loss']:9.4f}"
-                                 f"  actor loss {row['actor_loss']:9.3f}  Q {row['q_mean']:9.3f}"
-                                 f"  ({row['updates_per_s']:.0f} upd/s)")
-                if u % opt.export_every == 0:
+                if self.update % opt.log_every == 0:
+                    self._log_statistics(stats, bar)
+                if self.update % opt.export_every == 0:
                     self.export()
-                if curve is not None and u % opt.eval_every == 0:
-                    last_eval = self._evaluate(curve, start)
-                    if opt.target_return is not None and last_eval[0] >= opt.target_return:
-                        stopped_by = f"target return {opt.target_return:g} reached"
-                        break
+                if curve is not None and self.update % opt.eval_every == 0:
+                    self.last_eval = self._evaluate(curve, start)
+                    if opt.target_return is not None and self.last_eval[0] >= opt.target_return:
+                        return f"target return {opt.target_return:g} reached"
+            return "updates"
         except KeyboardInterrupt:
-            stopped_by = "interrupted"
+            return "interrupted"
         finally:
             bar.close()
-            stats_file.close()
-        wall = time.monotonic() - start
-        if opt.watch:
-            # What completed since the last poll. Not final: the recorder may still be writing,
-            # and its open file is not truncated, only unfinished.
+
+    def _start(self, curve: LearningCurve | None, start: float) -> None:
+        """The first export (so a policy_node can start collecting), the curve's starting point, the data so far."""
+        self.export()
+        self.log(f"trainer: exported the {'resumed' if self.resumed else 'initial'} actor to {self.out / POLICY_FILE}")
+        if curve is not None and not self.resumed:
+            self.last_eval = self._evaluate(curve, start)  # the initial actor
+        self.ingest(final=not self.opt.watch)
+        if not self.opt.watch:
+            self.min_transitions = self.config.batch_size  # all the data there will be is here
+            self.log(f"trainer: {self.ingestor.stats.summary()}")
+
+    def _finish(self, curve: LearningCurve | None, start: float, stopped_by: str) -> None:
+        """What completed since the last poll, the last export and the last evaluation."""
+        if self.opt.watch:
+            # Not final: the recorder may still be writing, and its open file is not
+            # truncated, only unfinished.
             try:
                 self.ingest()
             except NoDataError:
                 pass
         if self.update != self._exported_at:
             self.export()
-        if curve is not None and (last_eval is None or self.update % opt.eval_every) and self.update > 0 \
-                and stopped_by != "interrupted":
-            last_eval = self._evaluate(curve, start)
+        if curve is not None and self.update > 0 and stopped_by != "interrupted":
+            evaluated_last = self.last_eval is not None and self.update % self.opt.eval_every == 0
+            if not evaluated_last:
+                self.last_eval = self._evaluate(curve, start)
         self.env.close()
+
+    def run(self) -> BagsResult:
+        self.out.mkdir(parents=True, exist_ok=True)
+        curve = LearningCurve(self.out / CURVE_CSV, resume=self.resumed) if self.opt.eval_every else None
+        start = time.monotonic()
+        with TrainStats(self.out / STATS_CSV, append=self.resumed, start=start) as stats:
+            self._start(curve, start)
+            stopped_by = self._train(curve, stats, start)
+        wall = time.monotonic() - start
+        self._finish(curve, start, stopped_by)
+        last = self.last_eval
         return BagsResult(
             updates=self.update, transitions=self.transitions, wall_s=wall,
             updates_per_s=self.update / max(wall, 1e-9), exports=self.exports,
-            eval_return_mean=last_eval[0] if last_eval else None,
-            eval_return_std=last_eval[1] if last_eval else None,
+            eval_return_mean=last[0] if last else None, eval_return_std=last[1] if last else None,
             stopped_by=stopped_by, curve=list(curve.rows) if curve else [],
         )
 
@@ -310,16 +354,6 @@ class BagsTrainer:
                  + (f"  (exploring loop: {explore:9.2f})" if not math.isnan(explore) else "")
                  + f"  t={wall:.0f}s")
         return row["eval_return_mean"], row["eval_return_std"]
-
-
-def has_bag_data(path: Path) -> bool:
-    """A file, or a folder holding .mcap files in it or in its bag directories (what --watch waits for)."""
-    path = Path(path)
-    if path.is_file():
-        return True
-    if not path.is_dir():
-        return False
-    return any(path.glob("*.mcap")) or any(path.glob("*/*.mcap"))
 
 
 def env_id_of(ingestor: BagIngestor) -> str | None:

@@ -7,6 +7,7 @@ anything on disk is touched.
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from pathlib import Path
 
@@ -14,6 +15,7 @@ from ddpg_ros.checkpoint import CheckpointError, load_policy, load_training
 from ddpg_ros.config import NOISE_KINDS, PRESETS, make_config
 from ddpg_ros.envs import EnvError, make_env
 from ddpg_ros.heap import keep_freed_memory
+from ddpg_ros.run_files import CURVE_CSV, POLICY_FILE, TRAINING_FILE
 
 
 def add_algorithm_options(parser: argparse.ArgumentParser) -> None:
@@ -52,8 +54,6 @@ def config_from_args(args: argparse.Namespace):
 
 
 def _check_out_dir(out: Path, overwrite: bool, resuming: bool) -> None:
-    from trainer.gym_loop import CURVE_CSV, POLICY_FILE, TRAINING_FILE
-
     existing = [n for n in (CURVE_CSV, POLICY_FILE, TRAINING_FILE) if (out / n).exists()]
     if existing and not (overwrite or resuming):
         raise FileExistsError(
@@ -89,14 +89,7 @@ def cmd_gym(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_bags(args: argparse.Namespace) -> int:
-    import torch
-
-    import logging
-
-    from ddpg_ros.bags import BagIngestor, Transitions
-    from trainer.bags_loop import BagsRunOptions, BagsTrainer, NoDataError, env_id_of, has_bag_data
-
+def _check_bag_args(args: argparse.Namespace) -> None:
     if not args.paths and args.watch is None:
         raise ValueError("give bag PATHs to train from, or --watch DIR")
     missing = [str(p) for p in args.paths if not p.exists()]
@@ -104,44 +97,61 @@ def cmd_bags(args: argparse.Namespace) -> int:
         raise ValueError(f"no such bag: {', '.join(missing)}")
     if args.max_updates_per_transition is not None and not args.max_updates_per_transition > 0:
         raise ValueError("--max-updates-per-transition must be > 0")
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    agent, start_update, start_exports = None, 0, 0
-    if args.resume:
-        agent, meta, progress = load_training(args.resume)
-        config = meta.config
-        start_update, start_exports = int(progress.get("update", 0)), int(progress.get("exports", 0))
-        if start_update >= args.updates:
-            raise ValueError(f"{args.resume} is already at update {start_update}; --updates {args.updates} adds nothing")
-    else:
-        config = config_from_args(args)
-    paths = list(args.paths) + ([args.watch] if args.watch is not None else [])
-    # Read what is there before anything is written: bad bags are reported, and the env id
-    # comes from the data (header.frame_id) unless --env names it.
+
+
+def _bags_start(args: argparse.Namespace):
+    """(agent or None, config, training meta or None, progress) for a new or a resumed `trainer bags`."""
+    if not args.resume:
+        return None, config_from_args(args), None, {}
+    agent, meta, progress = load_training(args.resume)
+    if int(progress.get("update", 0)) >= args.updates:
+        raise ValueError(f"{args.resume} is already at update {progress.get('update')}; "
+                         f"--updates {args.updates} adds nothing")
+    return agent, meta.config, meta, progress
+
+
+def _problems(ingestor) -> str:
+    return "".join(f"\n  {p}" for p in ingestor.stats.problems)
+
+
+def _read_bags_first(args: argparse.Namespace, paths: list[Path]):
+    """(ingestor, what it read, env id): the bags are read before anything is written, so bad
+    ones are reported, and the env id comes from the data (header.frame_id) unless --env names it."""
+    from ddpg_ros.bags import BagIngestor, Transitions, has_bag_data
+    from trainer.bags_loop import NoDataError, env_id_of
+
     logging.getLogger("ddpg_ros.bags").addHandler(logging.NullHandler())  # problems are printed by the loop
     ingestor = BagIngestor(paths)
-    if args.watch is None or any(has_bag_data(p) for p in paths):
-        data = ingestor.poll(final=args.watch is None)
-    else:
-        data = Transitions.empty()
+    watching = args.watch is not None
+    data = ingestor.poll(final=not watching) if not watching or any(map(has_bag_data, paths)) else Transitions.empty()
     env_id = args.env or env_id_of(ingestor)
     if env_id is None:
-        problems = "".join(f"\n  {p}" for p in ingestor.stats.problems)
-        if args.watch is None:
-            raise NoDataError(f"no observations/actions in {', '.join(map(str, args.paths))}{problems}")
-        raise ValueError(f"--watch {args.watch} holds no data yet: name the env with --env{problems}")
-    if args.resume and meta.env_id != env_id:
+        if not watching:
+            raise NoDataError(f"no observations/actions in {', '.join(map(str, args.paths))}{_problems(ingestor)}")
+        raise ValueError(f"--watch {args.watch} holds no data yet: name the env with --env{_problems(ingestor)}")
+    return ingestor, data, env_id
+
+
+def cmd_bags(args: argparse.Namespace) -> int:
+    import torch
+
+    from trainer.bags_loop import BagsRunOptions, BagsTrainer, NoDataError, check_bag_dims
+
+    _check_bag_args(args)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    agent, config, meta, progress = _bags_start(args)
+    paths = list(args.paths) + ([args.watch] if args.watch is not None else [])
+    ingestor, data, env_id = _read_bags_first(args, paths)
+    if meta is not None and meta.env_id != env_id:
         raise CheckpointError(f"{args.resume} was trained on {meta.env_id}, the bags / --env are {env_id}")
     env = make_env(env_id)  # fail on a bad env id before anything is written
     dims = (env.observation_space.shape[0], env.action_space.shape[0])
     env.close()
-    if ingestor.obs_dim is not None and (ingestor.obs_dim, ingestor.act_dim) != dims:
-        raise NoDataError(f"the bags hold obs dim {ingestor.obs_dim} / act dim {ingestor.act_dim}, "
-                          f"{env_id} has {dims[0]} / {dims[1]}")
+    check_bag_dims(ingestor, env_id, dims)
     if args.watch is None and len(data) < config.batch_size:
-        problems = "".join(f"\n  {p}" for p in ingestor.stats.problems)
         raise NoDataError(f"{len(data)} usable transitions in {', '.join(map(str, args.paths))}; "
-                          f"a batch needs {config.batch_size}{problems}")
+                          f"a batch needs {config.batch_size}{_problems(ingestor)}")
     _check_out_dir(args.out, args.overwrite, resuming=args.resume is not None)
     options = BagsRunOptions(
         updates=args.updates, export_every=args.export_every, eval_every=args.eval_every or 0,
@@ -149,8 +159,9 @@ def cmd_bags(args: argparse.Namespace) -> int:
         poll_every_s=args.poll_every, max_updates_per_transition=args.max_updates_per_transition,
         target_return=args.target_return, time_limit_s=args.time_limit, progress=not args.no_progress,
     )
-    trainer = BagsTrainer(paths, args.out, config, env_id, options, agent=agent, start_update=start_update,
-                          start_exports=start_exports, ingestor=ingestor, preloaded=data)
+    trainer = BagsTrainer(paths, args.out, config, env_id, options, agent=agent,
+                          start_update=int(progress.get("update", 0)), start_exports=int(progress.get("exports", 0)),
+                          ingestor=ingestor, preloaded=data)
     result = trainer.run()
     final = (f"; final noise-free return {result.eval_return_mean:.2f} +- {result.eval_return_std:.2f}"
              if result.eval_return_mean is not None else "")
@@ -164,6 +175,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ddpg_ros.policy import Policy
+    from trainer.evaluation import episode_returns
 
     actor, meta = load_policy(args.checkpoint)
     policy = Policy(actor, meta)
@@ -173,15 +185,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
             f"{args.checkpoint} is for obs {meta.obs_dim} / act {meta.act_dim}, "
             f"{env.spec.id} has {env.observation_space.shape} / {env.action_space.shape}"
         )
-    returns = []
-    for i in range(args.episodes):
-        obs, _ = env.reset(seed=args.seed + i)
-        total, done = 0.0, False
-        while not done:
-            obs, reward, terminated, truncated, _ = env.step(policy(obs))
-            total += float(reward)
-            done = terminated or truncated
-        returns.append(total)
+    returns = episode_returns(env, policy, range(args.seed, args.seed + args.episodes))
     print(f"{env.spec.id}: return {np.mean(returns):.2f} +- {np.std(returns):.2f} over {args.episodes} episodes")
     return 0
 

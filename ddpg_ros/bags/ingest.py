@@ -258,8 +258,21 @@ class BagIngestor:
         return Transitions.concatenate(parts)
 
 
+def has_bag_data(path: str | os.PathLike[str]) -> bool:
+    """Whether there is anything to read at `path` yet (what `trainer bags --watch` waits for):
+    a file, or .mcap files in a bag directory or in the bag directories of a run folder."""
+    path = Path(path)
+    if path.is_file():
+        return True
+    return path.is_dir() and (_holds_mcap(path) or any(path.glob("*/*.mcap")))
+
+
+def _holds_mcap(folder: Path) -> bool:
+    return any(folder.glob("*.mcap"))
+
+
 def _is_bag(path: Path) -> bool:
-    return (path / "metadata.yaml").is_file() or any(path.glob("*.mcap"))
+    return (path / "metadata.yaml").is_file() or _holds_mcap(path)
 
 
 def _bags_under(path: Path) -> list[Path]:

@@ -251,45 +251,58 @@ class McapScanner:
         result = ScanResult()
         if self.finished or self.broken:
             return result
+        data = self._read_new_bytes(result)
+        if data is None:
+            return result
+        pos = 0
+        if self.offset == 0:
+            pos = self._skip_magic(data, live, result)
+            if pos is None:
+                return result
+        self.offset += self._read_records(data, pos, live, result)
+        if not live and not self.finished and not any("truncated at byte" in p for p in result.problems):
+            # Cut off between two records (a killed writer's last flush): nothing is broken,
+            # but the file is unfinished, which a reader of a finished bag is told.
+            result.problems.append(f"{self.path}: truncated at byte {self.offset} (no data end or footer: "
+                                   f"the writer stopped mid-file); the data before it is kept")
+        return self._merge_unchunked(result)
+
+    def _read_new_bytes(self, result: ScanResult) -> bytes | None:
+        """The file from `self.offset` on, or None (the file marked broken) if it cannot be read."""
         try:
             with open(self.path, "rb") as f:
-                data = f.read() if self.offset == 0 else (f.seek(self.offset), f.read())[1]
+                return f.read() if self.offset == 0 else (f.seek(self.offset), f.read())[1]
         except OSError as exc:
             self.broken = True
             result.problems.append(f"{self.path}: cannot read ({exc.strerror}); skipped")
-            return result
-        base = self.offset
-        pos = 0
-        if base == 0:
-            if len(data) < len(MAGIC):
-                if not live:
-                    self.broken = True
-                    result.problems.append(f"{self.path}: empty or shorter than the MCAP magic; skipped")
-                return result
-            if data[:len(MAGIC)] != MAGIC:
+            return None
+
+    def _skip_magic(self, data: bytes, live: bool, result: ScanResult) -> int | None:
+        """Where the first record starts, or None if the file does not (yet) begin with the magic."""
+        if len(data) < len(MAGIC):
+            if not live:
                 self.broken = True
-                result.problems.append(f"{self.path}: not an MCAP file (bad magic); skipped")
-                return result
-            pos = len(MAGIC)
+                result.problems.append(f"{self.path}: empty or shorter than the MCAP magic; skipped")
+            return None
+        if data[:len(MAGIC)] != MAGIC:
+            self.broken = True
+            result.problems.append(f"{self.path}: not an MCAP file (bad magic); skipped")
+            return None
+        return len(MAGIC)
+
+    def _read_records(self, data: bytes, pos: int, live: bool, result: ScanResult) -> int:
+        """Reads the whole records of `data` (the file from `self.offset` on) from `pos`; returns
+        where the first record not read starts."""
+        base = self.offset
         view = memoryview(data)
+        # A chunk is decoded once the MessageIndex records that follow it have been collected.
         pending_chunk: tuple[int, bytes] | None = None
         pending_indexes: list[bytes] = []
-        while True:
-            if pos + RECORD_PREFIX > len(data):
-                if pos < len(data) and not live:
-                    result.problems.append(
-                        f"{self.path}: truncated at byte {base + pos} (a record header cut off); the data before it is kept"
-                    )
+        while not self.finished:
+            end = self._record_end(data, pos, live, result)
+            if end is None:
                 break
-            op, length = _RECORD_PREFIX.unpack_from(data, pos)
-            end = pos + RECORD_PREFIX + length
-            if end > len(data):
-                if not live:
-                    result.problems.append(
-                        f"{self.path}: truncated at byte {base + pos} (record of {length} bytes, "
-                        f"{len(data) - pos - RECORD_PREFIX} present); the data before it is kept"
-                    )
-                break
+            op = data[pos]  # the record's first byte
             content = view[pos + RECORD_PREFIX:end]
             if op != OP_MESSAGE_INDEX and pending_chunk is not None:
                 self._emit_chunk(pending_chunk, pending_indexes, result)
@@ -304,30 +317,46 @@ class McapScanner:
                     # An unchunked file: wrap the single record as a tiny block of its own.
                     record = bytes(view[pos:end])
                     result.blocks.append(_block_from_offsets(record, np.zeros(1, dtype=np.int64)))
-                elif op == OP_SCHEMA:
-                    schema = _parse_schema(bytes(content))
-                    self.schemas[schema.id] = schema
-                elif op == OP_CHANNEL:
-                    channel = _parse_channel(bytes(content))
-                    self.channels[channel.id] = channel
                 elif op == OP_HEADER:
                     self.profile = _Cursor(bytes(content)).string()
+                elif op in (OP_SCHEMA, OP_CHANNEL):
+                    self._learn_definition(op, bytes(content))
                 elif op in (OP_DATA_END, OP_FOOTER):
                     self.finished = True
             except (McapFormatError, struct.error) as exc:
                 result.problems.append(f"{self.path}: bad record (opcode {op}) at byte {base + pos}: {exc}; skipped it")
             pos = end
-            if self.finished:
-                break
         if pending_chunk is not None:
             self._emit_chunk(pending_chunk, pending_indexes, result)
-        self.offset = base + pos
-        if not live and not self.finished and not self.broken and not any("truncated at byte" in p for p in result.problems):
-            # Cut off between two records (a killed writer's last flush): nothing is broken,
-            # but the file is unfinished, which a reader of a finished bag is told.
-            result.problems.append(f"{self.path}: truncated at byte {self.offset} (no data end or footer: "
-                                   f"the writer stopped mid-file); the data before it is kept")
-        return self._merge_unchunked(result)
+        return pos
+
+    def _record_end(self, data: bytes, pos: int, live: bool, result: ScanResult) -> int | None:
+        """End of the record at `pos`, or None if it is not all there (a truncation, unless live)."""
+        if pos + RECORD_PREFIX > len(data):
+            if pos < len(data) and not live:
+                result.problems.append(
+                    f"{self.path}: truncated at byte {self.offset + pos} (a record header cut off); the data before it is kept"
+                )
+            return None
+        _op, length = _RECORD_PREFIX.unpack_from(data, pos)
+        end = pos + RECORD_PREFIX + length
+        if end > len(data):
+            if not live:
+                result.problems.append(
+                    f"{self.path}: truncated at byte {self.offset + pos} (record of {length} bytes, "
+                    f"{len(data) - pos - RECORD_PREFIX} present); the data before it is kept"
+                )
+            return None
+        return end
+
+    def _learn_definition(self, op: int, body: bytes) -> None:
+        """Keeps a Schema or Channel record (other opcodes carry nothing we use)."""
+        if op == OP_SCHEMA:
+            schema = _parse_schema(body)
+            self.schemas[schema.id] = schema
+        elif op == OP_CHANNEL:
+            channel = _parse_channel(body)
+            self.channels[channel.id] = channel
 
     def _emit_chunk(self, chunk: tuple[int, bytes], indexes: list[bytes], result: ScanResult) -> None:
         file_offset, content = chunk
@@ -352,12 +381,7 @@ class McapScanner:
         for op, offset, length in others:
             body = raw[offset + RECORD_PREFIX:offset + RECORD_PREFIX + length]
             try:
-                if op == OP_SCHEMA:
-                    schema = _parse_schema(body)
-                    self.schemas[schema.id] = schema
-                elif op == OP_CHANNEL:
-                    channel = _parse_channel(body)
-                    self.channels[channel.id] = channel
+                self._learn_definition(op, body)
             except (McapFormatError, struct.error) as exc:
                 result.problems.append(f"{where}: bad record (opcode {op}) inside: {exc}; skipped it")
         result.chunks_read += 1

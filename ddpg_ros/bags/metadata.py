@@ -9,7 +9,6 @@ metadata.yaml (a killed recorder) costs nothing.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -107,14 +106,6 @@ def render_metadata(
         "ros_distro": ROS_DISTRO,
     }
     return yaml.safe_dump({"rosbag2_bagfile_information": info}, sort_keys=False, default_flow_style=False)
-
-
-def write_metadata_atomically(bag_dir: Path, text: str) -> None:
-    """Readers never see a half-written metadata.yaml: write beside it, then rename over it."""
-    target = bag_dir / METADATA_FILE
-    tmp = bag_dir / (METADATA_FILE + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, target)
 
 
 def read_listed_files(bag_dir: Path) -> tuple[list[str], str | None]:

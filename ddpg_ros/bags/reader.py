@@ -152,50 +152,68 @@ def decode_block(
             label = role.reason if role is not None else f"channel {channel_id} (undeclared)"
             out.ignored[label] = out.ignored.get(label, 0) + (len(block) if single else len(rows))
             continue
-        start, length = block.data_start[rows], block.data_length[rows]
-        vector = "observation" if role.kind == "observation" else "action"
-        wanted = set((OBSERVATION_FIELDS if role.kind == "observation" else ACTION_FIELDS) + _OPTIONAL_FIELDS)
-        decoded = decode_bulk(list(role.ops), block.buffer, start, length, wanted)
-        key = (role.kind, role.namespace)
-        mask, values, width = _vector(decoded.sequences[vector], widths.get(key))
-        widths.setdefault(key, width)
-        keep = decoded.valid & mask
-        out.malformed += int((~keep).sum())
-        index = np.flatnonzero(keep)
-        if len(index) < len(keep):
-            # values holds the rows of the right width only; pick the kept ones among them.
-            values = values[np.cumsum(mask)[index] - 1]
-        c = decoded.columns
-        n = len(keep)
-        stamp = _stamp_ns(decoded, n)[index]
+        decoded, index, values = _decode_channel(block, rows, role, widths)
+        out.malformed += len(decoded.valid) - len(index)
         if role.kind == "observation":
-            table = ObservationTable(
-                episode=c["episode"][index].astype(np.uint32),
-                step=c["step"][index].astype(np.uint32),
-                observation=values,
-                reward=c["reward"][index].astype(np.float32),
-                terminated=c["terminated"][index].astype(bool),
-                truncated=c["truncated"][index].astype(bool),
-                fallback_action=c.get("fallback_action", np.zeros(n, bool))[index].astype(bool),
-                stamp_ns=stamp,
-            )
+            table = _observation_table(decoded, index, values)
             previous = out.observations.get(role.namespace)
             out.observations[role.namespace] = table if previous is None else _concat(previous, table)
             frame_ids = decoded.strings.get("header.frame_id")
             if frame_ids is not None and len(index) and role.namespace not in out.env_ids:
                 out.env_ids[role.namespace] = frame_ids.get(int(index[0]))
         else:
-            table = ActionTable(
-                episode=c["episode"][index].astype(np.uint32),
-                step=c["step"][index].astype(np.uint32),
-                action=values,
-                policy_version=c.get("policy_version", np.zeros(n, np.uint32))[index].astype(np.uint32),
-                exploratory=c.get("exploratory", np.zeros(n, bool))[index].astype(bool),
-                stamp_ns=stamp,
-            )
+            table = _action_table(decoded, index, values)
             previous = out.actions.get(role.namespace)
             out.actions[role.namespace] = table if previous is None else _concat(previous, table)
     return out
+
+
+def _decode_channel(
+    block: MessageBlock,
+    rows: slice | np.ndarray,
+    role: ChannelRole,
+    widths: dict[tuple[str, str], int],
+) -> tuple[Decoded, np.ndarray, np.ndarray]:
+    """Decodes one channel's messages: (all of them decoded, the rows kept, their vectors). Rows
+    cut short or with a vector of another width than the stream's are not kept."""
+    vector = "observation" if role.kind == "observation" else "action"
+    wanted = set((OBSERVATION_FIELDS if role.kind == "observation" else ACTION_FIELDS) + _OPTIONAL_FIELDS)
+    decoded = decode_bulk(list(role.ops), block.buffer, block.data_start[rows], block.data_length[rows], wanted)
+    key = (role.kind, role.namespace)
+    mask, values, width = _vector(decoded.sequences[vector], widths.get(key))
+    widths.setdefault(key, width)
+    keep = decoded.valid & mask
+    index = np.flatnonzero(keep)
+    if len(index) < len(keep):
+        # values holds the rows of the right width only; pick the kept ones among them.
+        values = values[np.cumsum(mask)[index] - 1]
+    return decoded, index, values
+
+
+def _observation_table(decoded: Decoded, index: np.ndarray, values: np.ndarray) -> ObservationTable:
+    c, n = decoded.columns, len(decoded.valid)
+    return ObservationTable(
+        episode=c["episode"][index].astype(np.uint32),
+        step=c["step"][index].astype(np.uint32),
+        observation=values,
+        reward=c["reward"][index].astype(np.float32),
+        terminated=c["terminated"][index].astype(bool),
+        truncated=c["truncated"][index].astype(bool),
+        fallback_action=c.get("fallback_action", np.zeros(n, bool))[index].astype(bool),
+        stamp_ns=_stamp_ns(decoded, n)[index],
+    )
+
+
+def _action_table(decoded: Decoded, index: np.ndarray, values: np.ndarray) -> ActionTable:
+    c, n = decoded.columns, len(decoded.valid)
+    return ActionTable(
+        episode=c["episode"][index].astype(np.uint32),
+        step=c["step"][index].astype(np.uint32),
+        action=values,
+        policy_version=c.get("policy_version", np.zeros(n, np.uint32))[index].astype(np.uint32),
+        exploratory=c.get("exploratory", np.zeros(n, bool))[index].astype(bool),
+        stamp_ns=_stamp_ns(decoded, n)[index],
+    )
 
 
 def _concat(a, b):

@@ -154,6 +154,22 @@ def _lookup(sorted_keys: np.ndarray, wanted: np.ndarray) -> tuple[np.ndarray, np
     return index, sorted_keys[index] == wanted
 
 
+@dataclass
+class _Links:
+    """How each observation row (sorted by key, duplicates dropped) connects to the other rows."""
+
+    ends: np.ndarray  # terminated or truncated: nothing leaves it
+    next_index: np.ndarray  # row of the observation one step later (valid where has_next)
+    has_next: np.ndarray
+    action_index: np.ndarray  # row of the answering action (valid where has_action)
+    has_action: np.ndarray
+    next_by_fallback: np.ndarray  # the next observation came from the sim's fallback action
+
+    @property
+    def makes_transition(self) -> np.ndarray:
+        return ~self.ends & self.has_next & self.has_action & ~self.next_by_fallback
+
+
 def join_transitions(
     observations: ObservationTable, actions: ActionTable, final: bool = True, keep_episodes: int = 2
 ) -> JoinResult:
@@ -163,37 +179,84 @@ def join_transitions(
     joined by data yet to come are returned as pending instead of being counted as losses.
     """
     stats = JoinStats()
-    obs_order, stats.duplicate_observations = _dedupe(_keys(observations.episode, observations.step))
-    obs = take_rows(observations, obs_order)
-    act_order, stats.duplicate_actions = _dedupe(_keys(actions.episode, actions.step))
-    act = take_rows(actions, act_order)
-    obs_keys = _keys(obs.episode, obs.step)
-    act_keys = _keys(act.episode, act.step)
+    obs, obs_keys, stats.duplicate_observations = _sorted_unique(observations)
+    act, act_keys, stats.duplicate_actions = _sorted_unique(actions)
+    links = _link(obs, obs_keys, act_keys)
+    # Episodes above this one may still receive rows (incremental use); None when nothing will.
+    still_open_above = None if final else _newest_episode(obs, act) - keep_episodes
+    pending_obs = _pending_observations(obs, links, still_open_above)
+    _count_observation_outcomes(obs, links, ~pending_obs, stats)
+    transitions = _transitions_made(obs, act, links)
+    stats.transitions = len(transitions)
 
-    ends = obs.terminated | obs.truncated
+    # Actions: matched to a settled observation are used up (or counted with it); an action whose
+    # observation is missing is a loss unless that observation may still arrive.
+    _, act_has_obs = _lookup(obs_keys, act_keys)
+    if still_open_above is None:
+        stats.actions_without_observation = int((~act_has_obs).sum())
+        return JoinResult(transitions, stats)
+    act_for_pending = np.zeros(len(act), dtype=bool)
+    act_for_pending[links.action_index[pending_obs & links.has_action]] = True
+    act_for_pending |= ~act_has_obs & (act.episode.astype(np.int64) > still_open_above)
+    stats.actions_without_observation = int((~act_has_obs & ~act_for_pending).sum())
+    return JoinResult(
+        transitions,
+        stats,
+        take_rows(obs, np.flatnonzero(pending_obs)),
+        take_rows(act, np.flatnonzero(act_for_pending)),
+    )
+
+
+def _sorted_unique(table):
+    """The table's rows sorted by (episode, step), first occurrence of each key kept; their keys;
+    the number of duplicates dropped."""
+    keys = _keys(table.episode, table.step)
+    order, duplicates = _dedupe(keys)
+    return take_rows(table, order), keys[order], duplicates
+
+
+def _link(obs: ObservationTable, obs_keys: np.ndarray, act_keys: np.ndarray) -> _Links:
     next_index, has_next = _lookup(obs_keys, obs_keys + np.uint64(1))
-    has_next &= obs.step != np.uint32(0xFFFFFFFF)
+    has_next &= obs.step != np.uint32(0xFFFFFFFF)  # the key + 1 would be step 0 of the next episode
     action_index, has_action = _lookup(act_keys, obs_keys)
-    next_by_fallback = has_next & obs.fallback_action[next_index]
-    makes = ~ends & has_next & has_action & ~next_by_fallback
+    return _Links(
+        ends=obs.terminated | obs.truncated,
+        next_index=next_index,
+        has_next=has_next,
+        action_index=action_index,
+        has_action=has_action,
+        next_by_fallback=has_next & obs.fallback_action[next_index],
+    )
 
-    # Which rows are beyond hope vs may still be joined by later data (incremental use).
+
+def _newest_episode(obs: ObservationTable, act: ActionTable) -> int:
     newest = int(obs.episode.max()) if len(obs) else 0
     if len(act):
         newest = max(newest, int(act.episode.max()))
-    recent = obs.episode.astype(np.int64) > newest - keep_episodes
-    # Only episode tails wait: a row whose successor is here but whose action is not is settled
-    # as unanswered (the recorder writes an action before the observation it causes, so a
-    # later chunk would hardly bring it), which keeps every row joined at most once.
-    pending_obs = np.zeros(len(obs), dtype=bool) if final else (~ends & ~has_next & recent)
+    return newest
 
-    settled = ~pending_obs
+
+def _pending_observations(obs: ObservationTable, links: _Links, still_open_above: int | None) -> np.ndarray:
+    """Rows that later data may still join (none when `still_open_above` is None: the data is final).
+
+    Only episode tails wait: a row whose successor is here but whose action is not is settled
+    as unanswered (the recorder writes an action before the observation it causes, so a
+    later chunk would hardly bring it), which keeps every row joined at most once.
+    """
+    if still_open_above is None:
+        return np.zeros(len(obs), dtype=bool)
+    return ~links.ends & ~links.has_next & (obs.episode.astype(np.int64) > still_open_above)
+
+
+def _count_observation_outcomes(obs: ObservationTable, links: _Links, settled: np.ndarray, stats: JoinStats) -> None:
+    """Episode ends and the losses among the settled rows, into `stats`."""
+    ends, has_next = links.ends, links.has_next
     stats.episodes_terminated = int((obs.terminated & settled).sum())
     stats.episodes_truncated = int((obs.truncated & ~obs.terminated & settled).sum())
     # An episode's last recorded row gets no action when the recording stops; that is a tail, not a loss.
-    unanswered = ~ends & ~has_action & ~next_by_fallback & has_next & settled
+    unanswered = ~ends & ~links.has_action & ~links.next_by_fallback & has_next & settled
     stats.observations_without_action = int(unanswered.sum())
-    stats.fallback_steps = int((~ends & next_by_fallback & settled).sum())
+    stats.fallback_steps = int((~ends & links.next_by_fallback & settled).sum())
     # A row with no successor but a later step in its episode sits before a gap of dropped steps.
     same_episode_later = np.zeros(len(obs), dtype=bool)
     same_episode_later[:-1] = obs.episode[1:] == obs.episode[:-1]
@@ -202,10 +265,12 @@ def join_transitions(
     stats.dropped_observations = int(gap_sizes.sum())
     stats.open_episode_tails = int((~ends & ~has_next & ~same_episode_later & settled).sum())
 
-    rows = np.flatnonzero(makes)
-    nxt = next_index[rows]
-    act_rows = action_index[rows]
-    transitions = Transitions(
+
+def _transitions_made(obs: ObservationTable, act: ActionTable, links: _Links) -> Transitions:
+    rows = np.flatnonzero(links.makes_transition)
+    nxt = links.next_index[rows]
+    act_rows = links.action_index[rows]
+    return Transitions(
         obs=obs.observation[rows],
         actions=act.action[act_rows],
         rewards=obs.reward[nxt],
@@ -216,25 +281,4 @@ def join_transitions(
         step=obs.step[rows],
         policy_version=act.policy_version[act_rows],
         exploratory=act.exploratory[act_rows],
-    )
-    stats.transitions = len(rows)
-
-    # Actions: matched to a settled observation are used up (or counted with it); an action whose
-    # observation is missing is a loss unless that observation may still arrive.
-    _, act_has_obs = _lookup(obs_keys, act_keys)
-    act_for_pending = np.zeros(len(act), dtype=bool)
-    if not final:
-        used_by = action_index[pending_obs & has_action]
-        act_for_pending[used_by] = True
-        act_recent = act.episode.astype(np.int64) > newest - keep_episodes
-        act_for_pending |= ~act_has_obs & act_recent
-    stats.actions_without_observation = int((~act_has_obs & ~act_for_pending).sum())
-
-    if final:
-        return JoinResult(transitions, stats)
-    return JoinResult(
-        transitions,
-        stats,
-        take_rows(obs, np.flatnonzero(pending_obs)),
-        take_rows(act, np.flatnonzero(act_for_pending)),
     )

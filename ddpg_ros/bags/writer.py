@@ -26,7 +26,8 @@ from mcap.records import Channel, Schema
 from mcap.writer import CompressionType, Writer as McapWriter
 
 from .. import __version__
-from .metadata import FileInfo, TopicInfo, render_metadata, type_description_hash, write_metadata_atomically
+from ..atomic import atomic_write_text
+from .metadata import METADATA_FILE, FileInfo, TopicInfo, render_metadata, type_description_hash
 from .msgdef import full_definition_text, normalize_type_name
 from .qos import QosProfile, qos_list_to_yaml
 
@@ -272,7 +273,8 @@ class BagWriter:
         return render_metadata(self.topics, files, custom_data=self.custom_data)
 
     def _write_metadata(self) -> None:
-        write_metadata_atomically(self.path, self._metadata_text())
+        # `ros2 bag info` may read it meanwhile, and a crash must leave the old or the new one whole.
+        atomic_write_text(self.path / METADATA_FILE, self._metadata_text())
 
     def close(self) -> None:
         """Finishes the open .mcap (summary, indexes) and writes the final metadata.yaml."""

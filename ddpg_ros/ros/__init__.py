@@ -1,5 +1,9 @@
-"""ROS 2 plumbing shared by the nodes: names, QoS, diagnostics, statistics, the pip launcher.
+"""ROS 2 plumbing shared by the programs: names, QoS, diagnostics, statistics, stamps, the
+node main, the lean wait, launch descriptions.
 
-Only the modules that run nodes import rclpy (qos, diagnostics, node_main); names, stats
-and launcher import without it, so the trainer and plain tools never need ROS installed.
+Modules that build or run nodes import rclpy or message packages: qos, diagnostics, stamps,
+lean and node_main. names, stats, discovery, scheduling and launch_description import
+without it, so the trainer and plain tools never need ROS installed. No program lives here:
+each has a top-level folder of its own (sim_node/, policy_node/, recorder/, launcher/,
+latency/, demo/, trainer/).
 """

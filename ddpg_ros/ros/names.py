@@ -1,11 +1,8 @@
-"""Topic, service and package names of the control loop (no rclpy needed).
+"""Topic and service names of the control loop (no rclpy needed).
 
 Topics and services are relative, so `--ros-args -r __ns:=/robot1` moves a whole loop
 into its own namespace; /diagnostics and /clock are global by ROS convention.
 """
-
-PACKAGE = "ddpg_ros"
-MSGS_PACKAGE = "ddpg_ros_msgs"
 
 OBSERVATION = "observation"
 ACTION = "action"

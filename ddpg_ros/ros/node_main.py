@@ -14,11 +14,12 @@ from typing import Callable
 import rclpy
 from rclpy.signals import SignalHandlerOptions
 
+from ddpg_ros.errors import UserInputError
 from ddpg_ros.ros.discovery import localhost_by_default
-from ddpg_ros.ros.lean import realtime_priority_from_env
+from ddpg_ros.ros.scheduling import realtime_priority_from_env
 
 
-class ConfigError(ValueError):
+class ConfigError(UserInputError):
     """A parameter value the node cannot run with; the message says which and why."""
 
 
@@ -53,9 +54,6 @@ def init_without_signal_handlers(args: list[str] | None) -> StopSignal:
 
 
 def run_node(make_node: Callable, args: list[str] | None = None) -> int:
-    from ddpg_ros.checkpoint import CheckpointError
-    from ddpg_ros.envs import EnvError
-
     scheduling = realtime_priority_from_env()  # before rclpy.init: its threads inherit it
     stop = init_without_signal_handlers(args)
     node = None
@@ -64,7 +62,7 @@ def run_node(make_node: Callable, args: list[str] | None = None) -> int:
         node = make_node()
         node.get_logger().info(scheduling)
         node.run(stop)
-    except (ConfigError, EnvError, CheckpointError) as exc:
+    except UserInputError as exc:  # a bad parameter, env id or checkpoint
         # A bad configuration is the user's to fix: one clear line, no traceback.
         name = node.get_name() if node is not None else os.path.basename(sys.argv[0])
         print(f"[FATAL] [{name}]: {exc}", file=sys.stderr, flush=True)

@@ -1,4 +1,5 @@
-"""Running statistics for the loop's diagnostics (no rclpy needed).
+"""Running statistics for the loop's diagnostics, and the one percentile summary every
+figure of the project uses (no rclpy needed).
 
 `Samples` keeps the most recent N values in a preallocated ring, so percentiles cost
 nothing on the hot path (they are computed when diagnostics are published) and memory
@@ -7,9 +8,20 @@ stays bounded on runs of millions of steps; count and max cover the whole run.
 
 from __future__ import annotations
 
-from collections import Counter
-
 import numpy as np
+
+PERCENTILES = {"p50": 50.0, "p90": 90.0, "p99": 99.0, "p999": 99.9}
+SUMMARY_KEYS = (*PERCENTILES, "max", "mean")
+
+
+def summarize(values, scale: float = 1.0) -> dict[str, float]:
+    """count, p50, p90, p99, p999, max and mean of `values`, times `scale`; only the count when empty."""
+    v = np.asarray(values, dtype=np.float64)
+    if len(v) == 0:
+        return {"count": 0}
+    quantiles = np.percentile(v, list(PERCENTILES.values())) * scale
+    return {"count": len(v), **{k: float(q) for k, q in zip(PERCENTILES, quantiles)},
+            "max": float(v.max()) * scale, "mean": float(v.mean()) * scale}
 
 
 class Samples:
@@ -30,17 +42,8 @@ class Samples:
         return self._ring[: min(self.count, len(self._ring))]
 
     def summary(self, scale: float = 1.0) -> dict[str, float]:
-        """count, p50, p90, p99, p999, max (of the kept window; max of the whole run), times `scale`."""
-        v = self.values()
-        if len(v) == 0:
-            return {"count": 0}
-        p50, p90, p99, p999 = (float(x) * scale for x in np.percentile(v, [50, 90, 99, 99.9]))
-        return {"count": self.count, "p50": p50, "p90": p90, "p99": p99, "p999": p999,
-                "max": self.max * scale, "mean": float(v.mean()) * scale}
-
-
-class ReasonCounter(Counter):
-    """Counts of rejected or altered inputs by reason ("nan", "wrong_length", ...)."""
-
-    def total(self) -> int:  # Counter.total exists from 3.10, kept explicit for readability
-        return sum(self.values())
+        """`summarize` of the kept window, with the count and max of the whole run."""
+        out = summarize(self.values(), scale)
+        if self.count:
+            out.update(count=self.count, max=self.max * scale)
+        return out

@@ -34,12 +34,12 @@ Exit codes: 0 after a stop by signal, 2 for a parameter or output path it cannot
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import sys
 import time
 from collections import Counter
+from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
@@ -47,16 +47,18 @@ import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.qos import QoSProfile
 
-from ddpg_ros.bags import BagWriter, BagWriterError, QosProfile
+from ddpg_ros.atomic import atomic_write_text
+from ddpg_ros.bags import ACTION_TYPE, OBSERVATION_TYPE, BagWriter, BagWriterError, QosProfile
 from ddpg_ros.ros import names
 from ddpg_ros.ros import qos as loop_qos
 from ddpg_ros.ros.node_main import ConfigError, declare, init_without_signal_handlers
+from recorder.subscriptions import import_message, subscription_qos
 
 COMPRESSIONS = ("zstd", "lz4", "none")
-LOOP_TOPICS = {names.OBSERVATION: "ddpg_ros_msgs/msg/Observation", names.ACTION: "ddpg_ros_msgs/msg/Action"}
+LOOP_TOPICS = {names.OBSERVATION: OBSERVATION_TYPE, names.ACTION: ACTION_TYPE}
 
 
 def default_bag_name() -> str:
@@ -64,76 +66,72 @@ def default_bag_name() -> str:
     return datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
 
 
-def import_message(type_name: str):
-    """'pkg/msg/Type' -> the rclpy message class (a raw subscription still needs its type support)."""
-    parts = type_name.split("/")
-    if len(parts) != 3 or parts[1] != "msg":
-        raise ValueError(f"not a message type: {type_name!r}")
-    return getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
+@dataclass(frozen=True)
+class RecorderSettings:
+    """The recorder's parameters, read once at start-up (all read-only)."""
 
+    output: str
+    extra_topics: list[str]
+    compression: str
+    chunk_size: int
+    max_file_size: int
+    max_file_duration: float
+    flush_period: float
+    discovery_period: float
+    qos_depth: int
+    stats_file: str
+    record_loop: bool
 
-def subscription_qos(offered: list, depth: int, expected: QoSProfile | None = None) -> QoSProfile:
-    """A lossless subscription QoS that matches every publisher in `offered` (rclpy profiles).
+    @classmethod
+    def declare(cls, node: Node) -> "RecorderSettings":
+        p = lambda *a: declare(node, *a)  # noqa: E731
+        return cls(
+            output=p("output", "", "bag directory to create (must not exist or be empty); '' = rosbag2_<date>-<time>"),
+            extra_topics=node.declare_parameter("topics", Parameter.Type.STRING_ARRAY).value or [],
+            compression=p("compression", "zstd", "chunk compression: zstd | lz4 | none"),
+            chunk_size=p("chunk_size", 1 << 20, "bytes (uncompressed) at which a chunk is closed"),
+            max_file_size=p("max_file_size", 0, "split into a new .mcap at this many bytes; 0 = never"),
+            max_file_duration=p("max_file_duration", 0.0, "split into a new .mcap after this many seconds; 0 = never"),
+            flush_period=p("flush_period", 0.5, "seconds between chunk flushes (what a SIGKILL can lose at most)"),
+            discovery_period=p("discovery_period", 0.5, "seconds between looks for publishers of the extra topics"),
+            qos_depth=p("qos_depth", 10000, "queue depth of every subscription"),
+            stats_file=p("stats_file", "", "write message counts as JSON here at exit"),
+            record_loop=p("record_loop", True, "record observation and action (false: only 'topics')"),
+        )
 
-    Reliable unless a publisher offers best effort only (a reliable reader never matches a
-    best-effort writer); transient local only if every publisher offers it (a transient-local
-    reader never matches a volatile writer); keep last `depth`. With no publisher yet, the
-    `expected` publishers' reliability and durability (the loop's own, for its topics).
-    """
-    reliability = expected.reliability if expected is not None else ReliabilityPolicy.RELIABLE
-    durability = expected.durability if expected is not None else DurabilityPolicy.VOLATILE
-    if offered:
-        reliability, durability = ReliabilityPolicy.RELIABLE, DurabilityPolicy.VOLATILE
-        if any(q.reliability == ReliabilityPolicy.BEST_EFFORT for q in offered):
-            reliability = ReliabilityPolicy.BEST_EFFORT
-        if all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered):
-            durability = DurabilityPolicy.TRANSIENT_LOCAL
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth, reliability=reliability, durability=durability)
+    def check(self) -> None:
+        """ConfigError for a value the recorder cannot run with."""
+        if self.compression not in COMPRESSIONS:
+            raise ConfigError(f"compression must be one of {COMPRESSIONS}, got {self.compression!r}")
+        for name in ("chunk_size", "qos_depth"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
+        for name in ("max_file_size", "max_file_duration"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"{name} must be >= 0 (0 = never split), got {getattr(self, name)}")
+        if not self.flush_period > 0:
+            raise ConfigError(f"flush_period must be > 0, got {self.flush_period}")
+
+    def wanted_topics(self) -> list[str]:
+        wanted = ([names.OBSERVATION, names.ACTION] if self.record_loop else []) + [t for t in self.extra_topics if t]
+        if not wanted:
+            raise ConfigError("nothing to record: record_loop is false and 'topics' is empty")
+        return wanted
 
 
 class Recorder(Node):
     def __init__(self):
         super().__init__("recorder")
-        p = lambda *a: declare(self, *a)  # noqa: E731
-        output = p("output", "", "bag directory to create (must not exist or be empty); '' = rosbag2_<date>-<time>")
-        extra = self.declare_parameter("topics", Parameter.Type.STRING_ARRAY).value or []
-        compression = p("compression", "zstd", "chunk compression: zstd | lz4 | none")
-        chunk_size = p("chunk_size", 1 << 20, "bytes (uncompressed) at which a chunk is closed")
-        max_file_size = p("max_file_size", 0, "split into a new .mcap at this many bytes; 0 = never")
-        max_file_duration = p("max_file_duration", 0.0, "split into a new .mcap after this many seconds; 0 = never")
-        self.flush_period = p("flush_period", 0.5, "seconds between chunk flushes (what a SIGKILL can lose at most)")
-        discovery_period = p("discovery_period", 0.5, "seconds between looks for publishers of the extra topics")
-        self.qos_depth = p("qos_depth", 10000, "queue depth of every subscription")
-        self.stats_file = p("stats_file", "", "write message counts as JSON here at exit")
-        self.record_loop = p("record_loop", True, "record observation and action (false: only 'topics')")
-
-        if compression not in COMPRESSIONS:
-            raise ConfigError(f"compression must be one of {COMPRESSIONS}, got {compression!r}")
-        for name, value in (("chunk_size", chunk_size), ("qos_depth", self.qos_depth)):
-            if value < 1:
-                raise ConfigError(f"{name} must be at least 1, got {value}")
-        for name, value in (("max_file_size", max_file_size), ("max_file_duration", max_file_duration)):
-            if value < 0:
-                raise ConfigError(f"{name} must be >= 0 (0 = never split), got {value}")
-        if not self.flush_period > 0:
-            raise ConfigError(f"flush_period must be > 0, got {self.flush_period}")
-        wanted = ([names.OBSERVATION, names.ACTION] if self.record_loop else []) + [t for t in extra if t]
-        if not wanted:
-            raise ConfigError("nothing to record: record_loop is false and 'topics' is empty")
+        settings = RecorderSettings.declare(self)
+        settings.check()
+        self.flush_period, self.qos_depth, self.stats_file = settings.flush_period, settings.qos_depth, settings.stats_file
+        wanted = settings.wanted_topics()
         try:
             self.topics = {self.resolve_topic_name(t): t for t in wanted}  # resolved -> as given
         except Exception as exc:  # rclpy raises its own InvalidTopicNameException types
             raise ConfigError(f"bad topic name in {wanted}: {exc}") from exc
-
-        self.path = Path(output or default_bag_name()).expanduser()
-        try:
-            self.writer = BagWriter(
-                self.path, compression=compression, chunk_size=chunk_size, max_file_size=max_file_size,
-                max_file_duration_s=max_file_duration, chunk_interval_s=self.flush_period,
-                custom_data={"recorder": self.get_fully_qualified_name()},
-            )
-        except (BagWriterError, OSError) as exc:
-            raise ConfigError(f"output {str(self.path)!r}: {exc}") from exc
+        self.path = Path(settings.output or default_bag_name()).expanduser()
+        self.writer = self._open_writer(settings)
 
         self.use_sim_time = self.get_parameter("use_sim_time").value
         self._now = (lambda: self.get_clock().now().nanoseconds) if self.use_sim_time else time.time_ns
@@ -149,11 +147,22 @@ class Recorder(Node):
                 self._subscribe(resolved, LOOP_TOPICS[given], expected=loop_qos.STREAM_PUBLISHER)
         self.create_timer(self.flush_period, self.writer.flush)
         if len(self.subscriptions_) < len(self.topics):
-            self.create_timer(discovery_period, self._discover)
+            self.create_timer(settings.discovery_period, self._discover)
             self._discover()
         self.get_logger().info(
-            f"recording {sorted(self.topics)} into {self.path} (compression {compression}, "
-            f"split at {max_file_size or '-'} bytes / {max_file_duration or '-'} s, flush every {self.flush_period} s)")
+            f"recording {sorted(self.topics)} into {self.path} (compression {settings.compression}, split at "
+            f"{settings.max_file_size or '-'} bytes / {settings.max_file_duration or '-'} s, "
+            f"flush every {self.flush_period} s)")
+
+    def _open_writer(self, settings: RecorderSettings) -> BagWriter:
+        try:
+            return BagWriter(
+                self.path, compression=settings.compression, chunk_size=settings.chunk_size,
+                max_file_size=settings.max_file_size, max_file_duration_s=settings.max_file_duration,
+                chunk_interval_s=self.flush_period, custom_data={"recorder": self.get_fully_qualified_name()},
+            )
+        except (BagWriterError, OSError) as exc:
+            raise ConfigError(f"output {str(self.path)!r}: {exc}") from exc
 
     # --- subscriptions ---------------------------------------------------------------
     def _offered(self, topic: str) -> list:
@@ -231,11 +240,7 @@ class Recorder(Node):
         s = self.statistics()
         self.get_logger().info(f"closed {self.path}: {s['total']} messages {s['messages']} in {len(s['files'])} files")
         if self.stats_file:
-            path = Path(self.stats_file)
-            path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = path.with_suffix(path.suffix + f".{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(s, indent=2))
-            os.replace(tmp, path)
+            atomic_write_text(self.stats_file, json.dumps(s, indent=2))
 
 
 def make_executor(context, events: bool = True):

@@ -1,0 +1,11 @@
+"""The files of a training run folder (`trainer ... --out DIR`).
+
+The trainer writes them; policy_node loads POLICY_FILE, `--resume` reads TRAINING_FILE, and
+the demo and the latency tool find them by these names.
+"""
+
+POLICY_FILE = "actor.safetensors"        # the actor and what policy_node needs to run it
+TRAINING_FILE = "checkpoint.safetensors"  # every network and optimiser state, for --resume
+CURVE_CSV = "learning_curve.csv"          # one row per noise-free evaluation
+CURVE_PNG = "learning_curve.png"
+STATS_CSV = "train_stats.csv"             # `trainer bags`: losses and mean Q every --log-every updates

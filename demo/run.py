@@ -1,0 +1,229 @@
+"""`make demo`: the closed loop, learning while it runs.
+
+    python -m demo [--env Pendulum-v1] [--time-limit 300] [--out runs]
+
+Four processes, the mission's data path end to end:
+  trainer bags --watch   exports a freshly initialised actor, then learns from the bags as
+                         they grow, exports a new actor every --export-every updates and
+                         evaluates it noise-free every --eval-every updates (the printed
+                         learning curve);
+  recorder               records observation and action into RUN/bags/loop (split by time);
+  policy_node            answers each observation with the current actor plus exploration
+                         noise, and hot-reloads every new actor the trainer exports;
+  sim_node (lockstep)    steps the env as soon as each answer arrives.
+The three nodes are started by the pip launcher (launcher/) from a launch
+description written to RUN/loop.yaml; their logs go to RUN/logs/. The run ends when the
+evaluation reaches --target-return, after --updates, or at --time-limit; then the nodes are
+stopped (SIGINT, through the launcher) and the run folder keeps the bags, the final actor
+and training checkpoint, and the learning curve (CSV and PNG).
+
+Exit status 0 when everything ran and stopped cleanly, 130 after a Ctrl-C (SIGINT or SIGTERM)
+that stopped everything cleanly, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from datetime import datetime
+from pathlib import Path
+
+import yaml
+
+from ddpg_ros.processes import stop_processes
+from ddpg_ros.run_files import POLICY_FILE
+from demo.report import report
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Stop targets per env: a run counts as learned well past the untrained return.
+TARGETS = {"Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0, "HalfCheetah-v5": 3000.0,
+           "Hopper-v5": 1500.0}
+
+
+def launch_description(args, run: Path) -> dict:
+    return {"nodes": [
+        {"executable": "sim_node", "namespace": args.namespace, "parameters": {
+            "env_id": args.env, "mode": "lockstep", "seed": args.seed, "action_timeout": 0.5,
+            "publish_joint_states": False, "stats_file": str(run / "logs" / "sim.json")}},
+        {"executable": "recorder", "namespace": args.namespace, "parameters": {
+            "output": str(run / "bags" / "loop"), "max_file_duration": float(args.split_s),
+            "flush_period": 0.5, "stats_file": str(run / "logs" / "recorder.json")}},
+        {"executable": "policy_node", "namespace": args.namespace, "parameters": {
+            "checkpoint": str(run / "trainer" / POLICY_FILE), "exploration": args.exploration,
+            "exploration_sigma": float(args.exploration_sigma), "seed": args.seed, "watch_checkpoint": True,
+            "watch_period": 0.25, "stats_file": str(run / "logs" / "policy.json")}},
+    ]}
+
+
+def trainer_command(args, run: Path) -> list[str]:
+    cmd = [sys.executable, "-m", "trainer.cli", "bags", "--watch", str(run / "bags"), "--env", args.env,
+           "--out", str(run / "trainer"), "--updates", str(args.updates), "--export-every", str(args.export_every),
+           "--eval-every", str(args.eval_every), "--eval-episodes", str(args.eval_episodes),
+           "--log-every", str(args.eval_every), "--seed", str(args.seed), "--threads", "1",
+           "--time-limit", str(args.time_limit), "--no-progress", "--poll-every", "0.5"]
+    if args.target_return is not None:
+        cmd += ["--target-return", str(args.target_return)]
+    if args.max_updates_per_transition:
+        cmd += ["--max-updates-per-transition", str(args.max_updates_per_transition)]
+    return cmd + list(args.trainer_args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="demo", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="Pendulum-v1")
+    parser.add_argument("--out", type=Path, default=ROOT / "runs", help="the run folder goes in here")
+    parser.add_argument("--time-limit", type=float, default=300.0, help="seconds of training at most")
+    parser.add_argument("--updates", type=int, default=1_000_000)
+    parser.add_argument("--target-return", type=float, help="stop once reached (default: per env, see TARGETS)")
+    parser.add_argument("--export-every", type=int, default=250)
+    parser.add_argument("--eval-every", type=int, default=1000)
+    parser.add_argument("--eval-episodes", type=int, default=5)
+    parser.add_argument("--max-updates-per-transition", type=float, default=1.0)
+    parser.add_argument("--exploration", default="gaussian", choices=("none", "gaussian", "ou", "param"))
+    parser.add_argument("--exploration-sigma", type=float, default=0.2)
+    parser.add_argument("--split-s", type=float, default=30.0, help="the recorder starts a new .mcap this often")
+    parser.add_argument("--loop-nice", type=int, default=10,
+                        help="nice value of the three nodes: in lockstep they would take every cycle the "
+                             "trainer leaves, and the trainer is what the demo waits for (0: same priority)")
+    parser.add_argument("--namespace", default="/demo")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("trainer_args", nargs="*", help="after --: more `trainer bags` options (e.g. --preset paper)")
+    return parser
+
+
+def _pump(stream, sink, log_file) -> None:
+    for line in iter(stream.readline, ""):
+        log_file.write(line)
+        log_file.flush()
+        sink.write(line)
+        sink.flush()
+
+
+class Demo:
+    """The run's processes: the trainer first, the loop (through the launcher) once an actor exists."""
+
+    def __init__(self, args, run: Path):
+        self.args, self.run = args, run
+        self.env = {**os.environ, "PYTHONUNBUFFERED": "1",
+                    "PYTHONPATH": str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+        self.env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        self.stop: list[int] = []
+        self.trainer: subprocess.Popen | None = None
+        self.pump: threading.Thread | None = None
+        self.launcher: subprocess.Popen | None = None
+        self.logs = [open(run / "logs" / "trainer.log", "w"), open(run / "logs" / "launcher.log", "w")]
+
+    def _on_signal(self, signum, frame) -> None:
+        self.stop.append(signum)
+
+    def start_trainer(self) -> None:
+        # Own sessions: a Ctrl-C reaches this process only, which stops the children in order.
+        self.trainer = subprocess.Popen(trainer_command(self.args, self.run), env=self.env, cwd=ROOT,
+                                        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
+                                        start_new_session=True)
+        self.pump = threading.Thread(target=_pump, args=(self.trainer.stdout, sys.stdout, self.logs[0]), daemon=True)
+        self.pump.start()
+
+    def start_loop_once_exported(self) -> bool:
+        """Wait for the trainer's first actor, then start the loop; False if no actor came."""
+        actor = self.run / "trainer" / POLICY_FILE
+        while not actor.exists() and self.trainer.poll() is None and not self.stop:
+            time.sleep(0.1)
+        if not actor.exists():
+            print("[demo] the trainer exited before exporting an actor; see above", flush=True)
+            return False
+        nice = self.args.loop_nice
+        self.launcher = subprocess.Popen(
+            [sys.executable, "-m", "launcher", str(self.run / "loop.yaml")], env=self.env, cwd=self.run,
+            stdout=self.logs[1], stderr=subprocess.STDOUT, start_new_session=True,
+            preexec_fn=(lambda: os.nice(nice)) if nice else None)
+        return True
+
+    def wait(self) -> bool:
+        """Until the trainer stops (target, updates, time limit) or a signal; False if the loop died first."""
+        while self.trainer.poll() is None and not self.stop:
+            if self.launcher.poll() is not None:
+                print(f"[demo] the loop stopped (launcher exit code {self.launcher.returncode}); "
+                      f"see {self.run / 'logs' / 'launcher.log'}", flush=True)
+                return False
+            time.sleep(0.2)
+        if self.stop:
+            print(f"[demo] {signal.Signals(self.stop[0]).name}: stopping", flush=True)
+        return True
+
+    def stop_all(self) -> tuple[int, int]:
+        """The trainer first (it exports its last actor), then the loop; their exit codes."""
+        def log(message: str) -> None:
+            print(f"[demo] {message}", flush=True)
+
+        trainer_code = launcher_code = 0
+        if self.trainer is not None:
+            trainer_code = stop_processes([self.trainer], grace_s=60.0, escalation_s=5.0, log=log)[0]
+            self.pump.join(5)
+        if self.launcher is not None:
+            launcher_code = stop_processes([self.launcher], grace_s=30.0, escalation_s=5.0, log=log)[0]
+        for f in self.logs:
+            f.close()
+        return trainer_code, launcher_code
+
+    def run_all(self) -> tuple[bool, int, int]:
+        """(the loop ran to the end, trainer exit code, launcher exit code)."""
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._on_signal)
+        ok = False
+        try:
+            self.start_trainer()
+            ok = self.start_loop_once_exported() and self.wait()
+        finally:
+            trainer_code, launcher_code = self.stop_all()
+        return ok, trainer_code, launcher_code
+
+
+def prepare_run_folder(args) -> Path:
+    run = args.out / datetime.now().strftime("demo-%Y%m%d-%H%M%S")
+    (run / "bags").mkdir(parents=True)
+    (run / "logs").mkdir()
+    (run / "loop.yaml").write_text(yaml.safe_dump(launch_description(args, run), sort_keys=False))
+    return run
+
+
+def exit_checks(args, demo: Demo, ran: bool, trainer_code: int, launcher_code: int) -> bool:
+    """Whether everything ran and stopped cleanly; says what did not."""
+    ok = ran
+    if trainer_code not in (0, 130) or (trainer_code == 130 and not demo.stop):
+        print(f"[demo] trainer exit code {trainer_code}", flush=True)
+        ok = False
+    if launcher_code != 0:
+        print(f"[demo] launcher exit code {launcher_code} (a node failed or did not stop); "
+              f"see {demo.run / 'logs' / 'launcher.log'}", flush=True)
+        ok = False
+    return ok
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.target_return is None:
+        args.target_return = TARGETS.get(args.env)
+    run = prepare_run_folder(args)
+    print(f"[demo] {args.env}: sim_node (lockstep) -> policy_node ({args.exploration} exploration, "
+          f"sigma {args.exploration_sigma}) -> recorder -> trainer bags --watch; run folder {run}", flush=True)
+    print(f"[demo] stops at eval return >= {args.target_return}, {args.updates} updates or {args.time_limit:.0f} s; "
+          f"node logs in {run / 'logs'}", flush=True)
+    started = time.monotonic()
+    demo = Demo(args, run)
+    ran, trainer_code, launcher_code = demo.run_all()
+    if demo.launcher is None and not ran:
+        return 1  # no actor was ever exported: nothing to report
+    ok = exit_checks(args, demo, ran, trainer_code, launcher_code)
+    report(run, args.namespace, time.monotonic() - started)
+    print("[demo] all processes stopped cleanly" if ok else "[demo] FAILED", flush=True)
+    if not ok:
+        return 1
+    return 130 if demo.stop else 0

@@ -1,0 +1,5 @@
+import sys
+
+from latency.cli import main
+
+sys.exit(main())
