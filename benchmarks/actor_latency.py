@@ -1,6 +1,6 @@
 """Actor inference latency: one observation at a time, numpy views against torch, per preset.
 
-DESIGN.md's goal: p99 under 50 us for the 256-256 actor on policy_node's single-threaded
+The design's goal: p99 under 50 us for the 256-256 actor on policy_node's single-threaded
 path. Both backends of ddpg_ros.fast_actor.numpy_forward run here one after the other on the
 same module (an untrained actor, HalfCheetah-v5's sizes by default), in two regimes:
   hot     back-to-back calls: the cost of the arithmetic and the dispatch;

@@ -43,7 +43,6 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
-import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -54,7 +53,7 @@ from ddpg_ros.atomic import atomic_write_text
 from ddpg_ros.bags import ACTION_TYPE, OBSERVATION_TYPE, BagWriter, BagWriterError, QosProfile
 from ddpg_ros.ros import names
 from ddpg_ros.ros import qos as loop_qos
-from ddpg_ros.ros.node_main import ConfigError, declare, init_without_signal_handlers
+from ddpg_ros.ros.node_main import ConfigError, declare, run_node
 from recorder.subscriptions import import_message, subscription_qos
 
 COMPRESSIONS = ("zstd", "lz4", "none")
@@ -235,6 +234,17 @@ class Recorder(Node):
                 "files": [str(f) for f in self.writer.files], "incompatible_qos": dict(self.incompatible),
                 "lost_in_middleware": dict(self.lost)}
 
+    def run(self, stop) -> None:
+        """Record until `stop` (a StopSignal), then take what the queues still hold: a signal
+        only ends the spin."""
+        # The EventsExecutor takes a node's entities when the node is added and does not see
+        # later ones, so extra topics (subscribed to once their publishers appear) need the other.
+        executor = make_executor(self.context, events=len(self.subscriptions_) == len(self.topics))
+        executor.add_node(self)
+        while not stop:
+            executor.spin_once(timeout_sec=0.1)
+        _drain(executor, self)
+
     def close(self) -> None:
         self.writer.close()
         s = self.statistics()
@@ -270,33 +280,7 @@ def _drain(executor, node: Recorder, quiet_s: float = 0.2, limit_s: float = 2.0)
 
 
 def main(args: list[str] | None = None) -> int:
-    # A signal only ends the spin: what the subscription queues still hold is drained.
-    stop = init_without_signal_handlers(args)
-    node = None
-    code = 0
-    try:
-        node = Recorder()
-        # The EventsExecutor takes a node's entities when the node is added and does not see
-        # later ones, so extra topics (subscribed to once their publishers appear) need the other.
-        executor = make_executor(node.context, events=len(node.subscriptions_) == len(node.topics))
-        executor.add_node(node)
-        while not stop:
-            executor.spin_once(timeout_sec=0.1)
-        _drain(executor, node)
-    except ConfigError as exc:
-        print(f"[FATAL] [recorder]: {exc}", file=sys.stderr, flush=True)
-        code = 2
-    finally:
-        if node is not None:
-            try:
-                node.close()
-            except Exception as exc:
-                print(f"[recorder] error while closing the bag: {exc!r}", file=sys.stderr, flush=True)
-                code = code or 1
-            node.destroy_node()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return code
+    return run_node(Recorder, args, realtime=False)
 
 
 if __name__ == "__main__":

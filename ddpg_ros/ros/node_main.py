@@ -53,17 +53,23 @@ def init_without_signal_handlers(args: list[str] | None) -> StopSignal:
     return stop
 
 
-def run_node(make_node: Callable, args: list[str] | None = None) -> int:
-    scheduling = realtime_priority_from_env()  # before rclpy.init: its threads inherit it
+def run_node(make_node: Callable, args: list[str] | None = None, realtime: bool = True) -> int:
+    """Make the node, `node.run(stop)` until a signal or its end, then `node.close()`.
+
+    `realtime`: take $DDPG_ROS_RT_PRIORITY's SCHED_FIFO (the loop's nodes; the recorder
+    stays at the default priority, off the loop's cores' time). Exit code 2 for a user's
+    mistake (one line, no traceback), 1 when closing failed (a file not written), else 0.
+    """
+    scheduling = realtime_priority_from_env() if realtime else ""  # before rclpy.init: its threads inherit it
     stop = init_without_signal_handlers(args)
     node = None
     code = 0
     try:
         node = make_node()
-        node.get_logger().info(scheduling)
+        if scheduling:
+            node.get_logger().info(scheduling)
         node.run(stop)
     except UserInputError as exc:  # a bad parameter, env id or checkpoint
-        # A bad configuration is the user's to fix: one clear line, no traceback.
         name = node.get_name() if node is not None else os.path.basename(sys.argv[0])
         print(f"[FATAL] [{name}]: {exc}", file=sys.stderr, flush=True)
         code = 2
@@ -72,7 +78,8 @@ def run_node(make_node: Callable, args: list[str] | None = None) -> int:
             try:
                 node.close()
             except Exception as exc:  # closing must not hide the original exit reason
-                print(f"error while closing: {exc!r}", file=sys.stderr)
+                print(f"[{node.get_name()}] error while closing: {exc!r}", file=sys.stderr, flush=True)
+                code = code or 1
             try:
                 node.destroy_node()
             except Exception:
