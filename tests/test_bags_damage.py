@@ -195,3 +195,26 @@ def test_sigkilled_writer_leaves_a_readable_bag(tmp_path):
 
     with open(files[0], "rb") as f:
         assert sum(1 for _ in make_reader(f).iter_messages()) == _count_messages_in_whole_chunks(files[0])[0]
+
+
+def test_a_message_index_pointing_beyond_2_63_falls_back_to_walking_the_chunk(tmp_path):
+    # A MessageIndex (opcode 7: channel id u16, records length u32, then (time u64, offset u64)
+    # pairs) whose first offset has its top bit set: as int64 it would be negative and pass a
+    # naive bounds check. The chunk itself is intact, so nothing may be lost.
+    path, loop = _bag(tmp_path, "index", [Episode(100, "truncated")])
+    mcap = next(path.glob("*.mcap"))
+    expected, _ = load_transitions([path])
+    data = bytearray(mcap.read_bytes())
+    pos, patched = 8, False
+    while pos < len(data) and not patched:
+        op, length = data[pos], int.from_bytes(data[pos + 1:pos + 9], "little")
+        if op == 0x07 and int.from_bytes(data[pos + 11:pos + 15], "little") >= 16:
+            first_offset = pos + 9 + 6 + 8
+            data[first_offset:first_offset + 8] = (2**63 + 5).to_bytes(8, "little")
+            patched = True
+        pos += 9 + length
+    assert patched
+    mcap.write_bytes(bytes(data))
+    transitions, stats = load_transitions([path])
+    assert len(transitions) == len(expected) == len(loop.expected)
+    assert stats.chunks_skipped == 0

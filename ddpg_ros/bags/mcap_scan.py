@@ -170,10 +170,12 @@ def _offsets_from_indexes(buf: np.ndarray, indexes: list[bytes]) -> np.ndarray |
         parts.append(np.frombuffer(content, dtype="<u8", count=records_len // 8, offset=6)[1::2])
     if not parts:
         return None
-    offsets = np.sort(np.concatenate(parts)).astype(np.int64)
-    n = len(buf)
-    if len(offsets) == 0 or offsets[-1] + RECORD_PREFIX + MESSAGE_HEADER_SIZE > n:
+    offsets = np.sort(np.concatenate(parts))
+    # Bound-check while unsigned: a corrupt offset of 2**63 or more turns negative as int64.
+    last_start = len(buf) - RECORD_PREFIX - MESSAGE_HEADER_SIZE
+    if len(offsets) == 0 or last_start < 0 or int(offsets[-1]) > last_start:
         return None
+    offsets = offsets.astype(np.int64)
     if np.any(buf[offsets] != OP_MESSAGE):
         return None
     return offsets
@@ -184,9 +186,10 @@ def _locate_messages(buf_bytes: bytes, indexes: list[bytes]) -> tuple[np.ndarray
     buf = np.frombuffer(buf_bytes, dtype=np.uint8)
     offsets = _offsets_from_indexes(buf, indexes) if indexes else None
     if offsets is not None:
-        lengths = gather(buf, offsets + 1, np.dtype("<u8")).astype(np.int64)
-        ends = offsets + RECORD_PREFIX + lengths
-        if ends[-1] <= len(buf) and np.all(ends[:-1] <= offsets[1:]):
+        lengths = gather(buf, offsets + 1, np.dtype("<u8"))
+        fits = bool(np.all(lengths >= MESSAGE_HEADER_SIZE) and np.all(lengths <= len(buf)))  # before int64
+        ends = offsets + RECORD_PREFIX + lengths.astype(np.int64)
+        if fits and ends[-1] <= len(buf) and np.all(ends[:-1] <= offsets[1:]):
             # Bytes the index does not cover hold the chunk's other records (schemas,
             # channels); walk just those gaps, and trust the index only if they hold no message.
             gap_starts = np.concatenate(([0], ends))
