@@ -8,7 +8,10 @@ PYTEST_ARGS ?=
 
 .PHONY: setup test demo clean
 
+# The ament layout (links to the console scripts and launch files) is redone every time: it
+# takes milliseconds, and a launch file added since the last set-up is then installed too.
 setup: $(STAMP)
+	@bash scripts/install_ament.sh
 
 $(STAMP): $(SETUP_INPUTS)
 	bash scripts/setup.sh

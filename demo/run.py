@@ -49,7 +49,7 @@ TARGETS = {"Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0, "HalfCheetah
 def launch_description(args, run: Path) -> dict:
     return {"nodes": [
         {"executable": "sim_node", "namespace": args.namespace, "parameters": {
-            "env_id": args.env, "mode": "lockstep", "seed": args.seed, "action_timeout": 0.5,
+            "env_id": args.env, "mode": "lockstep", "seed": args.seed, "action_timeout": 0.5, "wait_for_recorder": True,
             "publish_joint_states": False, "stats_file": str(run / "logs" / "sim.json")}},
         {"executable": "recorder", "namespace": args.namespace, "parameters": {
             "output": str(run / "bags" / "loop"), "max_file_duration": float(args.split_s),

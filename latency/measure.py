@@ -115,7 +115,7 @@ def loop_specs(args, work: Path, checkpoint: Path) -> list[NodeSpec]:
         NodeSpec("sim_node", "sim_node", parameters={
             "env_id": args.env, "mode": "realtime", "rate_hz": float(args.rate), "max_steps": args.steps,
             "stats_file": str(work / "sim.json"), "latency_file": str(work / "loop_latency.npy"),
-            "stats_window": max(20000, args.steps + 1000)}),
+            "stats_window": max(20000, args.steps + 1000), "wait_for_recorder": bool(args.record)}),
     ]
     if args.record:
         if (work / "bag").exists():

@@ -31,10 +31,12 @@ from ddpg_ros.atomic import atomic_write_text
 from ddpg_ros.checkpoint import CheckpointError
 from ddpg_ros.ros import diagnostics, names, qos
 from ddpg_ros.ros.lean import GcControl, LeanWait
-from ddpg_ros.ros.node_main import ConfigError, declare, run_node
+from ddpg_ros.ros.node_main import ConfigError, run_node
+from ddpg_ros.ros.parameters import NodeParameters
 from ddpg_ros.ros.stamps import stamp_ns
 from ddpg_ros.ros.stats import Samples
 from policy_node.exploration import Exploration
+from policy_node.parameters import PARAMETERS
 from policy_node.reloader import Reloader
 
 # Reasons an observation is not answered, as counted and shown on /diagnostics.
@@ -45,9 +47,11 @@ TERMINAL = "terminal"  # nothing to act on: the sim resets next
 
 
 class PolicyNode(Node):
+    PARAMETERS = PARAMETERS
+
     def __init__(self):
         super().__init__("policy_node")
-        self._declare_parameters()
+        self._take_parameters(NodeParameters(self, PARAMETERS, apply=self._apply_live))
         if not self.checkpoint:
             raise ConfigError("parameter 'checkpoint' is required (-p checkpoint:=/path/actor.safetensors)")
 
@@ -84,25 +88,46 @@ class PolicyNode(Node):
             f" trained {meta.step} steps), exploration={self.exploration_kind},"
             f" inference={self.exploration.backend}")
 
-    def _declare_parameters(self) -> None:
-        p = lambda *a: declare(self, *a)  # noqa: E731
-        self.checkpoint = p("checkpoint", "", "path of the actor checkpoint (actor.safetensors)")
-        self.exploration_kind = p("exploration", "none", "none | gaussian | ou | param (data collection)")
-        self.exploration_sigma = p("exploration_sigma", 0.1,
-                                   "noise scale in [-1,1] action units; for param, the target distance")
-        self.ou_theta = p("ou_theta", 0.15, "mean reversion of OU noise")
-        self.seed = p("seed", 0, "seed of the exploration noise")
-        self.max_age = p("max_observation_age", 0.5,
-                         "seconds; older observations are not answered (0 = answer all)")
-        self.watch = p("watch_checkpoint", True, "reload the checkpoint when its file changes")
-        self.watch_period = p("watch_period", 0.5, "seconds between checks of the checkpoint file")
-        self.diag_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
-        self.stats_file = p("stats_file", "", "write the final statistics as JSON here at exit")
-        self.stale_after = p("stale_after", 1.0, "seconds without an observation after which the input is "
-                             "reported stale on /diagnostics (WARN)")
-        self.lean_wait = p("lean_wait", True, "wait for observations on a lean wait set (false: executor spin)")
-        self.gc_control = GcControl(p("gc_in_slack", True, "garbage-collect only in slack time"))
-        self.housekeeping_period = p("housekeeping_period", 0.1, "seconds between executor spins in slack time")
+    def _take_parameters(self, params: NodeParameters) -> None:
+        """The start-up values, as attributes the hot path reads directly."""
+        for name in ("checkpoint", "exploration_sigma", "ou_theta", "seed", "watch_period", "stats_file",
+                     "stale_after", "lean_wait", "housekeeping_period"):
+            setattr(self, name, params[name])
+        self.exploration_kind = params["exploration"]
+        self.max_age = params["max_observation_age"]
+        self.watch = params["watch_checkpoint"]
+        self.diag_period = params["diagnostics_period"]
+        self.gc_control = GcControl(params["gc_in_slack"])
+
+    def _apply_live(self, values: dict) -> str | None:
+        """A `ros2 param set` the checks passed: a new checkpoint is loaded and a new exploration
+        built before anything changes; the reason when either fails (the running ones stay)."""
+        reloader, policy = self.reloader, self.policy
+        if values["checkpoint"] != self.checkpoint:
+            if not values["checkpoint"]:
+                return "checkpoint must name an actor file"
+            reloader = Reloader(Path(values["checkpoint"]).expanduser())
+            try:
+                policy = reloader.load(current=self.policy)
+            except CheckpointError as exc:
+                return f"checkpoint not loaded, keeping {self.reloader.path}: {exc}"
+        exploration = self.exploration
+        noise = (values["exploration"], values["exploration_sigma"], values["ou_theta"])
+        if policy is not self.policy or noise != (self.exploration_kind, self.exploration_sigma, self.ou_theta):
+            try:
+                exploration = Exploration(*noise[:2], policy, seed=self.seed + self.policy_version + 1,
+                                          ou_theta=noise[2])
+            except ValueError as exc:
+                return str(exc)
+        if policy is not self.policy:
+            self.reloader, self.policy, self.policy_version = reloader, policy, self.policy_version + 1
+            self.get_logger().info(f"policy version {self.policy_version} from {reloader.path}")
+        self.exploration = exploration
+        self.exploration_kind, self.exploration_sigma, self.ou_theta = noise
+        self.checkpoint = values["checkpoint"]
+        self.max_age = values["max_observation_age"]
+        self.stale_after = values["stale_after"]
+        return None
 
     def _make_exploration(self) -> Exploration:
         return Exploration(self.exploration_kind, self.exploration_sigma, self.policy,

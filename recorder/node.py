@@ -39,7 +39,6 @@ import os
 import sys
 import time
 from collections import Counter
-from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
@@ -53,7 +52,8 @@ from ddpg_ros.atomic import atomic_write_text
 from ddpg_ros.bags import ACTION_TYPE, OBSERVATION_TYPE, BagWriter, BagWriterError, QosProfile
 from ddpg_ros.ros import names
 from ddpg_ros.ros import qos as loop_qos
-from ddpg_ros.ros.node_main import ConfigError, declare, run_node
+from ddpg_ros.ros.node_main import ConfigError, run_node
+from ddpg_ros.ros.parameters import NodeParameters, ParameterSpec, at_least, one_of, positive
 from recorder.subscriptions import import_message, subscription_qos
 
 COMPRESSIONS = ("zstd", "lz4", "none")
@@ -65,71 +65,41 @@ def default_bag_name() -> str:
     return datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
 
 
-@dataclass(frozen=True)
-class RecorderSettings:
-    """The recorder's parameters, read once at start-up (all read-only)."""
-
-    output: str
-    extra_topics: list[str]
-    compression: str
-    chunk_size: int
-    max_file_size: int
-    max_file_duration: float
-    flush_period: float
-    discovery_period: float
-    qos_depth: int
-    stats_file: str
-    record_loop: bool
-
-    @classmethod
-    def declare(cls, node: Node) -> "RecorderSettings":
-        p = lambda *a: declare(node, *a)  # noqa: E731
-        return cls(
-            output=p("output", "", "bag directory to create (must not exist or be empty); '' = rosbag2_<date>-<time>"),
-            extra_topics=node.declare_parameter("topics", Parameter.Type.STRING_ARRAY).value or [],
-            compression=p("compression", "zstd", "chunk compression: zstd | lz4 | none"),
-            chunk_size=p("chunk_size", 1 << 20, "bytes (uncompressed) at which a chunk is closed"),
-            max_file_size=p("max_file_size", 0, "split into a new .mcap at this many bytes; 0 = never"),
-            max_file_duration=p("max_file_duration", 0.0, "split into a new .mcap after this many seconds; 0 = never"),
-            flush_period=p("flush_period", 0.5, "seconds between chunk flushes (what a SIGKILL can lose at most)"),
-            discovery_period=p("discovery_period", 0.5, "seconds between looks for publishers of the extra topics"),
-            qos_depth=p("qos_depth", 10000, "queue depth of every subscription"),
-            stats_file=p("stats_file", "", "write message counts as JSON here at exit"),
-            record_loop=p("record_loop", True, "record observation and action (false: only 'topics')"),
-        )
-
-    def check(self) -> None:
-        """ConfigError for a value the recorder cannot run with."""
-        if self.compression not in COMPRESSIONS:
-            raise ConfigError(f"compression must be one of {COMPRESSIONS}, got {self.compression!r}")
-        for name in ("chunk_size", "qos_depth"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"{name} must be at least 1, got {getattr(self, name)}")
-        for name in ("max_file_size", "max_file_duration"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"{name} must be >= 0 (0 = never split), got {getattr(self, name)}")
-        if not self.flush_period > 0:
-            raise ConfigError(f"flush_period must be > 0, got {self.flush_period}")
-
-    def wanted_topics(self) -> list[str]:
-        wanted = ([names.OBSERVATION, names.ACTION] if self.record_loop else []) + [t for t in self.extra_topics if t]
-        if not wanted:
-            raise ConfigError("nothing to record: record_loop is false and 'topics' is empty")
-        return wanted
+PARAMETERS = (
+    ParameterSpec("output", "", "bag directory to create (must not exist or be empty); '' = rosbag2_<date>-<time>"),
+    ParameterSpec("topics", Parameter.Type.STRING_ARRAY, "extra topics, recorded once a publisher appears"),
+    ParameterSpec("compression", "zstd", "chunk compression: zstd | lz4 | none", check=one_of(*COMPRESSIONS)),
+    ParameterSpec("chunk_size", 1 << 20, "bytes (uncompressed) at which a chunk is closed", check=at_least(1)),
+    ParameterSpec("max_file_size", 0, "split into a new .mcap at this many bytes; 0 = never", check=at_least(0)),
+    ParameterSpec("max_file_duration", 0.0, "split into a new .mcap after this many seconds; 0 = never",
+                  check=at_least(0.0)),
+    ParameterSpec("flush_period", 0.5, "seconds between chunk flushes (what a SIGKILL can lose at most)",
+                  check=positive),
+    ParameterSpec("discovery_period", 0.5, "seconds between looks for publishers of the extra topics",
+                  check=positive),
+    ParameterSpec("qos_depth", 10000, "queue depth of every subscription", check=at_least(1)),
+    ParameterSpec("stats_file", "", "write message counts as JSON here at exit"),
+    ParameterSpec("record_loop", True, "record observation and action (false: only 'topics')"),
+)
 
 
 class Recorder(Node):
+    PARAMETERS = PARAMETERS
+
     def __init__(self):
         super().__init__("recorder")
-        settings = RecorderSettings.declare(self)
-        settings.check()
-        self.flush_period, self.qos_depth, self.stats_file = settings.flush_period, settings.qos_depth, settings.stats_file
-        wanted = settings.wanted_topics()
+        settings = NodeParameters(self, PARAMETERS).values  # all read-only: a bag is set up once
+        self.flush_period, self.qos_depth, self.stats_file = (
+            settings["flush_period"], settings["qos_depth"], settings["stats_file"])
+        wanted = ([names.OBSERVATION, names.ACTION] if settings["record_loop"] else []) + \
+            [t for t in settings["topics"] or [] if t]
+        if not wanted:
+            raise ConfigError("nothing to record: record_loop is false and 'topics' is empty")
         try:
             self.topics = {self.resolve_topic_name(t): t for t in wanted}  # resolved -> as given
         except Exception as exc:  # rclpy raises its own InvalidTopicNameException types
             raise ConfigError(f"bad topic name in {wanted}: {exc}") from exc
-        self.path = Path(settings.output or default_bag_name()).expanduser()
+        self.path = Path(settings["output"] or default_bag_name()).expanduser()
         self.writer = self._open_writer(settings)
 
         self.use_sim_time = self.get_parameter("use_sim_time").value
@@ -146,18 +116,18 @@ class Recorder(Node):
                 self._subscribe(resolved, LOOP_TOPICS[given], expected=loop_qos.STREAM_PUBLISHER)
         self.create_timer(self.flush_period, self.writer.flush)
         if len(self.subscriptions_) < len(self.topics):
-            self.create_timer(settings.discovery_period, self._discover)
+            self.create_timer(settings["discovery_period"], self._discover)
             self._discover()
         self.get_logger().info(
-            f"recording {sorted(self.topics)} into {self.path} (compression {settings.compression}, split at "
-            f"{settings.max_file_size or '-'} bytes / {settings.max_file_duration or '-'} s, "
+            f"recording {sorted(self.topics)} into {self.path} (compression {settings['compression']}, split at "
+            f"{settings['max_file_size'] or '-'} bytes / {settings['max_file_duration'] or '-'} s, "
             f"flush every {self.flush_period} s)")
 
-    def _open_writer(self, settings: RecorderSettings) -> BagWriter:
+    def _open_writer(self, settings: dict) -> BagWriter:
         try:
             return BagWriter(
-                self.path, compression=settings.compression, chunk_size=settings.chunk_size,
-                max_file_size=settings.max_file_size, max_file_duration_s=settings.max_file_duration,
+                self.path, compression=settings["compression"], chunk_size=settings["chunk_size"],
+                max_file_size=settings["max_file_size"], max_file_duration_s=settings["max_file_duration"],
                 chunk_interval_s=self.flush_period, custom_data={"recorder": self.get_fully_qualified_name()},
             )
         except (BagWriterError, OSError) as exc:

@@ -2,6 +2,7 @@
 # Give the pip install the layout `ros2 run ddpg_ros EXE` expects under a prefix (the venv):
 #   share/ament_index/resource_index/packages/ddpg_ros   (ament index marker)
 #   share/ddpg_ros/package.xml
+#   share/ddpg_ros/launch/FILE -> launch/FILE             (`ros2 launch ddpg_ros loop.launch.py`)
 #   lib/ddpg_ros/EXE                                      (links to the console scripts)
 # and write setup.bash at the repository root, which activates the venv and puts the
 # prefix on AMENT_PREFIX_PATH, as a colcon install/setup.bash does. Idempotent and fast.
@@ -13,6 +14,13 @@ PREFIX=${PREFIX:-$ROOT/.venv}
 mkdir -p "$PREFIX/share/ament_index/resource_index/packages" "$PREFIX/share/ddpg_ros" "$PREFIX/lib/ddpg_ros"
 : > "$PREFIX/share/ament_index/resource_index/packages/ddpg_ros"
 cp ddpg_ros/ros/ament_package.xml "$PREFIX/share/ddpg_ros/package.xml"
+# Links to each launch file, as colcon's --symlink-install makes (edits need no new setup). Not
+# one link to the folder: ros2 launch finds files with os.walk, which does not enter linked folders.
+rm -rf "$PREFIX/share/ddpg_ros/launch"
+mkdir -p "$PREFIX/share/ddpg_ros/launch"
+for f in launch/*.launch.py launch/*.yaml; do
+    ln -s "$ROOT/$f" "$PREFIX/share/ddpg_ros/launch/$(basename "$f")"
+done
 
 # Every console script of the distribution that exists; later ones (recorder, latency)
 # are picked up on the next `make setup`.

@@ -40,27 +40,35 @@ from ddpg_ros.atomic import atomic_write_bytes, atomic_write_text
 from ddpg_ros.envs import make_env
 from ddpg_ros.ros import diagnostics, discovery, names, qos
 from ddpg_ros.ros.lean import GcControl, LeanWait
-from ddpg_ros.ros.node_main import ConfigError, declare, run_node
+from ddpg_ros.ros.node_main import ConfigError, run_node
+from ddpg_ros.ros.parameters import NodeParameters
 from ddpg_ros.ros.stamps import stamp_ns, time_msg
 from ddpg_ros.ros.stats import Samples
 from sim_node import action_gate
 from sim_node.action_gate import ActionGate
 from sim_node.joints import MujocoJoints
+from sim_node.parameters import PARAMETERS
 
-MODES = ("realtime", "lockstep")
-FALLBACKS = ("hold", "zero")
 UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"  # rmw's name for an endpoint whose node is not yet known
 # Time step of envs without env.dt (MountainCarContinuous) when no rate_hz is given.
 DEFAULT_DT = 0.02
 
 
+def _names(nodes: set) -> str:
+    return ", ".join(sorted(f"{ns.rstrip('/')}/{name}" for ns, name in nodes))
+
+
 class SimNode(Node):
+    PARAMETERS = PARAMETERS
+
     def __init__(self):
         super().__init__("sim_node")
-        self._declare_parameters()
-        self._check_parameters()
+        params = NodeParameters(self, PARAMETERS, apply=self._apply_live)
+        self._take_parameters(params)
         self.env = make_env(self.env_id, seed=self.seed, max_episode_steps=self.max_episode_steps or None)
-        self._take_rate()
+        self.dt = float(getattr(self.env.unwrapped, "dt", 0.0) or 0.0)
+        self.last_tick = None
+        self._set_rate(self._rate_for(params["rate_hz"]))
         space = self.env.action_space
         self.gate = ActionGate(space.low, space.high)
         self.joints = MujocoJoints.of_env(self.env) if self.publish_joint_states else None
@@ -73,55 +81,46 @@ class SimNode(Node):
             f"obs_dim={self.env.observation_space.shape[0]} act_dim={self.gate.act_dim}"
             + (f" joints={len(self.joints.names)}" if self.joints else "") + f"; {discovery.describe()}")
 
-    def _declare_parameters(self) -> None:
-        p = lambda *a: declare(self, *a)  # noqa: E731
-        self.env_id = p("env_id", "Pendulum-v1", "gymnasium id of an env with a Box action space")
-        self.seed = p("seed", 0, "seed of the first reset and of the action space")
-        self.mode = p("mode", "realtime", "realtime (fixed rate) | lockstep (step on each answer)")
-        self.requested_rate_hz = p("rate_hz", 0.0, "loop rate in realtime mode; 0 = 1/env.dt")
-        self.action_timeout = p("action_timeout", 0.1, "lockstep: seconds to wait for an answer before the fallback")
-        self.fallback = p("fallback", "hold", "action when none valid arrived: hold (last applied) | zero")
-        self.max_episode_steps = p("max_episode_steps", 0, "time limit of an episode; 0 = the env's own")
-        self.publish_joint_states = p("publish_joint_states", True, "publish joint_states (MuJoCo envs)")
-        self.publish_clock = p("publish_clock", False, "publish simulated time on /clock and stamp with it")
-        self.max_steps = p("max_steps", 0, "stop after this many physics steps; 0 = run until stopped")
-        self.wait_for_policy = p("wait_for_policy", True,
-                                 "start only once one node both subscribes to observation and publishes action")
-        self.min_subscribers = p("min_subscribers", 1,
-                                 "with wait_for_policy: observation subscribers to wait for (2: policy and recorder)")
-        self.diagnostics_period = p("diagnostics_period", 1.0, "seconds between /diagnostics messages")
-        self.stats_file = p("stats_file", "", "write the final statistics as JSON here at exit")
-        self.latency_file = p("latency_file", "", "write every round-trip latency (seconds, .npy) here at exit")
-        self.stats_window = p("stats_window", 20000, "latency samples kept for percentiles (the most recent)")
-        self.lean_wait = p("lean_wait", True, "wait for actions on a lean wait set (false: executor spin_once)")
-        self.gc_control = GcControl(p("gc_in_slack", True, "garbage-collect only in slack time"))
-        self.housekeeping_period = p("housekeeping_period", 0.1, "seconds between executor spins in slack time")
+    def _take_parameters(self, params: NodeParameters) -> None:
+        """The start-up values, as attributes the hot path reads directly."""
+        for name in ("env_id", "seed", "mode", "action_timeout", "fallback", "max_episode_steps",
+                     "publish_joint_states", "publish_clock", "max_steps", "wait_for_policy", "wait_for_recorder",
+                     "min_subscribers", "diagnostics_period", "stats_file", "latency_file", "stats_window",
+                     "lean_wait", "housekeeping_period"):
+            setattr(self, name, params[name])
+        self.gc_control = GcControl(params["gc_in_slack"])
 
-    def _check_parameters(self) -> None:
-        if self.mode not in MODES:
-            raise ConfigError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.fallback not in FALLBACKS:
-            raise ConfigError(f"fallback must be one of {FALLBACKS}, got {self.fallback!r}")
-        if self.action_timeout <= 0:
-            raise ConfigError(f"action_timeout must be > 0, got {self.action_timeout}")
-        if self.stats_window < 1:
-            raise ConfigError(f"stats_window must be >= 1, got {self.stats_window}")
+    def _rate_for(self, rate_hz: float) -> float:
+        """The loop rate for a rate_hz value: itself, else 1/env.dt (ConfigError where the env has none
+        and the mode needs one; lockstep only names a time step with it)."""
+        if rate_hz > 0:
+            return float(rate_hz)
+        if self.dt > 0:
+            return 1.0 / self.dt
+        if self.mode == "realtime":
+            raise ConfigError(f"{self.env_id} has no env.dt to take the rate from; set rate_hz")
+        return 1.0 / DEFAULT_DT
 
-    def _take_rate(self) -> None:
-        """The loop rate: rate_hz, else 1/env.dt (lockstep needs none: it only names a time step)."""
-        self.dt = float(getattr(self.env.unwrapped, "dt", 0.0) or 0.0)
-        rate_hz = self.requested_rate_hz
-        if rate_hz <= 0:
-            if self.dt > 0:
-                rate_hz = 1.0 / self.dt
-            elif self.mode == "realtime":
-                raise ConfigError(f"{self.env_id} has no env.dt to take the rate from; set rate_hz")
-            else:
-                rate_hz = 1.0 / DEFAULT_DT
-        self.rate_hz = float(rate_hz)
-        self.period = 1.0 / self.rate_hz
+    def _set_rate(self, rate_hz: float) -> None:
+        self.rate_hz = rate_hz
+        self.period = 1.0 / rate_hz
         # Simulated time advances by env.dt per step (or by the period where the env has none).
         self.sim_dt_ns = int(round((self.dt or self.period) * 1e9))
+        if self.last_tick is not None and self.mode == "realtime":
+            self.next_tick = self.last_tick + self.period  # the next tick keeps to the new period
+
+    def _apply_live(self, values: dict) -> str | None:
+        """A `ros2 param set` the checks passed: applied from the next tick, or the reason it is not."""
+        try:
+            rate_hz = self._rate_for(values["rate_hz"])
+        except ConfigError as exc:
+            return str(exc)
+        self.fallback = values["fallback"]
+        self.action_timeout = values["action_timeout"]
+        self.diagnostics_period = values["diagnostics_period"]
+        if rate_hz != self.rate_hz:
+            self._set_rate(rate_hz)
+        return None
 
     def _create_endpoints(self) -> None:
         self.obs_pub = self.create_publisher(Observation, names.OBSERVATION, qos.STREAM_PUBLISHER)
@@ -156,7 +155,6 @@ class SimNode(Node):
         self.latency = Samples(self.stats_window)
         self.tick_lateness = Samples(self.stats_window)
         self.first_tick = None
-        self.last_tick = None
         self.ticks = 0
         self.misses = 0
         self.overruns = 0
@@ -283,37 +281,48 @@ class SimNode(Node):
             truncated = True
         self._publish(obs, reward, terminated, truncated, fallback_action)
 
-    def _policy_listens(self) -> bool:
-        """Whether a node that publishes actions also subscribes to our observations.
+    def _peers(self) -> tuple[set, set]:
+        """(nodes that answer: publish actions and read observations, nodes that record: read both).
 
-        A recorder's or a probe's subscription counts toward min_subscribers as well, so the
-        counts alone can be met while the policy's own reader is still being discovered.
         Endpoints seen before their node's name carry a placeholder name; they prove nothing."""
         def nodes(endpoints) -> set:
             return {(i.node_namespace, i.node_name) for i in endpoints if i.node_name != UNKNOWN_NODE_NAME}
 
-        answering = nodes(self.get_publishers_info_by_topic(self.action_sub.topic_name))
         listening = nodes(self.get_subscriptions_info_by_topic(self.obs_pub.topic_name))
-        return bool(answering & listening)
+        answering = nodes(self.get_publishers_info_by_topic(self.action_sub.topic_name)) & listening
+        recording = nodes(self.get_subscriptions_info_by_topic(self.action_sub.topic_name)) & listening
+        return answering, recording - answering
+
+    def _ready(self) -> tuple[bool, str]:
+        """Whether the loop may start, and what it waits for (or found)."""
+        subscribers = self.obs_pub.get_subscription_count()
+        answerers = self.action_sub.get_publisher_count()
+        answering, recording = self._peers()
+        wanted = ["a policy (a node that subscribes to 'observation' and publishes 'action')"]
+        if self.wait_for_recorder:
+            wanted.append("a recorder (another node that subscribes to both)")
+        found = (f"{subscribers} observation subscribers, {answerers} action publishers; "
+                 f"policy {_names(answering) or '-'}, recorder {_names(recording) or '-'}")
+        # Matched endpoints (not just graph entries): the counts are of our own matched peers.
+        needed = max(self.min_subscribers, 2 if self.wait_for_recorder else 1)
+        ready = (subscribers >= needed and answerers > 0 and bool(answering)
+                 and (bool(recording) or not self.wait_for_recorder))
+        return ready, (found if ready else f"waiting for {' and '.join(wanted)}: {found} so far")
 
     def _wait_for_policy(self, stop) -> None:
-        """Wait until a policy is matched both ways, so the first observations are not lost."""
+        """Wait until a policy (and a recorder, if asked) is matched, so no first observation is lost."""
         last_log = 0.0
         while not stop:
-            # Matched endpoints both ways (not just graph entries), then a moment more: the
-            # peer may still be matching our writer when we already see its reader.
-            subscribers = self.obs_pub.get_subscription_count()
-            answerers = self.action_sub.get_publisher_count()
-            if subscribers >= self.min_subscribers and answerers > 0 and self._policy_listens():
+            ready, text = self._ready()
+            if ready:
+                self.get_logger().info(f"starting the loop: {text}")
+                # A moment more: the peer may still be matching our writer when we see its reader.
                 end = time.monotonic() + 0.5
                 while time.monotonic() < end:
                     self.executor_.spin_once(timeout_sec=end - time.monotonic())
                 return
             if time.monotonic() - last_log > 5.0:
-                self.get_logger().info(
-                    f"waiting for a policy: a node that subscribes to 'observation' and publishes 'action' "
-                    f"({subscribers} observation subscribers, {answerers} action publishers so far; "
-                    f"wait_for_policy:=false starts without one)")
+                self.get_logger().info(text + " (wait_for_policy:=false starts without one)")
                 last_log = time.monotonic()
             self.executor_.spin_once(timeout_sec=0.05)
 
@@ -351,48 +360,59 @@ class SimNode(Node):
         if self.wait_for_policy:
             self._wait_for_policy(stop)
         self.gc_control.start()
-        self.next_diag = time.monotonic() + self.diagnostics_period
-        self.next_housekeeping = time.monotonic() + self.housekeeping_period
+        now = time.monotonic()
+        self.next_diag = now + self.diagnostics_period
+        self.next_housekeeping = now + self.housekeeping_period
         self._reset_env()
         now = time.monotonic()
-        next_tick = now + self.period
-        deadline = now + self.action_timeout
         self.first_tick = now
-        half_period = 0.5 * self.period
+        self.next_tick = now + self.period        # realtime
+        self.deadline = now + self.action_timeout  # lockstep
+        step = self._lockstep if self.mode == "lockstep" else self._realtime
         while not stop and not self._done():
             now = time.monotonic()
-            if self.mode == "lockstep":
-                due = self.answer is not None or self.episode_over or self.reset_requested or now >= deadline
-                if due:
-                    self._tick()
-                    self.last_tick = time.monotonic()
-                    deadline = self.last_tick + self.action_timeout
-                    continue
-                wake = deadline
-                slack = True  # the policy is computing; nothing of ours is on its path
-            else:
-                if now >= next_tick:
-                    self.tick_lateness.add(now - next_tick)
-                    self._tick()
-                    self.last_tick = next_tick
-                    next_tick += self.period
-                    if time.monotonic() > next_tick:
-                        # This tick ran past the next one: skip ahead rather than burst.
-                        self.overruns += 1
-                        behind = math.ceil((time.monotonic() - next_tick) / self.period)
-                        next_tick += behind * self.period
-                    continue
-                wake = next_tick
-                # Slack: the current step is answered (or will not be before the tick), or
-                # half a period has gone by without an answer.
-                slack = (self.answer is not None or self.episode_over or self.reset_requested
-                         or now - self.published_at > half_period) and wake - now > 0.1 * self.period
+            waiting = step(now)
+            if waiting is None:  # it ticked: look at the new state at once
+                continue
+            wake, slack = waiting
             if slack and self._slack(now):
                 continue
             self._wait(max(0.0, wake - now))
         if self.joint_states_stamp is not None:
             self._publish_joints()
         self._publish_diagnostics()
+
+    def _lockstep(self, now: float) -> tuple[float, bool] | None:
+        """Tick on the answer or at the deadline (None), else (when to wake, whether this is slack time)."""
+        if self.answer is not None or self.episode_over or self.reset_requested or now >= self.deadline:
+            self._tick()
+            self.last_tick = time.monotonic()
+            self.deadline = self.last_tick + self.action_timeout
+            return None
+        return self.deadline, True  # the policy is computing; nothing of ours is on its path
+
+    def _realtime(self, now: float) -> tuple[float, bool] | None:
+        """Tick when due (None), else (when to wake, whether this is slack time)."""
+        if now >= self.next_tick:
+            self.tick_lateness.add(now - self.next_tick)
+            self._tick()
+            self.last_tick = self.next_tick
+            self.next_tick += self.period
+            if time.monotonic() > self.next_tick:
+                # This tick ran past the next one: skip ahead rather than burst.
+                self.overruns += 1
+                behind = math.ceil((time.monotonic() - self.next_tick) / self.period)
+                self.next_tick += behind * self.period
+            return None
+        # Slack: the current step is answered (or will not be before the tick), or half a
+        # period has gone by without an answer. Until then only an answer wakes the loop,
+        # or the half-period mark: without it, a sim whose policy is gone (or was never
+        # there) would sleep from tick to tick and never publish diagnostics or serve services.
+        settled = self.answer is not None or self.episode_over or self.reset_requested
+        half_period_mark = self.published_at + 0.5 * self.period
+        if not settled and now < half_period_mark:
+            return min(self.next_tick, half_period_mark), False
+        return self.next_tick, self.next_tick - now > 0.1 * self.period
 
     # --- statistics ----------------------------------------------------------------
     def statistics(self) -> dict:

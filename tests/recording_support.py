@@ -50,7 +50,8 @@ def record_loop(tmp: Path, *, env_id: str = "Pendulum-v1", steps: int = 1000, ma
     ckpt = checkpoint or make_checkpoint(tmp / "actor.safetensors", env_id, seed=seed)
     sim = NodeProcess("sim_node", domain, tmp, {
         "env_id": env_id, "mode": "lockstep", "max_steps": steps, "max_episode_steps": max_episode_steps,
-        "seed": seed, "action_timeout": 1.0, "stats_file": str(tmp / "sim.json")}, namespace=namespace)
+        "seed": seed, "action_timeout": 1.0, "stats_file": str(tmp / "sim.json"), "wait_for_recorder": True},
+        namespace=namespace)
     recorder = NodeProcess("recorder", domain, tmp, {
         "output": str(bag), "stats_file": str(tmp / "recorder.json"),
         **({"topics": extra_topics} if extra_topics else {}), **(recorder_params or {})}, namespace=namespace)

@@ -102,3 +102,25 @@ def test_setup_bash_activates_the_venv_and_sets_ament_prefix_path():
     assert Path(prefix) == PREFIX
     assert ament == str(PREFIX)  # sourcing twice does not repeat it
     assert Path(found) == PREFIX
+
+
+def ros2launch_find(package: str, file_name: str) -> str:
+    """What `ros2 launch PACKAGE FILE` opens (ros2launch.api.get_share_file_path_from_package, Jazzy):
+    the one file of that name anywhere under the package's share directory."""
+    from ament_index_python.packages import get_package_share_directory
+
+    matches = [os.path.join(d, f) for d, _, files in os.walk(get_package_share_directory(package))
+               for f in files if f == file_name]
+    assert len(matches) == 1, f"ros2 launch {package} {file_name} finds {matches}"
+    return matches[0]
+
+
+def test_launch_files_are_installed_in_the_share_directory(ament_prefix):
+    for name in ("loop.launch.py", "loop.yaml"):
+        found = Path(ros2launch_find("ddpg_ros", name))
+        assert found.parent.name == "launch" and found.read_text() == (ROOT / "launch" / name).read_text()
+    # The launch file compiles and offers what its README says (running it needs ros2launch).
+    source = (ROOT / "launch" / "loop.launch.py").read_text()
+    compile(source, "loop.launch.py", "exec")
+    for argument in ("namespace", "env_id", "rate_hz", "mode", "checkpoint", "exploration", "record", "params_file"):
+        assert f'"{argument}":' in source

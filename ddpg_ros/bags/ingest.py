@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Iterable
 
 from .mcap_scan import MessageBlock, McapScanner, concat_blocks
-from .reader import ChannelRole, DecodedTables, classify_channel, decode_block, discover_files
+from .reader import ChannelRole, DecodedTables, classify_channel, decode_block, discover_files, unsupported_storage
 from .transitions import (
     ActionTable,
     JoinStats,
@@ -142,7 +142,7 @@ class BagIngestor:
             files, notes = discover_files(root)
             for note in notes:
                 self._problem(note)
-            if not files and root.exists() and root.is_dir() and final:
+            if not files and final and root.is_dir() and not any(map(unsupported_storage, root.iterdir())):
                 self._problem(f"{root}: no .mcap files")
             bag = str(root)
             for path in files:

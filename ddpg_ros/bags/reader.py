@@ -34,19 +34,24 @@ def _natural_key(path: Path) -> tuple:
     return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path.name))
 
 
+def unsupported_storage(path: Path) -> bool:
+    """rosbag2's sqlite3 storage and file-compressed MCAP: not read here (one note per bag)."""
+    return path.suffix == ".db3" or path.name.endswith(".mcap.zstd")
+
+
 def discover_files(path: Path) -> tuple[list[Path], list[str]]:
     """The .mcap files of a bag directory or a single file, in recording order, and notes."""
-    notes: list[str] = []
     if path.is_file():
-        return [path], notes
+        return [path], []
     if not path.is_dir():
         return [], [f"{path}: no such file or directory; skipped"]
     listed, problem = read_listed_files(path)
-    if problem:
-        notes.append(problem)
+    notes = [problem] if problem else []
     files: list[Path] = []
     for name in listed:
         candidate = path / name
+        if unsupported_storage(candidate):
+            continue
         if candidate.is_file():
             files.append(candidate)
         elif not (path / (name + ".zstd")).exists():
@@ -54,8 +59,13 @@ def discover_files(path: Path) -> tuple[list[Path], list[str]]:
     for candidate in sorted(path.glob("*.mcap"), key=_natural_key):
         if candidate not in files:
             files.append(candidate)
-    for candidate in sorted(path.glob("*.mcap.zstd")) + sorted(path.glob("*.db3")):
-        notes.append(f"{candidate}: file-compressed or sqlite3 storage is not supported; skipped")
+    unsupported = sorted({p.name for p in path.iterdir() if unsupported_storage(p)}
+                         | {n for n in listed if unsupported_storage(path / n)})
+    if unsupported:
+        # One line for the bag, in place of the metadata's storage note: what, and what to do.
+        notes = [n for n in notes if n != problem] + [
+            f"{path}: {', '.join(unsupported)}: sqlite3 storage and file-compressed MCAP are not read; "
+            "skipped (convert the bag to MCAP with `ros2 bag convert`)"]
     return files, notes
 
 

@@ -53,13 +53,34 @@ def init_without_signal_handlers(args: list[str] | None) -> StopSignal:
     return stop
 
 
+def wants_help(args: list[str]) -> bool:
+    """-h/--help among the program's own arguments (not inside --ros-args ... --)."""
+    own = args[1:args.index("--ros-args")] if "--ros-args" in args else args[1:]
+    return "-h" in own or "--help" in own
+
+
+def print_usage(make_node: Callable) -> None:
+    from ddpg_ros.ros.parameters import usage
+
+    prog = os.path.basename(sys.argv[0])
+    doc = sys.modules[make_node.__module__].__doc__ or ""
+    try:
+        print(usage(prog, doc.split("\n\n")[0].strip(), make_node.PARAMETERS), flush=True)
+    except BrokenPipeError:  # `sim_node --help | head`
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+
+
 def run_node(make_node: Callable, args: list[str] | None = None, realtime: bool = True) -> int:
     """Make the node, `node.run(stop)` until a signal or its end, then `node.close()`.
 
-    `realtime`: take $DDPG_ROS_RT_PRIORITY's SCHED_FIFO (the loop's nodes; the recorder
-    stays at the default priority, off the loop's cores' time). Exit code 2 for a user's
-    mistake (one line, no traceback), 1 when closing failed (a file not written), else 0.
+    `--help` prints the node's PARAMETERS instead. `realtime`: take $DDPG_ROS_RT_PRIORITY's
+    SCHED_FIFO (the loop's nodes; the recorder stays at the default priority). Exit code 2
+    for a user's mistake (one line, no traceback), 1 when closing failed (a file not
+    written), else 0.
     """
+    if wants_help(sys.argv if args is None else args):
+        print_usage(make_node)
+        return 0
     scheduling = realtime_priority_from_env() if realtime else ""  # before rclpy.init: its threads inherit it
     stop = init_without_signal_handlers(args)
     node = None
@@ -87,10 +108,3 @@ def run_node(make_node: Callable, args: list[str] | None = None, realtime: bool 
         if rclpy.ok():
             rclpy.shutdown()
     return code
-
-
-def declare(node, name: str, default, description: str):
-    """Declare a ROS parameter with a description and return its value."""
-    from rcl_interfaces.msg import ParameterDescriptor
-
-    return node.declare_parameter(name, default, ParameterDescriptor(description=description)).value

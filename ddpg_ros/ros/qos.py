@@ -2,23 +2,22 @@
 
 Control subscribers keep only the newest sample: an old observation or action is worse
 than none. Publishers are reliable with a deep history so that a recorder (which
-subscribes reliably with a deep queue) loses nothing even when it lags a little;
-reliability is negotiated per subscription, so the control side's depth-1 queue does
-not slow publishers down.
+subscribes reliably with a deep queue) loses nothing even when it lags a little.
 """
 
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-# What the sim and the policy publish on observation / action / joint_states.
-# Transient local with a deep history: a recorder that matches a few seconds after the loop
-# started (discovery took up to 3 s in the demo, where all nodes start at once) still gets
-# every message from the first one (10 s at 1 kHz; ~2 MB of memory per publisher); volatile
-# control subscribers are not affected (they never receive history).
+# What the sim and the policy publish on observation / action / joint_states: reliable with a
+# deep history, so a recorder that lags a little loses nothing (reliability is negotiated per
+# subscription; the control side's depth-1 queue does not slow the publisher down). Volatile:
+# a late joiner (`ros2 topic echo`, Foxglove, a second recorder) gets current data, not a
+# replay of the last 10000 messages. A recorder that must have the first message is waited
+# for instead: sim_node's wait_for_recorder.
 STREAM_PUBLISHER = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=10000,
     reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    durability=DurabilityPolicy.VOLATILE,
 )
 
 # What a control loop subscribes with: newest sample only.

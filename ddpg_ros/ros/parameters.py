@@ -1,0 +1,136 @@
+"""A node's ROS parameters as users of ROS 2 nodes expect them.
+
+Each node lists its parameters once, as `ParameterSpec`s: name, default, description,
+whether it is applied while running (`live`) and what values it accepts (`check`). From
+that list `NodeParameters`
+- declares them, read-only unless live, so `ros2 param set` on env_id answers "failed"
+  with the reason instead of "successful" and nothing;
+- takes an integer where a float is expected (`-p rate_hz:=50`, `rate_hz: 50` in a params
+  file or a launch file, `ros2 param set ... rate_hz 50`), as the YAML and the command line
+  type it, and turns any other wrong type into one line (ConfigError, exit 2) at start-up;
+- checks every start-up value and every live change, refusing a bad one with its reason;
+- hands accepted live changes to the node's `apply` on the node's own thread (the
+  parameter services run in its slack time), which may still refuse them;
+and `usage` prints the list for `--help`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Callable
+
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+from rclpy.parameter import Parameter
+
+from ddpg_ros.ros.node_main import ConfigError
+
+Check = Callable[[Any], "str | None"]  # why a value is refused, or None
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    name: str
+    default: Any            # its type is the parameter's type; a Parameter.Type for an array without default
+    description: str
+    live: bool = False      # applied while the node runs; otherwise read-only
+    check: Check | None = None
+
+    @property
+    def type_name(self) -> str:
+        if isinstance(self.default, Parameter.Type):
+            return self.default.name.lower()
+        return {bool: "bool", int: "integer", float: "double", str: "string"}.get(type(self.default), "array")
+
+
+def one_of(*choices: str) -> Check:
+    return lambda v: None if v in choices else f"must be one of {', '.join(choices)}, got {v!r}"
+
+
+def at_least(low: float) -> Check:
+    return lambda v: None if v >= low else f"must be >= {low:g}, got {v:g}"
+
+
+def positive(v) -> str | None:
+    return None if v > 0 else f"must be > 0, got {v:g}"
+
+
+def usage(prog: str, summary: str, specs: tuple[ParameterSpec, ...]) -> str:
+    """What `EXE --help` prints: how to pass parameters, and each one."""
+    width = max(len(s.name) for s in specs)
+    lines = [f"usage: {prog} [--help] [--ros-args -p NAME:=VALUE ... --params-file FILE -r __ns:=/NS]",
+             "", summary, "",
+             "parameters ([live]: `ros2 param set` applies it while running; the others are read-only):"]
+    for s in specs:
+        default = "" if isinstance(s.default, Parameter.Type) else f" = {s.default!r}"
+        lines.append(f"  {s.name:<{width}}  {s.type_name}{default}{'  [live]' if s.live else ''}")
+        lines.append(f"  {'':<{width}}  {s.description}")
+    return "\n".join(lines)
+
+
+class NodeParameters:
+    """Declares `specs` on `node` and keeps their current values (`params[name]`)."""
+
+    def __init__(self, node, specs: tuple[ParameterSpec, ...], apply: Callable[[dict], str | None] | None = None):
+        self.node = node
+        self.specs = {s.name: s for s in specs}
+        self.apply = apply
+        self.values: dict[str, Any] = {}
+        for spec in specs:
+            self.values[spec.name] = self._declare(spec)
+        for name, value in self.values.items():
+            reason = self._refusal(name, value)
+            if reason:
+                raise ConfigError(f"{name} {reason}")
+        # Registered after declaring: rclpy also calls on-set callbacks for each declaration.
+        node.add_pre_set_parameters_callback(self._as_declared_types)
+        node.add_on_set_parameters_callback(self._on_set)
+
+    def __getitem__(self, name: str):
+        return self.values[name]
+
+    def _declare(self, spec: ParameterSpec):
+        descriptor = ParameterDescriptor(description=spec.description, read_only=not spec.live)
+        overrides = self.node._parameter_overrides  # rclpy's -p / --params-file values, by name
+        given = overrides.get(spec.name)
+        if isinstance(spec.default, float) and given is not None and given.type_ == Parameter.Type.INTEGER:
+            overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE, float(given.value))
+        try:
+            return self.node.declare_parameter(spec.name, spec.default, descriptor).value
+        except (InvalidParameterTypeException, InvalidParameterValueException):
+            value = given.value if given is not None else None
+            article = "an" if spec.type_name[0] in "aeiou" else "a"
+            raise ConfigError(f"{spec.name} must be {article} {spec.type_name}, got {value!r}") from None
+
+    def _refusal(self, name: str, value) -> str | None:
+        check = self.specs[name].check
+        return check(value) if check is not None and value is not None else None
+
+    def _as_declared_types(self, params: list[Parameter]) -> list[Parameter]:
+        """An integer for a double parameter becomes that double (`ros2 param set ... rate_hz 50`)."""
+        out = []
+        for p in params:
+            spec = self.specs.get(p.name)
+            if spec is not None and isinstance(spec.default, float) and p.type_ == Parameter.Type.INTEGER:
+                p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
+            out.append(p)
+        return out
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        changes = {p.name: p.value for p in params if p.name in self.specs}
+        for name, value in changes.items():
+            reason = self._refusal(name, value)
+            if reason:
+                return self._refuse(f"{name} {reason}")
+        if changes and self.apply is not None:
+            reason = self.apply({**self.values, **changes})
+            if reason:
+                return self._refuse(reason)
+        for name, value in changes.items():
+            self.node.get_logger().info(f"parameter {name}: {self.values[name]!r} -> {value!r}")
+        self.values.update(changes)
+        return SetParametersResult(successful=True)
+
+    def _refuse(self, reason: str) -> SetParametersResult:
+        self.node.get_logger().warning(f"parameter change refused: {reason}")
+        return SetParametersResult(successful=False, reason=reason)

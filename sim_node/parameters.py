@@ -1,0 +1,39 @@
+"""sim_node's parameters: one list, declared and checked by ddpg_ros.ros.parameters.
+
+Live ones (`ros2 param set /sim_node rate_hz 50.0`) apply from the next tick; the rest
+shape the node at start-up (the env, the mode, what it publishes) and are read-only.
+"""
+
+from ddpg_ros.ros.parameters import ParameterSpec, at_least, one_of, positive
+
+MODES = ("realtime", "lockstep")
+FALLBACKS = ("hold", "zero")
+
+PARAMETERS = (
+    ParameterSpec("env_id", "Pendulum-v1", "gymnasium id of an env with a Box action space"),
+    ParameterSpec("seed", 0, "seed of the first reset and of the action space"),
+    ParameterSpec("mode", "realtime", "realtime (fixed rate) | lockstep (step on each answer)", check=one_of(*MODES)),
+    ParameterSpec("rate_hz", 0.0, "loop rate in realtime mode; 0 = 1/env.dt", live=True, check=at_least(0.0)),
+    ParameterSpec("action_timeout", 0.1, "lockstep: seconds to wait for an answer before the fallback",
+                  live=True, check=positive),
+    ParameterSpec("fallback", "hold", "action when none valid arrived: hold (last applied) | zero",
+                  live=True, check=one_of(*FALLBACKS)),
+    ParameterSpec("max_episode_steps", 0, "time limit of an episode; 0 = the env's own", check=at_least(0)),
+    ParameterSpec("publish_joint_states", True, "publish joint_states (MuJoCo envs)"),
+    ParameterSpec("publish_clock", False, "publish simulated time on /clock and stamp with it"),
+    ParameterSpec("max_steps", 0, "stop after this many physics steps; 0 = run until stopped", check=at_least(0)),
+    ParameterSpec("wait_for_policy", True,
+                  "start only once one node both subscribes to observation and publishes action"),
+    ParameterSpec("wait_for_recorder", False,
+                  "with wait_for_policy: also wait for another node that subscribes to both observation and "
+                  "action (a recorder), so that it records from the first message"),
+    ParameterSpec("min_subscribers", 1, "with wait_for_policy: observation subscribers to wait for",
+                  check=at_least(0)),
+    ParameterSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages", live=True, check=positive),
+    ParameterSpec("stats_file", "", "write the final statistics as JSON here at exit"),
+    ParameterSpec("latency_file", "", "write every round-trip latency (seconds, .npy) here at exit"),
+    ParameterSpec("stats_window", 20000, "latency samples kept for percentiles (the most recent)", check=at_least(1)),
+    ParameterSpec("lean_wait", True, "wait for actions on a lean wait set (false: executor spin_once)"),
+    ParameterSpec("gc_in_slack", True, "garbage-collect only in slack time"),
+    ParameterSpec("housekeeping_period", 0.1, "seconds between executor spins in slack time", check=positive),
+)

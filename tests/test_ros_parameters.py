@@ -1,0 +1,179 @@
+"""Parameters as ROS 2 users set them: live through the parameter services (what `ros2 param`
+calls), refused with a reason, read-only where a change cannot apply, integers for doubles
+through -p and params files, and `--help`."""
+
+from __future__ import annotations
+
+import subprocess
+import time
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+
+from ros_testing import BIN, NodeProcess, Probe, make_checkpoint, new_domain, ros_env
+
+pytestmark = pytest.mark.timeout(180)
+
+
+class Parameters:
+    """rclpy's parameter client on a probe: the services `ros2 param set/get` call."""
+
+    def __init__(self, probe: Probe, node_name: str):
+        from rclpy.parameter_client import AsyncParameterClient
+
+        self.probe = probe
+        self.client = AsyncParameterClient(probe.node, node_name)
+        probe.spin_until(lambda: self.client.services_are_ready(), 60, f"parameter services of {node_name}")
+
+    def _wait(self, future):
+        self.probe.spin_until(future.done, 10, "a parameter service answer")
+        return future.result()
+
+    def set(self, **values):
+        """The SetParametersResult of each value, set one by one as `ros2 param set` does."""
+        from rclpy.parameter import Parameter
+
+        return self._wait(self.client.set_parameters([Parameter(k, value=v) for k, v in values.items()])).results
+
+    def get(self, *names):
+        from rclpy.parameter import parameter_value_to_python
+
+        return [parameter_value_to_python(v) for v in self._wait(self.client.get_parameters(list(names))).values]
+
+
+def diagnostics_values(probe: Probe, hardware_part: str, timeout: float = 10.0) -> dict:
+    got: list = []
+    sub = probe.subscribe(DiagnosticArray, "/diagnostics", got.append)
+    probe.spin_until(lambda: any(hardware_part in s.name for m in got for s in m.status), timeout, "diagnostics")
+    probe.node.destroy_subscription(sub)
+    status = next(s for m in reversed(got) for s in m.status if hardware_part in s.name)
+    return {kv.key: kv.value for kv in status.values}
+
+
+def ticks_per_second(probe: Probe, seconds: float = 3.0) -> float:
+    """sim_node's tick rate over a window, from two /diagnostics reports of its tick count."""
+    first = diagnostics_values(probe, "sim_node: loop")
+    start = time.monotonic()
+    probe.spin_for(seconds)
+    last = diagnostics_values(probe, "sim_node: loop")
+    return (int(last["ticks"]) - int(first["ticks"])) / (time.monotonic() - start)
+
+
+def test_sim_node_applies_live_parameters_and_refuses_bad_ones(tmp_path):
+    domain = new_domain()
+    sim = NodeProcess("sim_node", domain, tmp_path, {"env_id": "Pendulum-v1", "rate_hz": 20.0,
+                                                     "wait_for_policy": False, "diagnostics_period": 0.5})
+    probe = Probe(domain)
+    try:
+        params = Parameters(probe, "/sim_node")
+        before = ticks_per_second(probe)
+        # An integer, as `ros2 param set /sim_node rate_hz 50` sends it: applied as 50.0.
+        (result,) = params.set(rate_hz=50)
+        assert result.successful, result.reason
+        assert params.get("rate_hz") == [50.0]
+        assert float(diagnostics_values(probe, "sim_node: loop")["rate_hz"]) == 50.0
+        # 2.5 times the ticks; a loaded machine may lose a few of either, not half.
+        assert ticks_per_second(probe) > 1.8 * before
+
+        refused = params.set(fallback="bogus", rate_hz=-5.0, action_timeout=0.0)
+        assert [r.successful for r in refused] == [False, False, False]
+        assert "fallback must be one of hold, zero" in refused[0].reason
+        assert "rate_hz must be >= 0" in refused[1].reason
+        assert "action_timeout must be > 0" in refused[2].reason
+        (read_only,) = params.set(env_id="HalfCheetah-v5")
+        assert not read_only.successful and "read-only" in read_only.reason
+        # What `ros2 param dump` shows is what runs.
+        assert params.get("fallback", "rate_hz", "env_id") == ["hold", 50.0, "Pendulum-v1"]
+        (zero,) = params.set(fallback="zero")
+        assert zero.successful and params.get("fallback") == ["zero"]
+    finally:
+        probe.close()
+        assert sim.stop() == 0, sim.log()
+    log = sim.log()
+    assert "parameter rate_hz: 20.0 -> 50.0" in log and "parameter change refused: fallback" in log
+
+
+def test_policy_node_loads_a_new_checkpoint_live_and_keeps_the_old_one_on_failure(tmp_path):
+    from ddpg_ros_msgs.msg import Action, Observation
+
+    domain = new_domain()
+    first = make_checkpoint(tmp_path / "first.safetensors", "Pendulum-v1", seed=0)
+    second = make_checkpoint(tmp_path / "second.safetensors", "Pendulum-v1", seed=1)
+    other_env = make_checkpoint(tmp_path / "cheetah.safetensors", "HalfCheetah-v5")
+    policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(first), "max_observation_age": 0.0})
+    probe = Probe(domain)
+    answers: list = []
+    probe.subscribe(Action, "action", answers.append)
+    pub = probe.publisher(Observation, "observation")
+
+    def answer() -> Action:
+        answers.clear()
+        msg = Observation(episode=0, step=len(answers), observation=[1.0, 0.0, 0.5])
+        msg.header.frame_id = "Pendulum-v1"
+        probe.spin_until(lambda: pub.get_subscription_count() > 0, 30, "policy_node's subscription")
+        pub.publish(msg)
+        probe.spin_until(lambda: answers, 10, "an answer")
+        return answers[-1]
+
+    try:
+        params = Parameters(probe, "/policy_node")
+        before = answer()
+        assert before.policy_version == 1 and not before.exploratory
+        (missing,) = params.set(checkpoint=str(tmp_path / "missing.safetensors"))
+        assert not missing.successful and "cannot read checkpoint" in missing.reason
+        (mismatched,) = params.set(checkpoint=str(other_env))
+        assert not mismatched.successful and "obs_dim=17" in mismatched.reason
+        assert params.get("checkpoint") == [str(first)]
+        assert answer().action == before.action  # the running actor was kept
+        (loaded,) = params.set(checkpoint=str(second))
+        assert loaded.successful, loaded.reason
+        after = answer()
+        assert after.policy_version == 2 and after.action != before.action
+        sigma, explore = params.set(exploration_sigma=1, exploration="gaussian")  # an integer sigma, too
+        assert sigma.successful and explore.successful and params.get("exploration_sigma") == [1.0]
+        assert answer().exploratory
+        (bad,) = params.set(exploration="brownian")
+        assert not bad.successful and "exploration must be one of" in bad.reason
+    finally:
+        probe.close()
+        assert policy.stop() == 0, policy.log()
+
+
+@pytest.mark.parametrize("how", ["-p", "params file"])
+def test_integers_are_taken_for_double_parameters(tmp_path, how):
+    domain = new_domain()
+    # As a user types them: 50 and 1 are integers to the command line's and YAML's typing.
+    params = {"env_id": "Pendulum-v1", "rate_hz": "50", "max_steps": "20", "wait_for_policy": "false",
+              "diagnostics_period": "1"}
+    if how == "-p":
+        cmd = [str(BIN / "sim_node"), "--ros-args", *[a for k, v in params.items() for a in ("-p", f"{k}:={v}")]]
+    else:
+        (tmp_path / "sim.yaml").write_text("/**:\n  ros__parameters:\n" + "".join(
+            f"    {k}: {v}\n" for k, v in params.items()))
+        cmd = [str(BIN / "sim_node"), "--ros-args", "--params-file", str(tmp_path / "sim.yaml")]
+    done = subprocess.run(cmd, env=ros_env(domain), capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "rate=50.0 Hz" in done.stdout + done.stderr
+
+
+@pytest.mark.parametrize("exe, args, message", [
+    ("sim_node", ["-p", "seed:=1.5"], "seed must be an integer, got 1.5"),
+    ("sim_node", ["-p", "rate_hz:=fast"], "rate_hz must be a double, got 'fast'"),
+    ("sim_node", ["-p", "rate_hz:=-5.0"], "rate_hz must be >= 0, got -5"),
+    ("policy_node", ["-p", "exploration_sigma:=[1]"], "exploration_sigma must be a double"),
+])
+def test_a_value_of_the_wrong_type_is_one_line_and_exit_2(tmp_path, exe, args, message):
+    done = subprocess.run([str(BIN / exe), "--ros-args", *args], env=ros_env(new_domain()), capture_output=True,
+                          text=True, timeout=60)
+    out = done.stdout + done.stderr
+    assert done.returncode == 2, out
+    assert message in out and "Traceback" not in out
+
+
+@pytest.mark.parametrize("exe", ["sim_node", "policy_node", "recorder"])
+def test_help_prints_the_parameters_and_starts_nothing(exe):
+    done = subprocess.run([str(BIN / exe), "--help"], capture_output=True, text=True, timeout=30)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith(f"usage: {exe}")
+    assert ("  [live]\n" in done.stdout) == (exe != "recorder")  # the recorder's are all read-only
+    assert "Traceback" not in done.stderr and "[INFO]" not in done.stdout + done.stderr
