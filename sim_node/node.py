@@ -298,16 +298,16 @@ class SimNode(Node):
         subscribers = self.obs_pub.get_subscription_count()
         answerers = self.action_sub.get_publisher_count()
         answering, recording = self._peers()
-        wanted = ["a policy (a node that subscribes to 'observation' and publishes 'action')"]
+        wanted = "a policy: a node that subscribes to 'observation' and publishes 'action'"
         if self.wait_for_recorder:
-            wanted.append("a recorder (another node that subscribes to both)")
+            wanted += "; and a recorder: another node that subscribes to both"
         found = (f"{subscribers} observation subscribers, {answerers} action publishers; "
                  f"policy {_names(answering) or '-'}, recorder {_names(recording) or '-'}")
         # Matched endpoints (not just graph entries): the counts are of our own matched peers.
         needed = max(self.min_subscribers, 2 if self.wait_for_recorder else 1)
         ready = (subscribers >= needed and answerers > 0 and bool(answering)
                  and (bool(recording) or not self.wait_for_recorder))
-        return ready, (found if ready else f"waiting for {' and '.join(wanted)}: {found} so far")
+        return ready, (found if ready else f"waiting for {wanted} ({found} so far)")
 
     def _wait_for_policy(self, stop) -> None:
         """Wait until a policy (and a recorder, if asked) is matched, so no first observation is lost."""
