@@ -218,3 +218,16 @@ def test_a_message_index_pointing_beyond_2_63_falls_back_to_walking_the_chunk(tm
     transitions, stats = load_transitions([path])
     assert len(transitions) == len(expected) == len(loop.expected)
     assert stats.chunks_skipped == 0
+
+
+def test_a_sqlite3_bag_is_named_once_with_what_to_do(tmp_path):
+    # What `ros2 bag record` writes with its sqlite3 storage: metadata.yaml naming a .db3 file.
+    bag = tmp_path / "sqlite_bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("rosbag2_bagfile_information:\n  version: 9\n  storage_identifier: sqlite3\n"
+                                       "  relative_file_paths: [sqlite_bag_0.db3]\n")
+    (bag / "sqlite_bag_0.db3").write_bytes(b"SQLite format 3\x00" + os.urandom(4000))
+    transitions, stats = load_transitions([bag])
+    assert len(transitions) == 0
+    assert len(stats.problems) == 1, stats.problems
+    assert "sqlite_bag_0.db3" in stats.problems[0] and "ros2 bag convert" in stats.problems[0]

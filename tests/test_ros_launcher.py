@@ -60,11 +60,13 @@ def checkpoint(tmp_path):
 
 
 def test_runs_the_loop_and_exits_zero_when_it_ends(tmp_path, checkpoint):
+    # rate_hz=50 and exploration_sigma=1 are integers to YAML: taken for the doubles they set.
     proc, read_log = start(tmp_path, "--namespace", "/launched", "--set", f"policy_node.checkpoint={checkpoint}",
-                           "--set", "sim_node.mode=lockstep", "--set", "sim_node.max_steps=150")
+                           "--set", "sim_node.mode=lockstep", "--set", "sim_node.max_steps=150",
+                           "--set", "sim_node.rate_hz=50", "--set", "policy_node.exploration_sigma=1")
     assert proc.wait(90) == 0, read_log()
     assert "stopped after 150 steps" in read_log()
-    assert "[launched.sim_node]" in read_log()
+    assert "[launched.sim_node]" in read_log() and "rate=50.0 Hz" in read_log()
 
 
 def test_sigint_stops_every_node_cleanly(tmp_path, checkpoint):
