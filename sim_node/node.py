@@ -359,6 +359,8 @@ class SimNode(Node):
         """Step the env until max_steps or until `stop` (a StopSignal) is set."""
         if self.wait_for_policy:
             self._wait_for_policy(stop)
+            if stop:  # stopped while waiting: nothing was published, nothing to step
+                return
         self.gc_control.start()
         now = time.monotonic()
         self.next_diag = now + self.diagnostics_period

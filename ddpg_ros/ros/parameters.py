@@ -127,7 +127,8 @@ class NodeParameters:
             if reason:
                 return self._refuse(reason)
         for name, value in changes.items():
-            self.node.get_logger().info(f"parameter {name}: {self.values[name]!r} -> {value!r}")
+            if value != self.values[name]:
+                self.node.get_logger().info(f"parameter {name}: {self.values[name]!r} -> {value!r}")
         self.values.update(changes)
         return SetParametersResult(successful=True)
 
