@@ -176,8 +176,11 @@ def test_flood_of_malformed_actions_sim_keeps_its_rate_rejects_and_counts(tmp_pa
     pub = probe.publisher(Action, "action")
     policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt),
                                                            "stats_file": str(tmp_path / "policy.json")})
+    # The probe reads observations and publishes actions, so it looks like a policy to the sim:
+    # min_subscribers 2 makes the sim wait for policy_node's reader too (sim_node, which no
+    # longer imports torch, is up long before policy_node is).
     sim = NodeProcess("sim_node", domain, tmp_path, {
-        "env_id": "HalfCheetah-v5", "mode": "realtime", "rate_hz": 100.0,
+        "env_id": "HalfCheetah-v5", "mode": "realtime", "rate_hz": 100.0, "min_subscribers": 2,
         "stats_file": str(tmp_path / "sim.json")})
     sent = 0
     try:
