@@ -13,7 +13,7 @@ PREFIX=${PREFIX:-$ROOT/.venv}
 
 mkdir -p "$PREFIX/share/ament_index/resource_index/packages" "$PREFIX/share/ddpg_ros" "$PREFIX/lib/ddpg_ros"
 : > "$PREFIX/share/ament_index/resource_index/packages/ddpg_ros"
-cp ddpg_ros/ros/ament_package.xml "$PREFIX/share/ddpg_ros/package.xml"
+cp ros_package/package.xml "$PREFIX/share/ddpg_ros/package.xml"
 # Links to each launch file, as colcon's --symlink-install makes (edits need no new setup). Not
 # one link to the folder: ros2 launch finds files with os.walk, which does not enter linked folders.
 rm -rf "$PREFIX/share/ddpg_ros/launch"

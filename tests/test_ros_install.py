@@ -124,3 +124,29 @@ def test_launch_files_are_installed_in_the_share_directory(ament_prefix):
     compile(source, "loop.launch.py", "exec")
     for argument in ("namespace", "env_id", "rate_hz", "mode", "checkpoint", "exploration", "record", "params_file"):
         assert f'"{argument}":' in source
+
+
+def test_colcon_builds_the_package_with_its_launch_files(tmp_path):
+    """In a ROS workspace, `colcon build` finds both packages (ros_package/ beside msgs_schema/,
+    neither inside the other) and installs ddpg_ros as `ros2 run` and `ros2 launch` expect."""
+    src = tmp_path / "ws" / "src" / "ddpg_ros"
+    tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout
+    for name in tracked.split():
+        (src / name).parent.mkdir(parents=True, exist_ok=True)
+        (src / name).write_bytes((ROOT / name).read_bytes())
+    colcon = [str(Path(sys.executable).parent / "colcon")]
+    listed = subprocess.run([*colcon, "list"], cwd=tmp_path / "ws", capture_output=True, text=True, check=True)
+    assert {line.split()[0] for line in listed.stdout.splitlines()} == {"ddpg_ros", "ddpg_ros_msgs"}
+    # The message package is already installed in this environment; its CMake build is
+    # scripts/build_msgs.sh's to test.
+    built = subprocess.run([*colcon, "build", "--packages-ignore", "ddpg_ros_msgs"], cwd=tmp_path / "ws",
+                           capture_output=True, text=True, timeout=300)
+    assert built.returncode == 0, built.stdout + built.stderr
+    prefix = tmp_path / "ws" / "install" / "ddpg_ros"
+    for name in ("loop.launch.py", "loop.yaml"):
+        assert (prefix / "share" / "ddpg_ros" / "launch" / name).read_text() == (ROOT / "launch" / name).read_text()
+    assert (prefix / "share" / "ddpg_ros" / "package.xml").is_file()
+    assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / "ddpg_ros").is_file()
+    usage = subprocess.run([str(prefix / "lib" / "ddpg_ros" / "sim_node"), "--help"], capture_output=True, text=True,
+                           timeout=60, env={**os.environ, "PYTHONPATH": str(next(prefix.glob("lib/python*/site-packages")))})
+    assert usage.returncode == 0 and usage.stdout.startswith("usage: sim_node"), usage.stderr

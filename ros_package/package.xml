@@ -1,7 +1,9 @@
 <?xml version="1.0"?>
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
-<!-- Installed as share/ddpg_ros/package.xml by scripts/install_ament.sh. Not named
-     package.xml in the tree: colcon would then take the folder for a package. -->
+<!-- The ament_python package of ddpg_ros for colcon workspaces (built by setup.py beside it,
+     from the code at the repository root); `make setup` installs this file as
+     share/ddpg_ros/package.xml for pip installs. It lives in a folder of its own because
+     colcon finds no package inside another: at the root it would hide msgs_schema/. -->
 <package format="3">
   <name>ddpg_ros</name>
   <version>0.1.0</version>

@@ -1,0 +1,39 @@
+"""ddpg_ros as an ament_python package, for `colcon build` in a ROS 2 workspace.
+
+The code, the executables and the version are the repository root's (pyproject.toml, read
+here so they are written down once); this adds what colcon's ament_python layout needs: the
+ament index marker, package.xml and the launch files under share/ddpg_ros, and the
+executables under lib/ddpg_ros (setup.cfg), where `ros2 run` and `ros2 launch` look. Python
+dependencies (torch, mujoco, gymnasium, ...) are pip's to install, as for any ROS package
+that needs them; `make setup` does it for a checkout.
+"""
+
+import tomllib
+from pathlib import Path
+
+from setuptools import find_packages, setup
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+PROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+PACKAGE = "ddpg_ros"
+PROGRAMS = ["ddpg_ros*", "sim_node*", "policy_node*", "recorder*", "launcher*", "latency*", "trainer*", "demo*"]
+
+
+setup(
+    name=PACKAGE,
+    version=PROJECT["version"],
+    description=PROJECT["description"],
+    license=PROJECT["license"],
+    package_dir={"": ".."},
+    packages=find_packages(str(ROOT), include=PROGRAMS),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+        ("share/" + PACKAGE + "/launch",
+         sorted(f"../launch/{p.name}" for p in (ROOT / "launch").iterdir() if p.suffix in (".py", ".yaml"))),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    entry_points={"console_scripts": [f"{name} = {target}" for name, target in PROJECT["scripts"].items()]},
+)
