@@ -15,9 +15,10 @@ from setuptools import find_packages, setup
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
-PROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())
+PROJECT = PYPROJECT["project"]
+PACKAGES = PYPROJECT["tool"]["setuptools"]["packages"]["find"]["include"]  # the library and each program
 PACKAGE = "ddpg_ros"
-PROGRAMS = ["ddpg_ros*", "sim_node*", "policy_node*", "recorder*", "launcher*", "latency*", "trainer*", "demo*"]
 
 
 setup(
@@ -26,7 +27,7 @@ setup(
     description=PROJECT["description"],
     license=PROJECT["license"],
     package_dir={"": ".."},
-    packages=find_packages(str(ROOT), include=PROGRAMS),
+    packages=find_packages(str(ROOT), include=PACKAGES),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
