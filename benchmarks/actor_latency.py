@@ -1,8 +1,9 @@
-"""Actor inference latency: one observation at a time, numpy views against torch, per preset.
+"""Actor inference latency: one observation at a time, numpy views against torch and onnxruntime.
 
 The design's goal: p99 under 50 us for the 256-256 actor on policy_node's single-threaded
-path. Both backends of ddpg_ros.fast_actor.numpy_forward run here one after the other on the
-same module (an untrained actor, HalfCheetah-v5's sizes by default), in two regimes:
+path. Both backends of ddpg_ros.fast_actor.numpy_forward, and the graph `trainer export
+--onnx` writes run under onnxruntime (one thread), run here one after the other on the same
+module (an untrained actor, HalfCheetah-v5's sizes by default), in two regimes:
   hot     back-to-back calls: the cost of the arithmetic and the dispatch;
   idle    one call after each --idle-ms of sleep, as in a control loop between observations:
           the caches and the core have cooled down, which is what policy_node's
@@ -26,6 +27,22 @@ from ddpg_ros.config import PRESETS, make_config
 from ddpg_ros.fast_actor import NumpyActor, TorchActor
 from ddpg_ros.networks import Actor
 from ddpg_ros.ros.stats import Samples
+
+
+def onnxruntime_forward(actor: Actor, obs_dim: int, act_dim: int):
+    """The graph `trainer export --onnx` writes for this actor (bounds +-1), under onnxruntime,
+    one thread: what a C++ controller would run, called from Python one observation at a time."""
+    import onnxruntime
+
+    from ddpg_ros.checkpoint import PolicyMeta
+    from trainer.export import EnvUnitsPolicy, onnx_bytes
+
+    meta = PolicyMeta("benchmark", obs_dim, act_dim, [-1.0] * act_dim, [1.0] * act_dim, make_config("modern"))
+    options = onnxruntime.SessionOptions()
+    options.intra_op_num_threads = options.inter_op_num_threads = 1
+    session = onnxruntime.InferenceSession(onnx_bytes(EnvUnitsPolicy(actor, meta), meta), options,
+                                           providers=["CPUExecutionProvider"])
+    return lambda obs: session.run(None, {"observation": obs.reshape(1, -1)})[0]
 
 
 def time_calls(forward, obs: np.ndarray, calls: int, idle_s: float) -> dict[str, float]:
@@ -59,7 +76,8 @@ def main() -> int:
         net = make_config(preset).network
         torch.manual_seed(0)
         actor = Actor(args.obs_dim, args.act_dim, net).eval()
-        backends = {"torch": TorchActor(actor, args.obs_dim), "numpy": NumpyActor.compile(actor, args.obs_dim)}
+        backends = {"torch": TorchActor(actor, args.obs_dim), "numpy": NumpyActor.compile(actor, args.obs_dim),
+                    "onnxruntime": onnxruntime_forward(actor, args.obs_dim, args.act_dim)}
         if backends["numpy"] is None:
             print(f"{preset}: no numpy translation of this actor; torch only")
             del backends["numpy"]
@@ -70,12 +88,13 @@ def main() -> int:
             hot = time_calls(forward, obs, args.calls, 0.0)
             idle = time_calls(forward, obs, args.idle_calls, args.idle_ms / 1e3)
             results[name] = hot
-            print(f"  {name:>5}  hot p50 {hot['p50']:6.1f} us  p99 {hot['p99']:6.1f} us  max {hot['max']:7.1f} us"
+            print(f"  {name:>11}  hot p50 {hot['p50']:6.1f} us  p99 {hot['p99']:6.1f} us  max {hot['max']:7.1f} us"
                   f"   after {args.idle_ms:g} ms idle: p50 {idle['p50']:6.1f} us  p99 {idle['p99']:6.1f} us")
         if "numpy" in results:
             numpy_hot_p99[preset] = results["numpy"]["p99"]
-            print(f"  torch / numpy: p50 {results['torch']['p50'] / results['numpy']['p50']:.2f}x,"
-                  f" p99 {results['torch']['p99'] / results['numpy']['p99']:.2f}x")
+            for other in ("torch", "onnxruntime"):
+                print(f"  {other} / numpy: p50 {results[other]['p50'] / results['numpy']['p50']:.2f}x,"
+                      f" p99 {results[other]['p99'] / results['numpy']['p99']:.2f}x")
     if "modern" in numpy_hot_p99:
         met = numpy_hot_p99["modern"] <= args.goal_us
         print(f"goal: modern actor hot p99 {numpy_hot_p99['modern']:.1f} us {'<=' if met else '>'} {args.goal_us:g} us")

@@ -1,4 +1,4 @@
-"""`trainer`: train DDPG in-process on gymnasium (`gym`), offline from bags (`bags`), or evaluate a policy file (`eval`).
+"""`trainer`: train DDPG in-process on gymnasium (`gym`), offline from bags (`bags`), evaluate a policy file (`eval`), or export it to ONNX (`export`).
 
 Every bad input is reported as `trainer: error: ...` with exit status 2, before
 anything on disk is touched.
@@ -190,6 +190,16 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_export(args: argparse.Namespace) -> int:
+    from trainer.export import export_onnx
+
+    result = export_onnx(args.checkpoint, args.onnx, samples=args.check_samples)
+    print(f"wrote {result.path} ({result.size_bytes / 1e3:.0f} kB): observation in, action in env units out; "
+          f"onnxruntime against torch over {result.samples} random observations: largest difference "
+          f"{result.max_abs_difference:.2g}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trainer", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -237,13 +247,20 @@ def build_parser() -> argparse.ArgumentParser:
     eval_p.add_argument("--episodes", type=int, default=10)
     eval_p.add_argument("--seed", type=int, default=0)
     eval_p.set_defaults(func=cmd_eval)
+
+    export_p = sub.add_parser("export", help="the actor as an ONNX graph (actions in env units), checked with onnxruntime")
+    export_p.add_argument("checkpoint", type=Path, help="a policy file (actor.safetensors)")
+    export_p.add_argument("--onnx", type=Path, required=True, metavar="FILE", help="the .onnx file to write")
+    export_p.add_argument("--check-samples", type=int, default=1000, help="random observations to compare on")
+    export_p.set_defaults(func=cmd_export)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    for name in ("steps", "eval_every", "eval_episodes", "episodes", "updates", "export_every", "log_every"):
+    for name in ("steps", "eval_every", "eval_episodes", "episodes", "updates", "export_every", "log_every",
+                 "check_samples"):
         if getattr(args, name, 1) is not None and getattr(args, name, 1) < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1")
     keep_freed_memory()
