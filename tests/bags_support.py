@@ -86,6 +86,7 @@ def make_loop(
     start_ns: int = 1_000_000_000,
     period_ns: int = 1_000_000,
     dim: int = OBS_DIM,
+    act_dim: int = ACT_DIM,
 ) -> Loop:
     loop = Loop()
     now = start_ns
@@ -100,7 +101,7 @@ def make_loop(
             now += period_ns // 2
             if not last:
                 if (e, t) not in drop_act:
-                    loop.messages.append((f"{namespace}/action", ACT, act_cdr(e, t), now))
+                    loop.messages.append((f"{namespace}/action", ACT, act_cdr(e, t, dim=act_dim), now))
                 if not {(e, t), (e, t + 1)} & drop_obs and (e, t) not in drop_act and (e, t + 1) not in fallback:
                     loop.expected.append((e, t))
             now += period_ns - period_ns // 2

@@ -209,3 +209,15 @@ def test_fused_update_equals_the_plain_algorithm():
             torch.testing.assert_close(p, q, atol=1e-6, rtol=1e-5)
     # ...and the comparison is not vacuous: the weights did move.
     assert not torch.allclose(next(agent.actor.parameters()), next(DDPGAgent(5, 2, agent.config, 0).actor.parameters()))
+
+
+def test_action_scaler_maps_the_agents_range_onto_the_bounds_and_back():
+    from ddpg_ros.envs import ActionScaler
+
+    scaler = ActionScaler([-2.0, 0.0], [2.0, 10.0])  # Pendulum's +-2 and an asymmetric [0, 10]
+    np.testing.assert_allclose(scaler.to_env(np.array([-1.0, -1.0])), [-2.0, 0.0])
+    np.testing.assert_allclose(scaler.to_env(np.array([1.0, 0.0])), [2.0, 5.0])
+    np.testing.assert_allclose(scaler.to_env(np.array([3.0, -7.0])), [2.0, 0.0])  # clamped into the bounds
+    env_units = np.array([[-1.5, 2.5], [0.5, 9.0]])
+    np.testing.assert_allclose(scaler.to_normalised(env_units), [[-0.75, -0.5], [0.25, 0.8]])
+    np.testing.assert_allclose(scaler.to_env(scaler.to_normalised(env_units[0])), env_units[0])

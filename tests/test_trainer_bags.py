@@ -210,3 +210,21 @@ def test_bad_arguments_fail_clearly_and_write_nothing(tmp_path, trainer, args, m
     assert result.returncode == 2, result.stdout + result.stderr
     assert message in result.stderr
     assert not out.exists()
+
+
+def test_recorded_env_unit_actions_are_normalised_into_the_agents_range(tmp_path):
+    # Pendulum's sizes (obs 3, act 1) and bounds (+-2): a recorded action of -1.5 N m is the
+    # agent's -0.75, and one beyond the bounds is clipped to -1. HalfCheetah (+-1) cannot tell.
+    from bags_support import act_value
+    from trainer.bags_loop import BagsRunOptions, BagsTrainer
+
+    loop = make_loop([Episode(50), Episode(50), Episode(50)], act_dim=1)
+    with BagWriter(tmp_path / "bag") as writer:
+        write_loop(writer, loop)
+    run = BagsTrainer([tmp_path / "bag"], tmp_path / "out", make_config("modern"), "Pendulum-v1",
+                      BagsRunOptions(updates=1, progress=False))
+    assert run.ingest(final=True) == len(loop.expected)
+    recorded = np.array([act_value(e, t, 1) for e, t in loop.expected])  # episode 2: -2.0 .. -2.49
+    stored = run.replay.actions[:len(recorded)].numpy()
+    np.testing.assert_allclose(stored, np.clip(recorded / 2.0, -1.0, 1.0), atol=1e-6)
+    assert stored.min() == -1.0 and (np.abs(recorded) > 1.0).any()
