@@ -62,7 +62,7 @@ class PolicyNode(Node):
         self.policy = self.reloader.load()  # a bad file at start-up is fatal: CheckpointError
         self.policy_version = 1
         try:
-            self.exploration = self._make_exploration()
+            self.exploration = self._make_exploration(self.policy, self.policy_version, self._noise)
         except ValueError as exc:
             raise ConfigError(str(exc)) from exc
         self.warned_env = set()
@@ -113,15 +113,15 @@ class PolicyNode(Node):
                 return f"checkpoint not loaded, keeping {self.reloader.path}: {exc}"
         exploration = self.exploration
         noise = (values["exploration"], values["exploration_sigma"], values["ou_theta"])
-        if policy is not self.policy or noise != (self.exploration_kind, self.exploration_sigma, self.ou_theta):
+        version = self.policy_version + (policy is not self.policy)
+        if policy is not self.policy or noise != self._noise:
             try:
-                exploration = Exploration(*noise[:2], policy, seed=self.seed + self.policy_version + 1,
-                                          ou_theta=noise[2])
+                exploration = self._make_exploration(policy, version, noise)
             except ValueError as exc:
                 return str(exc)
         if policy is not self.policy:
-            self.reloader, self.policy, self.policy_version = reloader, policy, self.policy_version + 1
-            self.get_logger().info(f"policy version {self.policy_version} from {reloader.path}")
+            self.reloader, self.policy, self.policy_version = reloader, policy, version
+            self.get_logger().info(f"policy version {version} from {reloader.path}")
         self.exploration = exploration
         self.exploration_kind, self.exploration_sigma, self.ou_theta = noise
         self.checkpoint = values["checkpoint"]
@@ -129,9 +129,15 @@ class PolicyNode(Node):
         self.stale_after = values["stale_after"]
         return None
 
-    def _make_exploration(self) -> Exploration:
-        return Exploration(self.exploration_kind, self.exploration_sigma, self.policy,
-                           seed=self.seed + self.policy_version, ou_theta=self.ou_theta)
+    @property
+    def _noise(self) -> tuple[str, float, float]:
+        """The running exploration's (kind, sigma, ou_theta)."""
+        return self.exploration_kind, self.exploration_sigma, self.ou_theta
+
+    def _make_exploration(self, policy, version: int, noise: tuple[str, float, float]) -> Exploration:
+        """Exploration with `policy`, its noise seeded per policy version (ValueError for a bad noise)."""
+        kind, sigma, ou_theta = noise
+        return Exploration(kind, sigma, policy, seed=self.seed + version, ou_theta=ou_theta)
 
     # --- the hot path --------------------------------------------------------------
     def _skip(self, reason: str, text: str) -> None:
@@ -193,7 +199,7 @@ class PolicyNode(Node):
             return False, text
         self.policy = new
         self.policy_version += 1
-        self.exploration = self._make_exploration()
+        self.exploration = self._make_exploration(new, self.policy_version, self._noise)
         text = (f"policy version {self.policy_version} from {self.reloader.path} "
                 f"(trained {new.meta.step} steps, loaded in {self.reloader.last_load_ms:.1f} ms)")
         self.get_logger().info(text)

@@ -68,6 +68,13 @@ def usage(prog: str, summary: str, specs: tuple[ParameterSpec, ...]) -> str:
     return "\n".join(lines)
 
 
+def _as_declared_type(spec: ParameterSpec, given: Parameter) -> Parameter:
+    """An integer given for a double parameter, as that double; anything else as given."""
+    if isinstance(spec.default, float) and given.type_ == Parameter.Type.INTEGER:
+        return Parameter(given.name, Parameter.Type.DOUBLE, float(given.value))
+    return given
+
+
 class NodeParameters:
     """Declares `specs` on `node` and keeps their current values (`params[name]`)."""
 
@@ -93,8 +100,8 @@ class NodeParameters:
         descriptor = ParameterDescriptor(description=spec.description, read_only=not spec.live)
         overrides = self.node._parameter_overrides  # rclpy's -p / --params-file values, by name
         given = overrides.get(spec.name)
-        if isinstance(spec.default, float) and given is not None and given.type_ == Parameter.Type.INTEGER:
-            overrides[spec.name] = Parameter(spec.name, Parameter.Type.DOUBLE, float(given.value))
+        if given is not None:
+            overrides[spec.name] = _as_declared_type(spec, given)
         try:
             return self.node.declare_parameter(spec.name, spec.default, descriptor).value
         except (InvalidParameterTypeException, InvalidParameterValueException):
@@ -107,14 +114,8 @@ class NodeParameters:
         return check(value) if check is not None and value is not None else None
 
     def _as_declared_types(self, params: list[Parameter]) -> list[Parameter]:
-        """An integer for a double parameter becomes that double (`ros2 param set ... rate_hz 50`)."""
-        out = []
-        for p in params:
-            spec = self.specs.get(p.name)
-            if spec is not None and isinstance(spec.default, float) and p.type_ == Parameter.Type.INTEGER:
-                p = Parameter(p.name, Parameter.Type.DOUBLE, float(p.value))
-            out.append(p)
-        return out
+        """Live changes as `_as_declared_type` makes them (`ros2 param set ... rate_hz 50`)."""
+        return [_as_declared_type(self.specs[p.name], p) if p.name in self.specs else p for p in params]
 
     def _on_set(self, params: list[Parameter]) -> SetParametersResult:
         changes = {p.name: p.value for p in params if p.name in self.specs}
