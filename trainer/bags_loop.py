@@ -132,7 +132,7 @@ class TrainStats:
                    actor_loss=round(actor_loss, 5), q_mean=round(q_mean, 4),
                    updates_per_s=round(since / max(now - self.window_start, 1e-9), 1),
                    wall_s=round(now - self.start, 2))
-        self.window_start, self.window_update = time.monotonic(), update
+        self.begin(update)
         self.writer.writerow(row)
         self.file.flush()
         return row
@@ -249,7 +249,7 @@ class BagsTrainer:
         bar.set_postfix_str(f"data {self.transitions}", refresh=False)
         return not self._starved()
 
-    def _log_statistics(self, stats: "TrainStats", bar) -> None:
+    def _log_statistics(self, stats: TrainStats, bar) -> None:
         u = self.update
         row = stats.write(u, self.transitions, float(self.agent.last_critic_loss),
                           float(self.agent.last_actor_loss), self.q_mean())
@@ -260,7 +260,7 @@ class BagsTrainer:
                      f"  actor loss {row['actor_loss']:9.3f}  Q {row['q_mean']:9.3f}"
                      f"  ({row['updates_per_s']:.0f} upd/s)")
 
-    def _train(self, curve: LearningCurve | None, stats: "TrainStats", start: float) -> str:
+    def _train(self, curve: LearningCurve | None, stats: TrainStats, start: float) -> str:
         """Updates until a stop condition; what stopped them."""
         opt = self.opt
         bar = tqdm(total=opt.updates, initial=self.update, disable=not opt.progress, unit="upd",
