@@ -109,12 +109,16 @@ class Recorder(Node):
         self.declared: set[str] = set()
         self.incompatible: Counter[str] = Counter()
         self.lost: Counter[str] = Counter()
+        self.matched: Counter[str] = Counter()  # publishers matched per topic, as last reported
 
         for resolved, given in self.topics.items():
             if given in LOOP_TOPICS:
                 # The loop's topics are known: subscribe now, so the first message is not missed.
                 self._subscribe(resolved, LOOP_TOPICS[given], expected=loop_qos.STREAM_PUBLISHER)
         self.create_timer(self.flush_period, self.writer.flush)
+        # The matched event alone is not enough: under load a match was seen to raise no event
+        # (the sim listed this recorder as a subscriber, the recorder never logged the match).
+        self.create_timer(settings["discovery_period"], self._poll_matches)
         if len(self.subscriptions_) < len(self.topics):
             self.create_timer(settings["discovery_period"], self._discover)
             self._discover()
@@ -150,8 +154,17 @@ class Recorder(Node):
                                f"{qos.durability.name.lower()}, depth {qos.depth})")
 
     def _on_matched(self, topic: str, event) -> None:
-        if event.current_count_change > 0:
-            self.get_logger().info(f"{topic}: publisher matched ({event.current_count} now)")
+        self._report_matches(topic, event.current_count)
+
+    def _poll_matches(self) -> None:
+        for topic, subscription in self.subscriptions_.items():
+            self._report_matches(topic, subscription.get_publisher_count())
+
+    def _report_matches(self, topic: str, count: int) -> None:
+        """Log each new match once, whether the event or the poll saw it first."""
+        if count > self.matched[topic]:
+            self.get_logger().info(f"{topic}: publisher matched ({count} now)")
+        self.matched[topic] = count
 
     def _on_lost(self, topic: str, event) -> None:
         # The middleware saw messages it could not deliver (never with reliable publishers).
