@@ -13,10 +13,11 @@ default 10000: ten seconds of a 1 kHz topic), which the loop's reliable publishe
 10000) back up. Where publishers already exist their offered QoS decides (best effort if any
 offers only that, since a reliable subscription would not match it; transient local only if
 all offer it); the extra topics are subscribed to once a publisher appears, as rosbag2 does.
-The loop's topics are subscribed to at once with the loop's publisher QoS (transient local),
-so a recorder matched a few seconds after the loop started (all nodes starting at once, as
-the demo does, took up to 3 s to match) still gets the first messages from the publishers'
-history.
+The loop's topics are subscribed to at once with the loop's publisher QoS (volatile: a
+late joiner gets current data, not a replay). To have the first message, start the sim with
+wait_for_recorder: the recorder reports on /diagnostics (`<node>: recording`, loop_matched)
+once every loop topic has a matched publisher, and the sim waits for that (all nodes
+starting at once on 2 loaded cores took up to 3 s to match).
 What the publishers offered is written into the bag (metadata.yaml and the MCAP channel),
 taken from the graph when a topic's first message arrives.
 
@@ -42,6 +43,7 @@ from collections import Counter
 from datetime import datetime
 from pathlib import Path
 
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -50,7 +52,7 @@ from rclpy.qos import QoSProfile
 
 from ddpg_ros.atomic import atomic_write_text
 from ddpg_ros.bags import ACTION_TYPE, OBSERVATION_TYPE, BagWriter, BagWriterError, QosProfile
-from ddpg_ros.ros import names
+from ddpg_ros.ros import diagnostics, names
 from ddpg_ros.ros import qos as loop_qos
 from ddpg_ros.ros.node_main import ConfigError, run_node
 from ddpg_ros.ros.parameters import NodeParameters, ParameterSpec, at_least, one_of, positive
@@ -80,6 +82,7 @@ PARAMETERS = (
     ParameterSpec("qos_depth", 10000, "queue depth of every subscription", check=at_least(1)),
     ParameterSpec("stats_file", "", "write message counts as JSON here at exit"),
     ParameterSpec("record_loop", True, "record observation and action (false: only 'topics')"),
+    ParameterSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages", check=positive),
 )
 
 
@@ -119,6 +122,8 @@ class Recorder(Node):
         # The matched event alone is not enough: under load a match was seen to raise no event
         # (the sim listed this recorder as a subscriber, the recorder never logged the match).
         self.create_timer(settings["discovery_period"], self._poll_matches)
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, loop_qos.DIAGNOSTICS_QOS)
+        self.create_timer(settings["diagnostics_period"], self._publish_diagnostics)
         if len(self.subscriptions_) < len(self.topics):
             self.create_timer(settings["discovery_period"], self._discover)
             self._discover()
@@ -162,9 +167,29 @@ class Recorder(Node):
 
     def _report_matches(self, topic: str, count: int) -> None:
         """Log each new match once, whether the event or the poll saw it first."""
+        if count == self.matched[topic]:
+            return
         if count > self.matched[topic]:
             self.get_logger().info(f"{topic}: publisher matched ({count} now)")
         self.matched[topic] = count
+        self._publish_diagnostics()  # at once: a sim may be waiting for loop_matched
+
+    def _publish_diagnostics(self) -> None:
+        loop_topics = [t for t, given in self.topics.items() if given in LOOP_TOPICS]
+        unmatched = [t for t in loop_topics if self.matched[t] == 0]
+        values = {diagnostics.LOOP_MATCHED: str(bool(loop_topics) and not unmatched).lower(), "bag": str(self.path)}
+        for topic in self.topics:
+            values[f"{topic} publishers"] = self.matched[topic]
+            values[f"{topic} messages"] = self.counts[topic]
+        level, message = diagnostics.OK, "recording"
+        if self.incompatible or self.lost:
+            level, message = diagnostics.WARN, (f"incompatible QoS on {sorted(self.incompatible)}, "
+                                                f"lost in the middleware on {sorted(self.lost)}")
+        elif unmatched:
+            message = f"no publisher matched yet on {unmatched}"
+        status = diagnostics.status(f"{self.get_fully_qualified_name()}: {diagnostics.RECORDING}",
+                                    "recorder", values, level, message)
+        self.diag_pub.publish(diagnostics.array(self, [status]))
 
     def _on_lost(self, topic: str, event) -> None:
         # The middleware saw messages it could not deliver (never with reliable publishers).

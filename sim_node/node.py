@@ -44,18 +44,17 @@ from ddpg_ros.ros.node_main import ConfigError, run_node
 from ddpg_ros.ros.parameters import NodeParameters
 from ddpg_ros.ros.stamps import stamp_ns, time_msg
 from ddpg_ros.ros.stats import Samples
-from sim_node import action_gate
+from sim_node import action_gate, peers
 from sim_node.action_gate import ActionGate
 from sim_node.joints import MujocoJoints
 from sim_node.parameters import PARAMETERS
 
-UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"  # rmw's name for an endpoint whose node is not yet known
 # Time step of envs without env.dt (MountainCarContinuous) when no rate_hz is given.
 DEFAULT_DT = 0.02
 
 
-def _names(nodes: set) -> str:
-    return ", ".join(sorted(f"{ns.rstrip('/')}/{name}" for ns, name in nodes))
+def _names(nodes: set[str]) -> str:
+    return ", ".join(sorted(nodes)) or "-"
 
 
 class SimNode(Node):
@@ -134,6 +133,7 @@ class SimNode(Node):
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
         self.lean = LeanWait(self.context, [self.action_sub])
+        self.recorder_reports = peers.RecorderReports(self) if self.wait_for_policy and self.wait_for_recorder else None
 
     def _init_loop_state(self) -> None:
         self.episode = -1
@@ -281,32 +281,23 @@ class SimNode(Node):
             truncated = True
         self._publish(obs, reward, terminated, truncated, fallback_action)
 
-    def _peers(self) -> tuple[set, set]:
-        """(nodes that answer: publish actions and read observations, nodes that record: read both).
-
-        Endpoints seen before their node's name carry a placeholder name; they prove nothing."""
-        def nodes(endpoints) -> set:
-            return {(i.node_namespace, i.node_name) for i in endpoints if i.node_name != UNKNOWN_NODE_NAME}
-
-        listening = nodes(self.get_subscriptions_info_by_topic(self.obs_pub.topic_name))
-        answering = nodes(self.get_publishers_info_by_topic(self.action_sub.topic_name)) & listening
-        recording = nodes(self.get_subscriptions_info_by_topic(self.action_sub.topic_name)) & listening
-        return answering, recording - answering
-
     def _ready(self) -> tuple[bool, str]:
         """Whether the loop may start, and what it waits for (or found)."""
         subscribers = self.obs_pub.get_subscription_count()
         answerers = self.action_sub.get_publisher_count()
-        answering, recording = self._peers()
+        answering, recording = peers.policies_and_recorders(self, self.obs_pub.topic_name,
+                                                            self.action_sub.topic_name)
         wanted = "a policy: a node that subscribes to 'observation' and publishes 'action'"
+        recorders_ready = set()
         if self.wait_for_recorder:
-            wanted += "; and a recorder: another node that subscribes to both"
+            wanted += "; and a recorder: another node that subscribes to both, matched to both publishers"
+            recorders_ready = self.recorder_reports.ready(recording)
         found = (f"{subscribers} observation subscribers, {answerers} action publishers; "
-                 f"policy {_names(answering) or '-'}, recorder {_names(recording) or '-'}")
+                 f"policy {_names(answering)}, recorder {_names(recording)} (ready: {_names(recorders_ready)})")
         # Matched endpoints (not just graph entries): the counts are of our own matched peers.
         needed = max(self.min_subscribers, 2 if self.wait_for_recorder else 1)
         ready = (subscribers >= needed and answerers > 0 and bool(answering)
-                 and (bool(recording) or not self.wait_for_recorder))
+                 and (bool(recorders_ready) or not self.wait_for_recorder))
         return ready, (found if ready else f"waiting for {wanted} ({found} so far)")
 
     def _wait_for_policy(self, stop) -> None:
@@ -320,6 +311,8 @@ class SimNode(Node):
                 end = time.monotonic() + 0.5
                 while time.monotonic() < end:
                     self.executor_.spin_once(timeout_sec=end - time.monotonic())
+                if self.recorder_reports:
+                    self.recorder_reports.close()
                 return
             if time.monotonic() - last_log > 5.0:
                 self.get_logger().info(text + " (wait_for_policy:=false starts without one)")

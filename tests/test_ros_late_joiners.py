@@ -1,5 +1,6 @@
 """What a subscriber that comes late sees (`ros2 topic echo`, Foxglove, a second recorder):
-current data; and a recorder the sim is told to wait for still has the loop's first message."""
+current data; and a recorder the sim is told to wait for still has the loop's first message
+(the sim waits until the recorder reports on /diagnostics that its publishers are matched)."""
 
 from __future__ import annotations
 
@@ -73,4 +74,48 @@ def test_the_recorder_the_sim_waits_for_has_the_first_message(tmp_path):
     observations = [(m.episode, m.step) for _, m in recorded["/observation"]]
     assert observations[0] == (0, 0)
     assert len(observations) == stats["steps"] + stats["episodes"]  # every observation published
-    assert (0, 0) in {(m.episode, m.step) for _, m in recorded["/action"]}
+    # The policy's answers too: the recorder said it had matched the action publisher before the
+    # sim started (a CI run without that handshake lost the first 170 of 301 actions).
+    actions = {(m.episode, m.step) for _, m in recorded["/action"]}
+    assert {(0, step) for step in range(10)} <= actions, sorted(actions)[:10]
+
+
+def recording_status(matched: bool):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from ddpg_ros.ros import diagnostics
+
+    status = diagnostics.status(f"/probe: {diagnostics.RECORDING}", "recorder",
+                                {diagnostics.LOOP_MATCHED: str(matched).lower()})
+    return DiagnosticArray(status=[status])
+
+
+def test_the_sim_waits_until_the_recorder_reports_its_publishers_matched(tmp_path):
+    from ddpg_ros_msgs.msg import Action
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from ddpg_ros.ros import qos
+
+    domain = new_domain()
+    ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
+    sim = NodeProcess("sim_node", domain, tmp_path, {"env_id": "Pendulum-v1", "mode": "lockstep",
+                                                     "wait_for_recorder": True})
+    policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt)})
+    probe = Probe(domain)  # subscribes to both topics, as a recorder does, and reports on /diagnostics
+    try:
+        observations = probe.record(Observation, "/observation")
+        probe.record(Action, "/action")
+        diag = probe.node.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS_QOS)
+        probe.spin_until(lambda: "waiting for" in sim.log() and "recorder /probe" in sim.log(), 60,
+                         "the sim to see the probe as a recorder")
+        for _ in range(6):  # 3 s of 'not matched yet', less than the grace given a silent recorder
+            diag.publish(recording_status(matched=False))
+            probe.spin_for(0.5)
+        assert not observations, "the sim started before the recorder reported its publishers matched"
+        probe.spin_until(lambda: (diag.publish(recording_status(matched=True)), observations)[1], 30,
+                         "observations once the recorder reports loop_matched")
+        assert "ready: /probe" in sim.log()
+    finally:
+        probe.close()
+        policy.stop()
+        sim.stop()

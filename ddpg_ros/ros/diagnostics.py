@@ -8,6 +8,11 @@ OK = DiagnosticStatus.OK
 WARN = DiagnosticStatus.WARN
 ERROR = DiagnosticStatus.ERROR
 
+# The recorder's status is named "<node>: recording"; its LOOP_MATCHED value is "true" once every
+# loop topic it records has a matched publisher (sim_node's wait_for_recorder waits for that).
+RECORDING = "recording"
+LOOP_MATCHED = "loop_matched"
+
 
 def _fmt(value) -> str:
     if isinstance(value, float):
