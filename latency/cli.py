@@ -11,7 +11,8 @@ In one run, one after the other on the same machine:
    untrained 256-256 actor unless --checkpoint is given: the same compute as a trained
    one), and the recorder with --record, each its own process.
 Latency is what sim_node measures: from publishing observation t to receiving the action
-that echoes its stamp, on its monotonic clock. A miss is a tick without a valid answer
+that echoes its stamp, on its monotonic clock (with --interface ros2_control: from publishing
+joint_states to receiving the Float64MultiArray command that follows). A miss is a tick without a valid answer
 (the floor's: a ping whose echo had not come back by the next ping).
 
 It prints a table (p50, p90, p99, p99.9, max, misses; the loop, the floor, their ratio),
@@ -39,7 +40,7 @@ from ddpg_ros.ros.discovery import localhost_by_default
 from ddpg_ros.ros.launch_description import NodeSpec, apply_overrides
 from ddpg_ros.ros.scheduling import PRIORITY_VARIABLE
 from ddpg_ros.run_files import POLICY_FILE
-from latency.measure import RunError, env_dims, make_actor, measure_floor, measure_loop
+from latency.measure import RunError, env_dims, make_actor, measure_floor, measure_loop, write_interface
 from latency.report import check_budget, histogram, load_average, ratios, summary_ms, table
 
 
@@ -62,6 +63,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--steps", type=int, default=10000, help="steps of the loop (default 10000)")
     parser.add_argument("--floor-steps", type=int, default=None, help="pings of the floor (default: --steps)")
     parser.add_argument("--env", default="HalfCheetah-v5", help="gymnasium env id (default HalfCheetah-v5)")
+    parser.add_argument("--interface", choices=("ddpg_ros", "ros2_control"), default="ddpg_ros",
+                        help="ros2_control: the loop speaks joint_states and forward_command_controller/commands "
+                             "(policy_node with the env's `trainer interface` file); latency is from joint_states "
+                             "published to the command that follows (MuJoCo envs only)")
     parser.add_argument("--record", action="store_true", help="run the recorder too (bag in --out)")
     parser.add_argument("--checkpoint", type=Path, help="actor to run (default: an untrained 256-256 actor)")
     parser.add_argument("--json", type=Path, help="write the results here (default: OUT/latency.json)")
@@ -117,7 +122,7 @@ def build_result(args, env: dict, domain: int, checkpoint: Path, floor: dict, lo
     sim, policy = loop["sim"], loop["policy"]
     result = {
         "config": {"env": args.env, "rate_hz": args.rate, "steps": args.steps, "floor_steps": args.floor_steps,
-                   "record": args.record, "checkpoint": str(checkpoint), "domain": domain, "set": args.set,
+                   "record": args.record, "interface": args.interface, "checkpoint": str(checkpoint), "domain": domain, "set": args.set,
                    "rt_priority": env.get(PRIORITY_VARIABLE, ""), "scheduling": loop.get("scheduling", ""),
                    "cpus": os.cpu_count()},
         "loop": loop["summary"], "floor": floor["summary"],
@@ -160,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
         obs_dim, act_dim = env_dims(args.env)
         checkpoint = args.checkpoint or make_actor(args.out / POLICY_FILE, args.env)
+        args.interface_file = write_interface(args.out, args.env) if args.interface == "ros2_control" else None
     except UserInputError as exc:  # a bad option, --set, env id or --checkpoint
         print(f"latency: error: {exc}", file=sys.stderr)
         return 2

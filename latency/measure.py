@@ -17,8 +17,8 @@ from ddpg_ros.processes import stop_processes
 from ddpg_ros.ros.launch_description import NodeSpec, apply_overrides, command
 from latency.report import summary_ms
 
-# The recorder first and the policy before the sim: the sim waits for a policy, and the
-# recorder's transient-local subscriptions catch up from the first message.
+# The recorder first and the policy before the sim: the sim waits for a policy and, with
+# --record, for the recorder to say it has matched both publishers.
 START_ORDER = {"recorder": 0, "policy_node": 1, "sim_node": 2}
 
 
@@ -44,6 +44,17 @@ def make_actor(path: Path, env_id: str) -> Path:
     cfg = make_config("modern")
     torch.manual_seed(0)
     save_policy(path, Actor(obs_dim, act_dim, cfg.network), PolicyMeta(env_id, obs_dim, act_dim, low, high, cfg))
+    return path
+
+
+def write_interface(work: Path, env_id: str) -> Path:
+    """The env's interface file (joint_states in, forward_command_controller out) in `work`."""
+    from ddpg_ros.atomic import atomic_write_text
+    from ddpg_ros.ros.env_interface import interface_for_env
+    from ddpg_ros.ros.interface_file import dump_interface
+
+    path = work / "interface.yaml"
+    atomic_write_text(path, dump_interface(interface_for_env(env_id)))
     return path
 
 
@@ -109,11 +120,13 @@ def loop_specs(args, work: Path, checkpoint: Path) -> list[NodeSpec]:
     """The loop's nodes, with the files they report into under `work` (old ones removed)."""
     for f in ("sim.json", "policy.json", "recorder.json", "loop_latency.npy"):
         (work / f).unlink(missing_ok=True)
+    interface = getattr(args, "interface_file", None)
     specs = [
         NodeSpec("policy_node", "policy_node", parameters={"checkpoint": str(checkpoint),
-                                                           "stats_file": str(work / "policy.json")}),
+                                                           "stats_file": str(work / "policy.json"),
+                                                           **({"interface": str(interface)} if interface else {})}),
         NodeSpec("sim_node", "sim_node", parameters={
-            "env_id": args.env, "mode": "realtime", "rate_hz": float(args.rate), "max_steps": args.steps,
+            "env_id": args.env, "interface": "ros2_control" if interface else "ddpg_ros", "mode": "realtime", "rate_hz": float(args.rate), "max_steps": args.steps,
             "stats_file": str(work / "sim.json"), "latency_file": str(work / "loop_latency.npy"),
             "stats_window": max(20000, args.steps + 1000), "wait_for_recorder": bool(args.record)}),
     ]

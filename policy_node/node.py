@@ -15,6 +15,7 @@ observation came for a while.
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections import Counter
 from pathlib import Path
@@ -24,10 +25,12 @@ import torch
 from ddpg_ros_msgs.msg import Action, Observation
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
 from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from ddpg_ros.atomic import atomic_write_text
+from ddpg_ros.errors import UserInputError
 from ddpg_ros.checkpoint import CheckpointError
 from ddpg_ros.ros import diagnostics, names, qos
 from ddpg_ros.ros.lean import GcControl, LeanWait
@@ -36,60 +39,144 @@ from ddpg_ros.ros.parameters import NodeParameters
 from ddpg_ros.ros.stamps import stamp_ns
 from ddpg_ros.ros.stats import Samples
 from policy_node.exploration import Exploration
+from ddpg_ros.ros.interface_file import check_against_actor, load_interface
 from policy_node.parameters import PARAMETERS
+from policy_node.reasons import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
 from policy_node.reloader import Reloader
+from policy_node.standard_face import StandardFace
 
-# Reasons an observation is not answered, as counted and shown on /diagnostics.
-WRONG_SIZE = "wrong_size"
-NON_FINITE = "non_finite"
-TOO_OLD = "too_old"
-TERMINAL = "terminal"  # nothing to act on: the sim resets next
+class PolicyNode(LifecycleNodeMixin, Node):
+    """A lifecycle node as ros2_control controllers are. managed:=true: the lifecycle services
+    (~/change_state, ~/get_state) exist, and a manager (`ros2 lifecycle set`, a launch file)
+    configures (load the checkpoint and interface) and activates (answer, command); unmanaged:
+    no lifecycle services, configured and activated at start."""
 
-
-class PolicyNode(Node):
     PARAMETERS = PARAMETERS
 
     def __init__(self):
-        super().__init__("policy_node")
+        Node.__init__(self, "policy_node")
         self._take_parameters(NodeParameters(self, PARAMETERS, apply=self._apply_live))
-        if not self.checkpoint:
-            raise ConfigError("parameter 'checkpoint' is required (-p checkpoint:=/path/actor.safetensors)")
-
+        LifecycleNodeMixin.__init__(self, enable_communication_interface=self.managed)
         # One thread: a 256-256 actor gains nothing from intra-op threads, and they would
         # compete with the sim for the cores and make the latency tail worse.
         torch.set_num_threads(1)
-        self.reloader = Reloader(Path(self.checkpoint).expanduser())
-        self.policy = self.reloader.load()  # a bad file at start-up is fatal: CheckpointError
-        self.policy_version = 1
-        try:
-            self.exploration = self._make_exploration(self.policy, self.policy_version, self._noise)
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from exc
+        self.policy = self.reloader = self.exploration = self.face = self.action_pub = None
+        self.policy_version = 0
+        self.subscriptions_: list = []
+        self.lean: LeanWait | None = None  # while active, with lean_wait
+        self.rate_timer = None
+        self.tick_period, self.next_tick = 0.0, math.inf  # the interface's rate_hz, while active
         self.warned_env = set()
-
-        self.action_pub = self.create_publisher(Action, names.ACTION, qos.STREAM_PUBLISHER)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
         self.create_service(Trigger, names.RELOAD, self._on_reload)
         if not self.lean_wait:
             if self.watch:
                 self.create_timer(self.watch_period, self._poll_checkpoint)
             self.create_timer(self.diag_period, self._publish_diagnostics)
+        self._init_statistics()
+        if not self.managed:
+            self._configure()  # a bad checkpoint or interface at start-up is fatal: exit 2
+        else:
+            self.get_logger().info("managed: waiting to be configured (ros2 lifecycle set <node> configure)")
 
+    def _init_statistics(self) -> None:
         self.answered = 0
         self.last_observation_at: float | None = None  # monotonic
         self.stale = False
         self.stale_episodes = 0  # times the input went stale
         self.skipped = Counter()
+        self.next_skip_log: dict[str, float] = {}  # per reason: when the next line may be logged
         self.compute = Samples(20_000)    # callback entry to publish, seconds
         self.inference = Samples(20_000)  # the actor (and noise) alone, seconds
-        meta = self.policy.meta
+
+    # --- the lifecycle ---------------------------------------------------------------
+    def _configure(self) -> None:
+        """Load the checkpoint, build the exploration and the face (a UserInputError if any fails)."""
+        if not self.checkpoint:
+            raise ConfigError("parameter 'checkpoint' is required (-p checkpoint:=/path/actor.safetensors)")
+        reloader = Reloader(Path(self.checkpoint).expanduser())
+        policy = reloader.load()
+        try:
+            exploration = self._make_exploration(policy, self.policy_version + 1, self._noise)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
+        face = self._make_face(policy) if self.interface_file else None
+        self.reloader, self.policy, self.exploration, self.face = reloader, policy, exploration, face
+        self.policy_version += 1
+        if not face:
+            self.action_pub = self.create_publisher(Action, names.ACTION, qos.STREAM_PUBLISHER)
+        meta = policy.meta
         self.get_logger().info(
-            f"loaded {self.reloader.path} (env {meta.env_id}, obs_dim {meta.obs_dim}, act_dim {meta.act_dim},"
-            f" trained {meta.step} steps), exploration={self.exploration_kind},"
-            f" inference={self.exploration.backend}")
+            f"loaded {reloader.path} (env {meta.env_id}, obs_dim {meta.obs_dim}, act_dim {meta.act_dim},"
+            f" trained {meta.step} steps), exploration={self.exploration_kind}, inference={exploration.backend}"
+            + (f"; interface {self.interface_file}: {self._describe_face()}" if face else ""))
+
+    def _activate(self) -> None:
+        """Subscribe (last, right before answering: with a depth-1 queue, what arrives before
+        would be dropped unanswered)."""
+        self.subscriptions_ = self.face.subscribe() if self.face else [self.create_subscription(
+            Observation, names.OBSERVATION, self._on_observation, qos.CONTROL_SUBSCRIBER)]
+        self.tick_period = self.face.period_s if self.face and not self.face.interface.trigger else 0.0
+        if self.lean_wait:
+            self.lean = LeanWait(self.context, self.subscriptions_)
+            self.next_tick = time.monotonic() + self.tick_period if self.tick_period else math.inf
+        elif self.tick_period:
+            self.rate_timer = self.create_timer(self.tick_period, self.face.tick)
+
+    def _deactivate(self) -> str:
+        """Stop answering; with an interface, send one safe command. What was done, in words."""
+        for subscription in self.subscriptions_:
+            self.destroy_subscription(subscription)
+        self.subscriptions_, self.lean, self.next_tick = [], None, math.inf
+        if self.rate_timer is not None:
+            self.destroy_timer(self.rate_timer)
+            self.rate_timer = None
+        if not self.face:
+            return "no longer answering observations (the sim's fallback applies)"
+        action = self.face.send_safe(self.safe_command, self.policy.scaler)
+        return f"sent one {self.safe_command} command {np.round(action, 4).tolist()} on {self.face.interface.action.topic}"
+
+    def _cleanup(self) -> None:
+        if self.face:
+            self.destroy_publisher(self.face.publisher)
+        if self.action_pub:
+            self.destroy_publisher(self.action_pub)
+        self.policy = self.reloader = self.exploration = self.face = self.action_pub = None
+
+    def on_configure(self, state) -> TransitionCallbackReturn:
+        try:
+            self._configure()
+        except UserInputError as exc:
+            self.get_logger().error(f"configure failed, staying unconfigured: {exc}")
+            return TransitionCallbackReturn.FAILURE
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_activate(self, state) -> TransitionCallbackReturn:
+        self._activate()
+        self.get_logger().info("active: " + ("commanding" if self.face else "answering observations"))
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_deactivate(self, state) -> TransitionCallbackReturn:
+        self.get_logger().info("inactive: " + self._deactivate())
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_cleanup(self, state) -> TransitionCallbackReturn:
+        self._cleanup()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_shutdown(self, state) -> TransitionCallbackReturn:
+        if self.subscriptions_:
+            self.get_logger().info("shutting down: " + self._deactivate())
+        return TransitionCallbackReturn.SUCCESS
+
+    def _state(self) -> str:
+        return "active" if self.subscriptions_ else ("inactive" if self.policy else "unconfigured")
 
     def _take_parameters(self, params: NodeParameters) -> None:
         """The start-up values, as attributes the hot path reads directly."""
+        self.interface_file = params["interface"]
+        self.managed = params["managed"]
+        self.safe_command = params["safe_command"]
         for name in ("checkpoint", "exploration_sigma", "ou_theta", "seed", "watch_period", "stats_file",
                      "stale_after", "lean_wait", "housekeeping_period"):
             setattr(self, name, params[name])
@@ -101,7 +188,16 @@ class PolicyNode(Node):
 
     def _apply_live(self, values: dict) -> str | None:
         """A `ros2 param set` the checks passed: a new checkpoint is loaded and a new exploration
-        built before anything changes; the reason when either fails (the running ones stay)."""
+        built before anything changes; the reason when either fails (the running ones stay).
+        Unconfigured, the values are kept for the next configure."""
+        self.safe_command = values["safe_command"]
+        self.max_age = values["max_observation_age"]
+        self.stale_after = values["stale_after"]
+        if self.policy is None:
+            self.checkpoint = values["checkpoint"]
+            self.exploration_kind, self.exploration_sigma, self.ou_theta = (
+                values["exploration"], values["exploration_sigma"], values["ou_theta"])
+            return None
         reloader, policy = self.reloader, self.policy
         if values["checkpoint"] != self.checkpoint:
             if not values["checkpoint"]:
@@ -125,9 +221,19 @@ class PolicyNode(Node):
         self.exploration = exploration
         self.exploration_kind, self.exploration_sigma, self.ou_theta = noise
         self.checkpoint = values["checkpoint"]
-        self.max_age = values["max_observation_age"]
-        self.stale_after = values["stale_after"]
         return None
+
+    def _make_face(self, policy) -> StandardFace:
+        """The standard-message face of an interface file, checked against the actor (InterfaceError)."""
+        interface = load_interface(self.interface_file)
+        check_against_actor(interface, policy.meta.obs_dim, policy.meta.act_dim)
+        return StandardFace(self, interface, self._act, self._skip)
+
+    def _describe_face(self) -> str:
+        interface = self.face.interface
+        inputs = ", ".join(f"{s.topic} ({s.size})" for s in interface.observation)
+        when = f"on each {interface.trigger}" if interface.trigger else f"at {interface.rate_hz:g} Hz"
+        return f"{inputs} -> {interface.action.topic} ({interface.action.type_name}) {when}"
 
     @property
     def _noise(self) -> tuple[str, float, float]:
@@ -142,8 +248,12 @@ class PolicyNode(Node):
     # --- the hot path --------------------------------------------------------------
     def _skip(self, reason: str, text: str) -> None:
         self.skipped[reason] += 1
-        if reason != TERMINAL:
-            self.get_logger().error(text, throttle_duration_sec=1.0)
+        now = time.monotonic()
+        # One line a second per reason (rclpy's throttle is per call site: one bad input would
+        # hide the next, different one).
+        if reason != TERMINAL and now >= self.next_skip_log.get(reason, 0.0):
+            self.next_skip_log[reason] = now + 1.0
+            self.get_logger().error(text)
 
     def _on_observation(self, msg: Observation) -> None:
         t0 = time.perf_counter()
@@ -173,10 +283,7 @@ class PolicyNode(Node):
             self.warned_env.add(msg.header.frame_id)
             self.get_logger().warning(f"observations come from {msg.header.frame_id!r}, the actor was trained "
                                       f"on {meta.env_id!r}; answering since the sizes match")
-        t1 = time.perf_counter()
-        normalised = self.exploration(obs, msg.episode)
-        action = self.policy.scaler.to_env(normalised)
-        t2 = time.perf_counter()
+        action = self._act(obs, None, msg.episode)
         out = Action()
         out.header = msg.header  # echo stamp (the latency key) and frame_id
         out.episode = msg.episode
@@ -184,13 +291,22 @@ class PolicyNode(Node):
         out.action = action.astype(np.float32).tolist()
         out.policy_version = self.policy_version
         out.exploratory = self.exploration.exploratory
-        self.inference.add(t2 - t1)
         self.compute.add(time.perf_counter() - t0)
         self.action_pub.publish(out)
         self.answered += 1
 
+    def _act(self, obs: np.ndarray, scaler=None, episode: int = 0) -> np.ndarray:
+        """The action for `obs` in env units: the checkpoint's bounds, or `scaler`'s (an interface's)."""
+        t0 = time.perf_counter()
+        normalised = self.exploration(obs, episode)
+        action = (scaler or self.policy.scaler).to_env(normalised)
+        self.inference.add(time.perf_counter() - t0)
+        return action
+
     # --- reloading -----------------------------------------------------------------
     def _reload(self) -> tuple[bool, str]:
+        if self.policy is None:
+            return False, "not configured: the checkpoint is loaded at configure"
         try:
             new = self.reloader.load(current=self.policy)
         except CheckpointError as exc:
@@ -206,7 +322,7 @@ class PolicyNode(Node):
         return True, text
 
     def _poll_checkpoint(self) -> None:
-        if self.reloader.changed():
+        if self.reloader is not None and self.reloader.changed():
             self._reload()
 
     def _on_reload(self, request, response):
@@ -215,22 +331,27 @@ class PolicyNode(Node):
 
     # --- statistics ----------------------------------------------------------------
     def statistics(self) -> dict:
+        reloader, configured = self.reloader, self.policy is not None
         return {
-            "env_id": self.policy.meta.env_id, "checkpoint": str(self.reloader.path),
-            "policy_version": self.policy_version, "answered": self.answered,
-            "skipped": dict(self.skipped), "reloads": self.reloader.loads - 1,
+            "state": self._state(), "env_id": self.policy.meta.env_id if configured else "",
+            "checkpoint": str(reloader.path) if reloader else self.checkpoint,
+            "policy_version": self.policy_version, "answered": self.face.commands if self.face else self.answered,
+            "skipped": dict(self.skipped), "reloads": max(0, reloader.loads - 1) if reloader else 0,
             "stale_episodes": self.stale_episodes,
-            "reload_failures": self.reloader.failures, "last_reload_error": self.reloader.last_error,
-            "exploration": self.exploration_kind, "inference_backend": self.exploration.backend,
+            "reload_failures": reloader.failures if reloader else 0,
+            "last_reload_error": reloader.last_error if reloader else "",
+            "exploration": self.exploration_kind,
+            "inference_backend": self.exploration.backend if configured else "",
             "compute_us": self.compute.summary(1e6), "inference_us": self.inference.summary(1e6),
             "gc_collections": self.gc_control.collections, "gc_max_ms": self.gc_control.max_collect_s * 1e3,
         }
 
     def _check_stale(self) -> float | None:
         """Seconds since the last observation (None before the first); logs going stale and back."""
-        if self.last_observation_at is None:
+        last = self.face.last_input_at if self.face else self.last_observation_at
+        if last is None or not self.subscriptions_:
             return None
-        silent = time.monotonic() - self.last_observation_at
+        silent = time.monotonic() - last
         if silent > self.stale_after and not self.stale:
             self.stale = True
             self.stale_episodes += 1
@@ -250,10 +371,12 @@ class PolicyNode(Node):
         bad = sum(v for k, v in self.skipped.items() if k != TERMINAL)
         values["seconds_since_observation"] = -1.0 if silent is None else silent
         level, message = diagnostics.OK, "ok"
-        if self.stale:
+        if s["state"] != "active":
+            message = s["state"]
+        elif self.stale:
             level, message = diagnostics.WARN, f"stale input: no observation for {silent:.1f} s"
-        elif self.reloader.last_error:
-            level, message = diagnostics.WARN, "last reload failed: " + self.reloader.last_error
+        elif s["last_reload_error"]:
+            level, message = diagnostics.WARN, "last reload failed: " + s["last_reload_error"]
         elif bad:
             level, message = diagnostics.WARN, f"{bad} observations not answered"
         status = diagnostics.status(f"{self.get_fully_qualified_name()}: policy", s["env_id"], values, level, message)
@@ -261,37 +384,43 @@ class PolicyNode(Node):
 
     # --- running -------------------------------------------------------------------
     def run(self, stop) -> None:
-        """Answer observations until `stop` (a StopSignal) is set."""
+        """Answer observations (or act on the interface's inputs) until `stop` (a StopSignal) is set."""
         executor = SingleThreadedExecutor(context=self.context)
         executor.add_node(self)
-        # Subscribe last, right before spinning: with a depth-1 queue, observations that
-        # arrive while the node is still starting up would be dropped unanswered.
-        sub = self.create_subscription(Observation, names.OBSERVATION, self._on_observation,
-                                       qos.CONTROL_SUBSCRIBER)
+        if not self.managed:
+            self._activate()
         if not self.lean_wait:
             while not stop:
                 executor.spin_once(timeout_sec=self.housekeeping_period)
             return
-        lean = LeanWait(self.context, [sub])
         self.gc_control.start()
         now = time.monotonic()
-        next_housekeeping, next_watch, next_diag = now, now + self.watch_period, now + self.diag_period
+        due = {"housekeeping": now, "watch": now + self.watch_period, "diagnostics": now + self.diag_period}
         while not stop:
-            # Wake at least every housekeeping period, so slack work runs while nothing comes.
-            lean.wait(self.housekeeping_period)
-            # Slack: an answer just went out (or nothing came); the next observation is
-            # a period away. Each item below runs only when due.
+            if self.lean is None:  # not active: only services, parameters and lifecycle transitions
+                executor.spin_once(timeout_sec=self.housekeeping_period)
+            else:
+                # Wake at least every housekeeping period, so slack work runs while nothing comes.
+                self.lean.wait(min(self.housekeeping_period, max(0.0, self.next_tick - time.monotonic())))
             now = time.monotonic()
-            if now >= next_housekeeping:
-                executor.spin_once(timeout_sec=0.0)  # services, parameters
-                next_housekeeping = now + self.housekeeping_period
-            if self.watch and now >= next_watch:
-                self._poll_checkpoint()
-                next_watch = now + self.watch_period
-            if now >= next_diag:
-                self._publish_diagnostics()
-                next_diag = now + self.diag_period
-            self.gc_control.slack(now)
+            if now >= self.next_tick:  # the interface's rate_hz timer
+                self.face.tick()
+                self.next_tick = max(self.next_tick + self.tick_period, now)
+            self._slack(executor, now, due)
+
+    def _slack(self, executor, now: float, due: dict) -> None:
+        """An answer just went out (or nothing came); the next input is a period away. Each
+        item runs only when due."""
+        if now >= due["housekeeping"]:
+            executor.spin_once(timeout_sec=0.0)  # services, parameters
+            due["housekeeping"] = now + self.housekeeping_period
+        if self.watch and now >= due["watch"]:
+            self._poll_checkpoint()
+            due["watch"] = now + self.watch_period
+        if now >= due["diagnostics"]:
+            self._publish_diagnostics()
+            due["diagnostics"] = now + self.diag_period
+        self.gc_control.slack(now)
 
     def close(self) -> None:
         self.gc_control.stop()

@@ -9,6 +9,12 @@ from ddpg_ros.ros.parameters import ParameterSpec, at_least, one_of, positive
 
 PARAMETERS = (
     ParameterSpec("checkpoint", "", "path of the actor checkpoint (actor.safetensors); required", live=True),
+    ParameterSpec("interface", "", "interface file (YAML): standard topics in, a ros2_control/Twist command out; "
+                  "'' = ddpg_ros_msgs Observation/Action"),
+    ParameterSpec("managed", False, "a lifecycle node: configure loads checkpoint and interface, activate starts "
+                  "answering (ros2 lifecycle set); false: both at start, no lifecycle services"),
+    ParameterSpec("safe_command", "zero", "with an interface: the one command sent on deactivate, zero | hold",
+                  live=True, check=one_of("zero", "hold")),
     ParameterSpec("exploration", "none", "none | gaussian | ou | param (data collection)", live=True,
                   check=one_of(*NOISE_KINDS)),
     ParameterSpec("exploration_sigma", 0.1, "noise scale in [-1,1] action units; for param, the target distance",

@@ -56,7 +56,8 @@ from ddpg_ros.ros import diagnostics, names
 from ddpg_ros.ros import qos as loop_qos
 from ddpg_ros.ros.node_main import ConfigError, run_node
 from ddpg_ros.ros.parameters import NodeParameters, ParameterSpec, at_least, one_of, positive
-from recorder.subscriptions import import_message, subscription_qos
+from ddpg_ros.ros.message_types import import_message
+from recorder.subscriptions import subscription_qos
 
 COMPRESSIONS = ("zstd", "lz4", "none")
 LOOP_TOPICS = {names.OBSERVATION: OBSERVATION_TYPE, names.ACTION: ACTION_TYPE}

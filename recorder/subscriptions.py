@@ -1,19 +1,8 @@
-"""What the recorder subscribes with: a message class for a type name, and a QoS that
-matches every publisher and loses nothing."""
+"""What the recorder subscribes with: a QoS that matches every publisher and loses nothing."""
 
 from __future__ import annotations
 
-import importlib
-
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-
-
-def import_message(type_name: str):
-    """'pkg/msg/Type' -> the rclpy message class (a raw subscription still needs its type support)."""
-    parts = type_name.split("/")
-    if len(parts) != 3 or parts[1] != "msg":
-        raise ValueError(f"not a message type: {type_name!r}")
-    return getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
 
 
 def subscription_qos(offered: list, depth: int, expected: QoSProfile | None = None) -> QoSProfile:

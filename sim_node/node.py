@@ -34,6 +34,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from ddpg_ros.atomic import atomic_write_bytes, atomic_write_text
@@ -46,7 +47,7 @@ from ddpg_ros.ros.stamps import stamp_ns, time_msg
 from ddpg_ros.ros.stats import Samples
 from sim_node import action_gate, peers
 from sim_node.action_gate import ActionGate
-from sim_node.joints import MujocoJoints
+from ddpg_ros.joints import MujocoJoints
 from sim_node.parameters import PARAMETERS
 
 # Time step of envs without env.dt (MountainCarContinuous) when no rate_hz is given.
@@ -70,7 +71,10 @@ class SimNode(Node):
         self._set_rate(self._rate_for(params["rate_hz"]))
         space = self.env.action_space
         self.gate = ActionGate(space.low, space.high)
-        self.joints = MujocoJoints.of_env(self.env) if self.publish_joint_states else None
+        self.ros2_control = params["interface"] == "ros2_control"
+        self.joints = MujocoJoints.of_env(self.env) if self.publish_joint_states or self.ros2_control else None
+        if self.ros2_control and self.joints is None:
+            raise ConfigError(f"{self.env_id} is not a MuJoCo env: interface ros2_control needs joints to publish")
 
         self._create_endpoints()
         self._init_loop_state()
@@ -127,8 +131,13 @@ class SimNode(Node):
                           if self.joints else None)
         self.clock_pub = self.create_publisher(Clock, names.CLOCK, 10) if self.publish_clock else None
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
-        self.action_sub = self.create_subscription(Action, names.ACTION, self._on_action,
-                                                   qos.ACTION_GATE_SUBSCRIBER)
+        if self.ros2_control:  # joint_states out (at each step), forward_command_controller's commands in
+            self.action_sub = self.create_subscription(Float64MultiArray, names.COMMANDS, self._on_command,
+                                                       qos.ACTION_GATE_SUBSCRIBER)
+        else:
+            self.action_sub = self.create_subscription(Action, names.ACTION, self._on_action,
+                                                       qos.ACTION_GATE_SUBSCRIBER)
+        self.state_pub = self.joint_pub if self.ros2_control else self.obs_pub  # what the policy acts on
         self.create_service(Trigger, names.RESET, self._on_reset)
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
@@ -185,19 +194,40 @@ class SimNode(Node):
                 self.latency.add(received - self.published_at)
                 self.answer = action
         if reason is not None:
-            self.rejected[reason] += 1
-            if reason != action_gate.TERMINAL:
-                # One line a second per reason, decided before any formatting: a flood of bad
-                # actions must cost the loop a counter increment each, not a log call.
-                self.unlogged_rejections[reason] += 1
-                if received >= self.next_reject_log.get(reason, 0.0):
-                    self.next_reject_log[reason] = received + 1.0
-                    more = self.unlogged_rejections[reason] - 1
-                    self.unlogged_rejections[reason] = 0
-                    self.get_logger().warning(
-                        f"action for episode {msg.episode} step {msg.step} ({len(msg.action)} values): {reason}"
-                        f" (current: episode {self.current[0]} step {self.current[1]})"
-                        + (f"; {more} more rejected since the last report" if more > 0 else ""))
+            self._reject(reason, received, lambda: f"action for episode {msg.episode} step {msg.step} "
+                                                   f"({len(msg.action)} values)")
+
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        """ros2_control: the newest command is applied at the next tick, as hardware takes it; it has
+        no stamp, so the latency is from the joint_states last published to its first command."""
+        received = time.monotonic()
+        if self.current is None:
+            return
+        if self.episode_over:
+            self._reject(action_gate.TERMINAL, received, str)
+            return
+        action, reason = self.gate.accept(msg.data)
+        if action is not None:
+            if self.answer is None:
+                self.latency.add(received - self.published_at)
+            self.answer = action
+        if reason is not None:
+            self._reject(reason, received, lambda: f"command ({len(msg.data)} values)")
+
+    def _reject(self, reason: str, received: float, describe) -> None:
+        """Count a rejected (or clamped) answer; one line a second per reason, decided before any
+        formatting: a flood of bad actions must cost the loop a counter increment each, not a log call."""
+        self.rejected[reason] += 1
+        if reason == action_gate.TERMINAL:
+            return
+        self.unlogged_rejections[reason] += 1
+        if received >= self.next_reject_log.get(reason, 0.0):
+            self.next_reject_log[reason] = received + 1.0
+            more = self.unlogged_rejections[reason] - 1
+            self.unlogged_rejections[reason] = 0
+            self.get_logger().warning(
+                f"{describe()}: {reason} (current: episode {self.current[0]} step {self.current[1]})"
+                + (f"; {more} more rejected since the last report" if more > 0 else ""))
 
     def _on_reset(self, request, response):
         self.reset_requested = True
@@ -229,15 +259,20 @@ class SimNode(Node):
         self.answer = None
         self.episode_over = bool(terminated or truncated)
         self.published_at = time.monotonic()
+        if self.ros2_control and not self.episode_over:
+            # The policy acts on joint_states: at once. A terminal state is not published there: a
+            # command has no stamp to say what it answers, and an answer to the terminal state
+            # would be applied to the reset one (Observation still carries the terminal state).
+            self._publish_joints(stamp)
         self.obs_pub.publish(msg)
-        # joint_states (for tools, not for the policy) waits for slack time: the physics
+        # Otherwise joint_states (for tools, not for the policy) waits for slack time: the physics
         # does not move before the next tick, which publishes it first if slack never came.
-        self.joint_states_stamp = stamp if self.joint_pub is not None else None
+        self.joint_states_stamp = stamp if self.joint_pub is not None and not self.ros2_control else None
 
-    def _publish_joints(self) -> None:
+    def _publish_joints(self, stamp) -> None:
         js = JointState(name=self.joints.names, position=self.joints.positions(),
                         velocity=self.joints.velocities())
-        js.header.stamp = self.joint_states_stamp
+        js.header.stamp = stamp
         self.joint_states_stamp = None
         self.joint_pub.publish(js)
 
@@ -255,7 +290,7 @@ class SimNode(Node):
         """Apply the answer (or the fallback), step, publish."""
         self.ticks += 1
         if self.joint_states_stamp is not None:
-            self._publish_joints()
+            self._publish_joints(self.joint_states_stamp)
         if self.reset_requested or self.episode_over:
             self._reset_env()
             return
@@ -283,16 +318,16 @@ class SimNode(Node):
 
     def _ready(self) -> tuple[bool, str]:
         """Whether the loop may start, and what it waits for (or found)."""
-        subscribers = self.obs_pub.get_subscription_count()
+        subscribers = self.state_pub.get_subscription_count()
         answerers = self.action_sub.get_publisher_count()
-        answering, recording = peers.policies_and_recorders(self, self.obs_pub.topic_name,
-                                                            self.action_sub.topic_name)
-        wanted = "a policy: a node that subscribes to 'observation' and publishes 'action'"
+        state, answer = self.state_pub.topic_name, self.action_sub.topic_name
+        answering, recording = peers.policies_and_recorders(self, state, answer)
+        wanted = f"a policy: a node that subscribes to '{state}' and publishes '{answer}'"
         recorders_ready = set()
         if self.wait_for_recorder:
             wanted += "; and a recorder: another node that subscribes to both, matched to both publishers"
             recorders_ready = self.recorder_reports.ready(recording)
-        found = (f"{subscribers} observation subscribers, {answerers} action publishers; "
+        found = (f"{subscribers} {state} subscribers, {answerers} {answer} publishers; "
                  f"policy {_names(answering)}, recorder {_names(recording)} (ready: {_names(recorders_ready)})")
         # Matched endpoints (not just graph entries): the counts are of our own matched peers.
         needed = max(self.min_subscribers, 2 if self.wait_for_recorder else 1)
@@ -334,7 +369,7 @@ class SimNode(Node):
         collection. True when something ran (the loop then looks at its state again)."""
         ran = False
         if self.joint_states_stamp is not None:
-            self._publish_joints()
+            self._publish_joints(self.joint_states_stamp)
             ran = True
         if self.lean_wait and now >= self.next_housekeeping:
             self.executor_.spin_once(timeout_sec=0.0)
@@ -374,7 +409,7 @@ class SimNode(Node):
                 continue
             self._wait(max(0.0, wake - now))
         if self.joint_states_stamp is not None:
-            self._publish_joints()
+            self._publish_joints(self.joint_states_stamp)
         self._publish_diagnostics()
 
     def _lockstep(self, now: float) -> tuple[float, bool] | None:

@@ -19,6 +19,9 @@ PARAMETERS = (
     ParameterSpec("fallback", "hold", "action when none valid arrived: hold (last applied) | zero",
                   live=True, check=one_of(*FALLBACKS)),
     ParameterSpec("max_episode_steps", 0, "time limit of an episode; 0 = the env's own", check=at_least(0)),
+    ParameterSpec("interface", "ddpg_ros", "ddpg_ros: Observation out, Action in; ros2_control: also joint_states "
+                  "at each step, and the actions from forward_command_controller/commands (Float64MultiArray)",
+                  check=one_of("ddpg_ros", "ros2_control")),
     ParameterSpec("publish_joint_states", True, "publish joint_states (MuJoCo envs)"),
     ParameterSpec("publish_clock", False, "publish simulated time on /clock and stamp with it"),
     ParameterSpec("max_steps", 0, "stop after this many physics steps; 0 = run until stopped", check=at_least(0)),

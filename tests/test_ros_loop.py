@@ -98,7 +98,7 @@ def test_sim_waits_for_a_node_that_reads_and_answers_not_for_the_counts(tmp_path
             assert policy.stop() == 0, policy.log()
         talker.close()
         listener.close()
-    assert "waiting for a policy: a node that subscribes to 'observation' and publishes 'action'" in sim.log()
+    assert "waiting for a policy: a node that subscribes to '/observation' and publishes '/action'" in sim.log()
     stats = read_json(tmp_path / "sim.json")
     assert stats["steps"] == 50 and stats["deadline_misses"] == 0, stats
     assert read_json(tmp_path / "policy.json")["answered"] >= 50

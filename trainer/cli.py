@@ -200,6 +200,21 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_interface(args: argparse.Namespace) -> int:
+    from ddpg_ros.atomic import atomic_write_text
+    from ddpg_ros.ros.interface_file import dump_interface
+    from ddpg_ros.ros.env_interface import interface_for_env
+
+    text = dump_interface(interface_for_env(args.env))
+    if args.out is None:
+        print(text, end="")
+        return 0
+    atomic_write_text(args.out, text)
+    print(f"wrote {args.out}: policy_node --ros-args -p interface:={args.out} -p checkpoint:=... "
+          f"reads joint_states and commands forward_command_controller/commands")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trainer", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -253,6 +268,12 @@ def build_parser() -> argparse.ArgumentParser:
     export_p.add_argument("--onnx", type=Path, required=True, metavar="FILE", help="the .onnx file to write")
     export_p.add_argument("--check-samples", type=int, default=1000, help="random observations to compare on")
     export_p.set_defaults(func=cmd_export)
+
+    interface_p = sub.add_parser("interface", help="the policy_node interface file that feeds an env's actor "
+                                                   "from joint_states and commands forward_command_controller")
+    interface_p.add_argument("--env", required=True, help="a gymnasium MuJoCo id (HalfCheetah-v5, Hopper-v5, ...)")
+    interface_p.add_argument("--out", type=Path, metavar="FILE", help="write here (default: print)")
+    interface_p.set_defaults(func=cmd_interface)
     return parser
 
 

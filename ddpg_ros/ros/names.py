@@ -9,6 +9,8 @@ ACTION = "action"
 JOINT_STATES = "joint_states"
 DIAGNOSTICS = "/diagnostics"
 CLOCK = "/clock"
+# ros2_control's forward_command_controller takes its commands here (sim_node interface:=ros2_control).
+COMMANDS = "forward_command_controller/commands"
 
 # Services are private to the node that offers them (~/reset -> /ns/sim_node/reset).
 RESET = "~/reset"

@@ -1,0 +1,85 @@
+"""policy_node with an interface file: standard topics in, a standard command out.
+
+Each input topic is subscribed to once (best effort, newest only: it matches reliable and
+best-effort publishers alike, and an old state is worse than none). A message on the
+trigger topic, or the timer at rate_hz, composes the observation from the newest input of
+each topic, runs the actor and publishes one command. A tick that cannot be acted on
+(a missing joint, NaN, a wrong size, an input older than max_age) sends nothing; the
+reason is counted and logged once a second.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from ddpg_ros.envs import ActionScaler
+from ddpg_ros.ros.message_types import import_message
+from ddpg_ros.ros.interface_file import Interface
+from policy_node.standard_messages import CommandBuilder, Composer, Rejected
+
+INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                       durability=DurabilityPolicy.VOLATILE)
+COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.VOLATILE)
+
+
+class StandardFace:
+    """`act(obs) -> action in the actor's checkpoint units` comes from the node; `skip(reason, text)` counts."""
+
+    def __init__(self, node, interface: Interface, act, skip):
+        self.node, self.interface, self.act, self.skip = node, interface, act, skip
+        self.composer = Composer(interface)
+        self.builder = CommandBuilder(interface.action)
+        sink = interface.action
+        self.scaler = ActionScaler(sink.low, sink.high) if sink.low is not None else None
+        self.publisher = node.create_publisher(self.builder.msg_class, sink.topic, COMMAND_QOS)
+        self.period_s = 1.0 / interface.rate_hz if interface.rate_hz > 0 else 0.0
+        self.last_trigger_at: float | None = None
+        self.last_input_at: float | None = None
+        self.last_action: np.ndarray | None = None
+        self.commands = 0
+
+    def subscribe(self) -> list:
+        """One subscription per input topic (made last, right before the node spins)."""
+        return [self.node.create_subscription(import_message(type_name), topic,
+                                              lambda msg, t=topic: self._on_input(t, msg), INPUT_QOS)
+                for topic, type_name in self.interface.topics]
+
+    def _on_input(self, topic: str, msg) -> None:
+        now = time.monotonic()
+        self.last_input_at = now
+        self.composer.receive(topic, msg, now)
+        if topic == self.interface.trigger:
+            if self.last_trigger_at is not None:  # the control period, for JointTrajectory's time_from_start
+                interval = now - self.last_trigger_at
+                self.period_s = interval if not self.period_s else 0.9 * self.period_s + 0.1 * interval
+            self.last_trigger_at = now
+            self.tick(getattr(getattr(msg, "header", None), "stamp", None))
+
+    def tick(self, stamp=None) -> None:
+        """Compose, act, publish (or count why not)."""
+        try:
+            obs = self.composer.compose(time.monotonic())
+        except Rejected as exc:
+            self.skip(exc.reason, str(exc))
+            return
+        action = self.act(obs, self.scaler)
+        self._publish(action, stamp)
+        self.commands += 1
+
+    def send_safe(self, kind: str, checkpoint_scaler: ActionScaler) -> np.ndarray:
+        """One command that leaves the robot safe: `zero` (moved into the bounds), or `hold` the last one."""
+        scaler = self.scaler or checkpoint_scaler
+        action = self.last_action
+        if kind == "zero" or action is None:
+            action = np.clip(np.zeros_like(scaler.low), scaler.low, scaler.high)
+        self._publish(action, None)
+        return action
+
+    def _publish(self, action: np.ndarray, stamp) -> None:
+        self.last_action = action
+        self.publisher.publish(self.builder.build(action, stamp or self.node.get_clock().now().to_msg(),
+                                                  self.period_s))

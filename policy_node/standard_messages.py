@@ -1,0 +1,144 @@
+"""The actor's input from standard messages, and its action as a standard message (no node).
+
+`Composer` keeps the newest message of each input topic with the time it arrived and
+builds the observation vector from them; what cannot be used raises `Rejected` with the
+reason counted on /diagnostics and a line that says what was wrong. `CommandBuilder`
+makes the command message for an action in env units.
+"""
+
+from __future__ import annotations
+
+import math
+from operator import attrgetter
+
+import numpy as np
+from builtin_interfaces.msg import Duration
+
+from ddpg_ros.ros.message_types import import_message
+from policy_node.reasons import MISSING_JOINT, NO_INPUT_YET, NON_FINITE, TOO_OLD, WRONG_SIZE
+from ddpg_ros.ros.interface_file import FLOAT64_ARRAY, JOINT_STATE, JOINT_TRAJECTORY, MULTI_ARRAYS, Interface, Sink, Source
+
+
+
+class Rejected(Exception):
+    def __init__(self, reason: str, text: str):
+        super().__init__(text)
+        self.reason = reason
+
+
+class _JointPicker:
+    """Values of named joints from a JointState, whatever order the message lists them in."""
+
+    def __init__(self, source: Source):
+        self.source = source
+        self.joints = source.joints
+        self._names: tuple = ()
+        self._index: list[int] | None = None
+
+    def __call__(self, msg) -> list[float]:
+        names = tuple(msg.name)
+        if names != self._names:  # a robot's joint order rarely changes: look it up once
+            position = {name: i for i, name in enumerate(names)}
+            missing = [j for j in self.joints if j not in position]
+            if missing:
+                raise Rejected(MISSING_JOINT, f"{self.source.topic}: joint(s) {missing} missing from the "
+                                              f"JointState (it names {list(names)})")
+            self._names, self._index = names, [position[j] for j in self.joints]
+        values = getattr(msg, self.source.field)
+        if len(values) != len(names):
+            raise Rejected(WRONG_SIZE, f"{self.source.topic}: JointState has {len(names)} names but "
+                                       f"{len(values)} {self.source.field} values")
+        return [values[i] for i in self._index]
+
+
+def _index_picker(source: Source):
+    def pick(msg) -> list[float]:
+        data = msg.data
+        if max(source.indices) >= len(data):
+            raise Rejected(WRONG_SIZE, f"{source.topic}: {len(data)} values, index {max(source.indices)} wanted")
+        return [data[i] for i in source.indices]
+    return pick
+
+
+def _path_picker(source: Source):
+    getters = [attrgetter(p) for p in source.paths]
+    return lambda msg: [g(msg) for g in getters]
+
+
+def picker(source: Source):
+    if source.type_name == JOINT_STATE:
+        return _JointPicker(source)
+    if source.type_name in MULTI_ARRAYS:
+        return _index_picker(source)
+    return _path_picker(source)
+
+
+class Composer:
+    """The newest message per input topic, and the observation vector made from them."""
+
+    def __init__(self, interface: Interface):
+        self.interface = interface
+        self.latest: dict[str, tuple[object, float]] = {}  # topic -> (message, monotonic arrival)
+        self.parts = [(s, picker(s)) for s in interface.observation]
+        self.buffer = np.zeros(interface.obs_dim, dtype=np.float32)
+
+    def receive(self, topic: str, msg, now: float) -> None:
+        self.latest[topic] = (msg, now)
+
+    def compose(self, now: float) -> np.ndarray:
+        """The observation from the newest inputs, or Rejected."""
+        max_age = self.interface.max_age
+        at = 0
+        for source, pick in self.parts:
+            entry = self.latest.get(source.topic)
+            if entry is None:
+                raise Rejected(NO_INPUT_YET, f"no message on {source.topic} yet")
+            msg, arrived = entry
+            if max_age > 0 and now - arrived > max_age:
+                raise Rejected(TOO_OLD, f"{source.topic}: newest message arrived {now - arrived:.3f} s ago "
+                                        f"(max_age {max_age} s): not acted on")
+            values = pick(msg)
+            if source.clip:
+                values = np.clip(values, *source.clip)
+            self.buffer[at:at + source.size] = values
+            at += source.size
+        if not np.all(np.isfinite(self.buffer)):
+            bad = [i for i, v in enumerate(self.buffer) if not math.isfinite(v)]
+            raise Rejected(NON_FINITE, f"observation values {bad} are NaN/inf: not acted on")
+        return self.buffer
+
+
+class CommandBuilder:
+    """The command message for an action in env units."""
+
+    def __init__(self, sink: Sink):
+        self.sink = sink
+        self.msg_class = import_message(sink.type_name)
+
+    def build(self, action: np.ndarray, stamp=None, period_s: float = 0.0):
+        """`stamp`: of the input answered (JointTrajectory's header); `period_s`: the control
+        period, JointTrajectory's time_from_start."""
+        values = [float(v) for v in action]
+        if self.sink.type_name == FLOAT64_ARRAY:
+            return self.msg_class(data=values)
+        if self.sink.type_name == JOINT_TRAJECTORY:
+            return self._trajectory(values, stamp, period_s)
+        return self._named(values)
+
+    def _trajectory(self, values: list[float], stamp, period_s: float):
+        from trajectory_msgs.msg import JointTrajectoryPoint
+
+        ns = max(0, int(round(period_s * 1e9)))
+        point = JointTrajectoryPoint(time_from_start=Duration(sec=ns // 10**9, nanosec=ns % 10**9))
+        setattr(point, self.sink.field, values)
+        msg = self.msg_class(joint_names=list(self.sink.joints), points=[point])
+        if stamp is not None:
+            msg.header.stamp = stamp
+        return msg
+
+    def _named(self, values: list[float]):
+        msg = self.msg_class()
+        for path, value in zip(self.sink.paths, values):
+            *parents, leaf = path.split(".")
+            setattr(attrgetter(".".join(parents))(msg) if parents else msg, leaf, value)
+        return msg
