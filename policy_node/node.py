@@ -6,6 +6,10 @@ and measure the round trip. Inference runs in the subscription callback on one t
 The actor is swapped only between two callbacks: a reload (file change or the ~/reload
 service) runs on the same thread, so no observation is ever answered by half of each.
 
+With an interface file (`-p interface:=FILE.yaml`) it reads standard topics instead and
+publishes a standard command (policy_node.standard_face). With `managed:=true` it is a
+lifecycle node: configure loads, activate subscribes, deactivate unsubscribes.
+
 The hot path waits on a lean wait set (ddpg_ros.ros.lean: the observation subscription
 only, its handler called directly); checkpoint polls, diagnostics, services, parameters
 and garbage collection run in slack time, right after an answer went out or when no

@@ -61,3 +61,20 @@ def test_budget_exceeded_exits_1_and_bad_options_exit_2(tmp_path, monkeypatch):
                        (["--set", "nobody.x=1"], "no node named")):
         bad = run_latency(tmp_path / "bad", *args)
         assert bad.returncode == 2 and text in bad.stderr, bad.stderr
+
+
+def test_the_ros2_control_loop_is_measured_with_the_same_json(tmp_path, monkeypatch):
+    monkeypatch.setenv("AMENT_PREFIX_PATH", __import__("sys").prefix)
+    out = run_latency(tmp_path, "--env", "InvertedPendulum-v5", "--interface", "ros2_control", "--rate", "100",
+                      "--steps", "300", "--floor-steps", "100", "--max-p99-ms", "1000", "--max-misses", "300")
+    assert out.returncode == 0, out.stdout + out.stderr
+    result = json.loads((tmp_path / "latency.json").read_text())
+    assert result["config"]["interface"] == "ros2_control"
+    for part in ("loop", "floor"):
+        assert KEYS <= set(result[part]) and result[part]["p50_ms"] > 0, result[part]
+    # Each step but the resets (InvertedPendulum's untrained pole falls often) timed joint_states -> command.
+    assert result["loop"]["count"] + result["loop"]["misses"] >= 300 - result["episodes"], result
+    assert result["policy_answered"] >= result["loop"]["count"]
+    assert "forward_command_controller/commands" in (tmp_path / "interface.yaml").read_text()
+    bad = run_latency(tmp_path / "bad", "--interface", "ros2_control")  # Pendulum-v1: no joints
+    assert bad.returncode == 2 and "not a MuJoCo env" in bad.stderr, bad.stderr
