@@ -45,7 +45,7 @@ from ddpg_ros.ros.stats import Samples
 from policy_node.exploration import Exploration
 from ddpg_ros.ros.interface_file import check_against_actor, load_interface
 from policy_node.parameters import PARAMETERS
-from policy_node.reasons import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
+from ddpg_ros.ros.standard_messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
 from policy_node.reloader import Reloader
 from policy_node.standard_face import StandardFace
 

@@ -18,7 +18,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from ddpg_ros.envs import ActionScaler
 from ddpg_ros.ros.message_types import import_message
 from ddpg_ros.ros.interface_file import Interface
-from policy_node.standard_messages import CommandBuilder, Composer, Rejected
+from ddpg_ros.ros.standard_messages import CommandBuilder, Composer, Rejected
 
 INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
                        durability=DurabilityPolicy.VOLATILE)

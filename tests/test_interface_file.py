@@ -15,7 +15,7 @@ from ddpg_ros.envs import EnvError, make_env
 from ddpg_ros.joints import MujocoJoints
 from ddpg_ros.ros.interface_file import (InterfaceError, check_against_actor, dump_interface, load_interface,
                                          parse_interface)
-from policy_node.standard_messages import CommandBuilder, Composer, Rejected
+from ddpg_ros.ros.standard_messages import CommandBuilder, Composer, Rejected
 from ddpg_ros.ros.env_interface import interface_for_env
 
 GOOD = {

@@ -29,7 +29,8 @@ def _imported_after(statement: str) -> set[str]:
      "ddpg_ros.envs, ddpg_ros.ros.names, ddpg_ros.ros.stats, ddpg_ros.ros.discovery, ddpg_ros.ros.scheduling",
      {"torch", "rclpy"}),                                    # the lowest layer
     ("import ddpg_ros.agent, ddpg_ros.checkpoint, trainer.cli", {"rclpy"}),  # training needs no ROS
-    ("import ddpg_ros.ros.interface_file, ddpg_ros.ros.env_interface", {"torch", "rclpy"}),  # trainer interface
+    ("import ddpg_ros.ros.interface_file, ddpg_ros.ros.env_interface, ddpg_ros.ros.standard_messages",
+     {"torch", "rclpy"}),                                    # trainer interface, trainer bags --interface
     ("import sim_node.node", {"torch"}),                     # the sim writes its files without torch
     ("import ddpg_ros.ros.launch_description, launcher.cli, ddpg_ros.processes", {"rclpy", "torch"}),
 ])

@@ -1,4 +1,5 @@
-"""The actor's input from standard messages, and its action as a standard message (no node).
+"""The actor's input from standard messages, and its action as a standard message (no node;
+policy_node acts with them, `trainer bags --interface` reads logs with them).
 
 `Composer` keeps the newest message of each input topic with the time it arrived and
 builds the observation vector from them; what cannot be used raises `Rejected` with the
@@ -15,8 +16,16 @@ import numpy as np
 from builtin_interfaces.msg import Duration
 
 from ddpg_ros.ros.message_types import import_message
-from policy_node.reasons import MISSING_JOINT, NO_INPUT_YET, NON_FINITE, TOO_OLD, WRONG_SIZE
 from ddpg_ros.ros.interface_file import FLOAT64_ARRAY, JOINT_STATE, JOINT_TRAJECTORY, MULTI_ARRAYS, Interface, Sink, Source
+
+# Why an input is not acted on (policy_node) or makes no transition (trainer bags --interface),
+# as counted per reason and shown on /diagnostics.
+WRONG_SIZE = "wrong_size"
+NON_FINITE = "non_finite"
+TOO_OLD = "too_old"
+TERMINAL = "terminal"            # nothing to act on: the sim resets next (not an error)
+MISSING_JOINT = "missing_joint"  # a joint the interface names is not in the JointState
+NO_INPUT_YET = "no_input_yet"    # an input topic has sent nothing yet
 
 
 
