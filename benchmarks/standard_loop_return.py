@@ -38,7 +38,7 @@ def run_loop(work: Path, face: str, checkpoint: Path, env_id: str, episodes: int
              domain: int) -> list[float]:
     env = {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     sim_params = {"env_id": env_id, "mode": "lockstep", "action_timeout": 2.0, "seed": seed,
-                  "max_steps": episodes * steps, "max_episode_steps": steps,
+                  "max_steps": (episodes + 1) * steps, "max_episode_steps": steps,  # the last one ends at a reset
                   "stats_file": str(work / f"{face}.json")}
     policy_params = {"checkpoint": str(checkpoint)}
     if face == "ros2_control":

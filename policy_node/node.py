@@ -231,7 +231,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
         """The standard-message face of an interface file, checked against the actor (InterfaceError)."""
         interface = load_interface(self.interface_file)
         check_against_actor(interface, policy.meta.obs_dim, policy.meta.act_dim)
-        return StandardFace(self, interface, self._act, self._skip)
+        return StandardFace(self, interface, self._act, self._skip, self.compute)
 
     def _describe_face(self) -> str:
         interface = self.face.interface

@@ -27,10 +27,11 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=
 
 
 class StandardFace:
-    """`act(obs) -> action in the actor's checkpoint units` comes from the node; `skip(reason, text)` counts."""
+    """From the node: `act(obs, scaler)` -> the action in env units, `skip(reason, text)` counts what is
+    not acted on, `compute` (Samples) takes each tick's time from composing to publishing."""
 
-    def __init__(self, node, interface: Interface, act, skip):
-        self.node, self.interface, self.act, self.skip = node, interface, act, skip
+    def __init__(self, node, interface: Interface, act, skip, compute):
+        self.node, self.interface, self.act, self.skip, self.compute = node, interface, act, skip, compute
         self.composer = Composer(interface)
         self.builder = CommandBuilder(interface.action)
         sink = interface.action
@@ -61,6 +62,7 @@ class StandardFace:
 
     def tick(self, stamp=None) -> None:
         """Compose, act, publish (or count why not)."""
+        t0 = time.perf_counter()
         try:
             obs = self.composer.compose(time.monotonic())
         except Rejected as exc:
@@ -69,6 +71,7 @@ class StandardFace:
         action = self.act(obs, self.scaler)
         self._publish(action, stamp)
         self.commands += 1
+        self.compute.add(time.perf_counter() - t0)
 
     def send_safe(self, kind: str, checkpoint_scaler: ActionScaler) -> np.ndarray:
         """One command that leaves the robot safe: `zero` (moved into the bounds), or `hold` the last one."""

@@ -75,6 +75,7 @@ def test_the_ros2_control_loop_is_measured_with_the_same_json(tmp_path, monkeypa
     # Each step but the resets (InvertedPendulum's untrained pole falls often) timed joint_states -> command.
     assert result["loop"]["count"] + result["loop"]["misses"] >= 300 - result["episodes"], result
     assert result["policy_answered"] >= result["loop"]["count"]
+    assert result["policy_compute_us"]["count"] == result["policy_answered"]
     assert "forward_command_controller/commands" in (tmp_path / "interface.yaml").read_text()
     bad = run_latency(tmp_path / "bad", "--interface", "ros2_control")  # Pendulum-v1: no joints
     assert bad.returncode == 2 and "not a MuJoCo env" in bad.stderr, bad.stderr
