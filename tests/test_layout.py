@@ -44,6 +44,8 @@ def test_console_scripts_point_into_program_folders_only():
         package = target.split(":")[0].split(".")[0]
         assert package in PROGRAMS, f"console script {name} points into {package}/, not a program folder"
         assert (ROOT / package / "__init__.py").is_file()
+    for program in PROGRAMS:  # `python -m PROGRAM` runs what the console script runs
+        assert (ROOT / program / "__main__.py").is_file(), program
 
 
 def test_no_function_is_longer_than_a_screen():

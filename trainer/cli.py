@@ -132,6 +132,32 @@ def _read_bags_first(args: argparse.Namespace, paths: list[Path]):
     return ingestor, data, env_id
 
 
+def _read_logs_first(args: argparse.Namespace):
+    """(ingestor, what it read, env id) for --interface: a robot's log of standard topics."""
+    from ddpg_ros.ros.interface_file import check_against_actor, load_interface
+    from trainer.robot_logs import LogReadOptions, RobotLogIngestor
+
+    if not args.env:
+        raise ValueError("--interface needs --env: the gymnasium env whose actor is trained (its sizes and bounds)")
+    if args.watch is not None:
+        raise ValueError("--interface reads finished logs; --watch is for the loop's own bags")
+    if (args.reward is None) == (args.reward_topic is None):
+        raise ValueError("--interface needs a reward: --reward MODULE:FUNCTION or --reward-topic TOPIC (one of them)")
+    if args.episode_gap is not None and not args.episode_gap > 0:
+        raise ValueError("--episode-gap must be > 0 seconds")
+    env = make_env(args.env)
+    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
+    env.close()
+    interface = load_interface(args.interface)
+    check_against_actor(interface, obs_dim, act_dim)
+    options = LogReadOptions(interface, reward=args.reward, reward_topic=args.reward_topic,
+                             episode_gap_s=args.episode_gap, episode_topic=args.episode_topic)
+    ingestor = RobotLogIngestor(list(args.paths), options, act_dim)
+    data = ingestor.poll()
+    print(f"trainer: {ingestor.stats.summary()}" + _problems(ingestor), flush=True)
+    return ingestor, data, args.env
+
+
 def cmd_bags(args: argparse.Namespace) -> int:
     import torch
 
@@ -142,7 +168,7 @@ def cmd_bags(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     agent, config, meta, progress = _bags_start(args)
     paths = list(args.paths) + ([args.watch] if args.watch is not None else [])
-    ingestor, data, env_id = _read_bags_first(args, paths)
+    ingestor, data, env_id = _read_logs_first(args) if args.interface else _read_bags_first(args, paths)
     if meta is not None and meta.env_id != env_id:
         raise CheckpointError(f"{args.resume} was trained on {meta.env_id}, the bags / --env are {env_id}")
     env = make_env(env_id)  # fail on a bad env id before anything is written
@@ -238,6 +264,19 @@ def build_parser() -> argparse.ArgumentParser:
     bags_p.add_argument("--watch", type=Path, metavar="DIR",
                         help="keep reading new data from DIR (a bag or a folder of bags) while training")
     bags_p.add_argument("--env", help="gymnasium id (default: the env id recorded in the bags)")
+    bags_p.add_argument("--interface", type=Path, metavar="FILE.yaml",
+                        help="a robot's log: compose observations and read actions from standard topics as this "
+                             "policy_node interface file says (needs --env and a reward)")
+    bags_p.add_argument("--reward", metavar="MODULE:FUNCTION",
+                        help="--interface: f(obs, action, next_obs) -> reward | (reward, terminated); "
+                             "MODULE:FUNCTION or path/file.py:FUNCTION (ready-made: trainer.rewards:half_cheetah, "
+                             "hopper, walker2d, inverted_pendulum)")
+    bags_p.add_argument("--reward-topic", metavar="TOPIC",
+                        help="--interface: the reward as std_msgs/Float64 or Float32 messages on this topic")
+    bags_p.add_argument("--episode-gap", type=float, metavar="S",
+                        help="--interface: a pause in the commands longer than this ends an episode "
+                             "(default: five control periods)")
+    bags_p.add_argument("--episode-topic", metavar="TOPIC", help="--interface: each message here ends an episode")
     bags_p.add_argument("--updates", type=int, default=10_000, help="total gradient updates")
     bags_p.add_argument("--export-every", type=int, default=1000, help="updates between actor exports")
     bags_p.add_argument("--eval-every", type=int, help="updates between noise-free evaluations (default: none)")

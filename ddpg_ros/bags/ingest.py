@@ -138,7 +138,7 @@ class BagIngestor:
 
     def poll(self, final: bool = False) -> Transitions:
         """Transitions from data not seen by earlier polls; final=True settles all that waits."""
-        for root in (bag for path in self.paths for bag in _bags_under(path)):
+        for root in (bag for path in self.paths for bag in bags_under(path)):
             files, notes = discover_files(root)
             for note in notes:
                 self._problem(note)
@@ -275,7 +275,7 @@ def _is_bag(path: Path) -> bool:
     return (path / "metadata.yaml").is_file() or _holds_mcap(path)
 
 
-def _bags_under(path: Path) -> list[Path]:
+def bags_under(path: Path) -> list[Path]:
     """A bag directory or file is itself; a folder of bag directories (a run folder a recorder
     adds bags to) is each of them, as found at this poll."""
     if path.is_dir() and not _is_bag(path):

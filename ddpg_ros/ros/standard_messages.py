@@ -151,3 +151,40 @@ class CommandBuilder:
             *parents, leaf = path.split(".")
             setattr(attrgetter(".".join(parents))(msg) if parents else msg, leaf, value)
         return msg
+
+
+class CommandReader:
+    """The action in env units from a recorded command message (the inverse of CommandBuilder),
+    or Rejected: a JointTrajectory's joints are picked by name, whatever order it lists them in."""
+
+    def __init__(self, sink: Sink, act_dim: int):
+        self.sink, self.act_dim = sink, act_dim
+        self._getters = [attrgetter(p) for p in sink.paths]
+
+    def read(self, msg) -> np.ndarray:
+        if self.sink.type_name == FLOAT64_ARRAY:
+            values = list(msg.data)
+        elif self.sink.type_name == JOINT_TRAJECTORY:
+            values = self._trajectory(msg)
+        else:
+            values = [g(msg) for g in self._getters]
+        action = np.asarray(values, dtype=np.float64)
+        if action.shape != (self.act_dim,):
+            raise Rejected(WRONG_SIZE, f"{self.sink.topic}: {len(values)} values, the actor has {self.act_dim}")
+        if not np.all(np.isfinite(action)):
+            raise Rejected(NON_FINITE, f"{self.sink.topic}: command with NaN/inf")
+        return action
+
+    def _trajectory(self, msg) -> list[float]:
+        if not msg.points:
+            raise Rejected(WRONG_SIZE, f"{self.sink.topic}: JointTrajectory without points")
+        values = getattr(msg.points[0], self.sink.field)
+        if not self.sink.joints:
+            return list(values)
+        position = {name: i for i, name in enumerate(msg.joint_names)}
+        missing = [j for j in self.sink.joints if j not in position]
+        if missing or len(values) != len(msg.joint_names):
+            raise Rejected(MISSING_JOINT if missing else WRONG_SIZE,
+                           f"{self.sink.topic}: joints {missing} missing or {len(values)} values for "
+                           f"{len(msg.joint_names)} joint names")
+        return [values[position[j]] for j in self.sink.joints]

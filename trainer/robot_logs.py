@@ -1,0 +1,236 @@
+"""`trainer bags BAG... --interface FILE.yaml`: transitions from a robot's log of standard topics.
+
+At each recorded command (the interface's action topic) the observation is composed from the
+newest message of each input topic logged before it (ddpg_ros.ros.standard_messages, as
+policy_node composes it live, max_age included), the action is read from the command, and the
+next observation is the one composed at the next command. An episode ends where the commands
+pause longer than `episode_gap_s`, and at each message of `episode_topic`; nothing crosses the
+end. The reward comes from the user's function (trainer.rewards) or is the newest
+std_msgs/Float64 or Float32 on `reward_topic` logged between the two commands.
+
+Bad messages inside good data (a missing joint, NaN, a wrong size, one that does not
+deserialize) are skipped and counted by reason; a bag without a topic the interface needs, or
+a reward that fails, is a UserInputError before anything is written.
+"""
+
+from __future__ import annotations
+
+import heapq
+import logging
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ddpg_ros.bags import Transitions
+from ddpg_ros.bags.ingest import bags_under
+from ddpg_ros.bags.reader import discover_files
+from ddpg_ros.errors import UserInputError
+from ddpg_ros.ros.interface_file import Interface
+from ddpg_ros.ros.message_types import import_message
+from ddpg_ros.ros.standard_messages import CommandReader, Composer, Rejected
+from trainer.rewards import RewardError, checked_reward
+
+logger = logging.getLogger("ddpg_ros.bags")
+REWARD_TYPES = ("std_msgs/msg/Float64", "std_msgs/msg/Float32")
+NO_REWARD = "no_reward"          # no reward message between two commands
+UNDECODABLE = "undecodable"      # the bytes did not deserialize as the channel's type
+
+
+@dataclass
+class LogReadOptions:
+    interface: Interface
+    reward: str | None = None        # MODULE:FUNCTION
+    reward_topic: str | None = None
+    episode_gap_s: float | None = None  # None: five control periods, estimated from the commands
+    episode_topic: str | None = None
+
+
+@dataclass
+class RobotLogStats:
+    files_read: list[str] = field(default_factory=list)
+    problems: list[str] = field(default_factory=list)
+    messages: Counter = field(default_factory=Counter)  # per topic
+    skipped: Counter = field(default_factory=Counter)   # per reason
+    episodes: int = 0
+    transitions: int = 0
+    streams: dict = field(default_factory=dict)  # (the BagIngestor's; a log is one stream)
+
+    def summary(self) -> str:
+        return (f"{len(self.files_read)} files read; messages {dict(self.messages)}; {self.transitions} transitions "
+                f"in {self.episodes} episodes; skipped {dict(self.skipped) or 'none'}")
+
+
+@dataclass
+class _Step:
+    time_ns: int
+    obs: np.ndarray
+    action: np.ndarray
+    episode: int
+    step: int
+
+
+def _log_messages(paths: list[Path], topics: set[str], stats: RobotLogStats):
+    """(log time ns, topic, type name, CDR bytes) of `topics` from every file, in log-time order."""
+    from mcap.reader import make_reader
+
+    def one_file(path: Path):
+        try:
+            with open(path, "rb") as stream:
+                reader = make_reader(stream)
+                for schema, channel, message in reader.iter_messages(topics=sorted(topics), log_time_order=True):
+                    yield message.log_time, channel.topic, schema.name if schema else "", message.data
+        except Exception as exc:  # mcap raises its own types for truncated or corrupt files
+            stats.problems.append(f"{path}: unreadable after this point ({type(exc).__name__}: {exc}); "
+                                  "what came before is kept")
+
+    files = []
+    for root in (bag for path in paths for bag in bags_under(Path(path))):
+        found, notes = discover_files(root)
+        stats.problems.extend(notes)
+        files.extend(found)
+    stats.files_read.extend(map(str, files))
+    return heapq.merge(*(one_file(f) for f in files), key=lambda item: item[0])
+
+
+class RobotLogIngestor:
+    """Reads the logs once (poll); the interface BagsTrainer uses of a BagIngestor."""
+
+    def __init__(self, paths: list[Path], options: LogReadOptions, act_dim: int):
+        self.paths, self.options = [Path(p) for p in paths], options
+        self.interface = options.interface
+        self.stats = RobotLogStats()
+        self.obs_dim, self.act_dim = self.interface.obs_dim, act_dim
+        self.commands = CommandReader(self.interface.action, act_dim)
+        self._done = False
+        self._reward = None
+        if options.reward:
+            from trainer.rewards import load_reward
+
+            self._reward = checked_reward(load_reward(options.reward), options.reward)
+
+    def poll(self, final: bool = True) -> Transitions:
+        if self._done:
+            return Transitions.empty(self.obs_dim, self.act_dim)
+        self._done = True
+        steps, rewards_at = self._read()
+        return self._assemble(steps, rewards_at)
+
+    def close(self) -> Transitions:
+        return self.poll()
+
+    # --- reading -----------------------------------------------------------------------
+    def _topics(self) -> dict[str, str]:
+        topics = {t: type_name for t, type_name in self.interface.topics}
+        topics[self.interface.action.topic] = self.interface.action.type_name
+        if self.options.reward_topic:
+            topics[self.options.reward_topic] = ""
+        if self.options.episode_topic:
+            topics[self.options.episode_topic] = ""
+        return topics
+
+    def _read(self) -> tuple[list[_Step | None], list[tuple[int, float]]]:
+        """The commands in order (None marks an episode boundary), and (time, reward) messages."""
+        from rclpy.serialization import deserialize_message
+
+        wanted = self._topics()
+        classes: dict[str, type] = {}
+        composer = Composer(self.interface)
+        steps: list[_Step | None] = []
+        rewards_at: list[tuple[int, float]] = []
+        for time_ns, topic, type_name, data in _log_messages(self.paths, set(wanted), self.stats):
+            self.stats.messages[topic] += 1
+            if topic == self.options.episode_topic:
+                steps.append(None)
+                continue
+            expected = wanted[topic] or type_name
+            if topic == self.options.reward_topic and type_name not in REWARD_TYPES:
+                raise RewardError(f"--reward-topic {topic} holds {type_name}, not one of {', '.join(REWARD_TYPES)}")
+            try:
+                msg_class = classes.get(expected) or classes.setdefault(expected, import_message(expected))
+                msg = deserialize_message(data, msg_class)
+            except Exception:  # rclpy raises RMWError for bytes that are not this type
+                self.stats.skipped[UNDECODABLE] += 1
+                continue
+            if topic == self.options.reward_topic:
+                rewards_at.append((time_ns, float(msg.data)))
+            elif topic == self.interface.action.topic:
+                steps.append(self._step(composer, time_ns, msg))
+            else:
+                composer.receive(topic, msg, time_ns * 1e-9)
+        self._check_topics(wanted)
+        return steps, rewards_at
+
+    def _step(self, composer: Composer, time_ns: int, msg) -> _Step | None:
+        try:
+            obs = composer.compose(time_ns * 1e-9).copy()
+            action = self.commands.read(msg)
+        except Rejected as exc:
+            self.stats.skipped[exc.reason] += 1
+            return None
+        return _Step(time_ns, obs, action, 0, 0)
+
+    def _check_topics(self, wanted: dict[str, str]) -> None:
+        missing = [t for t in wanted if t != self.options.episode_topic and not self.stats.messages[t]]
+        if missing:
+            raise UserInputError(f"{', '.join(map(str, self.paths))}: no messages on {', '.join(missing)}, which the "
+                                 f"interface (or --reward-topic) needs; topics read: {dict(self.stats.messages)}"
+                                 + "".join(f"\n  {p}" for p in self.stats.problems))
+
+    # --- assembling --------------------------------------------------------------------
+    def _episode_gap_ns(self, steps: list[_Step | None]) -> float:
+        if self.options.episode_gap_s is not None:
+            return self.options.episode_gap_s * 1e9
+        times = np.array([s.time_ns for s in steps if s is not None], dtype=np.int64)
+        intervals = np.diff(times)
+        return 5.0 * float(np.median(intervals)) if len(intervals) else np.inf
+
+    def _assemble(self, steps: list[_Step | None], rewards_at: list[tuple[int, float]]) -> Transitions:
+        """Transitions between consecutive commands of an episode. None in `steps` (an episode_topic
+        message, or a command that could not be used) breaks the chain, as a pause longer than the
+        episode gap does, and as a terminal state does."""
+        gap = self._episode_gap_ns(steps)
+        reward_times = np.array([t for t, _ in rewards_at], dtype=np.int64)
+        reward_values = np.array([r for _, r in rewards_at], dtype=np.float64)
+        rows: list[tuple] = []
+        episode, step_in_episode, previous = 0, 0, None
+        for current in steps:
+            if current is None or (previous is not None and current.time_ns - previous.time_ns > gap):
+                episode, step_in_episode = episode + (previous is not None), 0
+                previous = None
+            if current is None:
+                continue
+            if previous is not None:
+                row = self._transition(len(rows), previous, current, reward_times, reward_values)
+                if row is not None:
+                    rows.append((*row, episode, step_in_episode))
+                    step_in_episode += 1
+                    if row[4]:  # terminated: nothing continues from a terminal state
+                        episode, step_in_episode, current = episode + 1, 0, None
+            previous = current
+        self.stats.episodes = len({r[5] for r in rows})
+        self.stats.transitions = len(rows)
+        return _transitions(rows, self.obs_dim, self.act_dim)
+
+    def _transition(self, index: int, before: _Step, after: _Step, reward_times, reward_values):
+        """(obs, action, reward, next_obs, terminated), or None (counted) without a reward."""
+        if self._reward is not None:
+            reward, terminated = self._reward(index, before.obs, before.action, after.obs)
+            return before.obs, before.action, reward, after.obs, terminated
+        lo, hi = np.searchsorted(reward_times, [before.time_ns, after.time_ns], side="right")
+        if hi <= lo:
+            self.stats.skipped[NO_REWARD] += 1
+            return None
+        return before.obs, before.action, float(reward_values[hi - 1]), after.obs, False
+
+
+def _transitions(rows: list[tuple], obs_dim: int, act_dim: int) -> Transitions:
+    if not rows:
+        return Transitions.empty(obs_dim, act_dim)
+    obs, actions, rewards, next_obs, terminated, episode, step = zip(*rows)
+    n = len(rows)
+    return Transitions(
+        np.asarray(obs, np.float32), np.asarray(actions, np.float32), np.asarray(rewards, np.float32),
+        np.asarray(next_obs, np.float32), np.asarray(terminated, bool), np.zeros(n, bool),
+        np.asarray(episode, np.uint32), np.asarray(step, np.uint32), np.zeros(n, np.uint32), np.zeros(n, bool))
