@@ -241,23 +241,7 @@ def cmd_interface(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="trainer", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
-
-    gym_p = sub.add_parser("gym", help="Algorithm 1 in-process on a gymnasium env")
-    gym_p.add_argument("--env", default="Pendulum-v1", help="gymnasium id with a Box action space")
-    gym_p.add_argument("--steps", type=int, default=20_000, help="total environment steps")
-    gym_p.add_argument("--seed", type=int, default=0)
-    gym_p.add_argument("--eval-every", type=int, default=5000, help="steps between noise-free evaluations")
-    gym_p.add_argument("--eval-episodes", type=int, default=10)
-    gym_p.add_argument("--out", type=Path, default=Path("runs/gym"), help="run folder")
-    gym_p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
-    gym_p.add_argument("--resume", type=Path, help="training checkpoint to continue from")
-    gym_p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    add_algorithm_options(gym_p)
-    gym_p.set_defaults(func=cmd_gym)
-
+def _add_bags_parser(sub) -> None:
     bags_p = sub.add_parser("bags", help="offline from rosbag2/MCAP bags; --watch: the actor-learner loop")
     bags_p.add_argument("paths", type=Path, nargs="*", metavar="PATH",
                         help="bag directories, .mcap files, or folders of bag directories")
@@ -294,6 +278,26 @@ def build_parser() -> argparse.ArgumentParser:
     bags_p.add_argument("--no-progress", action="store_true", help="no progress bar; statistics as lines")
     add_algorithm_options(bags_p)
     bags_p.set_defaults(func=cmd_bags)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="trainer", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    gym_p = sub.add_parser("gym", help="Algorithm 1 in-process on a gymnasium env")
+    gym_p.add_argument("--env", default="Pendulum-v1", help="gymnasium id with a Box action space")
+    gym_p.add_argument("--steps", type=int, default=20_000, help="total environment steps")
+    gym_p.add_argument("--seed", type=int, default=0)
+    gym_p.add_argument("--eval-every", type=int, default=5000, help="steps between noise-free evaluations")
+    gym_p.add_argument("--eval-episodes", type=int, default=10)
+    gym_p.add_argument("--out", type=Path, default=Path("runs/gym"), help="run folder")
+    gym_p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
+    gym_p.add_argument("--resume", type=Path, help="training checkpoint to continue from")
+    gym_p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_algorithm_options(gym_p)
+    gym_p.set_defaults(func=cmd_gym)
+
+    _add_bags_parser(sub)
 
     eval_p = sub.add_parser("eval", help="noise-free episodes of a policy file")
     eval_p.add_argument("checkpoint", type=Path)
