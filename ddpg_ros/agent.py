@@ -1,4 +1,6 @@
-"""The DDPG agent: networks, target networks, optimisers and the update step.
+"""The DDPG agent: networks, target networks, optimisers and the update step; with
+config.algo "td3" the TD3 variant (twin critics, target smoothing, delayed actor), and with
+config.bc_alpha > 0 the behaviour-cloning term of TD3+BC in the actor's loss.
 
 The update step is the hot path of training. It allocates nothing it can avoid,
 reads no value back to the host, takes gradients with autograd.grad (the actor's
@@ -31,16 +33,23 @@ class DDPGAgent:
         self.critic = Critic(obs_dim, act_dim, config.network)
         self.actor_target = copy.deepcopy(self.actor).eval()
         self.critic_target = copy.deepcopy(self.critic).eval()
-        for p in (*self.actor_target.parameters(), *self.critic_target.parameters()):
+        self.twin = config.algo == "td3"
+        self.critic2 = Critic(obs_dim, act_dim, config.network) if self.twin else None
+        self.critic2_target = copy.deepcopy(self.critic2).eval() if self.twin else None
+        critics = [m for m in (self.critic, self.critic2) if m is not None]
+        targets = [m for m in (self.actor_target, self.critic_target, self.critic2_target) if m is not None]
+        for p in (q for m in targets for q in m.parameters()):
             p.requires_grad_(False)
         self.actor_adam = FusedAdam(self.actor.parameters(), config.actor_lr)
-        self.critic_adam = FusedAdam(self.critic.parameters(), config.critic_lr, config.critic_weight_decay)
-        self._online = [*self.actor.parameters(), *self.critic.parameters()]
-        self._target = [*self.actor_target.parameters(), *self.critic_target.parameters()]
+        self.critic_adam = FusedAdam([p for m in critics for p in m.parameters()], config.critic_lr,
+                                     config.critic_weight_decay)
+        online = [self.actor, *critics]
+        self._online = [p for m in online for p in m.parameters()]
+        self._target = [p for m in targets for p in m.parameters()]
         # Batch-norm statistics are copied, not averaged: the targets should normalise
         # with today's data statistics, not those of a thousand updates ago.
-        self._online_stats = [*self.actor.buffers(), *self.critic.buffers()]
-        self._target_stats = [*self.actor_target.buffers(), *self.critic_target.buffers()]
+        self._online_stats = [b for m in online for b in m.buffers()]
+        self._target_stats = [b for m in targets for b in m.buffers()]
         self._has_batch_norm = any(isinstance(m, nn.BatchNorm1d) for m in self.actor.modules())
         self.actor.eval()
         self.critic.train()
@@ -73,29 +82,51 @@ class DDPGAgent:
         obs = batch.obs
         if self._has_batch_norm:
             self.actor.train()
+        critic_loss = self._critic_step(batch)
+        # TD3 moves the actor and the targets every policy_delay updates only.
+        if not self.twin or self.updates % c.policy_delay == 0:
+            policy_action = self.actor(obs)
+            q = self.critic(obs, policy_action)
+            actor_loss = -q.mean()
+            if c.bc_alpha > 0:  # TD3+BC: Q's scale divided out, so alpha weighs the two terms alike
+                lam = c.bc_alpha / q.abs().mean().detach()
+                actor_loss = lam * actor_loss + torch.nn.functional.mse_loss(policy_action, batch.actions)
+            self.actor_adam.step(torch.autograd.grad(actor_loss, self.actor_adam.params))
+            self.last_actor_loss = actor_loss.detach()
+            with torch.no_grad():
+                torch._foreach_lerp_(self._target, self._online, c.tau)
         with torch.no_grad():
-            next_q = self.critic_target(batch.next_obs, self.actor_target(batch.next_obs))
-            target_q = batch.rewards + c.gamma * (1.0 - batch.terminated) * next_q
-
-        critic_loss = torch.nn.functional.mse_loss(self.critic(obs, batch.actions), target_q)
-        self.critic_adam.step(torch.autograd.grad(critic_loss, self.critic_adam.params))
-
-        actor_loss = -self.critic(obs, self.actor(obs)).mean()
-        self.actor_adam.step(torch.autograd.grad(actor_loss, self.actor_adam.params))
-
-        with torch.no_grad():
-            torch._foreach_lerp_(self._target, self._online, c.tau)
             if self._has_batch_norm:
                 torch._foreach_copy_(self._target_stats, self._online_stats)
                 self.actor.eval()
         self.last_critic_loss = critic_loss.detach()
-        self.last_actor_loss = actor_loss.detach()
         self.updates += 1
+
+    def _critic_step(self, batch: ReplaySample) -> torch.Tensor:
+        c = self.config
+        with torch.no_grad():
+            next_action = self.actor_target(batch.next_obs)
+            if self.twin:  # target policy smoothing, and the smaller of the two target critics
+                noise = torch.randn(next_action.shape, generator=self.noise_generator) * c.policy_noise
+                next_action = (next_action + noise.clamp(-c.noise_clip, c.noise_clip)).clamp(-1.0, 1.0)
+                next_q = torch.minimum(self.critic_target(batch.next_obs, next_action),
+                                       self.critic2_target(batch.next_obs, next_action))
+            else:
+                next_q = self.critic_target(batch.next_obs, next_action)
+            target_q = batch.rewards + c.gamma * (1.0 - batch.terminated) * next_q
+        critic_loss = torch.nn.functional.mse_loss(self.critic(batch.obs, batch.actions), target_q)
+        if self.twin:
+            critic_loss = critic_loss + torch.nn.functional.mse_loss(self.critic2(batch.obs, batch.actions), target_q)
+        self.critic_adam.step(torch.autograd.grad(critic_loss, self.critic_adam.params))
+        return critic_loss
 
     # --- persistence ----------------------------------------------------------------
     def modules(self) -> dict[str, nn.Module]:
-        return {"actor": self.actor, "critic": self.critic,
-                "actor_target": self.actor_target, "critic_target": self.critic_target}
+        modules = {"actor": self.actor, "critic": self.critic,
+                   "actor_target": self.actor_target, "critic_target": self.critic_target}
+        if self.twin:
+            modules.update(critic2=self.critic2, critic2_target=self.critic2_target)
+        return modules
 
     def optimizers(self) -> dict[str, torch.optim.Optimizer]:
         return {"actor_opt": self.actor_adam.optimizer, "critic_opt": self.critic_adam.optimizer}

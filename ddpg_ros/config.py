@@ -11,6 +11,7 @@ import dataclasses
 from dataclasses import dataclass, field
 
 NOISE_KINDS = ("ou", "gaussian", "param", "none")
+ALGORITHMS = ("ddpg", "td3")
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,15 @@ class DDPGConfig:
     # Parameter noise: the action-space distance the perturbation should cause.
     param_noise_delta: float = 0.2
     param_noise_adapt_every: int = 50
+    # "td3" (Fujimoto et al. 2018): twin critics (the smaller target Q), target policy smoothing
+    # (noise policy_noise clipped at noise_clip) and the actor and targets every policy_delay updates.
+    algo: str = "ddpg"
+    policy_noise: float = 0.2
+    noise_clip: float = 0.5
+    policy_delay: int = 2
+    # TD3+BC (Fujimoto & Gu 2021): actor loss -lambda Q(s, pi(s)) + (pi(s) - a)^2 with
+    # lambda = bc_alpha / mean|Q| (detached); 0 = plain. For learning from one policy's data.
+    bc_alpha: float = 0.0
 
     def replace(self, **changes) -> "DDPGConfig":
         if "network" in changes and isinstance(changes["network"], dict):
@@ -92,6 +102,10 @@ def make_config(preset: str = "modern", **overrides) -> DDPGConfig:
     config = PRESETS[preset].replace(**overrides)
     if config.noise not in NOISE_KINDS:
         raise ValueError(f"unknown noise {config.noise!r}; choose one of {NOISE_KINDS}")
+    if config.algo not in ALGORITHMS:
+        raise ValueError(f"unknown algorithm {config.algo!r}; choose one of {ALGORITHMS}")
+    if config.bc_alpha < 0:
+        raise ValueError(f"--bc-alpha must be >= 0, got {config.bc_alpha}")
     if config.noise == "param" and not config.network.actor_layer_norm:
         config = config.replace(network={"actor_layer_norm": True})
     return config

@@ -170,7 +170,7 @@ def test_actor_climbs_the_critic():
     assert np.mean(actions) == pytest.approx(0.5, abs=0.1)
 
 
-def _reference_update(nets, opts, batch, gamma, tau):
+def _reference_update(nets, opts, batch, gamma, tau, bc_alpha=0.0):
     """Algorithm 1's update written plainly, as Stable-Baselines3 and CleanRL do: ordinary
     backward passes, unfused Adam, and targets moved parameter by parameter."""
     actor, critic, actor_target, critic_target = nets
@@ -181,7 +181,11 @@ def _reference_update(nets, opts, batch, gamma, tau):
     opts[1].zero_grad()
     critic_loss.backward()
     opts[1].step()
-    actor_loss = -critic(obs, actor(obs)).mean()
+    pi = actor(obs)
+    q = critic(obs, pi)
+    actor_loss = -q.mean()
+    if bc_alpha:  # TD3+BC, as Fujimoto & Gu's code writes it
+        actor_loss = -(bc_alpha / q.abs().mean().detach()) * q.mean() + torch.nn.functional.mse_loss(pi, action)
     opts[0].zero_grad()
     actor_loss.backward()
     opts[0].step()
@@ -191,10 +195,11 @@ def _reference_update(nets, opts, batch, gamma, tau):
                 t.mul_(1 - tau).add_(p, alpha=tau)
 
 
-def test_fused_update_equals_the_plain_algorithm():
+@pytest.mark.parametrize("bc_alpha", [0.0, 2.5])
+def test_fused_update_equals_the_plain_algorithm(bc_alpha):
     # The hot-path tricks (fused Adam, autograd.grad for the actor, one _foreach_lerp_)
     # must not change the mathematics: same weights after the same batches, to rounding.
-    agent = DDPGAgent(5, 2, make_config("modern", critic_weight_decay=0.0), seed=0)
+    agent = DDPGAgent(5, 2, make_config("modern", critic_weight_decay=0.0, bc_alpha=bc_alpha), seed=0)
     nets = [copy.deepcopy(m) for m in (agent.actor, agent.critic, agent.actor_target, agent.critic_target)]
     opts = [torch.optim.Adam(nets[0].parameters(), lr=agent.config.actor_lr),
             torch.optim.Adam(nets[1].parameters(), lr=agent.config.critic_lr)]
@@ -202,7 +207,7 @@ def test_fused_update_equals_the_plain_algorithm():
     for _ in range(10):
         batch = ReplaySample(*(t.clone() for t in buf.sample()))
         agent.update(batch)
-        _reference_update(nets, opts, batch, agent.config.gamma, agent.config.tau)
+        _reference_update(nets, opts, batch, agent.config.gamma, agent.config.tau, bc_alpha)
     ours = [agent.actor, agent.critic, agent.actor_target, agent.critic_target]
     for mine, reference in zip(ours, nets):
         for p, q in zip(mine.parameters(), reference.parameters()):
@@ -221,3 +226,56 @@ def test_action_scaler_maps_the_agents_range_onto_the_bounds_and_back():
     env_units = np.array([[-1.5, 2.5], [0.5, 9.0]])
     np.testing.assert_allclose(scaler.to_normalised(env_units), [[-0.75, -0.5], [0.25, 0.8]])
     np.testing.assert_allclose(scaler.to_env(scaler.to_normalised(env_units[0])), env_units[0])
+
+
+def _one_behaviour_dataset(action: float, n: int = 2048) -> ReplayBuffer:
+    """Data from one behaviour policy (always `action`): a critic fitted to it knows nothing about
+    other actions, and plain DDPG follows wherever its extrapolation points."""
+    rng = np.random.default_rng(1)
+    buf = ReplayBuffer(2, 1, n, 128, seed=0)
+    for _ in range(n):
+        buf.add(rng.standard_normal(2), np.array([action]), 10.0, rng.standard_normal(2), True)
+    return buf
+
+
+def test_bc_alpha_keeps_the_actor_at_the_behaviour_policy():
+    plain = DDPGAgent(2, 1, make_config("modern", gamma=0.0, actor_lr=1e-3, critic_lr=1e-3), seed=0)
+    bc = DDPGAgent(2, 1, make_config("modern", gamma=0.0, actor_lr=1e-3, critic_lr=1e-3, bc_alpha=2.5), seed=0)
+    buf = _one_behaviour_dataset(-0.3)
+    for _ in range(800):
+        batch = buf.sample()
+        plain.update(batch)
+        bc.update(batch)
+    rng = np.random.default_rng(2)
+    states = rng.standard_normal((50, 2))
+    bc_actions = [bc.act(s, explore=False)[0] for s in states]
+    plain_actions = [plain.act(s, explore=False)[0] for s in states]
+    # Without the term the actor follows the critic's extrapolation to the bound, away from the
+    # data (measured: -1.0 for seeds 0-2); with it, it stays near (-0.57, -0.59, -0.56).
+    plain_distance, bc_distance = abs(np.mean(plain_actions) + 0.3), abs(np.mean(bc_actions) + 0.3)
+    assert plain_distance > 0.5 and bc_distance < 0.5 * plain_distance, (plain_actions[:3], bc_actions[:3])
+
+
+def test_td3_has_twin_critics_smooths_targets_and_delays_the_actor(tmp_path):
+    from ddpg_ros.checkpoint import PolicyMeta, load_training, save_training
+
+    config = make_config("modern", algo="td3", policy_delay=2)
+    agent = DDPGAgent(3, 2, config, seed=0)
+    assert agent.critic2 is not None and set(agent.modules()) >= {"critic2", "critic2_target"}
+    buf = _filled_replay(agent)
+    actor_before = [p.clone() for p in agent.actor.parameters()]
+    critic2_before = [p.clone() for p in agent.critic2.parameters()]
+    agent.update(buf.sample())   # update 0: the actor moves
+    moved = [p.clone() for p in agent.actor.parameters()]
+    agent.update(buf.sample())   # update 1: only the critics
+    assert not all(torch.equal(a, b) for a, b in zip(actor_before, moved))
+    assert all(torch.equal(a, b) for a, b in zip(moved, agent.actor.parameters()))
+    assert not all(torch.equal(a, b) for a, b in zip(critic2_before, agent.critic2.parameters()))
+    meta = PolicyMeta("test", 3, 2, [-1.0, -1.0], [1.0, 1.0], config)
+    save_training(tmp_path / "t.safetensors", agent, meta, {"update": 2})
+    restored, restored_meta, _ = load_training(tmp_path / "t.safetensors")
+    assert restored_meta.config.algo == "td3"
+    for a, b in zip(agent.critic2.parameters(), restored.critic2.parameters()):
+        torch.testing.assert_close(a, b)
+    with pytest.raises(ValueError, match="unknown algorithm"):
+        make_config("modern", algo="sac")

@@ -36,6 +36,10 @@ def add_algorithm_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--batch-size", type=int)
     g.add_argument("--buffer-size", type=int)
     g.add_argument("--learning-starts", type=int, help="uniform random actions before the first update")
+    g.add_argument("--algo", choices=("ddpg", "td3"), help="ddpg (default), or td3: twin critics, target policy "
+                                                            "smoothing 0.2 clipped at 0.5, the actor every 2 updates")
+    g.add_argument("--bc-alpha", type=float, help="behaviour regularisation of TD3+BC: actor loss "
+                                                  "-alpha/mean|Q| Q(s, pi(s)) + (pi(s) - a)^2 (2.5 in the paper; 0 = off)")
     g.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
 
 
@@ -50,6 +54,7 @@ def config_from_args(args: argparse.Namespace):
         param_noise_delta=args.param_noise_delta, actor_lr=args.actor_lr, critic_lr=args.critic_lr,
         critic_weight_decay=args.critic_weight_decay, gamma=args.gamma, tau=args.tau,
         batch_size=args.batch_size, buffer_size=args.buffer_size, learning_starts=args.learning_starts,
+        algo=args.algo, bc_alpha=args.bc_alpha,
     )
 
 
