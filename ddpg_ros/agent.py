@@ -19,7 +19,7 @@ from torch import nn
 
 from ddpg_ros.config import DDPGConfig
 from ddpg_ros.fast_actor import numpy_forward
-from ddpg_ros.networks import Actor, Critic
+from ddpg_ros.networks import Actor, Critic, ObservationScale
 from ddpg_ros.noise import make_noise
 from ddpg_ros.optim import FusedAdam
 from ddpg_ros.replay import ReplaySample
@@ -119,6 +119,16 @@ class DDPGAgent:
             critic_loss = critic_loss + torch.nn.functional.mse_loss(self.critic2(batch.obs, batch.actions), target_q)
         self.critic_adam.step(torch.autograd.grad(critic_loss, self.critic_adam.params))
         return critic_loss
+
+    def set_observation_statistics(self, mean: np.ndarray, std: np.ndarray) -> None:
+        """The states' mean and std, into every network's ObservationScale (in place: the numpy
+        views of the acting path stay valid)."""
+        with torch.no_grad():
+            for module in self.modules().values():
+                scale = getattr(module, "obs_scale", None)
+                if isinstance(scale, ObservationScale):
+                    scale.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+                    scale.std.copy_(torch.as_tensor(std, dtype=torch.float32))
 
     # --- persistence ----------------------------------------------------------------
     def modules(self) -> dict[str, nn.Module]:

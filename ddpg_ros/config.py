@@ -28,6 +28,10 @@ class NetworkConfig:
     # Final layers uniform in +-final_init (the paper's 3e-3); None: fan-in uniform like
     # every other layer (torch's default, which CleanRL and Stable-Baselines3 keep).
     final_init: float | None = None
+    # States standardised by fixed statistics (ObservationScale, set from the dataset by
+    # `trainer bags --normalize-observations`, as TD3+BC does); part of the saved networks, so
+    # policy_node, `trainer eval` and the ONNX export apply them too.
+    normalize_observations: bool = False
 
 
 @dataclass(frozen=True)

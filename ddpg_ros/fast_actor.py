@@ -18,6 +18,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from ddpg_ros.networks import ObservationScale
+
 
 class NumpyActor:
     backend = "numpy"
@@ -41,7 +43,7 @@ class NumpyActor:
             return None
         ops = []
         width = obs_dim
-        for m in [actor.input_norm, *actor.body]:
+        for m in [actor.obs_scale, actor.input_norm, *actor.body]:
             op = _translate(m, width)
             if op is None:
                 return None
@@ -97,6 +99,16 @@ def _translate(m: nn.Module, width: int):
         return lambda x: np.maximum(x, 0.0, out=x)
     if isinstance(m, nn.Tanh):
         return lambda x: np.tanh(x, out=x)
+    if isinstance(m, ObservationScale):
+        mean, std = _view(m.mean), _view(m.std)
+        if mean is None or std is None:
+            return None
+        out = np.zeros(width, dtype=np.float32)
+
+        def scale(x):
+            np.subtract(x, mean, out=out)
+            return np.divide(out, std, out=out)
+        return scale
     if isinstance(m, nn.Linear):
         weight = _view(m.weight)
         bias = _view(m.bias) if m.bias is not None else np.zeros(m.out_features, np.float32)

@@ -40,11 +40,28 @@ def _norm(kind: str, width: int) -> nn.Module:
     return nn.Identity()
 
 
+class ObservationScale(nn.Module):
+    """(obs - mean) / std with fixed statistics (buffers: saved and loaded with the network)."""
+
+    def __init__(self, obs_dim: int):
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(obs_dim))
+        self.register_buffer("std", torch.ones(obs_dim))
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return (obs - self.mean) / self.std
+
+
+def _observation_scale(net: NetworkConfig, obs_dim: int) -> nn.Module:
+    return ObservationScale(obs_dim) if net.normalize_observations else nn.Identity()
+
+
 class Actor(nn.Module):
     def __init__(self, obs_dim: int, act_dim: int, net: NetworkConfig):
         super().__init__()
         self.obs_dim, self.act_dim = obs_dim, act_dim
         hidden_norm = "layer" if net.actor_layer_norm else ("batch" if net.batch_norm else "none")
+        self.obs_scale = _observation_scale(net, obs_dim)
         self.input_norm = _norm("batch" if net.batch_norm else "none", obs_dim)
         layers: list[nn.Module] = []
         width = obs_dim
@@ -55,7 +72,7 @@ class Actor(nn.Module):
         self.body = nn.Sequential(*layers)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.body(self.input_norm(obs))
+        return self.body(self.input_norm(self.obs_scale(obs)))
 
 
 class Critic(nn.Module):
@@ -66,6 +83,7 @@ class Critic(nn.Module):
                 f"critic_action_layer {net.critic_action_layer} must index one of {len(net.hidden)} hidden layers"
             )
         self.action_layer = net.critic_action_layer
+        self.obs_scale = _observation_scale(net, obs_dim)
         # The paper normalises the state path only: every layer before the action joins.
         self.input_norm = _norm("batch" if net.batch_norm else "none", obs_dim)
         self.before = nn.ModuleList()
@@ -84,7 +102,7 @@ class Critic(nn.Module):
         self.head = _final_init(nn.Linear(width, 1), net.final_init)
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
-        h = self.input_norm(obs)
+        h = self.input_norm(self.obs_scale(obs))
         for block in self.before:
             h = block(h)
         h = torch.cat((h, action), dim=-1)

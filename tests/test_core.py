@@ -279,3 +279,23 @@ def test_td3_has_twin_critics_smooths_targets_and_delays_the_actor(tmp_path):
         torch.testing.assert_close(a, b)
     with pytest.raises(ValueError, match="unknown algorithm"):
         make_config("modern", algo="sac")
+
+
+def test_observation_statistics_are_part_of_the_saved_actor(tmp_path):
+    from ddpg_ros.checkpoint import PolicyMeta, save_policy
+    from ddpg_ros.fast_actor import numpy_forward
+    from ddpg_ros.policy import Policy
+
+    config = make_config("modern", network={"normalize_observations": True})
+    agent = DDPGAgent(3, 1, config, seed=0)
+    mean, std = np.array([10.0, -5.0, 0.0]), np.array([2.0, 0.5, 1.0])
+    agent.set_observation_statistics(mean, std)
+    obs = np.array([12.0, -5.5, 0.3], dtype=np.float32)
+    scaled = (obs - mean) / std
+    plain = DDPGAgent(3, 1, make_config("modern"), seed=0)  # same weights, no scale
+    expected = plain.actor(torch.as_tensor(scaled, dtype=torch.float32)[None]).detach().numpy()[0]
+    np.testing.assert_allclose(agent.act(obs, explore=False), expected, atol=1e-6)  # the numpy path
+    assert numpy_forward(agent.actor, 3).backend == "numpy"
+    path = tmp_path / "actor.safetensors"
+    save_policy(path, agent.actor, PolicyMeta("test", 3, 1, [-1.0], [1.0], config))
+    np.testing.assert_allclose(Policy.load(path).normalised_action(obs), expected, atol=1e-6)

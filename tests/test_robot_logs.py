@@ -142,12 +142,21 @@ def run_trainer(tmp_path, *args):
                           capture_output=True, text=True, timeout=120)
 
 
-def test_trainer_bags_learns_from_a_robot_log(tmp_path, interface_file):
-    write_robot_bag(tmp_path / "bag", robot_rollout(episodes=8, steps=50))
+def test_trainer_bags_learns_from_a_robot_log_with_td3_bc(tmp_path, interface_file):
+    from ddpg_ros.checkpoint import load_policy
+
+    rows = robot_rollout(episodes=8, steps=50)
+    write_robot_bag(tmp_path / "bag", rows)
     out = run_trainer(tmp_path, tmp_path / "bag", "--interface", interface_file,
-                      "--reward", "trainer.rewards:inverted_pendulum")
+                      "--reward", "trainer.rewards:inverted_pendulum", "--algo", "td3", "--bc-alpha", "2.5",
+                      "--normalize-observations")
     assert out.returncode == 0, out.stdout + out.stderr
-    assert "transitions in 8 episodes" in out.stdout and (tmp_path / "out" / "actor.safetensors").exists()
+    assert "transitions in 8 episodes" in out.stdout and "observations normalised" in out.stdout
+    actor, meta = load_policy(tmp_path / "out" / "actor.safetensors")
+    assert meta.config.algo == "td3" and meta.config.bc_alpha == 2.5
+    # The dataset's statistics travel with the actor (policy_node, trainer eval and ONNX apply them).
+    states = np.array([r[5] for r in rows if r[4] is not None])
+    np.testing.assert_allclose(actor.obs_scale.mean.numpy(), states.mean(axis=0), atol=1e-2)
 
 
 def test_bad_logs_and_rewards_exit_2_and_write_nothing(tmp_path, interface_file):

@@ -74,3 +74,25 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, trainer):
         assert done.returncode == 2, done.stderr
         assert message in done.stderr and "Traceback" not in done.stderr
     assert not (tmp_path / "x.onnx").exists()
+
+
+def test_the_graph_applies_the_observation_statistics(tmp_path):
+    config = make_config("modern", network={"normalize_observations": True})
+    torch.manual_seed(0)
+    actor = Actor(3, 1, config.network)
+    with torch.no_grad():
+        actor.obs_scale.mean.copy_(torch.tensor([5.0, -3.0, 1.0]))
+        actor.obs_scale.std.copy_(torch.tensor([0.1, 4.0, 2.0]))
+    path = tmp_path / "actor.safetensors"
+    meta = PolicyMeta("Pendulum-v1", 3, 1, [-2.0], [2.0], config)
+    save_policy(path, actor, meta)
+    policy = Policy.load(path)
+    session = onnxruntime.InferenceSession(onnx_bytes(EnvUnitsPolicy(policy.actor, meta), meta))
+    obs = np.array([[5.2, -1.0, 0.0]], dtype=np.float32)
+    (got,) = session.run(None, {session.get_inputs()[0].name: obs})
+    np.testing.assert_allclose(got[0], policy(obs[0]), atol=1e-5)
+    unscaled = Actor(3, 1, make_config("modern").network)
+    unscaled.load_state_dict({k: v for k, v in actor.state_dict().items() if not k.startswith("obs_scale")})
+    with torch.no_grad():
+        raw = float(unscaled(torch.as_tensor(obs))[0, 0]) * 2.0  # bounds +-2
+    assert abs(raw - float(got[0][0])) > 1e-3  # the statistics changed the answer

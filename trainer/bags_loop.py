@@ -192,9 +192,19 @@ class BagsTrainer:
         actions = np.clip(self.scaler.to_normalised(new.actions), -1.0, 1.0).astype(np.float32)
         obs, _, rewards, next_obs, terminated = new.replay_arrays()
         self.replay.add_batch(obs, actions, rewards, next_obs, terminated)
+        if self.config.network.normalize_observations and not self.resumed and not self.transitions:
+            self._set_observation_statistics(obs)
         self.transitions += len(new)
         self.episodes.add(new)
         return len(new)
+
+    def _set_observation_statistics(self, obs: np.ndarray) -> None:
+        """The dataset's state mean and std (+1e-3, as TD3+BC), fixed from the first data read (all
+        of it, offline; with --watch the first poll's) and saved with the networks."""
+        mean, std = obs.mean(axis=0), obs.std(axis=0) + 1e-3
+        self.agent.set_observation_statistics(mean, std)
+        self.log(f"trainer: observations normalised by the statistics of {len(obs)} states "
+                 f"(std {float(std.min()):.3g} .. {float(std.max()):.3g})")
 
     def _report(self) -> None:
         stats = self.ingestor.stats

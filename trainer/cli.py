@@ -49,6 +49,8 @@ def config_from_args(args: argparse.Namespace):
         network["hidden"] = tuple(args.hidden)
     if args.batch_norm is not None:
         network["batch_norm"] = args.batch_norm
+    if getattr(args, "normalize_observations", False):
+        network["normalize_observations"] = True
     return make_config(
         args.preset, network=network or None, noise=args.noise, noise_sigma=args.noise_sigma,
         param_noise_delta=args.param_noise_delta, actor_lr=args.actor_lr, critic_lr=args.critic_lr,
@@ -266,6 +268,9 @@ def _add_bags_parser(sub) -> None:
                         help="--interface: a pause in the commands longer than this ends an episode "
                              "(default: five control periods)")
     bags_p.add_argument("--episode-topic", metavar="TOPIC", help="--interface: each message here ends an episode")
+    bags_p.add_argument("--normalize-observations", action="store_true",
+                        help="standardise states by the dataset's mean and std (saved with the networks: "
+                             "policy_node, trainer eval and the ONNX export apply them)")
     bags_p.add_argument("--updates", type=int, default=10_000, help="total gradient updates")
     bags_p.add_argument("--export-every", type=int, default=1000, help="updates between actor exports")
     bags_p.add_argument("--eval-every", type=int, help="updates between noise-free evaluations (default: none)")
