@@ -92,6 +92,18 @@ def _view(t: torch.Tensor) -> np.ndarray | None:
     return t.detach().numpy()
 
 
+def _observation_scale(m: ObservationScale, width: int):
+    mean, std = _view(m.mean), _view(m.std)
+    if mean is None or std is None:
+        return None
+    out = np.zeros(width, dtype=np.float32)
+
+    def scale(x):
+        np.subtract(x, mean, out=out)
+        return np.divide(out, std, out=out)
+    return scale
+
+
 def _translate(m: nn.Module, width: int):
     if isinstance(m, nn.Identity):
         return lambda x: x
@@ -100,15 +112,7 @@ def _translate(m: nn.Module, width: int):
     if isinstance(m, nn.Tanh):
         return lambda x: np.tanh(x, out=x)
     if isinstance(m, ObservationScale):
-        mean, std = _view(m.mean), _view(m.std)
-        if mean is None or std is None:
-            return None
-        out = np.zeros(width, dtype=np.float32)
-
-        def scale(x):
-            np.subtract(x, mean, out=out)
-            return np.divide(out, std, out=out)
-        return scale
+        return _observation_scale(m, width)
     if isinstance(m, nn.Linear):
         weight = _view(m.weight)
         bias = _view(m.bias) if m.bias is not None else np.zeros(m.out_features, np.float32)
