@@ -17,26 +17,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-BIN = Path(sys.executable).parent
-
-
-def node(exe: str, params: dict, env: dict, log: Path) -> subprocess.Popen:
-    args = [f"{k}:={json.dumps(v) if isinstance(v, bool) else v}" for k, v in params.items()]
-    cmd = [str(BIN / exe), "--ros-args", *[x for a in args for x in ("-p", a)]]
-    return subprocess.Popen(cmd, env=env, stdout=open(log, "w"), stderr=subprocess.STDOUT)
-
+from loop_processes import ros_env, run_until_sim_exits, start_node
 
 def run_loop(work: Path, face: str, checkpoint: Path, env_id: str, episodes: int, steps: int, seed: int,
              domain: int) -> list[float]:
-    env = {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    env = ros_env(domain)
     sim_params = {"env_id": env_id, "mode": "lockstep", "action_timeout": 2.0, "seed": seed,
                   "max_steps": (episodes + 1) * steps, "max_episode_steps": steps,  # the last one ends at a reset
                   "stats_file": str(work / f"{face}.json")}
@@ -47,14 +38,9 @@ def run_loop(work: Path, face: str, checkpoint: Path, env_id: str, episodes: int
 
         (work / "interface.yaml").write_text(dump_interface(interface_for_env(env_id)))
         sim_params["interface"], policy_params["interface"] = "ros2_control", str(work / "interface.yaml")
-    policy = node("policy_node", policy_params, env, work / f"{face}_policy.log")
-    sim = node("sim_node", sim_params, env, work / f"{face}_sim.log")
-    try:
-        if sim.wait(episodes * steps / 50 + 120) != 0:
-            raise SystemExit(f"{face}: sim_node failed:\n{(work / f'{face}_sim.log').read_text()[-2000:]}")
-    finally:
-        policy.send_signal(signal.SIGINT)
-        policy.wait(15)
+    policy = start_node("policy_node", policy_params, env, work / f"{face}_policy.log")
+    sim = start_node("sim_node", sim_params, env, work / f"{face}_sim.log")
+    run_until_sim_exits(sim, [policy], episodes * steps / 50 + 120, work / f"{face}_sim.log")
     return json.loads((work / f"{face}.json").read_text())["episode_returns"][:episodes]
 
 

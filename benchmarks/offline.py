@@ -1,0 +1,156 @@
+"""Offline learning from one policy's data, recorded through the real loop: DDPG, DDPG+BC, TD3+BC.
+
+    .venv/bin/python benchmarks/offline.py --behaviour runs/hc55k/actor.safetensors \\
+        [--replay-bag runs/demo-.../bag] [--transitions 100000] [--updates 100000] [--seeds 0 1 2] \\
+        [--out docs/benchmarks/offline]
+
+"medium": sim_node (lockstep) + policy_node (the --behaviour actor, Gaussian exploration 0.1) +
+the recorder write a bag of --transitions steps, as a robot's loop would; "medium-replay": the
+bag of a learning run (`python -m demo --env HalfCheetah-v5 ...` records one), if given. From
+each, `trainer bags` trains each variant for each seed and evaluates it noise-free:
+  ddpg     the default;
+  ddpg+bc  --bc-alpha 2.5 --normalize-observations;
+  td3+bc   --algo td3 --bc-alpha 2.5 --normalize-observations (Fujimoto & Gu 2021).
+Printed as a table with the behaviour policy's return and the D4RL-normalised score
+100 (R + 280.18) / (12135.0 + 280.18) (D4RL's HalfCheetah random and expert returns); written as
+JSON and a PNG into --out. For comparison, on another dataset (D4RL halfcheetah-medium-v2):
+TD3+BC 48.3, IQL 47.4 (as published).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from loop_processes import ros_env, run_until_sim_exits, start_node
+
+ROOT = Path(__file__).resolve().parents[1]
+VARIANTS = {
+    "ddpg": [],
+    "ddpg+bc": ["--bc-alpha", "2.5", "--normalize-observations"],
+    "td3+bc": ["--algo", "td3", "--bc-alpha", "2.5", "--normalize-observations"],
+}
+D4RL_RANDOM, D4RL_EXPERT = -280.18, 12135.0
+
+
+def d4rl_score(ret: float) -> float:
+    return 100.0 * (ret - D4RL_RANDOM) / (D4RL_EXPERT - D4RL_RANDOM)
+
+
+def record_medium(work: Path, behaviour: Path, env_id: str, transitions: int, domain: int) -> tuple[Path, dict]:
+    """The behaviour actor's bag through sim_node + policy_node + recorder, and the sim's statistics."""
+    env, bag = ros_env(domain), work / "medium"
+    recorder = start_node("recorder", {"output": str(bag)}, env, work / "recorder.log")
+    policy = start_node("policy_node", {"checkpoint": str(behaviour), "exploration": "gaussian",
+                                        "exploration_sigma": 0.1, "seed": 1}, env, work / "policy.log")
+    sim = start_node("sim_node", {"env_id": env_id, "mode": "lockstep", "action_timeout": 1.0,
+                                  "max_steps": transitions, "wait_for_recorder": True,
+                                  "stats_file": str(work / "sim.json")}, env, work / "sim.log")
+    run_until_sim_exits(sim, [policy, recorder], transitions / 100 + 300, work / "sim.log")
+    return bag, json.loads((work / "sim.json").read_text())
+
+
+def noise_free_return(actor: Path, env_id: str, episodes: int = 10) -> float:
+    out = subprocess.run([sys.executable, "-m", "trainer", "eval", str(actor), "--env", env_id,
+                          "--episodes", str(episodes)], capture_output=True, text=True, check=True, cwd=ROOT)
+    return float(re.search(r"return (-?[\d.]+)", out.stdout).group(1))
+
+
+def train(bag: Path, env_id: str, variant: str, seed: int, updates: int, out: Path) -> dict:
+    cmd = [sys.executable, "-m", "trainer", "bags", str(bag), "--env", env_id, "--updates", str(updates),
+           "--eval-every", str(updates), "--eval-episodes", "10", "--seed", str(seed), "--no-progress",
+           "--out", str(out), "--overwrite", *VARIANTS[variant]]
+    start = time.monotonic()
+    done = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stdout[-1500:]}{done.stderr[-1500:]}")
+    found = re.search(r"final noise-free return (-?[\d.]+) \+- ([\d.]+)", done.stdout)
+    return {"variant": variant, "seed": seed, "return": float(found.group(1)), "std": float(found.group(2)),
+            "wall_s": round(time.monotonic() - start, 1)}
+
+
+def summarise(runs: list[dict], behaviour: float) -> dict:
+    table = {}
+    for variant in VARIANTS:
+        returns = [r["return"] for r in runs if r["variant"] == variant]
+        table[variant] = {"return_mean": float(np.mean(returns)), "return_std": float(np.std(returns)),
+                          "d4rl_score": d4rl_score(float(np.mean(returns))), "seeds": len(returns)}
+    table["behaviour"] = {"return_mean": behaviour, "d4rl_score": d4rl_score(behaviour)}
+    return table
+
+
+def plot(results: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    datasets = list(results)
+    fig, axes = plt.subplots(1, len(datasets), figsize=(5 * len(datasets), 4), squeeze=False)
+    for ax, name in zip(axes[0], datasets):
+        table = results[name]["table"]
+        ax.bar(list(VARIANTS), [table[v]["return_mean"] for v in VARIANTS],
+               yerr=[table[v]["return_std"] for v in VARIANTS], capsize=4, color="tab:blue")
+        ax.axhline(table["behaviour"]["return_mean"], color="tab:orange", linestyle="--", label="behaviour policy")
+        ax.set_title(f"{name}: noise-free return"), ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def markdown(results: dict) -> str:
+    lines = ["| dataset | transitions | behaviour | ddpg | ddpg+bc | td3+bc |", "| --- | --- | --- | --- | --- | --- |"]
+    for name, result in results.items():
+        t = result["table"]
+        cells = [f"{t[v]['return_mean']:.0f} ± {t[v]['return_std']:.0f} ({t[v]['d4rl_score']:.1f})" for v in VARIANTS]
+        lines.append(f"| {name} | {result['transitions']} | {t['behaviour']['return_mean']:.0f} "
+                     f"({t['behaviour']['d4rl_score']:.1f}) | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def run_dataset(name: str, bag: Path, behaviour: float, transitions: int, args) -> dict:
+    runs = []
+    for variant in VARIANTS:
+        for seed in args.seeds:
+            runs.append(train(bag, args.env, variant, seed, args.updates, args.out / "runs" / name / f"{variant}-{seed}"))
+            print(f"{name} {variant} seed {seed}: return {runs[-1]['return']:.1f} ({runs[-1]['wall_s']} s)", flush=True)
+    return {"bag": str(bag), "transitions": transitions, "runs": runs, "table": summarise(runs, behaviour)}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--behaviour", type=Path, required=True, help="the fixed actor that records 'medium'")
+    parser.add_argument("--replay-bag", type=Path, help="a learning run's bag, for 'medium-replay'")
+    parser.add_argument("--replay-behaviour", type=float, help="the return to show beside medium-replay")
+    parser.add_argument("--env", default="HalfCheetah-v5")
+    parser.add_argument("--transitions", type=int, default=100_000)
+    parser.add_argument("--updates", type=int, default=100_000)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--domain", type=int, default=77)
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks" / "offline")
+    args = parser.parse_args()
+    args.out.mkdir(parents=True, exist_ok=True)
+    bag, sim_stats = record_medium(args.out, args.behaviour.resolve(), args.env, args.transitions, args.domain)
+    behaviour = noise_free_return(args.behaviour.resolve(), args.env)
+    print(f"medium: {sim_stats['steps']} steps recorded in {bag}; behaviour policy noise-free return "
+          f"{behaviour:.1f}, with its exploration {np.mean(sim_stats['episode_returns'] or [np.nan]):.1f}", flush=True)
+    results = {"medium": run_dataset("medium", bag, behaviour, sim_stats["steps"], args)}
+    if args.replay_bag:
+        replay_behaviour = args.replay_behaviour if args.replay_behaviour is not None else float("nan")
+        results["medium-replay"] = run_dataset("medium-replay", args.replay_bag, replay_behaviour, -1, args)
+    config = {"env": args.env, "updates": args.updates, "seeds": args.seeds, "behaviour": str(args.behaviour)}
+    (args.out / "offline.json").write_text(json.dumps({"config": config, "results": results}, indent=2))
+    plot(results, args.out / "offline.png")
+    print(markdown(results))
+    print(f"wrote {args.out / 'offline.json'} and {args.out / 'offline.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
