@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/offline.py --behaviour runs/hc55k/actor.safetensors \\
         [--replay-bag runs/demo-.../bag] [--transitions 100000] [--updates 100000] [--seeds 0 1 2] \\
-        [--out docs/benchmarks/offline]
+        [--out docs/benchmarks/offline] [--work runs/offline]
 
 "medium": sim_node (lockstep) + policy_node (the --behaviour actor, Gaussian exploration 0.1) +
 the recorder write a bag of --transitions steps, as a robot's loop would; "medium-replay": the
@@ -13,7 +13,7 @@ each, `trainer bags` trains each variant for each seed and evaluates it noise-fr
   td3+bc   --algo td3 --bc-alpha 2.5 --normalize-observations (Fujimoto & Gu 2021).
 Printed as a table with the behaviour policy's return and the D4RL-normalised score
 100 (R + 280.18) / (12135.0 + 280.18) (D4RL's HalfCheetah random and expert returns); written as
-JSON and a PNG into --out. For comparison, on another dataset (D4RL halfcheetah-medium-v2):
+JSON and a PNG into --out (the bag and the training runs go to --work). For comparison, on another dataset (D4RL halfcheetah-medium-v2):
 TD3+BC 48.3, IQL 47.4 (as published).
 """
 
@@ -118,7 +118,7 @@ def run_dataset(name: str, bag: Path, behaviour: float, transitions: int, args) 
     runs = []
     for variant in VARIANTS:
         for seed in args.seeds:
-            runs.append(train(bag, args.env, variant, seed, args.updates, args.out / "runs" / name / f"{variant}-{seed}"))
+            runs.append(train(bag, args.env, variant, seed, args.updates, args.work / "runs" / name / f"{variant}-{seed}"))
             print(f"{name} {variant} seed {seed}: return {runs[-1]['return']:.1f} ({runs[-1]['wall_s']} s)", flush=True)
     return {"bag": str(bag), "transitions": transitions, "runs": runs, "table": summarise(runs, behaviour)}
 
@@ -133,10 +133,12 @@ def main() -> int:
     parser.add_argument("--updates", type=int, default=100_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--domain", type=int, default=77)
-    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks" / "offline")
+    parser.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks" / "offline", help="JSON and PNG")
+    parser.add_argument("--work", type=Path, default=ROOT / "runs" / "offline", help="the bag, logs and runs")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    bag, sim_stats = record_medium(args.out, args.behaviour.resolve(), args.env, args.transitions, args.domain)
+    args.work.mkdir(parents=True, exist_ok=True)
+    bag, sim_stats = record_medium(args.work, args.behaviour.resolve(), args.env, args.transitions, args.domain)
     behaviour = noise_free_return(args.behaviour.resolve(), args.env)
     print(f"medium: {sim_stats['steps']} steps recorded in {bag}; behaviour policy noise-free return "
           f"{behaviour:.1f}, with its exploration {np.mean(sim_stats['episode_returns'] or [np.nan]):.1f}", flush=True)
@@ -144,7 +146,8 @@ def main() -> int:
     if args.replay_bag:
         replay_behaviour = args.replay_behaviour if args.replay_behaviour is not None else float("nan")
         results["medium-replay"] = run_dataset("medium-replay", args.replay_bag, replay_behaviour, -1, args)
-    config = {"env": args.env, "updates": args.updates, "seeds": args.seeds, "behaviour": str(args.behaviour)}
+    config = {"env": args.env, "updates": args.updates, "seeds": args.seeds, "behaviour": str(args.behaviour),
+              "behaviour_return_with_exploration": float(np.mean(sim_stats["episode_returns"] or [np.nan]))}
     (args.out / "offline.json").write_text(json.dumps({"config": config, "results": results}, indent=2))
     plot(results, args.out / "offline.png")
     print(markdown(results))
