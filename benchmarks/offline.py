@@ -72,8 +72,9 @@ def train(bag: Path, env_id: str, variant: str, seed: int, updates: int, out: Pa
     if done.returncode != 0:
         raise SystemExit(f"{' '.join(cmd)} failed:\n{done.stdout[-1500:]}{done.stderr[-1500:]}")
     found = re.search(r"final noise-free return (-?[\d.]+) \+- ([\d.]+)", done.stdout)
+    transitions = re.search(r"on (\d+) transitions", done.stdout)
     return {"variant": variant, "seed": seed, "return": float(found.group(1)), "std": float(found.group(2)),
-            "wall_s": round(time.monotonic() - start, 1)}
+            "transitions": int(transitions.group(1)), "wall_s": round(time.monotonic() - start, 1)}
 
 
 def summarise(runs: list[dict], behaviour: float) -> dict:
@@ -120,6 +121,7 @@ def run_dataset(name: str, bag: Path, behaviour: float, transitions: int, args) 
         for seed in args.seeds:
             runs.append(train(bag, args.env, variant, seed, args.updates, args.work / "runs" / name / f"{variant}-{seed}"))
             print(f"{name} {variant} seed {seed}: return {runs[-1]['return']:.1f} ({runs[-1]['wall_s']} s)", flush=True)
+    transitions = transitions if transitions >= 0 else runs[0]["transitions"]
     return {"bag": str(bag), "transitions": transitions, "runs": runs, "table": summarise(runs, behaviour)}
 
 
@@ -128,6 +130,8 @@ def main() -> int:
     parser.add_argument("--behaviour", type=Path, required=True, help="the fixed actor that records 'medium'")
     parser.add_argument("--replay-bag", type=Path, help="a learning run's bag, for 'medium-replay'")
     parser.add_argument("--replay-behaviour", type=float, help="the return to show beside medium-replay")
+    parser.add_argument("--datasets", nargs="+", choices=("medium", "medium-replay"), default=["medium", "medium-replay"],
+                        help="which to train on (medium-replay needs --replay-bag)")
     parser.add_argument("--env", default="HalfCheetah-v5")
     parser.add_argument("--transitions", type=int, default=100_000)
     parser.add_argument("--updates", type=int, default=100_000)
@@ -138,12 +142,15 @@ def main() -> int:
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     args.work.mkdir(parents=True, exist_ok=True)
-    bag, sim_stats = record_medium(args.work, args.behaviour.resolve(), args.env, args.transitions, args.domain)
-    behaviour = noise_free_return(args.behaviour.resolve(), args.env)
-    print(f"medium: {sim_stats['steps']} steps recorded in {bag}; behaviour policy noise-free return "
-          f"{behaviour:.1f}, with its exploration {np.mean(sim_stats['episode_returns'] or [np.nan]):.1f}", flush=True)
-    results = {"medium": run_dataset("medium", bag, behaviour, sim_stats["steps"], args)}
-    if args.replay_bag:
+    results, sim_stats = {}, {"episode_returns": []}
+    if "medium" in args.datasets:
+        bag, sim_stats = record_medium(args.work, args.behaviour.resolve(), args.env, args.transitions, args.domain)
+        behaviour = noise_free_return(args.behaviour.resolve(), args.env)
+        print(f"medium: {sim_stats['steps']} steps recorded in {bag}; behaviour policy noise-free return "
+              f"{behaviour:.1f}, with its exploration {np.mean(sim_stats['episode_returns'] or [np.nan]):.1f}",
+              flush=True)
+        results["medium"] = run_dataset("medium", bag, behaviour, sim_stats["steps"], args)
+    if args.replay_bag and "medium-replay" in args.datasets:
         replay_behaviour = args.replay_behaviour if args.replay_behaviour is not None else float("nan")
         results["medium-replay"] = run_dataset("medium-replay", args.replay_bag, replay_behaviour, -1, args)
     config = {"env": args.env, "updates": args.updates, "seeds": args.seeds, "behaviour": str(args.behaviour),
