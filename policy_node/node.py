@@ -34,18 +34,19 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from ddpg_ros.atomic import atomic_write_text
-from ddpg_ros.errors import UserInputError
 from ddpg_ros.checkpoint import CheckpointError
+from ddpg_ros.errors import UserInputError
 from ddpg_ros.ros import diagnostics, names, qos
+from ddpg_ros.ros.interface_file import check_against_actor, load_interface
 from ddpg_ros.ros.lean import GcControl, LeanWait
 from ddpg_ros.ros.node_main import ConfigError, run_node
 from ddpg_ros.ros.parameters import NodeParameters
+from ddpg_ros.ros.reason_log import ReasonLog
 from ddpg_ros.ros.stamps import stamp_ns
+from ddpg_ros.ros.standard_messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
 from ddpg_ros.ros.stats import Samples
 from policy_node.exploration import Exploration
-from ddpg_ros.ros.interface_file import check_against_actor, load_interface
 from policy_node.parameters import PARAMETERS
-from ddpg_ros.ros.standard_messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
 from policy_node.reloader import Reloader
 from policy_node.standard_face import StandardFace
 
@@ -89,7 +90,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
         self.stale = False
         self.stale_episodes = 0  # times the input went stale
         self.skipped = Counter()
-        self.next_skip_log: dict[str, float] = {}  # per reason: when the next line may be logged
+        self.skip_log = ReasonLog()
         self.compute = Samples(20_000)    # callback entry to publish, seconds
         self.inference = Samples(20_000)  # the actor (and noise) alone, seconds
 
@@ -252,12 +253,11 @@ class PolicyNode(LifecycleNodeMixin, Node):
     # --- the hot path --------------------------------------------------------------
     def _skip(self, reason: str, text: str) -> None:
         self.skipped[reason] += 1
-        now = time.monotonic()
-        # One line a second per reason (rclpy's throttle is per call site: one bad input would
-        # hide the next, different one).
-        if reason != TERMINAL and now >= self.next_skip_log.get(reason, 0.0):
-            self.next_skip_log[reason] = now + 1.0
-            self.get_logger().error(text)
+        if reason == TERMINAL:
+            return
+        more = self.skip_log.due(reason, time.monotonic())
+        if more is not None:
+            self.get_logger().error(text + ReasonLog.since(more))
 
     def _on_observation(self, msg: Observation) -> None:
         t0 = time.perf_counter()

@@ -39,15 +39,16 @@ from std_srvs.srv import Trigger
 
 from ddpg_ros.atomic import atomic_write_bytes, atomic_write_text
 from ddpg_ros.envs import make_env
+from ddpg_ros.joints import MujocoJoints
 from ddpg_ros.ros import diagnostics, discovery, names, qos
 from ddpg_ros.ros.lean import GcControl, LeanWait
 from ddpg_ros.ros.node_main import ConfigError, run_node
 from ddpg_ros.ros.parameters import NodeParameters
+from ddpg_ros.ros.reason_log import ReasonLog
 from ddpg_ros.ros.stamps import stamp_ns, time_msg
 from ddpg_ros.ros.stats import Samples
 from sim_node import action_gate, peers
 from sim_node.action_gate import ActionGate
-from ddpg_ros.joints import MujocoJoints
 from sim_node.parameters import PARAMETERS
 
 # Time step of envs without env.dt (MountainCarContinuous) when no rate_hz is given.
@@ -168,8 +169,7 @@ class SimNode(Node):
         self.misses = 0
         self.overruns = 0
         self.rejected = Counter()
-        self.next_reject_log: dict[str, float] = {}  # per reason: when the next line may be logged
-        self.unlogged_rejections = Counter()
+        self.reject_log = ReasonLog()
         self.non_finite_observations = 0
         self.episode_returns: list[float] = []
 
@@ -215,19 +215,14 @@ class SimNode(Node):
             self._reject(reason, received, lambda: f"command ({len(msg.data)} values)")
 
     def _reject(self, reason: str, received: float, describe) -> None:
-        """Count a rejected (or clamped) answer; one line a second per reason, decided before any
-        formatting: a flood of bad actions must cost the loop a counter increment each, not a log call."""
+        """Count a rejected (or clamped) answer; log one line a second per reason (ReasonLog)."""
         self.rejected[reason] += 1
         if reason == action_gate.TERMINAL:
             return
-        self.unlogged_rejections[reason] += 1
-        if received >= self.next_reject_log.get(reason, 0.0):
-            self.next_reject_log[reason] = received + 1.0
-            more = self.unlogged_rejections[reason] - 1
-            self.unlogged_rejections[reason] = 0
-            self.get_logger().warning(
-                f"{describe()}: {reason} (current: episode {self.current[0]} step {self.current[1]})"
-                + (f"; {more} more rejected since the last report" if more > 0 else ""))
+        more = self.reject_log.due(reason, received)
+        if more is not None:
+            self.get_logger().warning(f"{describe()}: {reason} (current: episode {self.current[0]} step "
+                                      f"{self.current[1]}){ReasonLog.since(more)}")
 
     def _on_reset(self, request, response):
         self.reset_requested = True
