@@ -15,7 +15,7 @@ from ddpg_ros.envs import EnvError, make_env
 from ddpg_ros.joints import MujocoJoints
 from ddpg_ros.ros.interface_file import (InterfaceError, check_against_actor, dump_interface, load_interface,
                                          parse_interface)
-from ddpg_ros.ros.standard_messages import CommandBuilder, Composer, Rejected
+from ddpg_ros.ros.standard_messages import CommandBuilder, CommandReader, Composer, Rejected
 from ddpg_ros.ros.env_interface import interface_for_env
 
 GOOD = {
@@ -166,3 +166,29 @@ def test_envs_whose_observation_is_not_joint_states_are_refused():
         interface_for_env("Reacher-v5")
     with pytest.raises(EnvError, match="not a MuJoCo env"):
         interface_for_env("Pendulum-v1")
+
+
+def test_recorded_trajectories_are_read_back_by_joint_name():
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    sink = parse_interface({"observation": GOOD["observation"][:1], "action": {
+        "topic": "t", "type": "trajectory_msgs/msg/JointTrajectory", "joints": ["j1", "j2"],
+        "field": "velocities"}}).action
+    reader = CommandReader(sink, 2)
+    built = CommandBuilder(sink).build(np.array([0.5, -0.25]), period_s=0.01)
+    assert reader.read(built).tolist() == [0.5, -0.25]
+    swapped = JointTrajectory(joint_names=["j2", "j1"], points=[JointTrajectoryPoint(velocities=[-0.25, 0.5])])
+    assert reader.read(swapped).tolist() == [0.5, -0.25]  # the controller's own joint order
+    cases = [
+        (JointTrajectory(joint_names=["j1", "j3"], points=[JointTrajectoryPoint(velocities=[1.0, 2.0])]),
+         "missing_joint", "joint(s) ['j2'] missing from the JointTrajectory"),
+        (JointTrajectory(joint_names=["j1", "j2"], points=[JointTrajectoryPoint(velocities=[1.0])]),
+         "wrong_size", "2 names but 1 velocities values"),
+        (JointTrajectory(joint_names=["j1", "j2"], points=[]), "wrong_size", "without points"),
+        (JointTrajectory(joint_names=["j1", "j2"], points=[JointTrajectoryPoint(velocities=[1.0, math.nan])]),
+         "non_finite", "NaN"),
+    ]
+    for msg, reason, text in cases:
+        with pytest.raises(Rejected) as err:
+            reader.read(msg)
+        assert err.value.reason == reason and text in str(err.value)

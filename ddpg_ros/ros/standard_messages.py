@@ -35,29 +35,33 @@ class Rejected(Exception):
         self.reason = reason
 
 
-class _JointPicker:
-    """Values of named joints from a JointState, whatever order the message lists them in."""
+class _ByName:
+    """Values of named joints from a message's names and values, whatever order it lists them in
+    (JointState's name/position, JointTrajectory's joint_names/points[0])."""
 
-    def __init__(self, source: Source):
-        self.source = source
-        self.joints = source.joints
+    def __init__(self, joints: tuple[str, ...], topic: str, type_label: str):
+        self.joints, self.topic, self.type_label = joints, topic, type_label
         self._names: tuple = ()
-        self._index: list[int] | None = None
+        self._index: list[int] = []
 
-    def __call__(self, msg) -> list[float]:
-        names = tuple(msg.name)
+    def pick(self, names, values, field: str) -> list[float]:
+        names = tuple(names)
         if names != self._names:  # a robot's joint order rarely changes: look it up once
             position = {name: i for i, name in enumerate(names)}
             missing = [j for j in self.joints if j not in position]
             if missing:
-                raise Rejected(MISSING_JOINT, f"{self.source.topic}: joint(s) {missing} missing from the "
-                                              f"JointState (it names {list(names)})")
+                raise Rejected(MISSING_JOINT, f"{self.topic}: joint(s) {missing} missing from the "
+                                              f"{self.type_label} (it names {list(names)})")
             self._names, self._index = names, [position[j] for j in self.joints]
-        values = getattr(msg, self.source.field)
         if len(values) != len(names):
-            raise Rejected(WRONG_SIZE, f"{self.source.topic}: JointState has {len(names)} names but "
-                                       f"{len(values)} {self.source.field} values")
+            raise Rejected(WRONG_SIZE, f"{self.topic}: {self.type_label} has {len(names)} names but "
+                                       f"{len(values)} {field} values")
         return [values[i] for i in self._index]
+
+
+def _joint_picker(source: Source):
+    by_name = _ByName(source.joints, source.topic, "JointState")
+    return lambda msg: by_name.pick(msg.name, getattr(msg, source.field), source.field)
 
 
 def _index_picker(source: Source):
@@ -76,7 +80,7 @@ def _path_picker(source: Source):
 
 def picker(source: Source):
     if source.type_name == JOINT_STATE:
-        return _JointPicker(source)
+        return _joint_picker(source)
     if source.type_name in MULTI_ARRAYS:
         return _index_picker(source)
     return _path_picker(source)
@@ -160,6 +164,7 @@ class CommandReader:
     def __init__(self, sink: Sink, act_dim: int):
         self.sink, self.act_dim = sink, act_dim
         self._getters = [attrgetter(p) for p in sink.paths]
+        self._by_name = _ByName(sink.joints, sink.topic, "JointTrajectory")
 
     def read(self, msg) -> np.ndarray:
         if self.sink.type_name == FLOAT64_ARRAY:
@@ -181,10 +186,4 @@ class CommandReader:
         values = getattr(msg.points[0], self.sink.field)
         if not self.sink.joints:
             return list(values)
-        position = {name: i for i, name in enumerate(msg.joint_names)}
-        missing = [j for j in self.sink.joints if j not in position]
-        if missing or len(values) != len(msg.joint_names):
-            raise Rejected(MISSING_JOINT if missing else WRONG_SIZE,
-                           f"{self.sink.topic}: joints {missing} missing or {len(values)} values for "
-                           f"{len(msg.joint_names)} joint names")
-        return [values[position[j]] for j in self.sink.joints]
+        return self._by_name.pick(msg.joint_names, values, self.sink.field)
