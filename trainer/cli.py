@@ -248,6 +248,14 @@ def cmd_interface(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_run_options(parser: argparse.ArgumentParser, default_out: Path, progress_help: str) -> None:
+    """The run folder and progress options every training subcommand has."""
+    parser.add_argument("--out", type=Path, default=default_out, help="run folder")
+    parser.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
+    parser.add_argument("--resume", type=Path, help="training checkpoint to continue from")
+    parser.add_argument("--no-progress", action="store_true", help=progress_help)
+
+
 def _add_bags_parser(sub) -> None:
     bags_p = sub.add_parser("bags", help="offline from rosbag2/MCAP bags; --watch: the actor-learner loop")
     bags_p.add_argument("paths", type=Path, nargs="*", metavar="PATH",
@@ -282,10 +290,7 @@ def _add_bags_parser(sub) -> None:
                         help="--watch: wait for data beyond this many updates per transition ingested")
     bags_p.add_argument("--target-return", type=float, help="stop once the evaluation mean reaches this")
     bags_p.add_argument("--time-limit", type=float, help="stop after this many seconds")
-    bags_p.add_argument("--out", type=Path, default=Path("runs/bags"), help="run folder")
-    bags_p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
-    bags_p.add_argument("--resume", type=Path, help="training checkpoint to continue from")
-    bags_p.add_argument("--no-progress", action="store_true", help="no progress bar; statistics as lines")
+    _add_run_options(bags_p, Path("runs/bags"), "no progress bar; statistics as lines")
     add_algorithm_options(bags_p)
     bags_p.set_defaults(func=cmd_bags)
 
@@ -300,10 +305,7 @@ def build_parser() -> argparse.ArgumentParser:
     gym_p.add_argument("--seed", type=int, default=0)
     gym_p.add_argument("--eval-every", type=int, default=5000, help="steps between noise-free evaluations")
     gym_p.add_argument("--eval-episodes", type=int, default=10)
-    gym_p.add_argument("--out", type=Path, default=Path("runs/gym"), help="run folder")
-    gym_p.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
-    gym_p.add_argument("--resume", type=Path, help="training checkpoint to continue from")
-    gym_p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _add_run_options(gym_p, Path("runs/gym"), "no progress bar")
     add_algorithm_options(gym_p)
     gym_p.set_defaults(func=cmd_gym)
 

@@ -30,7 +30,7 @@ from ddpg_ros.errors import UserInputError
 from ddpg_ros.ros.interface_file import Interface
 from ddpg_ros.ros.message_types import import_message
 from ddpg_ros.ros.standard_messages import CommandReader, Composer, Rejected
-from trainer.rewards import RewardError, checked_reward
+from trainer.rewards import RewardError, checked_reward, load_reward
 
 logger = logging.getLogger("ddpg_ros.bags")
 REWARD_TYPES = ("std_msgs/msg/Float64", "std_msgs/msg/Float32")
@@ -67,8 +67,6 @@ class _Step:
     time_ns: int
     obs: np.ndarray
     action: np.ndarray
-    episode: int
-    step: int
 
 
 def _log_messages(paths: list[Path], topics: set[str], stats: RobotLogStats):
@@ -104,21 +102,15 @@ class RobotLogIngestor:
         self.obs_dim, self.act_dim = self.interface.obs_dim, act_dim
         self.commands = CommandReader(self.interface.action, act_dim)
         self._done = False
-        self._reward = None
-        if options.reward:
-            from trainer.rewards import load_reward
-
-            self._reward = checked_reward(load_reward(options.reward), options.reward)
+        self._reward = checked_reward(load_reward(options.reward), options.reward) if options.reward else None
 
     def poll(self, final: bool = True) -> Transitions:
+        """Everything, at the first poll (`final` is the BagIngestor's: a log is read once)."""
         if self._done:
             return Transitions.empty(self.obs_dim, self.act_dim)
         self._done = True
         steps, rewards_at = self._read()
         return self._assemble(steps, rewards_at)
-
-    def close(self) -> Transitions:
-        return self.poll()
 
     # --- reading -----------------------------------------------------------------------
     def _topics(self) -> dict[str, str]:
@@ -169,7 +161,7 @@ class RobotLogIngestor:
         except Rejected as exc:
             self.stats.skipped[exc.reason] += 1
             return None
-        return _Step(time_ns, obs, action, 0, 0)
+        return _Step(time_ns, obs, action)
 
     def _check_topics(self, wanted: dict[str, str]) -> None:
         missing = [t for t in wanted if t != self.options.episode_topic and not self.stats.messages[t]]
