@@ -1,20 +1,27 @@
-"""Offline learning from one policy's data, recorded through the real loop: DDPG, DDPG+BC, TD3+BC.
+"""Offline learning from recorded data, recorded through the real loop: DDPG, DDPG+BC, TD3+BC.
 
-    .venv/bin/python benchmarks/offline.py --behaviour runs/hc55k/actor.safetensors \\
-        [--replay-bag runs/demo-.../bag] [--transitions 100000] [--updates 100000] [--seeds 0 1 2] \\
-        [--out docs/benchmarks/offline] [--work runs/offline]
+    .venv/bin/python benchmarks/offline.py [--behaviour ACTOR] [--replay-bag BAG] [--target 1375]
+        [--transitions 100000] [--updates 100000] [--seeds 0 1 2] [--out docs/benchmarks/offline]
+        [--work runs/offline]
 
-"medium": sim_node (lockstep) + policy_node (the --behaviour actor, Gaussian exploration 0.1) +
-the recorder write a bag of --transitions steps, as a robot's loop would; "medium-replay": the
-bag of a learning run (`python -m demo --env HalfCheetah-v5 ...` records one), if given. From
-each, `trainer bags` trains each variant for each seed and evaluates it noise-free:
+As in D4RL, one learning run gives both datasets:
+  medium-replay  the whole recording of a learning run through the real loop (`python -m demo`:
+                 sim_node realtime at --rate, an exploring policy_node that hot-reloads what
+                 trainer bags --watch exports, the recorder), run until its noise-free
+                 evaluation reaches --target (default a third of the README's 100k return);
+  medium         that run's final actor (or --behaviour ACTOR) recorded as a fixed behaviour
+                 policy: sim_node (lockstep) + policy_node (Gaussian exploration 0.1) + the
+                 recorder, --transitions steps.
+(--replay-bag BAG takes a learning run's bag recorded before.) From each, `trainer bags` trains
+each variant for each seed and evaluates it noise-free:
   ddpg     the default;
   ddpg+bc  --bc-alpha 2.5 --normalize-observations;
   td3+bc   --algo td3 --bc-alpha 2.5 --normalize-observations (Fujimoto & Gu 2021).
-Printed as a table with the behaviour policy's return and the D4RL-normalised score
+Printed as a table with the behaviour's return (medium: the actor's, noise-free; medium-replay:
+the recorded episodes' mean, many policies) and the D4RL-normalised score
 100 (R + 280.18) / (12135.0 + 280.18) (D4RL's HalfCheetah random and expert returns); written as
-JSON and a PNG into --out (the bag and the training runs go to --work). For comparison, on another dataset (D4RL halfcheetah-medium-v2):
-TD3+BC 48.3, IQL 47.4 (as published).
+JSON and a PNG into --out (the bags and the training runs go to --work). For comparison, on
+another dataset (D4RL halfcheetah-medium-v2): TD3+BC 48.3, IQL 47.4 (as published).
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ddpg_ros.run_files import POLICY_FILE
 from loop_processes import ros_env, run_until_sim_exits, start_node
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -55,6 +63,22 @@ def record_medium(work: Path, behaviour: Path, env_id: str, transitions: int, do
                                   "stats_file": str(work / "sim.json")}, env, work / "sim.log")
     run_until_sim_exits(sim, [policy, recorder], transitions / 100 + 300, work / "sim.log")
     return bag, json.loads((work / "sim.json").read_text())
+
+
+def record_learning_run(work: Path, args) -> tuple[Path, Path, list[float]]:
+    """'medium-replay': the demo's bag, its final actor and the returns of its recorded episodes."""
+    cmd = [sys.executable, "-m", "demo", "--env", args.env, "--rate", str(args.rate), "--target-return",
+           str(args.target), "--eval-every", "5000", "--time-limit", str(args.learn_time_limit),
+           "--out", str(work / "learning"), "--namespace", "/offline"]
+    print(f"medium-replay: learning through the real loop until the evaluation reaches {args.target:g} "
+          f"(log: {work / 'learning.log'})", flush=True)
+    with open(work / "learning.log", "w") as log:
+        done = subprocess.run(cmd, env=ros_env(args.domain), cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    if done.returncode != 0:
+        raise SystemExit(f"the learning run failed (exit {done.returncode}): see {work / 'learning.log'}")
+    run = sorted((work / "learning").glob("demo-*"))[-1]
+    returns = json.loads((run / "logs" / "sim.json").read_text())["episode_returns"]
+    return run / "bags" / "loop", run / "trainer" / POLICY_FILE, returns
 
 
 def noise_free_return(actor: Path, env_id: str, episodes: int = 10) -> float:
@@ -125,36 +149,47 @@ def run_dataset(name: str, bag: Path, behaviour: float, transitions: int, args) 
     return {"bag": str(bag), "transitions": transitions, "runs": runs, "table": summarise(runs, behaviour)}
 
 
-def main() -> int:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--behaviour", type=Path, required=True, help="the fixed actor that records 'medium'")
-    parser.add_argument("--replay-bag", type=Path, help="a learning run's bag, for 'medium-replay'")
-    parser.add_argument("--replay-behaviour", type=float, help="the return to show beside medium-replay")
-    parser.add_argument("--datasets", nargs="+", choices=("medium", "medium-replay"), default=["medium", "medium-replay"],
-                        help="which to train on (medium-replay needs --replay-bag)")
+    parser.add_argument("--behaviour", type=Path, help="the fixed actor that records 'medium' "
+                        "(default: the learning run's final actor)")
+    parser.add_argument("--replay-bag", type=Path, help="a learning run's bag recorded before, for 'medium-replay'")
+    parser.add_argument("--datasets", nargs="+", choices=("medium", "medium-replay"), default=["medium", "medium-replay"])
     parser.add_argument("--env", default="HalfCheetah-v5")
-    parser.add_argument("--transitions", type=int, default=100_000)
+    parser.add_argument("--target", type=float, default=4123.7 / 3, help="the learning run stops at this "
+                        "evaluation return (default: a third of the README's HalfCheetah 100k return)")
+    parser.add_argument("--rate", type=float, default=100.0, help="the learning run's loop rate, steps/s")
+    parser.add_argument("--learn-time-limit", type=float, default=3600.0, help="seconds the learning run may take")
+    parser.add_argument("--transitions", type=int, default=100_000, help="'medium': steps recorded")
     parser.add_argument("--updates", type=int, default=100_000)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--domain", type=int, default=77)
     parser.add_argument("--out", type=Path, default=ROOT / "docs" / "benchmarks" / "offline", help="JSON and PNG")
-    parser.add_argument("--work", type=Path, default=ROOT / "runs" / "offline", help="the bag, logs and runs")
-    args = parser.parse_args()
+    parser.add_argument("--work", type=Path, default=ROOT / "runs" / "offline", help="the bags, logs and runs")
+    return parser
+
+
+def main() -> int:
+    args = build_parser().parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     args.work.mkdir(parents=True, exist_ok=True)
-    results, sim_stats = {}, {"episode_returns": []}
+    replay_bag, behaviour, replay_returns = args.replay_bag, args.behaviour, []
+    if behaviour is None or ("medium-replay" in args.datasets and replay_bag is None):
+        replay_bag, learned, replay_returns = record_learning_run(args.work, args)
+        behaviour = behaviour or learned
+    results, config = {}, {"env": args.env, "updates": args.updates, "seeds": args.seeds,
+                           "behaviour": str(behaviour), "target": args.target}
     if "medium" in args.datasets:
-        bag, sim_stats = record_medium(args.work, args.behaviour.resolve(), args.env, args.transitions, args.domain)
-        behaviour = noise_free_return(args.behaviour.resolve(), args.env)
+        bag, sim_stats = record_medium(args.work, behaviour.resolve(), args.env, args.transitions, args.domain)
+        behaviour_return = noise_free_return(behaviour.resolve(), args.env)
+        data_return = float(np.mean(sim_stats["episode_returns"] or [np.nan]))
         print(f"medium: {sim_stats['steps']} steps recorded in {bag}; behaviour policy noise-free return "
-              f"{behaviour:.1f}, with its exploration {np.mean(sim_stats['episode_returns'] or [np.nan]):.1f}",
-              flush=True)
-        results["medium"] = run_dataset("medium", bag, behaviour, sim_stats["steps"], args)
-    if args.replay_bag and "medium-replay" in args.datasets:
-        replay_behaviour = args.replay_behaviour if args.replay_behaviour is not None else float("nan")
-        results["medium-replay"] = run_dataset("medium-replay", args.replay_bag, replay_behaviour, -1, args)
-    config = {"env": args.env, "updates": args.updates, "seeds": args.seeds, "behaviour": str(args.behaviour),
-              "behaviour_return_with_exploration": float(np.mean(sim_stats["episode_returns"] or [np.nan]))}
+              f"{behaviour_return:.1f}, with its exploration {data_return:.1f}", flush=True)
+        config["behaviour_return_with_exploration"] = data_return
+        results["medium"] = run_dataset("medium", bag, behaviour_return, sim_stats["steps"], args)
+    if "medium-replay" in args.datasets:
+        replay_return = float(np.mean(replay_returns)) if replay_returns else float("nan")
+        results["medium-replay"] = run_dataset("medium-replay", replay_bag, replay_return, -1, args)
     (args.out / "offline.json").write_text(json.dumps({"config": config, "results": results}, indent=2))
     plot(results, args.out / "offline.png")
     print(markdown(results))

@@ -10,7 +10,10 @@ Four processes, the mission's data path end to end:
   recorder               records observation and action into RUN/bags/loop (split by time);
   policy_node            answers each observation with the current actor plus exploration
                          noise, and hot-reloads every new actor the trainer exports;
-  sim_node (lockstep)    steps the env as soon as each answer arrives.
+  sim_node               steps the env as soon as each answer arrives (lockstep), or at a
+                         fixed --rate (realtime), so that the data comes no faster than the
+                         learner's updates: lockstep HalfCheetah makes ~1000 steps/s, the
+                         learner ~150 updates/s on one thread.
 The three nodes are started by the pip launcher (launcher/) from a launch
 description written to RUN/loop.yaml; their logs go to RUN/logs/. The run ends when the
 evaluation reaches --target-return, after --updates, or at --time-limit; then the nodes are
@@ -46,10 +49,16 @@ TARGETS = {"Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0, "HalfCheetah
            "Hopper-v5": 1500.0}
 
 
+def sim_mode(args) -> dict:
+    if args.rate:
+        return {"mode": "realtime", "rate_hz": float(args.rate)}
+    return {"mode": "lockstep", "action_timeout": 0.5}
+
+
 def launch_description(args, run: Path) -> dict:
     return {"nodes": [
         {"executable": "sim_node", "namespace": args.namespace, "parameters": {
-            "env_id": args.env, "mode": "lockstep", "seed": args.seed, "action_timeout": 0.5, "wait_for_recorder": True,
+            "env_id": args.env, **sim_mode(args), "seed": args.seed, "wait_for_recorder": True,
             "publish_joint_states": False, "stats_file": str(run / "logs" / "sim.json")}},
         {"executable": "recorder", "namespace": args.namespace, "parameters": {
             "output": str(run / "bags" / "loop"), "max_file_duration": float(args.split_s),
@@ -81,6 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--out", type=Path, default=ROOT / "runs", help="the run folder goes in here")
     parser.add_argument("--time-limit", type=float, default=300.0, help="seconds of training at most")
     parser.add_argument("--updates", type=int, default=1_000_000)
+    parser.add_argument("--rate", type=float, help="run sim_node in realtime mode at this many steps/s "
+                        "(default: lockstep, as fast as the policy answers)")
     parser.add_argument("--target-return", type=float, help="stop once reached (default: per env, see TARGETS)")
     parser.add_argument("--export-every", type=int, default=250)
     parser.add_argument("--eval-every", type=int, default=1000)
@@ -208,11 +219,15 @@ def exit_checks(args, demo: Demo, ran: bool, trainer_code: int, launcher_code: i
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.rate is not None and not args.rate > 0:
+        parser.error(f"--rate must be a positive number of steps/s, not {args.rate}")
     if args.target_return is None:
         args.target_return = TARGETS.get(args.env)
     run = prepare_run_folder(args)
-    print(f"[demo] {args.env}: sim_node (lockstep) -> policy_node ({args.exploration} exploration, "
+    mode = f"realtime {args.rate:g} Hz" if args.rate else "lockstep"
+    print(f"[demo] {args.env}: sim_node ({mode}) -> policy_node ({args.exploration} exploration, "
           f"sigma {args.exploration_sigma}) -> recorder -> trainer bags --watch; run folder {run}", flush=True)
     print(f"[demo] stops at eval return >= {args.target_return}, {args.updates} updates or {args.time_limit:.0f} s; "
           f"node logs in {run / 'logs'}", flush=True)
