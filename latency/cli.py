@@ -17,7 +17,7 @@ joint_states to receiving the Float64MultiArray command that follows). A miss is
 
 It prints a table (p50, p90, p99, p99.9, max, misses; the loop, the floor, their ratio),
 writes the JSON (`loop` and `floor`, each with p50_ms, p90_ms, p99_ms, p999_ms, max_ms and
-misses) and a histogram PNG. With a budget (--max-p99-ratio, --max-p99-ms, --max-misses)
+misses) and a histogram PNG. With a budget (--max-p99-ratio, --max-p99-ms, --max-misses, --min-rate)
 it exits 1 when the loop exceeds it. Exit 2: bad options or a part that failed to run.
 
 Discovery stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set) and the
@@ -83,6 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
     budget.add_argument("--max-p99-ratio", type=float, help="loop p99 at most this times the floor's p99")
     budget.add_argument("--max-p99-ms", type=float, help="loop p99 at most this many ms, whatever the floor")
     budget.add_argument("--max-misses", type=int, help="at most this many deadline misses")
+    budget.add_argument("--min-rate", type=float, metavar="FRACTION",
+                        help="the sim's achieved rate at least this fraction of --rate (e.g. 0.95)")
     return parser
 
 
@@ -138,7 +140,7 @@ def build_result(args, env: dict, domain: int, checkpoint: Path, floor: dict, lo
         result["recorder"] = loop.get("recorder")
     failures = check_budget(result, args)
     result["budget"] = {"max_p99_ratio": args.max_p99_ratio, "max_p99_ms": args.max_p99_ms,
-                        "max_misses": args.max_misses, "failures": failures}
+                        "max_misses": args.max_misses, "min_rate": args.min_rate, "failures": failures}
     return result
 
 
@@ -188,6 +190,6 @@ def main(argv: list[str] | None = None) -> int:
         print(f"latency: budget exceeded: {failure}", file=sys.stderr)
     if result["budget"]["failures"]:
         return 1
-    if any(v is not None for v in (args.max_p99_ratio, args.max_p99_ms, args.max_misses)):
+    if any(v is not None for v in (args.max_p99_ratio, args.max_p99_ms, args.max_misses, args.min_rate)):
         print("latency: within budget")
     return 0

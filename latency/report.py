@@ -84,4 +84,6 @@ def check_budget(result: dict, args) -> list[str]:
         failures.append(f"loop p99 {loop['p99_ms']:.3f} ms > ceiling {args.max_p99_ms:g} ms")
     if args.max_misses is not None and loop["misses"] > args.max_misses:
         failures.append(f"loop misses {loop['misses']} > {args.max_misses}")
+    if args.min_rate is not None and not (result["achieved_rate_hz"] or 0.0) >= args.min_rate * args.rate:
+        failures.append(f"achieved {result['achieved_rate_hz'] or 0.0:.2f} Hz < {args.min_rate:g} x {args.rate:g} Hz")
     return failures

@@ -39,13 +39,14 @@ def reward_value(e: int, t: int) -> float:
 
 
 def obs_cdr(e: int, t: int, *, terminated=False, truncated=False, fallback_action=False, dim: int = OBS_DIM,
-            frame_id="Synthetic-v0") -> bytes:
+            frame_id="Synthetic-v0", values: np.ndarray | None = None) -> bytes:
     store = typestore()
     header = store.types["std_msgs/msg/Header"](
         stamp=store.types["builtin_interfaces/msg/Time"](sec=e, nanosec=t), frame_id=frame_id
     )
     msg = store.types[OBS](
-        header=header, episode=e, step=t, observation=obs_value(e, t, dim), reward=np.float32(reward_value(e, t)),
+        header=header, episode=e, step=t, observation=obs_value(e, t, dim) if values is None else values,
+        reward=np.float32(reward_value(e, t)),
         terminated=terminated, truncated=truncated, fallback_action=fallback_action,
     )
     return bytes(store.serialize_cdr(msg, OBS))

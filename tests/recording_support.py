@@ -12,6 +12,7 @@ from pathlib import Path
 
 from ros_testing import NodeProcess, make_checkpoint, new_domain, read_json
 
+
 def wait_for_log(node: NodeProcess, text: str, timeout: float, count: int = 1) -> None:
     end = time.monotonic() + timeout
     while node.log().count(text) < count:
@@ -98,3 +99,23 @@ def read_with_mcap(bag: Path) -> dict[str, list]:
             except Exception as exc:  # the truncated end of a killed recording
                 messages.setdefault("__errors__", []).append(f"{path.name}: {type(exc).__name__}: {exc}")
     return messages
+
+
+def joinable_steps(messages: dict[str, list], namespace: str = "") -> list[tuple[int, int]]:
+    """The (episode, step) keys the independent reader's messages join into, by the message
+    contract: observation (e, t), not an episode end, with the action answering (e, t) and
+    observation (e, t + 1), reached by that action and not by the sim's fallback."""
+    seen = {(m.episode, m.step): m for _, m in messages.get(f"{namespace}/observation", [])}
+    answered = {(m.episode, m.step) for _, m in messages.get(f"{namespace}/action", [])}
+    return [key for key, m in seen.items() if not (m.terminated or m.truncated) and key in answered
+            and (key[0], key[1] + 1) in seen and not seen[key[0], key[1] + 1].fallback_action]
+
+
+def wait_for_files(bag: Path, count: int, timeout: float) -> None:
+    """Until the recorder has started `count` .mcap files (split by duration): it has recorded
+    for that many split periods, however fast this machine runs the loop."""
+    end = time.monotonic() + timeout
+    while len(list(Path(bag).glob("*.mcap"))) < count:
+        if time.monotonic() > end:
+            raise AssertionError(f"{bag} has fewer than {count} .mcap files after {timeout} s")
+        time.sleep(0.1)

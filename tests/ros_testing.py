@@ -15,6 +15,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
 
@@ -107,6 +109,25 @@ def make_checkpoint(path: Path, env_id: str, seed: int = 0) -> Path:
     actor = Actor(obs_dim, act_dim, cfg.network)
     save_policy(path, actor, PolicyMeta(env_id, obs_dim, act_dim, low, high, cfg, step=seed))
     return path
+
+
+def replay_physics(env_id: str, actions: list, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The observations and rewards the env gives from reset(seed) for `actions`, None
+    repeating the last applied one (sim_node's hold fallback; zero before the first): the
+    physics sim_node must have run, to compare its published observations with."""
+    import gymnasium as gym
+
+    env = gym.make(env_id)
+    obs, _ = env.reset(seed=seed)
+    observations, rewards = [obs], [0.0]
+    applied = np.zeros(env.action_space.shape, dtype=np.float64)
+    for action in actions:
+        applied = applied if action is None else np.asarray(action, dtype=np.float64)
+        obs, reward, *_ = env.step(applied)
+        observations.append(obs)
+        rewards.append(reward)
+    env.close()
+    return np.array(observations), np.array(rewards)
 
 
 class Probe:

@@ -7,10 +7,14 @@ import pytest
 
 from bags_support import (
     ACT,
+    ACT_DIM,
     OBS,
+    OBS_DIM,
     Episode,
+    act_cdr,
     act_value,
     make_loop,
+    obs_cdr,
     obs_value,
     reward_value,
     write_loop,
@@ -121,14 +125,35 @@ def test_namespaces_are_separate_loops(tmp_path):
 
 
 def test_duplicates_keep_the_first_and_are_counted(tmp_path):
+    """A second observation (0, 2) with other values, a second before the first in log time:
+    the one recorded first wins (a recorder replaying a late copy must not rewrite history)."""
     loop = make_loop([Episode(4, "truncated")])
+    first_obs = [i for i, m in enumerate(loop.messages) if m[0] == "/observation"][2]
+    impostor = obs_cdr(0, 2, values=np.full(OBS_DIM, -7.0, dtype=np.float32))
     with BagWriter(tmp_path / "b") as writer:
         write_loop(writer, loop)
-        topic, type_name, data, stamp = loop.messages[2]
-        writer.write(topic, type_name, data, stamp + 10**9)
+        writer.write("/observation", OBS, impostor, loop.messages[first_obs][3] + 10**9)
     transitions, stats = load_transitions([tmp_path / "b"])
-    assert len(transitions) == 4
-    assert stats.join.duplicate_observations + stats.join.duplicate_actions == 1
+    assert _pairs(transitions) == loop.expected
+    _check_values(transitions)  # obs (0, 2) is the first one's values everywhere it appears
+    assert stats.join.duplicate_observations == 1 and stats.join.duplicate_actions == 0
+
+
+def test_vectors_of_another_length_than_the_stream_are_skipped_and_counted(tmp_path):
+    """Observation (0, 3) with 4 values in a 3-value stream, and action (0, 6) with 3 in a
+    2-value one: each is dropped as malformed, and no transition crosses it."""
+    loop = make_loop([Episode(10, "truncated")])
+    odd = {("/observation", 3): obs_cdr(0, 3, dim=OBS_DIM + 1), ("/action", 6): act_cdr(0, 6, dim=ACT_DIM + 1)}
+    steps = {"/observation": -1, "/action": -1}
+    with BagWriter(tmp_path / "b") as writer:
+        for topic, type_name, data, stamp in loop.messages:
+            steps[topic] += 1
+            writer.write(topic, type_name, odd.get((topic, steps[topic]), data), stamp)
+    transitions, stats = load_transitions([tmp_path / "b"])
+    assert stats.malformed_messages == 2, stats.summary()
+    assert _pairs(transitions) == [k for k in loop.expected if k not in {(0, 2), (0, 3), (0, 6)}]
+    _check_values(transitions)
+    assert all(len(row) == OBS_DIM for row in transitions.obs)
 
 
 def test_rosbags_writer_bag_is_read(tmp_path):

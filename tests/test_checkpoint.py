@@ -1,7 +1,9 @@
 """Checkpoints load safely, round-trip exactly and are written atomically."""
 
 import dataclasses
+import json
 import pickle
+import re
 
 import numpy as np
 import pytest
@@ -102,6 +104,36 @@ def test_wrong_kind_and_bad_metadata_are_refused(tmp_path, agent):
         load_policy(tmp_path / "foreign.safetensors")
     with pytest.raises(CheckpointError, match="cannot read"):
         load_policy(tmp_path / "missing.safetensors")
+
+
+def _rewrite_metadata(path, edit) -> None:
+    """The checkpoint at `path` with its ddpg_ros metadata passed through `edit` (a dict -> str)."""
+    import json
+
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    with safe_open(str(path), "pt") as f:
+        header = f.metadata()
+    (key, text), = header.items()
+    save_file(load_file(path), path, metadata={key: edit(json.loads(text))})
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda m: json.dumps({**m, "format_version": 2}), "has format version 2, this ddpg_ros reads 1"),
+    (lambda m: json.dumps({k: v for k, v in m.items() if k != "format_version"}), "has format version None"),
+    (lambda m: json.dumps({k: v for k, v in m.items() if k != "obs_dim"}), "incomplete or malformed: KeyError('obs_dim')"),
+    (lambda m: json.dumps({**m, "act_dim": "one"}), "incomplete or malformed"),
+    (lambda m: json.dumps({**m, "action_low": [-2.0, -2.0]}), "action bounds do not have act_dim=1 entries"),
+    (lambda m: json.dumps({**m, "config": {"network": "wide"}}), "malformed"),
+    (lambda m: "{not json", "truncated or corrupt"),
+], ids=["newer-format", "no-format", "no-obs_dim", "act_dim-text", "bounds-length", "config", "not-json"])
+def test_other_format_versions_and_malformed_metadata_are_refused(tmp_path, edit, message):
+    path = tmp_path / "actor.safetensors"
+    save_policy(path, DDPGAgent(3, 1, make_config("modern"), seed=0).actor, _meta(make_config("modern")))
+    _rewrite_metadata(path, edit)
+    with pytest.raises(CheckpointError, match=re.escape(message)):
+        load_policy(path)
 
 
 def test_failed_write_leaves_the_old_file_and_no_temporary(tmp_path, agent, monkeypatch):

@@ -19,7 +19,7 @@ from bags_support import Episode, make_loop, write_loop
 from ddpg_ros.bags import BagWriter, load_transitions
 from ddpg_ros.checkpoint import load_policy
 from ros_testing import new_domain
-from recording_support import read_with_mcap, wait_for_log
+from recording_support import joinable_steps, read_with_mcap, wait_for_files, wait_for_log
 from ros_testing import ROOT, NodeProcess, make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(240)
@@ -44,31 +44,24 @@ def test_recorder_sigkilled_trainer_ingests_the_readable_part_and_reports_the_cu
         wait_for_log(recorder, "observation: publisher matched", 60)
         policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt)})
         wait_for_log(recorder, "action: publisher matched", 60)
-        # The loop starts once the policy has matched both ways; 6 s leave a loaded
-        # machine a few seconds of 100 Hz stepping after that.
-        time.sleep(6.0)
+        # Four files: three finished (1.5 s each) and one being written when the kill lands.
+        wait_for_files(bag, 4, 60)
         recorder.proc.send_signal(signal.SIGKILL)
         assert recorder.wait(10) == -signal.SIGKILL
     finally:
         for node in (sim, policy, recorder):
             if node is not None:
                 node.stop()
-    files = sorted(bag.glob("*.mcap"))
-    assert len(files) >= 2, files  # the finished ones are complete files
+    files = sorted(bag.glob("*.mcap"), key=lambda p: int(p.stem.rsplit("_", 1)[1]))
     readable = read_with_mcap(bag)  # an independent reader: what the files hold
-    observations = readable["/observation"]
-    assert len(observations) >= 200, len(observations)
+    # The finished files are complete: only the one the kill cut can end in an error.
+    assert all(e.startswith(files[-1].name) for e in readable.get("__errors__", [])), readable["__errors__"]
     transitions, stats = load_transitions([bag])
-    # What the independent reader's messages join into, by the contract: observation (e, t),
-    # not an episode end, with the action answering (e, t) and observation (e, t + 1), reached
-    # by that action and not by the sim's fallback. How many observations the policy answered
-    # in time depends on the machine's load; the ingest must find exactly those transitions.
-    seen = {(m.episode, m.step): m for _, m in observations}
-    answered = {(m.episode, m.step) for _, m in readable["/action"]}
-    joinable = [key for key, m in seen.items() if not (m.terminated or m.truncated) and key in answered
-                and (key[0], key[1] + 1) in seen and not seen[key[0], key[1] + 1].fallback_action]
-    assert len(transitions) == len(joinable), (len(transitions), len(joinable), stats.summary())
-    assert len(transitions) >= len(observations) // 2, stats.summary()  # the loop did run
+    # How many observations the policy answered in time depends on the machine's load; the
+    # ingest must find exactly the transitions the independent reader's messages join into.
+    joinable = joinable_steps(readable)
+    assert joinable, readable.get("__errors__")
+    assert sorted(zip(transitions.episode.tolist(), transitions.step.tolist())) == sorted(joinable), stats.summary()
 
     out = tmp_path / "run"
     result = subprocess.run(trainer_cmd("bags", str(bag), "--updates", "40", "--out", str(out), *SMALL),
@@ -86,6 +79,9 @@ def reacher_bag(path: Path) -> Path:
     with BagWriter(path, chunk_size=4096) as writer:
         write_loop(writer, make_loop([Episode(300, "truncated")] * 2, dim=10))
     return path
+
+
+TEMPORARY = ".actor.safetensors.*.tmp"  # ddpg_ros.atomic's temporary, renamed over the actor when whole
 
 
 def test_trainer_killed_mid_export_policy_never_loads_a_half_written_actor_and_trainer_resumes(tmp_path):
@@ -107,7 +103,7 @@ def test_trainer_killed_mid_export_policy_never_loads_a_half_written_actor_and_t
     domain = new_domain()
     trainer = start()
     policy = None
-    steps_at_kill = []
+    steps_at_kill, mid_export = [], 0
     try:
         end = time.monotonic() + 120
         while not actor.exists():
@@ -117,17 +113,18 @@ def test_trainer_killed_mid_export_policy_never_loads_a_half_written_actor_and_t
             "checkpoint": str(actor), "watch_period": 0.02, "stats_file": str(tmp_path / "policy.json")})
         wait_for_log(policy, "loaded", 60)
         for kill in range(3):
-            # Once this trainer is exporting (a new file in place), kill it at a random moment.
-            seen = actor.stat().st_ino
+            # Once this trainer has exported a while, kill it the moment its next export has
+            # begun: the atomic write's temporary exists (still there after the kill: the kill
+            # landed before the rename).
+            time.sleep(rng.uniform(0.2, 1.0))
+            left_before = set(out.glob(TEMPORARY))  # by earlier kills
             end = time.monotonic() + 120
-            while actor.stat().st_ino == seen:
+            while not set(out.glob(TEMPORARY)) - left_before:
                 assert trainer.poll() is None and time.monotonic() < end, \
                     (tmp_path / f"trainer{kill}.log").read_text()
-                time.sleep(0.02)
-            time.sleep(rng.uniform(0.2, 1.0))
-            assert trainer.poll() is None, (tmp_path / f"trainer{kill}.log").read_text()
             trainer.send_signal(signal.SIGKILL)
             trainer.wait(10)
+            mid_export += bool(set(out.glob(TEMPORARY)) - left_before)
             steps_at_kill.append(load_policy(actor)[1].step)  # the file in place is always whole
             # The last resume runs to its time limit and ends cleanly, exporting once more.
             trainer = start("--resume", str(training), *(["--time-limit", "3"] if kill == 2 else []))
@@ -142,6 +139,7 @@ def test_trainer_killed_mid_export_policy_never_loads_a_half_written_actor_and_t
         code = policy.stop() if policy is not None else None
     assert code == 0, policy.log()
     stats = read_json(tmp_path / "policy.json")
+    assert mid_export >= 1, "no kill landed inside an export"
     # Many reloads while the trainer was being killed, not one of them of a broken file.
     assert stats["reloads"] >= 8, stats
     assert stats["reload_failures"] == 0 and not stats["last_reload_error"], stats

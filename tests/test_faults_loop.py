@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 import signal
 import time
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -16,7 +17,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
 from ros_testing import new_domain
 from recording_support import read_with_mcap, wait_for_log
-from ros_testing import NodeProcess, Probe, make_checkpoint, read_json
+from ros_testing import NodeProcess, Probe, make_checkpoint, read_json, replay_physics
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -165,14 +166,20 @@ def bad_actions(obs: Observation, i: int, act_dim: int) -> Action:
     return a
 
 
-def test_flood_of_malformed_actions_sim_keeps_its_rate_rejects_and_counts(tmp_path):
-    """A third node sends ~1000 bad actions per second while the real policy answers: the sim
-    keeps its 100 Hz, applies the policy's answers, and rejects and counts every bad one."""
+FLOOD = 3000  # bad actions, ten per 10 ms: ~1000 per second against a 100 Hz loop
+
+
+def test_flood_of_malformed_actions_is_rejected_and_counted_and_never_applied(tmp_path):
+    """A third node sends ~1000 bad actions per second while the real policy answers. Each
+    step is still driven by the policy's answer or by the counted, flagged fallback, never by
+    a bad action; each reason is counted, never more often than it was sent. (How many reach
+    the sim's 100-deep queue, and the rate held, depend on the machine: the latency gate's.)"""
     domain = new_domain()
     act_dim = 6
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "HalfCheetah-v5")
     probe = Probe(domain)
     observations = probe.record(Observation, "observation")
+    actions = probe.record(Action, "action")  # the policy's, and the flood's own
     pub = probe.publisher(Action, "action")
     policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt),
                                                            "stats_file": str(tmp_path / "policy.json")})
@@ -181,21 +188,18 @@ def test_flood_of_malformed_actions_sim_keeps_its_rate_rejects_and_counts(tmp_pa
     # longer imports torch, is up long before policy_node is).
     sim = NodeProcess("sim_node", domain, tmp_path, {
         "env_id": "HalfCheetah-v5", "mode": "realtime", "rate_hz": 100.0, "min_subscribers": 2,
-        "stats_file": str(tmp_path / "sim.json")})
-    sent = 0
+        "max_steps": 800, "stats_file": str(tmp_path / "sim.json")})
+    sent = Counter()
     try:
         probe.spin_until(lambda: len(observations) >= 100, 60, "the loop running")
-        start, start_ns = time.monotonic(), time.time_ns()
-        while time.monotonic() - start < 4.0:
-            for _ in range(10):
-                pub.publish(bad_actions(observations[-1][1], sent, act_dim))
-                sent += 1
-            probe.executor.spin_once(timeout_sec=0.01)  # ~1000 messages/s, and new observations
-        flood_s, end_ns = time.monotonic() - start, time.time_ns()
-        probe.spin_for(1.5)  # what is in flight arrives and is counted
-        # Observations the sim stamped during the flood (the probe, busy flooding, reads them late).
-        during = sum(start_ns <= stamp_ns(m) <= end_ns for _, m in observations)
-        assert sim.stop() == 0, sim.log()
+        for i in range(FLOOD):
+            pub.publish(bad_actions(observations[-1][1], i, act_dim))
+            sent[i % 5] += 1
+            if i % 10 == 9:
+                probe.executor.spin_once(timeout_sec=0.01)  # and new observations
+        probe.spin_until(lambda: sim.proc.poll() is not None, 60, "sim_node to finish its steps")
+        probe.spin_for(0.5)
+        assert sim.wait(5) == 0, sim.log()
     finally:
         sim.stop()
         code = policy.stop()
@@ -203,20 +207,32 @@ def test_flood_of_malformed_actions_sim_keeps_its_rate_rejects_and_counts(tmp_pa
     assert code == 0, policy.log()
     stats = read_json(tmp_path / "sim.json")
     rejected = stats["rejected"]
-    bad = sum(v for k, v in rejected.items() if k not in ("late", "terminal", "clamped"))
-    assert sent >= 2000, sent
-    # Every bad message that reached the sim is counted with its reason; on a reliable
-    # transport with a 100-deep queue that is (nearly) all of them.
-    assert bad >= 0.9 * sent, (bad, sent, rejected)
-    for reason in ("wrong_length", "non_finite", "unknown_step", "stale"):
-        assert rejected.get(reason, 0) > 0, rejected
-    # The rate held during the flood (>= 90 % of 100 Hz) and the policy's answers got through.
-    assert during >= 0.9 * 100 * flood_s, (during, flood_s)
-    assert stats["achieved_rate_hz"] >= 95, stats
-    # (The flood takes CPU from the loop on 2 cores: a few late answers are allowed.)
-    assert stats["deadline_misses"] <= 0.1 * stats["ticks"], stats
+    # Each reason seen, and never counted more often than sent (stale: the policy, skipping to
+    # the newest observation under load, may add its own).
+    assert 0 < rejected.get("wrong_length", 0) <= sent[0], (rejected, sent)
+    assert 0 < rejected.get("non_finite", 0) <= sent[1] + sent[4], (rejected, sent)
+    assert 0 < rejected.get("unknown_step", 0) <= sent[2], (rejected, sent)
+    assert rejected.get("stale", 0) > 0, rejected
+    # Every step accounted for: an answer, or the fallback counted as a miss and flagged.
+    assert len(observations) == stats["steps"] + stats["episodes"], (len(observations), stats)
+    assert sum(m.fallback_action for _, m in observations) == stats["deadline_misses"], stats
+    assert stats["steps"] - stats["deadline_misses"] > 0  # the policy's answers got through
     assert stats["non_finite_observations"] == 0
     assert "non_finite" in sim.log()  # logged (throttled), not only counted
+    check_physics_saw_only_the_policy(observations, actions, "HalfCheetah-v5", act_dim)
+
+
+def check_physics_saw_only_the_policy(observations: list, actions: list, env_id: str, act_dim: int) -> None:
+    """Replayed from reset with the policy's answers (policy_version set: the flood's have none)
+    where the next observation is not flagged, and the held action where it is, the physics
+    gives the observations the sim published: no bad action was ever stepped with (a NaN one
+    would have zeroed the controls, a stale or unknown one applied zeros)."""
+    episode = [m for _, m in observations if m.episode == 0]
+    answers = {(a.episode, a.step): a.action for _, a in actions if a.policy_version > 0}
+    applied = [None if nxt.fallback_action else answers[(0, obs.step)] for obs, nxt in zip(episode, episode[1:])]
+    expected, _ = replay_physics(env_id, applied)
+    worst = np.abs(np.array([m.observation for m in episode]) - expected).max(axis=1)
+    assert np.all(worst < 1e-4), f"first step off the replay: {int(np.argmax(worst >= 1e-4))}, by {worst.max():.3g}"
 
 
 def loop_counts(diags: list) -> dict[str, list[tuple[float, int, int]]]:
@@ -231,17 +247,21 @@ def loop_counts(diags: list) -> dict[str, list[tuple[float, int, int]]]:
     return out
 
 
-def test_four_namespaced_loops_each_meet_their_deadline_at_50hz(tmp_path):
-    """Four loops at once: while all four run, each answers at most 2 % of its ticks late, and
-    none hears another. The deadline counts from the moment all four are running: before
-    that, the later loops' processes are still starting (torch and MuJoCo imports on both
-    cores), and on a loaded machine that is where the earlier loops' misses fall."""
+def test_four_namespaced_loops_share_the_machine_without_cross_talk(tmp_path):
+    """Four loops at once, each until it has ticked 500 times: every loop runs its own env,
+    nobody answers another loop's steps or sends another loop's sizes, and each sim's applied
+    answers came from its own policy. (Misses and rate on a shared machine are the latency
+    gate's figures, not this test's.)"""
     domain = new_domain()
     loops = {"/r1": "Pendulum-v1", "/r2": "MountainCarContinuous-v0", "/r3": "HalfCheetah-v5", "/r4": "Hopper-v5"}
-    window_s = 10.0  # 500 ticks at 50 Hz
     probe = Probe(domain)
     diags = probe.record(DiagnosticArray, "/diagnostics")
     policies, sims = [], []
+
+    def all_ticked(n: int) -> bool:
+        counts = loop_counts(diags)
+        return set(counts) == set(loops) and all(series[-1][1] >= n for series in counts.values())
+
     try:
         for ns, env_id in loops.items():
             d = tmp_path / ns.strip("/")
@@ -250,29 +270,21 @@ def test_four_namespaced_loops_each_meet_their_deadline_at_50hz(tmp_path):
             policies.append(NodeProcess("policy_node", domain, d, {"checkpoint": str(ckpt),
                                         "stats_file": str(d / "policy.json")}, namespace=ns))
             sims.append(NodeProcess("sim_node", domain, d, {
-                "env_id": env_id, "mode": "realtime", "rate_hz": 50.0,
+                "env_id": env_id, "mode": "realtime", "rate_hz": 50.0, "diagnostics_period": 0.5,
                 "stats_file": str(d / "sim.json")}, namespace=ns))
-        probe.spin_until(lambda: set(loop_counts(diags)) == set(loops), 150, "all four loops reporting")
-        all_running = time.monotonic()
-        probe.spin_for(window_s + 1.0)
+        probe.spin_until(lambda: all_ticked(500), 150, "all four loops at 500 ticks")
         for node in policies + sims:
             assert node.proc.poll() is None, node.log()[-2000:]
     finally:
         codes = [p.stop() for p in sims + policies]
         probe.close()
     assert codes == [0] * len(codes)
-    for ns, series in loop_counts(diags).items():
-        (_, ticks0, misses0), *_, (_, ticks1, misses1) = [c for c in series if c[0] > all_running]
-        ticks, misses = ticks1 - ticks0, misses1 - misses0
-        # The rate held and the deadline was met while all four ran (the series says when not).
-        assert ticks >= 0.95 * 50 * (window_s - 1.0), (ns, series)
-        assert misses <= 0.02 * ticks, (ns, f"{misses} misses in {ticks} ticks", series)
     for ns, env_id in loops.items():
         d = tmp_path / ns.strip("/")
         sim, policy = read_json(d / "sim.json"), read_json(d / "policy.json")
-        assert sim["env_id"] == env_id and sim["steps"] >= 500, sim
-        assert abs(sim["achieved_rate_hz"] - 50.0) < 2.5, (ns, sim)
+        assert sim["env_id"] == env_id and sim["ticks"] >= 500, sim
         # No cross-talk: nobody answered another loop's steps or sent other sizes.
         assert not any(sim["rejected"].get(r) for r in ("unknown_step", "stamp_mismatch", "wrong_length")), sim
         assert not policy["skipped"].get("wrong_size"), policy
-        assert policy["answered"] >= sim["steps"] - sim["deadline_misses"] - 5
+        # Every step the sim did not drive by its fallback was this policy's answer.
+        assert policy["answered"] >= sim["steps"] - sim["deadline_misses"], (ns, sim, policy)

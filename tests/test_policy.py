@@ -38,7 +38,8 @@ def test_numpy_path_matches_torch(preset, noise, batch_norm):
         expected = policy.actor(torch.as_tensor(obs, dtype=torch.float32)).numpy()
     got = np.stack([policy.normalised_action(o) for o in obs])
     np.testing.assert_allclose(got, expected, atol=1e-5)
-    assert np.all(np.abs(policy(obs[0])) <= 2.0)  # scaled into the env's bounds
+    # Scaled from [-1, 1] into the env's bounds [-2, 2]: low + (a + 1) (high - low) / 2.
+    np.testing.assert_allclose(np.stack([policy(o) for o in obs]), -2.0 + (got + 1.0) * 2.0, atol=1e-5)
 
 
 def test_an_untranslatable_layer_falls_back_to_torch():

@@ -6,13 +6,14 @@ from __future__ import annotations
 import signal
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import yaml
 
 from ddpg_ros.bags import load_transitions
-from recording_support import read_with_mcap, record_loop, wait_for_log
-from ros_testing import NodeProcess, make_checkpoint, new_domain
+from recording_support import joinable_steps, read_with_mcap, record_loop
+from ros_testing import NodeProcess, make_checkpoint, new_domain, read_json
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -65,47 +66,47 @@ def test_every_published_message_is_in_the_bag(tmp_path):
     assert stats.join.dropped_observations == 0
 
 
-def test_sigkill_leaves_a_readable_bag(tmp_path):
-    """Realtime at 100 Hz in a namespace, split every 2 s; SIGKILL the recorder mid-run.
-    Everything older than a flush period or so before the kill must be readable."""
+def recorded_observations(bag: Path, ns: str) -> list:
+    return [m for _, m in read_with_mcap(bag).get(f"{ns}/observation", [])]
+
+
+def test_sigkill_loses_nothing_older_than_a_flush(tmp_path):
+    """Realtime at 100 Hz in a namespace, split every 2 s, flushed every 0.5 s. Once the loop
+    has stopped and a flush has passed, every observation the sim published is on disk: a
+    SIGKILL then loses none of them, and the bag stays readable (mcap's own reader, and our
+    ingest finds exactly what its messages join into). A kill mid-write is
+    test_faults_data's."""
     domain = new_domain()
     ns = "/robot7"
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
     bag = tmp_path / "bag"
-    sim = NodeProcess("sim_node", domain, tmp_path, {"env_id": "Pendulum-v1", "mode": "realtime", "rate_hz": 100.0,
-                                                     "max_episode_steps": 100}, namespace=ns)
+    sim = NodeProcess("sim_node", domain, tmp_path, {
+        "env_id": "Pendulum-v1", "mode": "realtime", "rate_hz": 100.0, "max_episode_steps": 100, "max_steps": 450,
+        "wait_for_recorder": True, "stats_file": str(tmp_path / "sim.json")}, namespace=ns)
     recorder = NodeProcess("recorder", domain, tmp_path, {"output": str(bag), "flush_period": 0.5,
                                                           "max_file_duration": 2.0}, namespace=ns)
-    policy = None
+    policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt)}, namespace=ns)
     try:
-        wait_for_log(recorder, f"{ns}/observation: publisher matched", 60)
-        policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt)}, namespace=ns)
-        wait_for_log(recorder, f"{ns}/action: publisher matched", 60)
-        time.sleep(5.5)
-        killed_at = time.time_ns()
+        assert sim.wait(120) == 0, sim.log()
+        published = read_json(tmp_path / "sim.json")
+        expected = published["steps"] + published["episodes"]  # a reset observation opens each episode
+        end = time.monotonic() + 30
+        while len(recorded_observations(bag, ns)) < expected and time.monotonic() < end:
+            time.sleep(0.5)
         recorder.proc.send_signal(signal.SIGKILL)
         assert recorder.wait(10) == -signal.SIGKILL
     finally:
         for node in (sim, policy, recorder):
-            if node is not None:
-                node.stop()
+            node.stop()
 
-    files = sorted(bag.glob("*.mcap"))
-    assert len(files) >= 2, files  # split by duration; the finished files are complete
+    assert len(list(bag.glob("*.mcap"))) >= 2  # split by duration
     messages = read_with_mcap(bag)
-    observations = [m for _, m in messages[f"{ns}/observation"]]
-    assert observations, messages.get("__errors__")
-    keys = [(m.episode, m.step) for m in observations]
-    assert keys[0] == (0, 0)
-    # A contiguous prefix of the run: no step missing before the cut.
-    expected = [(e, t) for e in range(keys[-1][0] + 1) for t in range(101)][: len(keys)]
-    assert keys == expected
-    last_ns = max(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in observations)
-    assert killed_at - last_ns < 1.5e9, f"lost {(killed_at - last_ns) / 1e9:.2f} s before the kill"
-    # metadata.yaml lists the files started so far; our reader keeps what the files hold.
-    assert (bag / "metadata.yaml").exists()
+    keys = [(m.episode, m.step) for _, m in messages[f"{ns}/observation"]]
+    assert keys == [(e, t) for e in range(5) for t in range(101)][:expected], (len(keys), expected)
+    assert (bag / "metadata.yaml").exists()  # it lists the files started so far
     transitions, stats = load_transitions([bag])
-    assert len(transitions) >= len(observations) - 10
+    assert sorted(zip(transitions.episode.tolist(), transitions.step.tolist())) == sorted(
+        joinable_steps(messages, ns)), stats.summary()
 
 
 def test_bad_parameters_exit_2_without_touching_the_output(tmp_path, monkeypatch):
@@ -167,9 +168,12 @@ def test_extra_topics_take_the_qos_their_publishers_offer(tmp_path):
     assert "subscribed to /chatter (std_msgs/msg/String, best_effort, volatile" in log
     assert "subscribed to /latched (std_msgs/msg/String, reliable, transient_local" in log
     messages = read_with_mcap(bag)
+    assert "__errors__" not in messages, messages.get("__errors__")  # a cleanly closed bag reads whole
     assert [m.data for _, m in messages["/latched"]] == ["published before the recorder started"]
     chatter = [int(m.data.split()[1]) for _, m in messages["/chatter"]]
-    assert chatter == sorted(set(chatter)) and len(chatter) >= 95  # best effort: localhost hardly drops any
+    # Best effort may drop some on a loaded machine; what arrived is in the bag, in order.
+    assert chatter and chatter == sorted(set(chatter)) and set(chatter) <= set(range(100))
+    assert read_json(tmp_path / "recorder.json")["messages"]["/chatter"] == len(chatter)
     info = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
     offered = {t["topic_metadata"]["name"]: t["topic_metadata"]["offered_qos_profiles"][0]
                for t in info["topics_with_message_count"]}

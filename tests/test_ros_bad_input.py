@@ -7,6 +7,8 @@ policy_node, and sends what a broken peer would send.
 from __future__ import annotations
 
 import math
+import pickle
+import re
 import signal
 import time
 
@@ -14,11 +16,14 @@ import numpy as np
 import pytest
 from ddpg_ros_msgs.msg import Action, Observation
 from diagnostic_msgs.msg import DiagnosticArray
+from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from ddpg_ros.atomic import atomic_write_bytes
 from ddpg_ros.policy import Policy
-from ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
+from ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json, replay_physics
+
+HOLD = None  # replay_physics: the sim's hold fallback repeats the last applied action
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -34,34 +39,39 @@ def answer(obs: Observation, values, episode=None, step=None, stamp=None) -> Act
     return a
 
 
+GOOD_ACTION = 0.5
+
+
 def test_sim_rejects_bad_actions_and_never_steps_with_them(tmp_path):
+    """Each bad answer after a good one: the sim holds the good action (fallback: hold), which
+    an in-test replay of the same physics sees. A NaN let through would not be invisible:
+    MuJoCo zeroes every control when one is NaN, and zero is not the held 0.5."""
     domain = new_domain()
     probe = Probe(domain)
     pub = probe.publisher(Action, "action")
     diags = probe.record(DiagnosticArray, "/diagnostics")
     observations: list[Observation] = []
     script = {
-        # step: (what the broken policy sends, the reason the sim must count)
-        0: ("wrong length", lambda o: [answer(o, [0.1] * (ACT_DIM - 1))]),
-        1: ("NaN", lambda o: [answer(o, [math.nan] + [0.0] * (ACT_DIM - 1))]),
-        2: ("inf", lambda o: [answer(o, [0.0] * (ACT_DIM - 1) + [math.inf])]),
-        3: ("out of bounds", lambda o: [answer(o, [5.0] * ACT_DIM)]),
-        4: ("stale", lambda o: [answer(o, [0.0] * ACT_DIM, step=o.step - 3)]),
-        5: ("unknown step", lambda o: [answer(o, [0.0] * ACT_DIM, step=o.step + 50)]),
+        # step: (what the broken policy sends, the action the sim must apply; HOLD: the last one)
+        1: (lambda o: answer(o, [0.1] * (ACT_DIM - 1)), HOLD),                    # wrong length
+        2: (lambda o: answer(o, [math.nan] + [0.0] * (ACT_DIM - 1)), HOLD),       # NaN
+        3: (lambda o: answer(o, [0.0] * (ACT_DIM - 1) + [math.inf]), HOLD),       # inf
+        4: (lambda o: answer(o, [5.0] * ACT_DIM), [1.0] * ACT_DIM),                        # clamped to the bounds
+        5: (lambda o: answer(o, [0.0] * ACT_DIM, step=o.step - 3), HOLD),         # stale
+        6: (lambda o: answer(o, [0.0] * ACT_DIM, step=o.step + 50), HOLD),        # unknown step
     }
     reset_at = 12
 
     def on_obs(o: Observation):
         observations.append(o)
         if o.episode == 0 and o.step in script:
-            for a in script[o.step][1](o):
-                pub.publish(a)
+            pub.publish(script[o.step][0](o))
         elif not (o.terminated or o.truncated):
-            pub.publish(answer(o, [0.5] * ACT_DIM))
+            pub.publish(answer(o, [GOOD_ACTION] * ACT_DIM))
 
     probe.subscribe(Observation, "observation", on_obs)
     sim = NodeProcess("sim_node", domain, tmp_path, {
-        "env_id": "HalfCheetah-v5", "mode": "lockstep", "action_timeout": 0.2, "fallback": "zero",
+        "env_id": "HalfCheetah-v5", "mode": "lockstep", "action_timeout": 0.2, "fallback": "hold",
         "diagnostics_period": 0.5, "stats_file": str(tmp_path / "sim.json")})
     try:
         probe.spin_until(lambda: any(o.step >= reset_at for o in observations), 60, f"step {reset_at}")
@@ -74,17 +84,23 @@ def test_sim_rejects_bad_actions_and_never_steps_with_them(tmp_path):
         code = sim.stop()
         probe.close()
     assert code == 0, sim.log()
+
+    episode0 = [o for o in observations if o.episode == 0][: reset_at + 1]
+    assert [o.step for o in episode0] == list(range(reset_at + 1))
+    applied = [script[t][1] if t in script else [GOOD_ACTION] * ACT_DIM for t in range(reset_at)]
+    expected_obs, expected_rewards = replay_physics("HalfCheetah-v5", applied)
+    got = np.array([o.observation for o in episode0])
+    worst = np.abs(got - expected_obs).max(axis=1)
+    assert np.all(worst < 1e-4), f"observations differ from the replay by {np.round(worst, 5).tolist()} per step"
+    assert np.allclose([o.reward for o in episode0], expected_rewards, atol=1e-4)
+    # The steps the fallback made are flagged on the observation they led to.
+    held = [t + 1 for t, a in sorted(script.items()) if a[1] is HOLD]
+    assert [o.step for o in episode0 if o.fallback_action] == held
+
     stats = read_json(tmp_path / "sim.json")
     rejected = stats["rejected"]
-    assert rejected.get("wrong_length") == 1, stats
-    assert rejected.get("non_finite") == 2, stats
-    assert rejected.get("clamped") == 1, stats
-    assert rejected.get("stale") == 1, stats
-    assert rejected.get("unknown_step") == 1, stats
-    # Rejected answers leave the step without a valid action: a miss and the zero fallback.
-    assert stats["deadline_misses"] >= 5, stats
+    assert rejected == {"wrong_length": 1, "non_finite": 2, "clamped": 1, "stale": 1, "unknown_step": 1}, stats
     assert stats["non_finite_observations"] == 0
-    assert all(np.all(np.isfinite(o.observation)) for o in observations)
     first = [o for o in observations if o.episode == 1 and o.step == 0]
     assert first and first[0].reward == 0.0
     log = sim.log()
@@ -93,6 +109,63 @@ def test_sim_rejects_bad_actions_and_never_steps_with_them(tmp_path):
     values = {kv.key: kv.value for _, d in diags[-1:] for s in d.status for kv in s.values}
     assert values.get("rejected_non_finite") == "2", values
     assert "latency_ms_p99" in values and "deadline_misses" in values
+
+
+def test_sim_counts_duplicate_late_and_foreign_answers_and_applies_only_the_first_valid(tmp_path):
+    """Realtime at 5 Hz (a 200 ms period, so answers sent back to back share a tick): a second
+    answer to a step (duplicate), one with the right step but another stamp (not this sim's
+    observation), and one for the previous step after its tick (late). The replay shows which
+    action each step had: the first valid answer, or the held one where the step was flagged."""
+    domain = new_domain()
+    probe = Probe(domain)
+    pub = probe.publisher(Action, "action")
+    observations: list[Observation] = []
+    sent: dict[int, list[float]] = {}  # step: the first valid answer the probe sent
+
+    def good(o: Observation) -> Action:
+        values = [0.6 * math.sin(o.step + j) for j in range(ACT_DIM)]  # unlike its neighbours: a hold shows
+        sent.setdefault(o.step, values)
+        return answer(o, values)
+
+    def on_obs(o: Observation):
+        observations.append(o)
+        if o.episode != 0 or o.truncated:
+            return
+        if o.step == 1:
+            pub.publish(good(o))
+            pub.publish(answer(o, [-0.9] * ACT_DIM))                # duplicate: must not replace the first
+        elif o.step == 2:
+            other = Header(frame_id=o.header.frame_id)  # the same step, one nanosecond later
+            other.stamp.sec, other.stamp.nanosec = o.header.stamp.sec, (o.header.stamp.nanosec + 1) % 10**9
+            pub.publish(answer(o, [0.9] * ACT_DIM, stamp=other))     # stamp_mismatch
+        elif o.step == 3:
+            pass                                                     # no answer: a miss
+        elif o.step == 4:
+            pub.publish(answer(observations[-2], [0.9] * ACT_DIM))   # step 3's answer, after its tick: late
+            pub.publish(good(o))
+        else:
+            pub.publish(good(o))
+
+    probe.subscribe(Observation, "observation", on_obs)
+    sim = NodeProcess("sim_node", domain, tmp_path, {
+        "env_id": "HalfCheetah-v5", "mode": "realtime", "rate_hz": 5.0, "fallback": "hold", "max_steps": 10,
+        "stats_file": str(tmp_path / "sim.json")})
+    try:
+        probe.spin_until(lambda: sim.proc.poll() is not None, 90, "sim_node's 10 steps")
+        probe.spin_for(0.3)
+    finally:
+        code = sim.stop()
+        probe.close()
+    assert code == 0, sim.log()
+    stats = read_json(tmp_path / "sim.json")
+    assert stats["rejected"] == {"duplicate": 1, "stamp_mismatch": 1, "late": 1}, stats
+    assert [o.step for o in observations] == list(range(11))
+    flagged = [o.step for o in observations if o.fallback_action]
+    assert {3, 4} <= set(flagged) and len(flagged) == stats["deadline_misses"], (flagged, stats)
+    applied = [HOLD if t + 1 in flagged else sent[t] for t in range(10)]
+    expected, _ = replay_physics("HalfCheetah-v5", applied)
+    worst = np.abs(np.array([o.observation for o in observations]) - expected).max(axis=1)
+    assert np.all(worst < 1e-4), np.round(worst, 5).tolist()
 
 
 def obs_msg(probe: Probe, values, episode=0, step=0, age_s: float = 0.0, env_id="HalfCheetah-v5"):
@@ -154,6 +227,16 @@ class PolicyHarness:
 GOOD = [0.1] * 17
 
 
+class Exploit:
+    """Unpickled, it would create `marker`: the file must never appear."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
 def wait_for_log(h: "PolicyHarness", text: str, count: int = 1, timeout: float = 10.0) -> None:
     h.probe.spin_until(lambda: h.node.log().count(text) >= count, timeout, f"{text!r} in the log")
 
@@ -170,10 +253,13 @@ def test_policy_refuses_bad_observations_and_survives_bad_checkpoints(tmp_path):
         assert h.ask(GOOD, True).policy_version == 1   # still running
 
         # Broken files replace the checkpoint: each is noticed and reported, the old actor stays.
-        atomic_write_bytes(h.ckpt, b"\x00" * 100)                   # truncated / garbage
-        wait_for_log(h, "reload failed", 1)
-        atomic_write_bytes(h.ckpt, b"\x80\x04\x95" + b"\x00" * 64)  # a pickle
+        good_bytes = h.ckpt.read_bytes()
+        atomic_write_bytes(h.ckpt, good_bytes[: len(good_bytes) // 2])  # a real checkpoint, cut
+        wait_for_log(h, "truncated or corrupt")
+        marker = tmp_path / "pwned"
+        atomic_write_bytes(h.ckpt, pickle.dumps(Exploit(marker)))       # a pickle that would run code
         wait_for_log(h, "refuses to unpickle")
+        assert not marker.exists()
         make_checkpoint(h.ckpt, "Pendulum-v1")                       # other sizes
         wait_for_log(h, "the running one has obs_dim=17")
         a = h.ask(GOOD, True)
@@ -201,7 +287,9 @@ def test_policy_refuses_bad_observations_and_survives_bad_checkpoints(tmp_path):
     assert stats["compute_us"]["count"] == stats["answered"]
     log = h.node.log()
     assert "has 11 values, the actor" in log and "expects 17" in log
-    assert "5.0" in log or "old" in log
+    too_old = re.search(r"observation episode 0 step 4 is (\d+\.\d+) s old \(max_observation_age 0.5 s\): "
+                        r"not answered", log)
+    assert too_old and 5.0 <= float(too_old.group(1)) < 6.0, log
 
 
 def test_policy_reload_service(tmp_path):

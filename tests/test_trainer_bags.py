@@ -193,6 +193,27 @@ def test_resume_continues_updates_and_statistics(tmp_path, trainer):
     assert load_policy(out / "actor.safetensors")[1].step == 100
 
 
+def test_resume_from_a_bad_or_mis_shaped_checkpoint_fails_clearly_and_keeps_the_run(tmp_path, trainer):
+    bag = _reacher_bag(tmp_path / "good", episodes=1, length=100)
+    out = tmp_path / "run"
+    common = ["--env", "Reacher-v5", "--batch-size", "32", "--hidden", "32", "32", "--out", str(out), *SMALL]
+    assert trainer("bags", str(bag), "--updates", "20", *common).returncode == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    data = (out / "checkpoint.safetensors").read_bytes()
+    cut = tmp_path / "cut.safetensors"
+    cut.write_bytes(data[: len(data) // 2])
+    other = tmp_path / "pendulum"  # a training checkpoint for obs 3 / act 1, not Reacher's 10 / 2
+    assert trainer("gym", "--env", "Pendulum-v1", "--steps", "300", "--learning-starts", "200", "--hidden", "32",
+                   "32", "--batch-size", "32", "--eval-every", "300", "--eval-episodes", "1", "--out", str(other),
+                   "--no-progress").returncode == 0
+    for path, message in ((cut, "truncated or corrupt"), (out / "actor.safetensors", "expected 'ddpg_ros.training'"),
+                          (other / "checkpoint.safetensors", "is for obs 3 / act 1")):
+        result = trainer("bags", str(bag), "--updates", "40", "--resume", str(path), *common)
+        assert result.returncode == 2, result.stdout + result.stderr
+        assert message in result.stderr and "Traceback" not in result.stderr, result.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
 @pytest.mark.parametrize("args, message", [
     ([], "give bag PATHs to train from, or --watch DIR"),
     (["/no/such/bag"], "no such bag: /no/such/bag"),

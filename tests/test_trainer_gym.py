@@ -102,6 +102,12 @@ def test_checkpoint_with_wrong_shapes_fails_clearly(tmp_path, trainer):
     # A Pendulum actor (3 inputs) evaluated on MountainCar (2 inputs).
     result = trainer("eval", str(good_dir / "actor.safetensors"), "--env", "MountainCarContinuous-v0")
     assert result.returncode == 2 and "is for obs 3 / act 1" in result.stderr
+    # ... and resumed there: refused before anything is written.
+    out = tmp_path / "mountaincar"
+    resumed = trainer("gym", *SHORT, "--env", "MountainCarContinuous-v0", "--out", str(out),
+                      "--resume", str(good_dir / "checkpoint.safetensors"))
+    assert resumed.returncode == 2 and "is for obs 3 / act 1" in resumed.stderr, resumed.stderr
+    assert not out.exists()
 
 
 @pytest.mark.slow
