@@ -5,6 +5,7 @@ resumes from its last checkpoint)."""
 
 from __future__ import annotations
 
+import os
 import random
 import re
 import signal
@@ -98,7 +99,8 @@ def test_trainer_killed_mid_export_policy_never_loads_a_half_written_actor_and_t
         log = open(tmp_path / f"trainer{len(logs)}.log", "w")
         logs.append(log)
         return subprocess.Popen(trainer_cmd("bags", str(bag), "--updates", "1000000", *common, *extra),
-                                cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+                                cwd=ROOT, stdout=log, stderr=subprocess.STDOUT,
+                                env={**os.environ, "PYTHONUNBUFFERED": "1"})  # a SIGKILL keeps what it printed
 
     domain = new_domain()
     trainer = start()
@@ -116,9 +118,13 @@ def test_trainer_killed_mid_export_policy_never_loads_a_half_written_actor_and_t
             # Once this trainer has exported a while, kill it the moment its next export has
             # begun: the atomic write's temporary exists (still there after the kill: the kill
             # landed before the rename).
+            end = time.monotonic() + 120
+            log = tmp_path / f"trainer{kill}.log"
+            while kill and "resumed" not in log.read_text():  # a resumed run is under way
+                assert trainer.poll() is None and time.monotonic() < end, log.read_text()
+                time.sleep(0.02)
             time.sleep(rng.uniform(0.2, 1.0))
             left_before = set(out.glob(TEMPORARY))  # by earlier kills
-            end = time.monotonic() + 120
             while not set(out.glob(TEMPORARY)) - left_before:
                 assert trainer.poll() is None and time.monotonic() < end, \
                     (tmp_path / f"trainer{kill}.log").read_text()

@@ -87,19 +87,25 @@ def test_sim_rejects_bad_actions_and_never_steps_with_them(tmp_path):
 
     episode0 = [o for o in observations if o.episode == 0][: reset_at + 1]
     assert [o.step for o in episode0] == list(range(reset_at + 1))
-    applied = [script[t][1] if t in script else [GOOD_ACTION] * ACT_DIM for t in range(reset_at)]
+    # The steps the fallback made are flagged on the observation they led to: every scripted
+    # hold, and any good answer a loaded machine delivered after the timeout.
+    flagged = {o.step for o in episode0 if o.fallback_action}
+    must_hold = {t + 1 for t, a in script.items() if a[1] is HOLD}
+    applied = [HOLD if t + 1 in flagged | must_hold else script[t][1] if t in script else [GOOD_ACTION] * ACT_DIM
+               for t in range(reset_at)]
     expected_obs, expected_rewards = replay_physics("HalfCheetah-v5", applied)
     got = np.array([o.observation for o in episode0])
     worst = np.abs(got - expected_obs).max(axis=1)
     assert np.all(worst < 1e-4), f"observations differ from the replay by {np.round(worst, 5).tolist()} per step"
     assert np.allclose([o.reward for o in episode0], expected_rewards, atol=1e-4)
-    # The steps the fallback made are flagged on the observation they led to.
-    held = [t + 1 for t, a in sorted(script.items()) if a[1] is HOLD]
-    assert [o.step for o in episode0 if o.fallback_action] == held
+    assert must_hold <= flagged, flagged
 
     stats = read_json(tmp_path / "sim.json")
     rejected = stats["rejected"]
-    assert rejected == {"wrong_length": 1, "non_finite": 2, "clamped": 1, "stale": 1, "unknown_step": 1}, stats
+    # Exactly the scripted ones; besides them only 'late' may appear (a good answer after the
+    # 0.2 s timeout on a loaded machine, or in flight across the reset).
+    scripted = {k: v for k, v in rejected.items() if k != "late"}
+    assert scripted == {"wrong_length": 1, "non_finite": 2, "clamped": 1, "stale": 1, "unknown_step": 1}, rejected
     assert stats["non_finite_observations"] == 0
     first = [o for o in observations if o.episode == 1 and o.step == 0]
     assert first and first[0].reward == 0.0

@@ -207,7 +207,7 @@ def test_resume_from_a_bad_or_mis_shaped_checkpoint_fails_clearly_and_keeps_the_
                    "32", "--batch-size", "32", "--eval-every", "300", "--eval-episodes", "1", "--out", str(other),
                    "--no-progress").returncode == 0
     for path, message in ((cut, "truncated or corrupt"), (out / "actor.safetensors", "expected 'ddpg_ros.training'"),
-                          (other / "checkpoint.safetensors", "is for obs 3 / act 1")):
+                          (other / "checkpoint.safetensors", "was trained on Pendulum-v1, the bags / --env are Reacher-v5")):
         result = trainer("bags", str(bag), "--updates", "40", "--resume", str(path), *common)
         assert result.returncode == 2, result.stdout + result.stderr
         assert message in result.stderr and "Traceback" not in result.stderr, result.stderr

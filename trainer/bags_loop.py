@@ -223,13 +223,15 @@ class BagsTrainer:
         return policy_meta(self.env, self.env_id, self.config, self.update, version=self.exports)
 
     def export(self) -> None:
-        """The actor for policy_node (atomic), and the training checkpoint for --resume."""
+        """The training checkpoint for --resume, then the actor for policy_node (each atomic).
+        In this order a kill between the two leaves the checkpoint ahead of the actor, never
+        behind: a resumed run then exports nothing older than the actor policy_node runs."""
         self.exports += 1
         self._exported_at = self.update
         meta = self._meta()
-        save_policy(self.out / POLICY_FILE, self.agent.actor, meta)
         save_training(self.out / TRAINING_FILE, self.agent, meta,
                       {"update": self.update, "exports": self.exports, "transitions": self.transitions})
+        save_policy(self.out / POLICY_FILE, self.agent.actor, meta)
 
     @torch.no_grad()
     def q_mean(self) -> float:

@@ -111,8 +111,9 @@ class GymRun:
         config = self.config
         self.curve.plot(self.out / CURVE_PNG, f"DDPG ({config.preset}, {config.noise} noise) on {self.env_id}")
         meta = policy_meta(self.env, self.env_id, config, step, version=len(self.curve.rows))
-        save_policy(self.out / POLICY_FILE, self.agent.actor, meta)
+        # The checkpoint first: a kill between the two never leaves the actor ahead of --resume.
         save_training(self.out / TRAINING_FILE, self.agent, meta, {"step": step, "episodes": self.tally.episodes})
+        save_policy(self.out / POLICY_FILE, self.agent.actor, meta)
         return row
 
     def close(self) -> None:
