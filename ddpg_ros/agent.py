@@ -120,6 +120,16 @@ class DDPGAgent:
         self.critic_adam.step(torch.autograd.grad(critic_loss, self.critic_adam.params))
         return critic_loss
 
+    @torch.no_grad()
+    def mean_q(self, obs: torch.Tensor) -> float:
+        """The critic's mean Q of the actor's own actions in states `obs` (a statistic for logs;
+        evaluation mode, so batch norm's running statistics are not moved by it)."""
+        modes = self.actor.training, self.critic.training
+        self.actor.eval(), self.critic.eval()
+        q = float(self.critic(obs, self.actor(obs)).mean())
+        self.actor.train(modes[0]), self.critic.train(modes[1])
+        return q
+
     def set_observation_statistics(self, mean: np.ndarray, std: np.ndarray) -> None:
         """The states' mean and std, into every network's ObservationScale (in place: the numpy
         views of the acting path stay valid)."""

@@ -45,12 +45,14 @@ class PolicyMeta:
     config: DDPGConfig
     step: int = 0
     policy_version: int = 0
+    eval_return: float | None = None  # the noise-free evaluation mean it was kept for (best_actor)
 
     def to_dict(self) -> dict:
         return {
             "env_id": self.env_id, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
             "action_low": list(self.action_low), "action_high": list(self.action_high),
             "config": self.config.to_dict(), "step": self.step, "policy_version": self.policy_version,
+            **({"eval_return": self.eval_return} if self.eval_return is not None else {}),
         }
 
     @classmethod
@@ -62,6 +64,7 @@ class PolicyMeta:
                 action_high=[float(x) for x in d["action_high"]],
                 config=DDPGConfig.from_dict(d["config"]),
                 step=int(d.get("step", 0)), policy_version=int(d.get("policy_version", 0)),
+                eval_return=float(d["eval_return"]) if d.get("eval_return") is not None else None,
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"checkpoint metadata is incomplete or malformed: {exc!r}") from exc

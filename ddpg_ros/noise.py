@@ -24,6 +24,8 @@ class ExplorationNoise:
     """The one interface of exploration noise (Stable-Baselines3's ActionNoise, widened so
     that parameter-space noise, which changes the actor rather than its output, fits too)."""
 
+    sigma: float = 0.0  # the scale: of the action noise, or (parameter noise) of the weights' as adapted
+
     def reset(self) -> None:
         """A new episode begins."""
 

@@ -9,3 +9,5 @@ TRAINING_FILE = "checkpoint.safetensors"  # every network and optimiser state, f
 CURVE_CSV = "learning_curve.csv"          # one row per noise-free evaluation
 CURVE_PNG = "learning_curve.png"
 STATS_CSV = "train_stats.csv"             # `trainer bags`: losses and mean Q every --log-every updates
+BEST_FILE = "best_actor.safetensors"      # the actor of the best noise-free evaluation so far
+SUMMARY_JSON = "summary.json"             # what the run was and how it went (`trainer compare` reads it)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import yaml
 
-from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
+from ddpg_ros.run_files import BEST_FILE, CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
 
 
 def print_curve(csv_path: Path) -> list[dict]:
@@ -55,8 +55,8 @@ def report(run: Path, namespace: str, elapsed_s: float) -> None:
     rows = print_curve(trainer / CURVE_CSV)
     print_bag(run / "bags" / "loop", elapsed_s)
     print_recorded(run / "logs", namespace)
-    print(f"[demo] final actor {trainer / POLICY_FILE}, training checkpoint {trainer / TRAINING_FILE}, "
-          f"curve {trainer / CURVE_PNG}", flush=True)
+    print(f"[demo] final actor {trainer / POLICY_FILE}, best actor {trainer / BEST_FILE}, "
+          f"training checkpoint {trainer / TRAINING_FILE}, curve {trainer / CURVE_PNG}", flush=True)
     if rows:
         first, best = float(rows[0]["eval_return_mean"]), max(float(r["eval_return_mean"]) for r in rows)
         print(f"[demo] noise-free return: first evaluation {first:.1f}, best {best:.1f}, "

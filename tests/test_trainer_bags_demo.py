@@ -14,7 +14,7 @@ from ddpg_ros.checkpoint import load_policy
 from ros_testing import new_domain
 from ros_testing import ROOT, ros_env
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = pytest.mark.timeout(360)
 
 
 def _alive(pid: int) -> bool:
@@ -25,12 +25,33 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def test_demo_runs_the_closed_loop_and_stops_every_process(tmp_path):
+def random_policy_return(env_id: str, episodes: int = 10) -> float:
+    """The mean return of uniform random actions: what 'learned' must beat by a margin."""
+    import gymnasium as gym
+    import numpy as np
+
+    env = gym.make(env_id)
+    env.action_space.seed(0)
+    returns = []
+    for episode in range(episodes):
+        env.reset(seed=episode)
+        total, done = 0.0, False
+        while not done:
+            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+            total, done = total + float(reward), terminated or truncated
+        returns.append(total)
+    env.close()
+    return float(np.mean(returns))
+
+
+def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
+    """Until the noise-free evaluation reaches -400 on Pendulum-v1 (a random policy: about
+    -1200; the README's run got there in about 30 s), or 150 s; then every process stops."""
     result = subprocess.run(
-        [sys.executable, "-m", "demo", "--out", str(tmp_path), "--time-limit", "25", "--eval-every", "400",
-         "--eval-episodes", "2", "--export-every", "100", "--split-s", "5"],
+        [sys.executable, "-m", "demo", "--out", str(tmp_path), "--time-limit", "150", "--target-return", "-400",
+         "--eval-every", "1000", "--eval-episodes", "5", "--export-every", "100", "--split-s", "5"],
         cwd=ROOT, env={**ros_env(new_domain()), "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
-        timeout=180)
+        timeout=300)
     out = result.stdout
     assert result.returncode == 0, out + result.stderr
     assert "[demo] all processes stopped cleanly" in out
@@ -45,6 +66,9 @@ def test_demo_runs_the_closed_loop_and_stops_every_process(tmp_path):
     assert len(rows) >= 2 and float(rows[0]["step"]) == 0 and float(rows[-1]["step"]) > 0
     assert "learning curve (noise-free evaluation of the exported actor):" in out
     assert f"{float(rows[-1]['eval_return_mean']):.1f}" in out
+    # It learned: the best evaluation beats random actions by a wide margin.
+    best, random_return = max(float(r["eval_return_mean"]) for r in rows), random_policy_return("Pendulum-v1")
+    assert best >= random_return + 500, (best, random_return, [r["eval_return_mean"] for r in rows])
     assert (run / "trainer" / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
 
     # The loop ran on the trainer's actors: policy_node reloaded them, the recorder kept all.

@@ -11,7 +11,8 @@ Optionally, every `eval_every` updates the actor is evaluated noise-free on the 
 this process (Algorithm 1's evaluation episodes); the returns go to the learning curve
 (CSV and PNG: return against environment steps, i.e. transitions ingested). Learning
 statistics (critic and actor loss, mean Q of a batch) are read from the agent only every
-`log_every` updates and written to `train_stats.csv`.
+`log_every` updates and written to `train_stats.csv`. The best evaluated actor, TensorBoard
+scalars (against the update count) and summary.json: trainer.run_record.
 """
 
 from __future__ import annotations
@@ -23,7 +24,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 from tqdm import tqdm
 
 from ddpg_ros.agent import DDPGAgent
@@ -37,6 +37,7 @@ from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, STATS_CSV, TRA
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate
 from trainer.gym_loop import policy_meta
+from trainer.run_record import RunRecord, best_so_far
 
 STATS_FIELDS = ("update", "transitions", "critic_loss", "actor_loss", "q_mean", "updates_per_s", "wall_s")
 
@@ -68,6 +69,7 @@ class BagsRunOptions:
     target_return: float | None = None  # stop once the evaluation mean reaches it
     time_limit_s: float | None = None
     progress: bool = True
+    tensorboard: Path | None = None  # TensorBoard scalars into this folder
 
 
 @dataclass
@@ -176,6 +178,12 @@ class BagsTrainer:
         self.min_transitions = max(config.batch_size, config.learning_starts)
         self.last_eval: tuple[float, float] | None = None  # (mean, std) of the latest evaluation
         self._waiting_logged = False
+        summary = {"command": "bags", "env": env_id, "seed": options.seed, "preset": config.preset,
+                   "algo": config.algo, "bags": [str(p) for p in self.paths], "watch": options.watch,
+                   "updates_asked": options.updates, "resumed_at": start_update if self.resumed else None,
+                   "config": config.to_dict()}
+        self.record = RunRecord(self.out, summary, options.tensorboard,
+                                best=best_so_far(self.out) if self.resumed else None)
 
     # --- data ------------------------------------------------------------------------
     def ingest(self, final: bool = False) -> int:
@@ -233,15 +241,6 @@ class BagsTrainer:
                       {"update": self.update, "exports": self.exports, "transitions": self.transitions})
         save_policy(self.out / POLICY_FILE, self.agent.actor, meta)
 
-    @torch.no_grad()
-    def q_mean(self) -> float:
-        obs = self.replay.sample().obs
-        was_training = self.agent.critic.training
-        self.agent.critic.eval()
-        q = float(self.agent.critic(obs, self.agent.actor(obs)).mean())
-        self.agent.critic.train(was_training)
-        return q
-
     # --- the loop --------------------------------------------------------------------
     def _starved(self) -> bool:
         if len(self.replay) < self.min_transitions:
@@ -264,7 +263,9 @@ class BagsTrainer:
     def _log_statistics(self, stats: TrainStats, bar) -> None:
         u = self.update
         row = stats.write(u, self.transitions, float(self.agent.last_critic_loss),
-                          float(self.agent.last_actor_loss), self.q_mean())
+                          float(self.agent.last_actor_loss), self.agent.mean_q(self.replay.sample().obs))
+        self.record.scalars.add(u, {"train/critic_loss": row["critic_loss"], "train/actor_loss": row["actor_loss"],
+                                    "train/q_mean": row["q_mean"], "time/fps": row["updates_per_s"]})
         bar.set_postfix_str(f"data {self.transitions} critic {row['critic_loss']:.3g} "
                             f"actor {row['actor_loss']:.3g} Q {row['q_mean']:.3g}", refresh=False)
         if not self.opt.progress:
@@ -343,6 +344,9 @@ class BagsTrainer:
             stopped_by = self._train(curve, stats, start)
         wall = time.monotonic() - start
         self._finish(curve, start, stopped_by)
+        self.record.write_summary(updates=self.update, transitions=self.transitions, wall_s=round(wall, 2),
+                                  updates_per_s=round(self.update / max(wall, 1e-9), 1), stopped_by=stopped_by)
+        self.record.close()
         last = self.last_eval
         return BagsResult(
             updates=self.update, transitions=self.transitions, wall_s=wall,
@@ -354,11 +358,15 @@ class BagsTrainer:
     def _evaluate(self, curve: LearningCurve, start: float) -> tuple[float, float]:
         returns = evaluate(self.agent, self.env, self.scaler, self.opt.eval_episodes, self.opt.seed)
         wall = time.monotonic() - start
+        mean, std = float(returns.mean()), float(returns.std())
+        self.record.evaluated(self.update, mean, std, self.agent.actor, self._meta())
         row = dict(step=self.transitions, episodes=len(self.episodes.completed),
-                   eval_return_mean=float(returns.mean()), eval_return_std=float(returns.std()),
-                   train_return_recent=self.episodes.recent(),
-                   wall_s=round(wall, 2), steps_per_s=round(self.transitions / max(wall, 1e-9), 1))
+                   eval_return_mean=mean, eval_return_std=std, train_return_recent=self.episodes.recent(),
+                   wall_s=round(wall, 2), steps_per_s=round(self.transitions / max(wall, 1e-9), 1),
+                   best_return_mean=self.record.best.return_mean, best_step=self.record.best.step)
         curve.append(**row)
+        self.record.scalars.add(self.update, {"rollout/ep_rew_mean": row["train_return_recent"]})
+        self.record.write_summary(updates=self.update, transitions=self.transitions, wall_s=row["wall_s"])
         curve.plot(self.out / CURVE_PNG, f"DDPG ({self.config.preset}) from bags on {self.env_id}")
         explore = row["train_return_recent"]
         self.log(f"update {self.update:>7d}  data {self.transitions:>7d} steps  eval return "

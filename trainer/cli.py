@@ -90,6 +90,7 @@ def cmd_gym(args: argparse.Namespace) -> int:
     result = train_gym(
         args.env, args.steps, config, args.out, seed=args.seed, eval_every=args.eval_every,
         eval_episodes=args.eval_episodes, agent=agent, start_step=start_step, progress=not args.no_progress,
+        tensorboard=args.tensorboard,
     )
     print(f"final noise-free return {result.eval_return_mean:.2f} +- {result.eval_return_std:.2f} "
           f"over {args.eval_episodes} episodes; {result.steps_per_s:.0f} steps/s; outputs in {args.out}")
@@ -191,6 +192,7 @@ def cmd_bags(args: argparse.Namespace) -> int:
         eval_episodes=args.eval_episodes, log_every=args.log_every, seed=args.seed, watch=args.watch is not None,
         poll_every_s=args.poll_every, max_updates_per_transition=args.max_updates_per_transition,
         target_return=args.target_return, time_limit_s=args.time_limit, progress=not args.no_progress,
+        tensorboard=args.tensorboard,
     )
     trainer = BagsTrainer(paths, args.out, config, env_id, options, agent=agent,
                           start_update=int(progress.get("update", 0)), start_exports=int(progress.get("exports", 0)),
@@ -233,6 +235,17 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from trainer.compare import load_runs, plot_curves, table
+
+    runs = load_runs(args.runs)
+    print(table(runs))
+    if args.plot is not None:
+        plot_curves(runs, args.plot)
+        print(f"wrote {args.plot}")
+    return 0
+
+
 def cmd_interface(args: argparse.Namespace) -> int:
     from ddpg_ros.atomic import atomic_write_text
     from ddpg_ros.ros.interface_file import dump_interface
@@ -254,6 +267,9 @@ def _add_run_options(parser: argparse.ArgumentParser, default_out: Path, progres
     parser.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
     parser.add_argument("--resume", type=Path, help="training checkpoint to continue from")
     parser.add_argument("--no-progress", action="store_true", help=progress_help)
+    parser.add_argument("--tensorboard", type=Path, metavar="DIR",
+                        help="TensorBoard scalars (eval/mean_reward, rollout/ep_rew_mean, train/critic_loss, ...) "
+                             "into DIR/<run folder name>_<n>")
 
 
 def _add_bags_parser(sub) -> None:
@@ -329,6 +345,11 @@ def build_parser() -> argparse.ArgumentParser:
     interface_p.add_argument("--env", required=True, help="a gymnasium MuJoCo id (HalfCheetah-v5, Hopper-v5, ...)")
     interface_p.add_argument("--out", type=Path, metavar="FILE", help="write here (default: print)")
     interface_p.set_defaults(func=cmd_interface)
+
+    compare_p = sub.add_parser("compare", help="a table of several run folders and their curves in one PNG")
+    compare_p.add_argument("runs", type=Path, nargs="+", metavar="RUN", help="run folders (with summary.json)")
+    compare_p.add_argument("--plot", type=Path, metavar="FILE.png", help="the learning curves, one line per run")
+    compare_p.set_defaults(func=cmd_compare)
     return parser
 
 

@@ -10,8 +10,10 @@ import matplotlib
 matplotlib.use("Agg")  # no display on servers and in CI
 import matplotlib.pyplot as plt  # noqa: E402
 
+# best_*: the best evaluation so far (its actor is best_actor.safetensors), at env step
+# (trainer gym) or update (trainer bags) best_step.
 CURVE_FIELDS = ("step", "episodes", "eval_return_mean", "eval_return_std",
-                "train_return_recent", "wall_s", "steps_per_s")
+                "train_return_recent", "wall_s", "steps_per_s", "best_return_mean", "best_step")
 
 
 class LearningCurve:
@@ -21,10 +23,15 @@ class LearningCurve:
         self.rows: list[dict] = []
         if resume and self.csv_path.exists():
             with self.csv_path.open(newline="") as f:
-                self.rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
-            return
+                reader = csv.DictReader(f)
+                self.rows = [{k: float(v) for k, v in row.items() if v not in (None, "")} for row in reader]
+            if tuple(reader.fieldnames or ()) == CURVE_FIELDS:
+                return
+        # New, or written by a version with other columns: (re)written with these.
         with self.csv_path.open("w", newline="") as f:
-            csv.DictWriter(f, CURVE_FIELDS).writeheader()
+            writer = csv.DictWriter(f, CURVE_FIELDS)
+            writer.writeheader()
+            writer.writerows(self.rows)
 
     def append(self, **row) -> None:
         self.rows.append(row)

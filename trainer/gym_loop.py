@@ -2,7 +2,9 @@
 
 For each step: act with exploration noise, store the transition, sample a batch and
 update critic, actor and targets. Every `eval_every` steps: noise-free evaluation
-episodes, a learning-curve row, a policy file and a training checkpoint.
+episodes, a learning-curve row, a training checkpoint, a policy file, the best actor when
+the evaluation is the best so far, and summary.json (trainer.run_record); every
+`TRAIN_SCALARS_EVERY` steps the losses, mean Q and exploration scale go to TensorBoard.
 """
 
 from __future__ import annotations
@@ -22,6 +24,9 @@ from ddpg_ros.replay import ReplayBuffer
 from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate
+from trainer.run_record import RunRecord, best_so_far
+
+TRAIN_SCALARS_EVERY = 1000  # steps; reading the losses back costs a few microseconds
 
 
 @dataclass
@@ -64,8 +69,9 @@ class GymRun:
     """One training run's state: envs, agent, replay, curve, and the outputs in `out`."""
 
     def __init__(self, env_id: str, steps: int, config: DDPGConfig, out: Path, seed: int,
-                 agent: DDPGAgent | None, start_step: int):
+                 agent: DDPGAgent | None, start_step: int, record: RunRecord):
         self.env_id, self.steps, self.config, self.out, self.seed = env_id, steps, config, Path(out), seed
+        self.record = record
         self.out.mkdir(parents=True, exist_ok=True)
         self.env = make_env(env_id, seed=seed)
         self.eval_env = make_env(env_id)
@@ -96,24 +102,32 @@ class GymRun:
             agent.update(self.replay.sample())
             if step % self.config.param_noise_adapt_every == 0:
                 agent.noise.adapt(lambda: self.replay.sample().obs)
+            if (step + 1) % TRAIN_SCALARS_EVERY == 0 and self.record.scalars.writer is not None:
+                self.record.scalars.add(step + 1, {
+                    "train/critic_loss": float(agent.last_critic_loss), "train/actor_loss": float(agent.last_actor_loss),
+                    "train/q_mean": agent.mean_q(self.replay.sample().obs), "train/exploration_scale": agent.noise.sigma})
         return next_obs
 
     def evaluate_and_save(self, step: int, eval_episodes: int, train_wall: float, done_steps: int) -> dict:
         """Noise-free episodes, a curve row (returned), the policy file and the training checkpoint."""
         returns = evaluate(self.agent, self.eval_env, self.scaler, eval_episodes, self.seed)
+        mean, std, config = float(returns.mean()), float(returns.std()), self.config
+        meta = policy_meta(self.env, self.env_id, config, step, version=len(self.curve.rows) + 1)
+        self.record.evaluated(step, mean, std, self.agent.actor, meta)
         row = dict(
-            step=step, episodes=self.tally.episodes,
-            eval_return_mean=float(returns.mean()), eval_return_std=float(returns.std()),
+            step=step, episodes=self.tally.episodes, eval_return_mean=mean, eval_return_std=std,
             train_return_recent=self.tally.recent_mean(),
             wall_s=round(train_wall, 3), steps_per_s=round(done_steps / max(train_wall, 1e-9), 1),
+            best_return_mean=self.record.best.return_mean, best_step=self.record.best.step,
         )
         self.curve.append(**row)
-        config = self.config
         self.curve.plot(self.out / CURVE_PNG, f"DDPG ({config.preset}, {config.noise} noise) on {self.env_id}")
-        meta = policy_meta(self.env, self.env_id, config, step, version=len(self.curve.rows))
         # The checkpoint first: a kill between the two never leaves the actor ahead of --resume.
         save_training(self.out / TRAINING_FILE, self.agent, meta, {"step": step, "episodes": self.tally.episodes})
         save_policy(self.out / POLICY_FILE, self.agent.actor, meta)
+        self.record.scalars.add(step, {"rollout/ep_rew_mean": row["train_return_recent"], "time/fps": row["steps_per_s"]})
+        self.record.write_summary(steps=step, episodes=self.tally.episodes, train_wall_s=row["wall_s"],
+                                  steps_per_s=row["steps_per_s"])
         return row
 
     def close(self) -> None:
@@ -123,8 +137,12 @@ class GymRun:
 
 def train_gym(env_id: str, steps: int, config: DDPGConfig, out: Path, seed: int = 0, eval_every: int = 5000,
               eval_episodes: int = 10, agent: DDPGAgent | None = None, start_step: int = 0,
-              progress: bool = True) -> RunResult:
-    run = GymRun(env_id, steps, config, out, seed, agent, start_step)
+              progress: bool = True, tensorboard: Path | None = None) -> RunResult:
+    summary = {"command": "gym", "env": env_id, "seed": seed, "preset": config.preset, "algo": config.algo,
+               "noise": config.noise, "steps_asked": steps, "resumed_at": start_step if agent is not None else None,
+               "config": config.to_dict()}
+    record = RunRecord(out, summary, tensorboard, best=best_so_far(out) if agent is not None else None)
+    run = GymRun(env_id, steps, config, out, seed, agent, start_step, record)
     obs, _ = run.env.reset(seed=seed)
     run.agent.reset_noise()
     train_wall, row = 0.0, None
@@ -142,5 +160,6 @@ def train_gym(env_id: str, steps: int, config: DDPGConfig, out: Path, seed: int 
             tick = time.perf_counter()
     bar.close()
     run.close()
+    record.close()
     return RunResult(row["eval_return_mean"], row["eval_return_std"], steps - start_step, train_wall,
                      row["steps_per_s"])
