@@ -265,7 +265,7 @@ class BagsTrainer:
         row = stats.write(u, self.transitions, float(self.agent.last_critic_loss),
                           float(self.agent.last_actor_loss), self.agent.mean_q(self.replay.sample().obs))
         self.record.scalars.add(u, {"train/critic_loss": row["critic_loss"], "train/actor_loss": row["actor_loss"],
-                                    "train/q_mean": row["q_mean"], "time/fps": row["updates_per_s"]})
+                                    "train/q_mean": row["q_mean"], "time/updates_per_s": row["updates_per_s"]})
         bar.set_postfix_str(f"data {self.transitions} critic {row['critic_loss']:.3g} "
                             f"actor {row['actor_loss']:.3g} Q {row['q_mean']:.3g}", refresh=False)
         if not self.opt.progress:

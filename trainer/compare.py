@@ -15,7 +15,7 @@ from ddpg_ros.run_files import CURVE_CSV, SUMMARY_JSON
 class Run:
     path: Path
     summary: dict
-    curve: list[dict]  # (step, eval_return_mean) rows
+    curve: list[dict]  # {'step', 'return'}: the learning curve's evaluations
 
     @property
     def label(self) -> str:
@@ -40,8 +40,9 @@ def load_runs(paths: list[Path]) -> list[Run]:
     return runs
 
 
-def _evaluation(entry: dict | None, key: str = "return_mean") -> str:
-    return "-" if not entry else f"{entry[key]:.1f} @ {entry['step']}"
+def _evaluation(entry: dict | None) -> str:
+    """A summary's final or best evaluation as 'return @ step'."""
+    return "-" if not entry else f"{entry['return_mean']:.1f} @ {entry['step']}"
 
 
 def table(runs: list[Run]) -> str:

@@ -102,7 +102,7 @@ class GymRun:
             agent.update(self.replay.sample())
             if step % self.config.param_noise_adapt_every == 0:
                 agent.noise.adapt(lambda: self.replay.sample().obs)
-            if (step + 1) % TRAIN_SCALARS_EVERY == 0 and self.record.scalars.writer is not None:
+            if (step + 1) % TRAIN_SCALARS_EVERY == 0 and self.record.scalars.enabled:
                 self.record.scalars.add(step + 1, {
                     "train/critic_loss": float(agent.last_critic_loss), "train/actor_loss": float(agent.last_actor_loss),
                     "train/q_mean": agent.mean_q(self.replay.sample().obs), "train/exploration_scale": agent.noise.sigma})

@@ -50,6 +50,10 @@ class Scalars:
         self.path = Path(log_dir) / f"{run_name}_{n}"
         self.writer = SummaryWriter(str(self.path))
 
+    @property
+    def enabled(self) -> bool:
+        return self.writer is not None
+
     def add(self, step: int, values: dict[str, float | None]) -> None:
         if self.writer is None:
             return
