@@ -303,9 +303,12 @@ def test_a_managed_policy_commands_only_while_active_and_leaves_a_safe_command(t
                                 SetParameters.Request(parameters=[missing]))
         assert result.results[0].successful
         assert not change(Transition.TRANSITION_CONFIGURE) and state() == "unconfigured"
+        # The unmanaged node has a plain node's services, no lifecycle ones (once discovered:
+        # on a loaded machine its services may show up later than the managed node's).
+        probe.spin_until(lambda: "/plain/policy_node/reload" in dict(probe.node.get_service_names_and_types()),
+                         30, "the unmanaged policy_node's services")
         services = dict(probe.node.get_service_names_and_types())
         assert "/policy_node/change_state" in services and "/plain/policy_node/change_state" not in services
-        assert "/plain/policy_node/reload" in services
     finally:
         probe.close()
         unmanaged.stop()

@@ -106,7 +106,7 @@ def test_checkpoint_with_wrong_shapes_fails_clearly(tmp_path, trainer):
     out = tmp_path / "mountaincar"
     resumed = trainer("gym", *SHORT, "--env", "MountainCarContinuous-v0", "--out", str(out),
                       "--resume", str(good_dir / "checkpoint.safetensors"))
-    assert resumed.returncode == 2 and "is for obs 3 / act 1" in resumed.stderr, resumed.stderr
+    assert resumed.returncode == 2 and "was trained on Pendulum-v1, not --env MountainCarContinuous-v0" in resumed.stderr
     assert not out.exists()
 
 
