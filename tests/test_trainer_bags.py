@@ -21,7 +21,7 @@ from ddpg_ros.bags import BagWriter, load_transitions
 from ddpg_ros.checkpoint import load_policy
 from ddpg_ros.config import make_config
 from recording_support import record_loop, wait_for_log
-from ros_testing import ROOT, NodeProcess, new_domain, read_json
+from ros_testing import ROOT, NodeProcess, new_domain, random_policy_return, read_json
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -39,14 +39,14 @@ def test_learns_from_a_bag_the_real_loop_recorded(tmp_path, trainer):
                        exploration="gaussian", sigma=0.5)
     assert loop.recorder_exit == 0
     out = tmp_path / "run"
-    result = trainer("bags", str(loop.bag), "--updates", "1500", "--log-every", "250", "--eval-every", "1500",
-                     "--eval-episodes", "2", "--out", str(out), *SMALL)
+    result = trainer("bags", str(loop.bag), "--updates", "4000", "--log-every", "500", "--eval-every", "500",
+                     "--eval-episodes", "10", "--out", str(out), *SMALL)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "3000 transitions; episodes: 0 terminated, 15 truncated" in result.stdout
-    assert re.search(r"stopped \(updates\) after 1500 updates on 3000 transitions", result.stdout)
+    assert re.search(r"stopped \(updates\) after 4000 updates on 3000 transitions", result.stdout)
 
     rows = _stats(out)
-    assert [int(r["update"]) for r in rows] == list(range(250, 1501, 250))
+    assert [int(r["update"]) for r in rows] == list(range(500, 4001, 500))
     transitions, _ = load_transitions([loop.bag])
     # The critic fits the recorded data: its TD error ends far below the rewards' own variance
     # (a misjoined reward, next state or action scale would leave it near that variance).
@@ -55,14 +55,18 @@ def test_learns_from_a_bag_the_real_loop_recorded(tmp_path, trainer):
     assert rows[-1]["q_mean"] < rows[0]["q_mean"] < 0 and rows[-1]["q_mean"] < -10
 
     actor, meta = load_policy(out / "actor.safetensors")
-    assert meta.env_id == "Pendulum-v1" and meta.step == 1500 and meta.action_high == [2.0]
+    assert meta.env_id == "Pendulum-v1" and meta.step == 4000 and meta.action_high == [2.0]
     initial = DDPGAgent(3, 1, make_config("modern"), seed=0).actor
     changed = [not torch.equal(a, b) for a, b in zip(actor.state_dict().values(), initial.state_dict().values())]
     assert all(changed)
     assert (out / "checkpoint.safetensors").exists() and (out / "learning_curve.png").exists()
     with (out / "learning_curve.csv").open() as f:
         curve = list(csv.DictReader(f))
-    assert [int(r["step"]) for r in curve] == [0, 3000]  # the initial actor, then after 1500 updates
+    assert [int(r["step"]) for r in curve] == [0] + [3000] * 8  # the initial actor, then every 500 updates
+    # It learned: the best evaluation beats random actions by a wide margin (measured: the
+    # initial actor -1301, random -1225, the best of these -367 at update 3000).
+    best, random_return = max(float(r["eval_return_mean"]) for r in curve), random_policy_return("Pendulum-v1")
+    assert best >= random_return + 300, (best, random_return, [r["eval_return_mean"] for r in curve])
 
 
 def test_watch_closes_the_loop_policy_node_reloads_each_export(tmp_path):

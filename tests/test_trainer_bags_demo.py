@@ -12,7 +12,7 @@ import pytest
 
 from ddpg_ros.checkpoint import load_policy
 from ros_testing import new_domain
-from ros_testing import ROOT, ros_env
+from ros_testing import ROOT, random_policy_return, ros_env
 
 pytestmark = pytest.mark.timeout(360)
 
@@ -23,25 +23,6 @@ def _alive(pid: int) -> bool:
     except ProcessLookupError:
         return False
     return True
-
-
-def random_policy_return(env_id: str, episodes: int = 10) -> float:
-    """The mean return of uniform random actions: what 'learned' must beat by a margin."""
-    import gymnasium as gym
-    import numpy as np
-
-    env = gym.make(env_id)
-    env.action_space.seed(0)
-    returns = []
-    for episode in range(episodes):
-        env.reset(seed=episode)
-        total, done = 0.0, False
-        while not done:
-            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
-            total, done = total + float(reward), terminated or truncated
-        returns.append(total)
-    env.close()
-    return float(np.mean(returns))
 
 
 def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
