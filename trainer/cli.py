@@ -246,6 +246,37 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_robustness(args: argparse.Namespace) -> int:
+    import itertools
+    import json
+
+    from ddpg_ros.atomic import atomic_write_text
+    from trainer.robustness import Perturbation, check_grid, plot_grid, run_grid
+
+    _, meta = load_policy(args.actor)
+    env_id = args.env or meta.env_id
+    env = make_env(env_id)
+    dims = (env.observation_space.shape[0], env.action_space.shape[0])
+    try:
+        if dims != (meta.obs_dim, meta.act_dim):
+            raise CheckpointError(f"{args.actor} is for obs {meta.obs_dim} / act {meta.act_dim}, {env_id} has "
+                                  f"{dims[0]} / {dims[1]}")
+        check_grid(env, args.obs_noise, args.action_delay_ms, args.drop_rate)
+    finally:
+        env.close()
+    cells = [Perturbation(n, d, p) for n, d, p in itertools.product(args.obs_noise, args.action_delay_ms, args.drop_rate)]
+    result = run_grid(args.actor, env_id, cells, args.episodes, args.seed, args.obs_noise_absolute,
+                      progress=not args.no_progress)
+    atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
+    plot_grid(result, args.plot)
+    print(f"{env_id}: nominal return {result['nominal']['return_mean']:.1f} +- {result['nominal']['return_std']:.1f}")
+    for c in result["cells"]:
+        print(f"  noise {c['obs_noise']:<6g} delay {c['action_delay_ms']:>6g} ms  drop {c['drop_rate']:<5g}  "
+              f"return {c['return_mean']:9.1f} +- {c['return_std']:.1f}")
+    print(f"wrote {args.json} and {args.plot}")
+    return 0
+
+
 def cmd_interface(args: argparse.Namespace) -> int:
     from ddpg_ros.atomic import atomic_write_text
     from ddpg_ros.ros.interface_file import dump_interface
@@ -311,6 +342,25 @@ def _add_bags_parser(sub) -> None:
     bags_p.set_defaults(func=cmd_bags)
 
 
+def _add_robustness_parser(sub) -> None:
+    p = sub.add_parser("robustness", help="noise-free return over a grid of observation noise, action delay and drops")
+    p.add_argument("actor", type=Path, help="a policy file (actor.safetensors)")
+    p.add_argument("--env", help="default: the env id in the actor's metadata")
+    p.add_argument("--obs-noise", type=float, nargs="+", default=[0.0], metavar="S",
+                   help="Gaussian observation noise, S x each dimension's std over the nominal episodes")
+    p.add_argument("--obs-noise-absolute", action="store_true", help="--obs-noise in the observation's raw units")
+    p.add_argument("--action-delay-ms", type=float, nargs="+", default=[0.0], metavar="D",
+                   help="the previous action holds for the first D ms of each step")
+    p.add_argument("--drop-rate", type=float, nargs="+", default=[0.0], metavar="P",
+                   help="probability that a step holds the last applied action instead (a deadline miss)")
+    p.add_argument("--episodes", type=int, default=10, help="episodes per cell (the same seeds in every cell)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path, default=Path("robustness.json"))
+    p.add_argument("--plot", type=Path, default=Path("robustness.png"))
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_robustness)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="trainer", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -345,6 +395,8 @@ def build_parser() -> argparse.ArgumentParser:
     interface_p.add_argument("--env", required=True, help="a gymnasium MuJoCo id (HalfCheetah-v5, Hopper-v5, ...)")
     interface_p.add_argument("--out", type=Path, metavar="FILE", help="write here (default: print)")
     interface_p.set_defaults(func=cmd_interface)
+
+    _add_robustness_parser(sub)
 
     compare_p = sub.add_parser("compare", help="a table of several run folders and their curves in one PNG")
     compare_p.add_argument("runs", type=Path, nargs="+", metavar="RUN", help="run folders (with summary.json)")
