@@ -56,7 +56,7 @@ def test_sim_rejects_bad_actions_and_never_steps_with_them(tmp_path):
         1: (lambda o: answer(o, [0.1] * (ACT_DIM - 1)), HOLD),                    # wrong length
         2: (lambda o: answer(o, [math.nan] + [0.0] * (ACT_DIM - 1)), HOLD),       # NaN
         3: (lambda o: answer(o, [0.0] * (ACT_DIM - 1) + [math.inf]), HOLD),       # inf
-        4: (lambda o: answer(o, [5.0] * ACT_DIM), [1.0] * ACT_DIM),                        # clamped to the bounds
+        4: (lambda o: answer(o, [5.0] * ACT_DIM), [1.0] * ACT_DIM),               # clamped to the bounds
         5: (lambda o: answer(o, [0.0] * ACT_DIM, step=o.step - 3), HOLD),         # stale
         6: (lambda o: answer(o, [0.0] * ACT_DIM, step=o.step + 50), HOLD),        # unknown step
     }
