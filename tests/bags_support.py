@@ -112,3 +112,12 @@ def make_loop(
 def write_loop(writer, loop: Loop) -> None:
     for topic, type_name, data, stamp in loop.messages:
         writer.write(topic, type_name, data, stamp)
+
+
+def reacher_bag(path: Path, episodes: int = 2, length: int = 300) -> Path:
+    """A synthetic loop with Reacher-v5's sizes (obs 10, act 2), written with our writer."""
+    from ddpg_ros.bags import BagWriter
+
+    with BagWriter(path, chunk_size=4096) as writer:
+        write_loop(writer, make_loop([Episode(length, "truncated")] * episodes, dim=10))
+    return path

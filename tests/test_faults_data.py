@@ -12,12 +12,11 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
-from bags_support import Episode, make_loop, write_loop
-from ddpg_ros.bags import BagWriter, load_transitions
+from bags_support import reacher_bag
+from ddpg_ros.bags import load_transitions
 from ddpg_ros.checkpoint import load_policy
 from ros_testing import new_domain
 from recording_support import joinable_steps, read_with_mcap, wait_for_files, wait_for_log
@@ -73,13 +72,6 @@ def test_recorder_sigkilled_trainer_ingests_the_readable_part_and_reports_the_cu
     used = int(re.search(r"after \d+ updates on (\d+) transitions", text).group(1))
     assert used == len(transitions), (used, len(transitions))  # ... and everything before it used
     assert (out / "actor.safetensors").exists()
-
-
-def reacher_bag(path: Path) -> Path:
-    """A synthetic loop with Reacher-v5's sizes (obs 10, act 2), written with our writer."""
-    with BagWriter(path, chunk_size=4096) as writer:
-        write_loop(writer, make_loop([Episode(300, "truncated")] * 2, dim=10))
-    return path
 
 
 TEMPORARY = ".actor.safetensors.*.tmp"  # ddpg_ros.atomic's temporary, renamed over the actor when whole

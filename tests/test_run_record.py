@@ -9,8 +9,7 @@ import json
 import numpy as np
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from bags_support import Episode, make_loop, write_loop
-from ddpg_ros.bags import BagWriter
+from bags_support import reacher_bag
 from ddpg_ros.checkpoint import load_policy
 
 SHORT = ["--env", "Pendulum-v1", "--eval-every", "300", "--eval-episodes", "2", "--learning-starts", "300",
@@ -82,14 +81,8 @@ def test_tensorboard_scalars_are_the_runs_figures(tmp_path, trainer):
     assert sorted(p.name for p in tb.iterdir()) == ["other_1", "run_1"]
 
 
-def _reacher_bag(path):
-    with BagWriter(path, chunk_size=4096) as writer:
-        write_loop(writer, make_loop([Episode(300, "truncated")] * 2, dim=10))
-    return path
-
-
 def test_bags_keeps_the_best_actor_and_logs_its_statistics(tmp_path, trainer):
-    bag, out, tb = _reacher_bag(tmp_path / "bag"), tmp_path / "run", tmp_path / "tb"
+    bag, out, tb = reacher_bag(tmp_path / "bag"), tmp_path / "run", tmp_path / "tb"
     result = trainer("bags", str(bag), "--env", "Reacher-v5", "--updates", "300", "--eval-every", "100",
                      "--eval-episodes", "2", "--log-every", "50", "--batch-size", "32", "--hidden", "32", "32",
                      "--out", str(out), "--tensorboard", str(tb), "--threads", "1", "--no-progress")

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 
-from bags_support import Episode, make_loop, typestore, write_loop
+from bags_support import Episode, make_loop, reacher_bag, typestore, write_loop
 from ddpg_ros.agent import DDPGAgent
 from ddpg_ros.bags import BagWriter, load_transitions
 from ddpg_ros.checkpoint import load_policy
@@ -117,14 +117,6 @@ def test_watch_closes_the_loop_policy_node_reloads_each_export(tmp_path):
     assert stats.join.dropped_observations == 0
 
 
-def _reacher_bag(path: Path, episodes: int = 2, length: int = 300) -> Path:
-    """A synthetic loop with Reacher-v5's sizes (obs 10, act 2), written with our writer."""
-    loop = make_loop([Episode(length, "truncated")] * episodes, dim=10)
-    with BagWriter(path, chunk_size=4096) as writer:
-        write_loop(writer, loop)
-    return path
-
-
 def _garble_second_chunk(mcap: Path) -> None:
     """Flip bytes inside the second chunk record (opcode 6) of an .mcap file."""
     data = bytearray(mcap.read_bytes())
@@ -150,12 +142,12 @@ def _foreign_bag(path: Path) -> Path:
 
 
 def test_bad_bags_are_skipped_with_a_message_and_the_valid_ones_used(tmp_path, trainer):
-    good = _reacher_bag(tmp_path / "good")
-    cut = _reacher_bag(tmp_path / "cut")
+    good = reacher_bag(tmp_path / "good")
+    cut = reacher_bag(tmp_path / "cut")
     cut_file = next(cut.glob("*.mcap"))
     data = cut_file.read_bytes()
     cut_file.write_bytes(data[: len(data) // 2])
-    flipped = _reacher_bag(tmp_path / "flipped")
+    flipped = reacher_bag(tmp_path / "flipped")
     _garble_second_chunk(next(flipped.glob("*.mcap")))
     garbage = tmp_path / "garbage.mcap"
     garbage.write_bytes(os.urandom(5000))
@@ -184,7 +176,7 @@ def test_bad_bags_are_skipped_with_a_message_and_the_valid_ones_used(tmp_path, t
 
 
 def test_resume_continues_updates_and_statistics(tmp_path, trainer):
-    bag = _reacher_bag(tmp_path / "good")
+    bag = reacher_bag(tmp_path / "good")
     out = tmp_path / "run"
     common = ["--env", "Reacher-v5", "--log-every", "25", "--batch-size", "32", "--hidden", "32", "32",
               "--out", str(out), *SMALL]
@@ -198,7 +190,7 @@ def test_resume_continues_updates_and_statistics(tmp_path, trainer):
 
 
 def test_resume_from_a_bad_or_mis_shaped_checkpoint_fails_clearly_and_keeps_the_run(tmp_path, trainer):
-    bag = _reacher_bag(tmp_path / "good", episodes=1, length=100)
+    bag = reacher_bag(tmp_path / "good", episodes=1, length=100)
     out = tmp_path / "run"
     common = ["--env", "Reacher-v5", "--batch-size", "32", "--hidden", "32", "32", "--out", str(out), *SMALL]
     assert trainer("bags", str(bag), "--updates", "20", *common).returncode == 0
@@ -227,7 +219,7 @@ def test_resume_from_a_bad_or_mis_shaped_checkpoint_fails_clearly_and_keeps_the_
     (["BAG", "--updates", "0"], "--updates must be at least 1"),
 ])
 def test_bad_arguments_fail_clearly_and_write_nothing(tmp_path, trainer, args, message):
-    bag = _reacher_bag(tmp_path / "good", episodes=1, length=100)
+    bag = reacher_bag(tmp_path / "good", episodes=1, length=100)
     (tmp_path / "watch").mkdir()
     args = [str(bag) if a == "BAG" else str(tmp_path / "watch") if a == "WATCH" else a for a in args]
     out = tmp_path / "run"
