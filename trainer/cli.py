@@ -206,6 +206,13 @@ def cmd_bags(args: argparse.Namespace) -> int:
     return 130 if result.stopped_by == "interrupted" else 0
 
 
+def check_actor_fits(path: Path, meta, env) -> None:
+    """CheckpointError when the actor in `path` (its `meta`) has other sizes than `env`."""
+    if env.observation_space.shape != (meta.obs_dim,) or env.action_space.shape != (meta.act_dim,):
+        raise CheckpointError(f"{path} is for obs {meta.obs_dim} / act {meta.act_dim}, {env.spec.id} has "
+                              f"{env.observation_space.shape[0]} / {env.action_space.shape[0]}")
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     import numpy as np
 
@@ -215,11 +222,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     actor, meta = load_policy(args.checkpoint)
     policy = Policy(actor, meta)
     env = make_env(args.env or meta.env_id)
-    if env.observation_space.shape != (meta.obs_dim,) or env.action_space.shape != (meta.act_dim,):
-        raise CheckpointError(
-            f"{args.checkpoint} is for obs {meta.obs_dim} / act {meta.act_dim}, "
-            f"{env.spec.id} has {env.observation_space.shape} / {env.action_space.shape}"
-        )
+    check_actor_fits(args.checkpoint, meta, env)
     returns = episode_returns(env, policy, range(args.seed, args.seed + args.episodes))
     print(f"{env.spec.id}: return {np.mean(returns):.2f} +- {np.std(returns):.2f} over {args.episodes} episodes")
     return 0
@@ -251,22 +254,20 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     import json
 
     from ddpg_ros.atomic import atomic_write_text
+    from ddpg_ros.policy import Policy
     from trainer.robustness import Perturbation, check_grid, plot_grid, run_grid
 
-    _, meta = load_policy(args.actor)
+    actor, meta = load_policy(args.actor)
     env_id = args.env or meta.env_id
     env = make_env(env_id)
-    dims = (env.observation_space.shape[0], env.action_space.shape[0])
     try:
-        if dims != (meta.obs_dim, meta.act_dim):
-            raise CheckpointError(f"{args.actor} is for obs {meta.obs_dim} / act {meta.act_dim}, {env_id} has "
-                                  f"{dims[0]} / {dims[1]}")
+        check_actor_fits(args.actor, meta, env)
         check_grid(env, args.obs_noise, args.action_delay_ms, args.drop_rate)
     finally:
         env.close()
     cells = [Perturbation(n, d, p) for n, d, p in itertools.product(args.obs_noise, args.action_delay_ms, args.drop_rate)]
-    result = run_grid(args.actor, env_id, cells, args.episodes, args.seed, args.obs_noise_absolute,
-                      progress=not args.no_progress)
+    result = run_grid(Policy(actor, meta), args.actor, env_id, cells, args.episodes, args.seed,
+                      args.obs_noise_absolute, progress=not args.no_progress)
     atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
     plot_grid(result, args.plot)
     print(f"{env_id}: nominal return {result['nominal']['return_mean']:.1f} +- {result['nominal']['return_std']:.1f}")

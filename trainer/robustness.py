@@ -133,17 +133,14 @@ def cell_returns(env: gym.Env, policy, perturbation: Perturbation, obs_scale: np
     return episode_returns(perturbed, policy, range(seed, seed + episodes))
 
 
-def run_grid(actor_path, env_id: str, cells: list[Perturbation], episodes: int, seed: int,
+def run_grid(policy, actor_path, env_id: str, cells: list[Perturbation], episodes: int, seed: int,
              absolute: bool, progress: bool = True) -> dict:
-    """The JSON of `trainer robustness`: the nominal returns and one entry per cell."""
+    """The JSON of `trainer robustness` for `policy` (a ddpg_ros.policy.Policy, loaded from
+    `actor_path`): the nominal returns and one entry per cell."""
     from tqdm import tqdm
 
-    from ddpg_ros.checkpoint import load_policy
     from ddpg_ros.envs import make_env
-    from ddpg_ros.policy import Policy
 
-    actor, meta = load_policy(actor_path)
-    policy = Policy(actor, meta)
     env = make_env(env_id)
     returns, obs_std = nominal(env, policy, episodes, seed)
     env.close()
