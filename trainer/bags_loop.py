@@ -37,7 +37,7 @@ from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, STATS_CSV, TRA
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate
 from trainer.gym_loop import policy_meta
-from trainer.run_record import RunRecord, best_so_far
+from trainer.run_record import RunRecord
 
 STATS_FIELDS = ("update", "transitions", "critic_loss", "actor_loss", "q_mean", "updates_per_s", "wall_s")
 
@@ -178,12 +178,9 @@ class BagsTrainer:
         self.min_transitions = max(config.batch_size, config.learning_starts)
         self.last_eval: tuple[float, float] | None = None  # (mean, std) of the latest evaluation
         self._waiting_logged = False
-        summary = {"command": "bags", "env": env_id, "seed": options.seed, "preset": config.preset,
-                   "algo": config.algo, "bags": [str(p) for p in self.paths], "watch": options.watch,
-                   "updates_asked": options.updates, "resumed_at": start_update if self.resumed else None,
-                   "config": config.to_dict()}
-        self.record = RunRecord(self.out, summary, options.tensorboard,
-                                best=best_so_far(self.out) if self.resumed else None)
+        self.record = RunRecord(self.out, "bags", env_id, options.seed, config, options.tensorboard,
+                                resumed_at=start_update if self.resumed else None,
+                                bags=[str(p) for p in self.paths], watch=options.watch, updates_asked=options.updates)
 
     # --- data ------------------------------------------------------------------------
     def ingest(self, final: bool = False) -> int:

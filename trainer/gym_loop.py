@@ -24,7 +24,7 @@ from ddpg_ros.replay import ReplayBuffer
 from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate
-from trainer.run_record import RunRecord, best_so_far
+from trainer.run_record import RunRecord
 
 TRAIN_SCALARS_EVERY = 1000  # steps; reading the losses back costs a few microseconds
 
@@ -138,10 +138,8 @@ class GymRun:
 def train_gym(env_id: str, steps: int, config: DDPGConfig, out: Path, seed: int = 0, eval_every: int = 5000,
               eval_episodes: int = 10, agent: DDPGAgent | None = None, start_step: int = 0,
               progress: bool = True, tensorboard: Path | None = None) -> RunResult:
-    summary = {"command": "gym", "env": env_id, "seed": seed, "preset": config.preset, "algo": config.algo,
-               "noise": config.noise, "steps_asked": steps, "resumed_at": start_step if agent is not None else None,
-               "config": config.to_dict()}
-    record = RunRecord(out, summary, tensorboard, best=best_so_far(out) if agent is not None else None)
+    record = RunRecord(out, "gym", env_id, seed, config, tensorboard,
+                       resumed_at=start_step if agent is not None else None, steps_asked=steps)
     run = GymRun(env_id, steps, config, out, seed, agent, start_step, record)
     obs, _ = run.env.reset(seed=seed)
     run.agent.reset_noise()

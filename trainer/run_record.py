@@ -87,12 +87,18 @@ def best_so_far(out: Path) -> Best:
 
 
 class RunRecord:
-    def __init__(self, out: Path, summary: dict, tensorboard: Path | None, best: Best | None = None):
-        """`summary`: what the run is (command, env, seed, config, ...), written with how it goes."""
+    def __init__(self, out: Path, command: str, env_id: str, seed: int, config, tensorboard: Path | None,
+                 resumed_at: int | None = None, **described):
+        """A run of `trainer <command>` (config: its DDPGConfig; `described`: what else the
+        summary says the run is); resumed at step or update `resumed_at`, it goes on from the
+        best its folder holds."""
         self.out = Path(out)
-        self.best = best or Best()
+        self.best = best_so_far(self.out) if resumed_at is not None else Best()
         self.scalars = Scalars(tensorboard, self.out.resolve().name)
-        self.summary = {**summary, "versions": package_versions(), "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+        self.summary = {"command": command, "env": env_id, "seed": seed, "preset": config.preset,
+                        "algo": config.algo, "noise": config.noise, **described, "resumed_at": resumed_at,
+                        "config": config.to_dict(), "versions": package_versions(),
+                        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
         self.final: dict | None = None
 
     def evaluated(self, step: int, return_mean: float, return_std: float, actor, meta: PolicyMeta) -> bool:
