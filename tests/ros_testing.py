@@ -130,6 +130,17 @@ def replay_physics(env_id: str, actions: list, seed: int = 0) -> tuple[np.ndarra
     return np.array(observations), np.array(rewards)
 
 
+def assert_replayed(env_id: str, observations: list, applied: list) -> np.ndarray:
+    """The published `observations` (messages with .observation, from reset on) must be the
+    replayed physics of `applied` (replay_physics) to float32 precision; the replay's rewards."""
+    expected, rewards = replay_physics(env_id, applied)
+    worst = np.abs(np.array([m.observation for m in observations]) - expected).max(axis=1)
+    off = np.flatnonzero(worst >= 1e-4)
+    assert not len(off), (f"observations differ from the replay from step {off[0]} on, by up to {worst.max():.3g} "
+                          f"(per step: {np.round(worst[:20], 5).tolist()})")
+    return rewards
+
+
 def random_policy_return(env_id: str, episodes: int = 10) -> float:
     """The mean return of uniform random actions: what 'learned' must beat by a margin."""
     import gymnasium as gym

@@ -17,7 +17,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
 from ros_testing import new_domain
 from recording_support import read_with_mcap, wait_for_log
-from ros_testing import NodeProcess, Probe, make_checkpoint, read_json, replay_physics
+from ros_testing import NodeProcess, Probe, assert_replayed, make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -230,9 +230,7 @@ def check_physics_saw_only_the_policy(observations: list, actions: list, env_id:
     episode = [m for _, m in observations if m.episode == 0]
     answers = {(a.episode, a.step): a.action for _, a in actions if a.policy_version > 0}
     applied = [None if nxt.fallback_action else answers[(0, obs.step)] for obs, nxt in zip(episode, episode[1:])]
-    expected, _ = replay_physics(env_id, applied)
-    worst = np.abs(np.array([m.observation for m in episode]) - expected).max(axis=1)
-    assert np.all(worst < 1e-4), f"first step off the replay: {int(np.argmax(worst >= 1e-4))}, by {worst.max():.3g}"
+    assert_replayed(env_id, episode, applied)
 
 
 def loop_counts(diags: list) -> dict[str, list[tuple[float, int, int]]]:

@@ -21,9 +21,9 @@ from std_srvs.srv import Trigger
 
 from ddpg_ros.atomic import atomic_write_bytes
 from ddpg_ros.policy import Policy
-from ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json, replay_physics
+from ros_testing import NodeProcess, Probe, assert_replayed, make_checkpoint, new_domain, read_json
 
-HOLD = None  # replay_physics: the sim's hold fallback repeats the last applied action
+HOLD = None  # ros_testing.replay_physics: the sim's hold fallback repeats the last applied action
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -93,10 +93,7 @@ def test_sim_rejects_bad_actions_and_never_steps_with_them(tmp_path):
     must_hold = {t + 1 for t, a in script.items() if a[1] is HOLD}
     applied = [HOLD if t + 1 in flagged | must_hold else script[t][1] if t in script else [GOOD_ACTION] * ACT_DIM
                for t in range(reset_at)]
-    expected_obs, expected_rewards = replay_physics("HalfCheetah-v5", applied)
-    got = np.array([o.observation for o in episode0])
-    worst = np.abs(got - expected_obs).max(axis=1)
-    assert np.all(worst < 1e-4), f"observations differ from the replay by {np.round(worst, 5).tolist()} per step"
+    expected_rewards = assert_replayed("HalfCheetah-v5", episode0, applied)
     assert np.allclose([o.reward for o in episode0], expected_rewards, atol=1e-4)
     assert must_hold <= flagged, flagged
 
@@ -169,9 +166,7 @@ def test_sim_counts_duplicate_late_and_foreign_answers_and_applies_only_the_firs
     flagged = [o.step for o in observations if o.fallback_action]
     assert {3, 4} <= set(flagged) and len(flagged) == stats["deadline_misses"], (flagged, stats)
     applied = [HOLD if t + 1 in flagged else sent[t] for t in range(10)]
-    expected, _ = replay_physics("HalfCheetah-v5", applied)
-    worst = np.abs(np.array([o.observation for o in observations]) - expected).max(axis=1)
-    assert np.all(worst < 1e-4), np.round(worst, 5).tolist()
+    assert_replayed("HalfCheetah-v5", observations, applied)
 
 
 def obs_msg(probe: Probe, values, episode=0, step=0, age_s: float = 0.0, env_id="HalfCheetah-v5"):
