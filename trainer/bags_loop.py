@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from ddpg_ros.agent import DDPGAgent
@@ -32,11 +33,12 @@ from ddpg_ros.checkpoint import save_policy, save_training
 from ddpg_ros.config import DDPGConfig
 from ddpg_ros.envs import ActionScaler, make_env
 from ddpg_ros.errors import UserInputError
-from ddpg_ros.replay import ReplayBuffer
+from ddpg_ros.replay import ReplayBuffer, ReplaySample
 from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, STATS_CSV, TRAINING_FILE
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate
 from trainer.gym_loop import policy_meta
+from trainer.perturbation import TrainingPerturbation
 from trainer.run_record import RunRecord
 
 STATS_FIELDS = ("update", "transitions", "critic_loss", "actor_loss", "q_mean", "updates_per_s", "wall_s")
@@ -70,6 +72,9 @@ class BagsRunOptions:
     time_limit_s: float | None = None
     progress: bool = True
     tensorboard: Path | None = None  # TensorBoard scalars into this folder
+    # Only the observation noise: a delay or drop has to be in the recorded data (sim_node's
+    # inject_delay_ms / drop_rate), as it cannot be replayed into steps that already happened.
+    perturbation: TrainingPerturbation = TrainingPerturbation()
 
 
 @dataclass
@@ -146,6 +151,27 @@ class TrainStats:
         self.file.close()
 
 
+class BatchObservationNoise:
+    """`trainer bags --obs-noise S`: Gaussian noise on each sampled batch's states and next
+    states (drawn independently, as two sensor readings are), S times each dimension's std over
+    the data read so far. The stored data stays clean."""
+
+    def __init__(self, obs_noise: float, seed: int):
+        self.obs_noise, self.scale = obs_noise, None
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def fit(self, observations: torch.Tensor) -> None:
+        if self.obs_noise > 0 and len(observations) > 1:
+            self.scale = observations.std(dim=0) * self.obs_noise
+
+    def __call__(self, batch: ReplaySample) -> ReplaySample:
+        if self.scale is None:
+            return batch
+        for states in (batch.obs, batch.next_obs):  # the sample's own tensors, refilled by the next sample
+            states.add_(torch.randn(states.shape, generator=self.generator) * self.scale)
+        return batch
+
+
 class BagsTrainer:
     def __init__(self, paths: list[Path], out: Path, config: DDPGConfig, env_id: str,
                  options: BagsRunOptions, agent: DDPGAgent | None = None, start_update: int = 0,
@@ -178,9 +204,11 @@ class BagsTrainer:
         self.min_transitions = max(config.batch_size, config.learning_starts)
         self.last_eval: tuple[float, float] | None = None  # (mean, std) of the latest evaluation
         self._waiting_logged = False
+        self._noise = BatchObservationNoise(options.perturbation.obs_noise, options.seed)
         self.record = RunRecord(self.out, "bags", env_id, options.seed, config, options.tensorboard,
                                 resumed_at=start_update if self.resumed else None,
-                                bags=[str(p) for p in self.paths], watch=options.watch, updates_asked=options.updates)
+                                bags=[str(p) for p in self.paths], watch=options.watch, updates_asked=options.updates,
+                                training_perturbation=options.perturbation.to_dict())
 
     # --- data ------------------------------------------------------------------------
     def ingest(self, final: bool = False) -> int:
@@ -201,6 +229,7 @@ class BagsTrainer:
             self._set_observation_statistics(obs)
         self.transitions += len(new)
         self.episodes.add(new)
+        self._noise.fit(self.replay.obs[:len(self.replay)])
         return len(new)
 
     def _set_observation_statistics(self, obs: np.ndarray) -> None:
@@ -235,7 +264,8 @@ class BagsTrainer:
         self._exported_at = self.update
         meta = self._meta()
         save_training(self.out / TRAINING_FILE, self.agent, meta,
-                      {"update": self.update, "exports": self.exports, "transitions": self.transitions})
+                      {"update": self.update, "exports": self.exports, "transitions": self.transitions,
+                       "perturbation": self.opt.perturbation.to_dict()})
         save_policy(self.out / POLICY_FILE, self.agent.actor, meta)
 
     # --- the loop --------------------------------------------------------------------
@@ -287,7 +317,7 @@ class BagsTrainer:
                     next_poll = time.monotonic() + opt.poll_every_s
                     if not may_update:
                         continue
-                self.agent.update(self.replay.sample())
+                self.agent.update(self._noise(self.replay.sample()))
                 self.update += 1
                 bar.update(1)
                 if self.update % opt.log_every == 0:

@@ -75,7 +75,7 @@ def cmd_gym(args: argparse.Namespace) -> int:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    agent, start_step = None, 0
+    agent, start_step, perturbation = None, 0, _training_perturbation(args)
     if args.resume:
         agent, meta, progress = load_training(args.resume)
         if meta.env_id != args.env:
@@ -83,18 +83,49 @@ def cmd_gym(args: argparse.Namespace) -> int:
         config, start_step = meta.config, int(progress.get("step", 0))
         if start_step >= args.steps:
             raise ValueError(f"{args.resume} is already at step {start_step}; --steps {args.steps} adds nothing")
+        perturbation = _resumed_perturbation(args, progress, perturbation)
     else:
         config = config_from_args(args)
-    make_env(args.env).close()  # fail on a bad env id before anything is written
+    env = make_env(args.env)  # fail on a bad env id or perturbation before anything is written
+    try:
+        _check_training_perturbation(env, perturbation)
+    finally:
+        env.close()
     _check_out_dir(args.out, args.overwrite, resuming=args.resume is not None)
     result = train_gym(
         args.env, args.steps, config, args.out, seed=args.seed, eval_every=args.eval_every,
         eval_episodes=args.eval_episodes, agent=agent, start_step=start_step, progress=not args.no_progress,
-        tensorboard=args.tensorboard,
+        tensorboard=args.tensorboard, perturbation=perturbation,
     )
     print(f"final noise-free return {result.eval_return_mean:.2f} +- {result.eval_return_std:.2f} "
           f"over {args.eval_episodes} episodes; {result.steps_per_s:.0f} steps/s; outputs in {args.out}")
     return 0
+
+
+def _training_perturbation(args: argparse.Namespace):
+    from trainer.perturbation import TrainingPerturbation
+
+    return TrainingPerturbation(args.obs_noise, args.action_delay_ms, args.drop_rate)
+
+
+def _resumed_perturbation(args: argparse.Namespace, progress: dict, asked):
+    """The perturbation a resumed run trained under: the checkpoint's; options that say
+    otherwise are an error, not a silent change of what the run learns from."""
+    from trainer.perturbation import TrainingPerturbation
+
+    saved = TrainingPerturbation.from_dict(progress.get("perturbation", {}))
+    if asked.active and asked != saved:
+        raise ValueError(f"{args.resume} trained under {saved.to_dict()}; --resume goes on with it, "
+                         f"so leave out the perturbation options (--obs-noise, ...)")
+    return saved
+
+
+def _check_training_perturbation(env, perturbation) -> None:
+    from trainer.robustness import check_grid
+
+    check_grid(env, [perturbation.obs_noise], [perturbation.max_action_delay_ms], [perturbation.drop_rate])
+    if perturbation.drop_rate == 1:
+        raise ValueError("--drop-rate 1 never applies a command: nothing to learn from")
 
 
 def _check_bag_args(args: argparse.Namespace) -> None:
@@ -108,14 +139,20 @@ def _check_bag_args(args: argparse.Namespace) -> None:
 
 
 def _bags_start(args: argparse.Namespace):
-    """(agent or None, config, training meta or None, progress) for a new or a resumed `trainer bags`."""
+    """(agent or None, config, training meta or None, progress, perturbation) for a new or a
+    resumed `trainer bags`."""
+    from trainer.perturbation import TrainingPerturbation
+
+    asked = TrainingPerturbation(obs_noise=args.obs_noise)
+    if not asked.obs_noise >= 0:
+        raise ValueError(f"--obs-noise must be >= 0, got {asked.obs_noise:g}")
     if not args.resume:
-        return None, config_from_args(args), None, {}
+        return None, config_from_args(args), None, {}, asked
     agent, meta, progress = load_training(args.resume)
     if int(progress.get("update", 0)) >= args.updates:
         raise ValueError(f"{args.resume} is already at update {progress.get('update')}; "
                          f"--updates {args.updates} adds nothing")
-    return agent, meta.config, meta, progress
+    return agent, meta.config, meta, progress, _resumed_perturbation(args, progress, asked)
 
 
 def _problems(ingestor) -> str:
@@ -174,7 +211,7 @@ def cmd_bags(args: argparse.Namespace) -> int:
     _check_bag_args(args)
     if args.threads:
         torch.set_num_threads(args.threads)
-    agent, config, meta, progress = _bags_start(args)
+    agent, config, meta, progress, perturbation = _bags_start(args)
     paths = list(args.paths) + ([args.watch] if args.watch is not None else [])
     ingestor, data, env_id = _read_logs_first(args) if args.interface else _read_bags_first(args, paths)
     if meta is not None and meta.env_id != env_id:
@@ -192,7 +229,7 @@ def cmd_bags(args: argparse.Namespace) -> int:
         eval_episodes=args.eval_episodes, log_every=args.log_every, seed=args.seed, watch=args.watch is not None,
         poll_every_s=args.poll_every, max_updates_per_transition=args.max_updates_per_transition,
         target_return=args.target_return, time_limit_s=args.time_limit, progress=not args.no_progress,
-        tensorboard=args.tensorboard,
+        tensorboard=args.tensorboard, perturbation=perturbation,
     )
     trainer = BagsTrainer(paths, args.out, config, env_id, options, agent=agent,
                           start_update=int(progress.get("update", 0)), start_exports=int(progress.get("exports", 0)),
@@ -255,7 +292,8 @@ def cmd_robustness(args: argparse.Namespace) -> int:
 
     from ddpg_ros.atomic import atomic_write_text
     from ddpg_ros.policy import Policy
-    from trainer.robustness import Perturbation, check_grid, plot_grid, run_grid
+    from trainer.perturbation import Perturbation
+    from trainer.robustness import check_grid, plot_grid, run_grid
 
     actor, meta = load_policy(args.actor)
     env_id = args.env or meta.env_id
@@ -327,6 +365,9 @@ def _add_bags_parser(sub) -> None:
     bags_p.add_argument("--normalize-observations", action="store_true",
                         help="standardise states by the dataset's mean and std (saved with the networks: "
                              "policy_node, trainer eval and the ONNX export apply them)")
+    bags_p.add_argument("--obs-noise", type=float, default=0.0, metavar="S",
+                        help="robust training: Gaussian noise on each batch's states, S x each dimension's std "
+                             "over the data (a delay has to be in the data: sim_node's inject_delay_ms)")
     bags_p.add_argument("--updates", type=int, default=10_000, help="total gradient updates")
     bags_p.add_argument("--export-every", type=int, default=1000, help="updates between actor exports")
     bags_p.add_argument("--eval-every", type=int, help="updates between noise-free evaluations (default: none)")
@@ -372,6 +413,15 @@ def build_parser() -> argparse.ArgumentParser:
     gym_p.add_argument("--seed", type=int, default=0)
     gym_p.add_argument("--eval-every", type=int, default=5000, help="steps between noise-free evaluations")
     gym_p.add_argument("--eval-episodes", type=int, default=10)
+    robust = gym_p.add_argument_group("robust training (the evaluations stay unperturbed; "
+                                      "see trainer robustness)")
+    robust.add_argument("--obs-noise", type=float, default=0.0, metavar="S",
+                        help="Gaussian noise on what the actor sees, S x each dimension's std so far")
+    robust.add_argument("--action-delay-ms", type=float, default=0.0, metavar="D",
+                        help="each episode the previous action holds for the first d ms of every step, "
+                             "d drawn uniformly from [0, D]")
+    robust.add_argument("--drop-rate", type=float, default=0.0, metavar="P",
+                        help="probability that a step holds the last applied action instead")
     _add_run_options(gym_p, Path("runs/gym"), "no progress bar")
     add_algorithm_options(gym_p)
     gym_p.set_defaults(func=cmd_gym)

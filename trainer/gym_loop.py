@@ -2,9 +2,11 @@
 
 For each step: act with exploration noise, store the transition, sample a batch and
 update critic, actor and targets. Every `eval_every` steps: noise-free evaluation
-episodes, a learning-curve row, a training checkpoint, a policy file, the best actor when
+episodes (unperturbed), a learning-curve row, a training checkpoint, a policy file, the best actor when
 the evaluation is the best so far, and summary.json (trainer.run_record); every
 `TRAIN_SCALARS_EVERY` steps the losses, mean Q and exploration scale go to TensorBoard.
+With a TrainingPerturbation the exploring env is a PerturbedEnv: the actor learns from what
+a noisy, delayed loop would show it, and the replay holds those observations.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from ddpg_ros.replay import ReplayBuffer
 from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate
+from trainer.perturbation import PerturbedEnv, TrainingPerturbation
 from trainer.run_record import RunRecord
 
 TRAIN_SCALARS_EVERY = 1000  # steps; reading the losses back costs a few microseconds
@@ -69,11 +72,13 @@ class GymRun:
     """One training run's state: envs, agent, replay, curve, and the outputs in `out`."""
 
     def __init__(self, env_id: str, steps: int, config: DDPGConfig, out: Path, seed: int,
-                 agent: DDPGAgent | None, start_step: int, record: RunRecord):
+                 agent: DDPGAgent | None, start_step: int, record: RunRecord, perturbation: TrainingPerturbation):
         self.env_id, self.steps, self.config, self.out, self.seed = env_id, steps, config, Path(out), seed
-        self.record = record
+        self.record, self.perturbation = record, perturbation
         self.out.mkdir(parents=True, exist_ok=True)
         self.env = make_env(env_id, seed=seed)
+        if perturbation.active:  # noise in units of the running std of what the env shows
+            self.env = PerturbedEnv(self.env, perturbation, obs_scale=None, seed=seed)
         self.eval_env = make_env(env_id)
         obs_dim, self.act_dim = self.env.observation_space.shape[0], self.env.action_space.shape[0]
         self.scaler = ActionScaler(self.env.action_space.low, self.env.action_space.high)
@@ -123,7 +128,8 @@ class GymRun:
         self.curve.append(**row)
         self.curve.plot(self.out / CURVE_PNG, f"DDPG ({config.preset}, {config.noise} noise) on {self.env_id}")
         # The checkpoint first: a kill between the two never leaves the actor ahead of --resume.
-        save_training(self.out / TRAINING_FILE, self.agent, meta, {"step": step, "episodes": self.tally.episodes})
+        save_training(self.out / TRAINING_FILE, self.agent, meta, {
+            "step": step, "episodes": self.tally.episodes, "perturbation": self.perturbation.to_dict()})
         save_policy(self.out / POLICY_FILE, self.agent.actor, meta)
         self.record.scalars.add(step, {"rollout/ep_rew_mean": row["train_return_recent"], "time/fps": row["steps_per_s"]})
         self.record.write_summary(steps=step, episodes=self.tally.episodes, train_wall_s=row["wall_s"],
@@ -137,10 +143,12 @@ class GymRun:
 
 def train_gym(env_id: str, steps: int, config: DDPGConfig, out: Path, seed: int = 0, eval_every: int = 5000,
               eval_episodes: int = 10, agent: DDPGAgent | None = None, start_step: int = 0,
-              progress: bool = True, tensorboard: Path | None = None) -> RunResult:
+              progress: bool = True, tensorboard: Path | None = None,
+              perturbation: TrainingPerturbation = TrainingPerturbation()) -> RunResult:
     record = RunRecord(out, "gym", env_id, seed, config, tensorboard,
-                       resumed_at=start_step if agent is not None else None, steps_asked=steps)
-    run = GymRun(env_id, steps, config, out, seed, agent, start_step, record)
+                       resumed_at=start_step if agent is not None else None, steps_asked=steps,
+                       training_perturbation=perturbation.to_dict())
+    run = GymRun(env_id, steps, config, out, seed, agent, start_step, record, perturbation)
     obs, _ = run.env.reset(seed=seed)
     run.agent.reset_noise()
     train_wall, row = 0.0, None

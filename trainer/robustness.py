@@ -1,97 +1,17 @@
 """`trainer robustness ACTOR`: how a trained actor's noise-free return degrades under sensor
-noise, action delay and dropped steps, over a grid of every combination.
-
-- Observation noise: Gaussian, `obs_noise` times each dimension's standard deviation over
-  the nominal episodes (or in raw units), on what the actor sees; the physics is untouched.
-- Action delay: the previous action holds for the first `delay_ms` of each step. In MuJoCo
-  envs that happens inside the frame-skip substeps (HalfCheetah: 5 substeps of 10 ms), so a
-  delay below the control period splits a step; beyond it, whole steps plus the remainder.
-  Envs without substeps (Pendulum) round the delay to whole steps.
-- Drops: with probability `drop_rate` a step applies the last applied action instead (hold),
-  as sim_node's fallback does on a deadline miss.
+noise, action delay and dropped steps (trainer.perturbation says what each does), over a
+grid of every combination.
 """
 
 from __future__ import annotations
 
-import math
-from collections import deque
-from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import gymnasium as gym
-import mujoco
 import numpy as np
 
 from trainer.evaluation import episode_returns
-
-
-@dataclass(frozen=True)
-class Perturbation:
-    obs_noise: float = 0.0       # Gaussian std: multiples of each dimension's nominal std, or raw units
-    action_delay_ms: float = 0.0
-    drop_rate: float = 0.0
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-
-class PerturbedEnv(gym.Wrapper):
-    """The env as a perturbed real-time loop would present it to the actor."""
-
-    def __init__(self, env: gym.Env, perturbation: Perturbation, obs_scale: np.ndarray, seed: int):
-        super().__init__(env)
-        self.p, self.obs_scale = perturbation, np.asarray(obs_scale, dtype=np.float64)
-        self.rng = np.random.default_rng(seed)
-        self.dt = float(getattr(env.unwrapped, "dt", 1.0))  # no dt (MountainCar): no delay, checked before
-        unwrapped = env.unwrapped
-        self.substep = float(unwrapped.model.opt.timestep) if hasattr(unwrapped, "_step_mujoco_simulation") else None
-        steps_back = math.ceil(perturbation.action_delay_ms / 1e3 / self.dt)
-        self.commands: deque[np.ndarray] = deque(maxlen=steps_back + 2)  # newest last
-        if self.substep is not None and perturbation.action_delay_ms > 0:
-            # gymnasium's MujocoEnv steps all frame-skip substeps with one ctrl here; ours
-            # splits them. (A delay off the substep grid takes effect at the next substep.)
-            unwrapped._step_mujoco_simulation = self._delayed_substeps
-
-    def reset(self, **kwargs):
-        obs, info = self.env.reset(**kwargs)
-        zero = np.zeros(self.env.action_space.shape, dtype=np.float64)
-        self.commands.clear()
-        self.commands.append(zero)  # before the first command: nothing applied
-        return self._observe(obs), info
-
-    def step(self, action):
-        command = np.asarray(action, dtype=np.float64)
-        if self.p.drop_rate > 0 and self.rng.random() < self.p.drop_rate:
-            command = self.commands[-1]  # the fallback: hold the last applied command
-        self.commands.append(command)
-        applied = command if self.substep is not None else self._whole_step_delayed()
-        obs, reward, terminated, truncated, info = self.env.step(applied)
-        return self._observe(obs), reward, terminated, truncated, info
-
-    def _observe(self, obs: np.ndarray) -> np.ndarray:
-        if self.p.obs_noise <= 0:
-            return obs
-        return (obs + self.rng.standard_normal(obs.shape) * self.p.obs_noise * self.obs_scale).astype(obs.dtype)
-
-    def _command_at(self, lag: float) -> np.ndarray:
-        """The command in effect `lag` seconds before this step's start: the one of the step
-        that began ceil(lag / dt) steps earlier (zero before the episode's first)."""
-        back = math.ceil(lag / self.dt - 1e-9)
-        return self.commands[-1 - back] if back < len(self.commands) else self.commands[0]
-
-    def _whole_step_delayed(self) -> np.ndarray:
-        steps = round(self.p.action_delay_ms / 1e3 / self.dt)
-        return self._command_at(steps * self.dt) if steps else self.commands[-1]
-
-    def _delayed_substeps(self, ctrl, n_frames: int) -> None:
-        """MujocoEnv._step_mujoco_simulation with the delay: each substep applies the command in
-        effect at (its time - delay)."""
-        unwrapped, delay = self.env.unwrapped, self.p.action_delay_ms / 1e3
-        for i in range(n_frames):
-            lag = delay - i * self.substep  # how far before this step's start the command came
-            unwrapped.data.ctrl[:] = self._command_at(lag) if lag > 1e-12 else ctrl
-            mujoco.mj_step(unwrapped.model, unwrapped.data)
-        mujoco.mj_rnePostConstraint(unwrapped.model, unwrapped.data)
+from trainer.perturbation import Perturbation, PerturbedEnv
 
 
 def check_grid(env: gym.Env, noises: list[float], delays_ms: list[float], drops: list[float]) -> None:

@@ -1,0 +1,157 @@
+"""The env as a perturbed real-time loop presents it to the actor: sensor noise, action delay
+and dropped steps. `trainer robustness` measures an actor under a fixed `Perturbation`;
+`trainer gym --obs-noise/--action-delay-ms/--drop-rate` trains under a `TrainingPerturbation`,
+which draws each episode's delay anew.
+
+- Observation noise: Gaussian, `obs_noise` times each dimension's standard deviation (over the
+  nominal episodes, or over the observations seen so far in training), or in raw units, on
+  what the actor sees; the physics is untouched.
+- Action delay: the previous action holds for the first `delay_ms` of each step. In MuJoCo
+  envs that happens inside the frame-skip substeps (HalfCheetah: 5 substeps of 10 ms), so a
+  delay below the control period splits a step; beyond it, whole steps plus the remainder.
+  Envs without substeps (Pendulum) round the delay to whole steps.
+- Drops: with probability `drop_rate` a step applies the last applied action instead (hold),
+  as sim_node's fallback does on a deadline miss.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import asdict, dataclass
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Perturbation:
+    """One fixed perturbation, the same in every episode (a cell of the robustness grid)."""
+
+    obs_noise: float = 0.0       # Gaussian std: multiples of each dimension's std, or raw units
+    action_delay_ms: float = 0.0
+    drop_rate: float = 0.0
+
+    @property
+    def longest_delay_ms(self) -> float:
+        return self.action_delay_ms
+
+    def draw(self, rng: np.random.Generator) -> "Perturbation":
+        return self
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class TrainingPerturbation:
+    """What an actor trains under: the noise and drop rate of every episode, and a delay drawn
+    per episode, uniform in [0, max_action_delay_ms] (domain randomisation: one fixed delay
+    would teach the actor that delay, not a tolerance of delays up to it)."""
+
+    obs_noise: float = 0.0
+    max_action_delay_ms: float = 0.0
+    drop_rate: float = 0.0
+
+    @property
+    def longest_delay_ms(self) -> float:
+        return self.max_action_delay_ms
+
+    @property
+    def active(self) -> bool:
+        return self.obs_noise > 0 or self.max_action_delay_ms > 0 or self.drop_rate > 0
+
+    def draw(self, rng: np.random.Generator) -> Perturbation:
+        return Perturbation(self.obs_noise, float(rng.uniform(0, self.max_action_delay_ms)), self.drop_rate)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "TrainingPerturbation":
+        return cls(**{k: float(v) for k, v in data.items()})
+
+
+class RunningStd:
+    """Each dimension's standard deviation over the observations seen so far (Welford)."""
+
+    def __init__(self, dim: int):
+        self.count, self.mean, self.m2 = 0, np.zeros(dim), np.zeros(dim)
+
+    def add(self, x: np.ndarray) -> None:
+        self.count += 1
+        delta = x - self.mean
+        self.mean += delta / self.count
+        self.m2 += delta * (x - self.mean)
+
+    def std(self) -> np.ndarray:
+        return np.sqrt(self.m2 / max(self.count, 1))
+
+
+class PerturbedEnv(gym.Wrapper):
+    """The env as a perturbed real-time loop would present it to the actor. `perturbations` is a
+    Perturbation or a TrainingPerturbation (drawn at each reset); `obs_scale` the noise's unit per
+    dimension, or None for the running std of the clean observations seen so far."""
+
+    def __init__(self, env: gym.Env, perturbations: Perturbation | TrainingPerturbation,
+                 obs_scale: np.ndarray | None, seed: int):
+        super().__init__(env)
+        self.perturbations, self.rng = perturbations, np.random.default_rng(seed)
+        self.p = perturbations.draw(self.rng)
+        self.obs_scale = None if obs_scale is None else np.asarray(obs_scale, dtype=np.float64)
+        self.running_std = RunningStd(env.observation_space.shape[0]) if obs_scale is None else None
+        self.dt = float(getattr(env.unwrapped, "dt", 1.0))  # no dt (MountainCar): no delay, checked before
+        unwrapped = env.unwrapped
+        self.substep = float(unwrapped.model.opt.timestep) if hasattr(unwrapped, "_step_mujoco_simulation") else None
+        steps_back = math.ceil(perturbations.longest_delay_ms / 1e3 / self.dt)
+        self.commands: deque[np.ndarray] = deque(maxlen=steps_back + 2)  # newest last
+        if self.substep is not None and perturbations.longest_delay_ms > 0:
+            # gymnasium's MujocoEnv steps all frame-skip substeps with one ctrl here; ours
+            # splits them. (A delay off the substep grid takes effect at the next substep.)
+            unwrapped._step_mujoco_simulation = self._delayed_substeps
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.p = self.perturbations.draw(self.rng)
+        zero = np.zeros(self.env.action_space.shape, dtype=np.float64)
+        self.commands.clear()
+        self.commands.append(zero)  # before the first command: nothing applied
+        return self._observe(obs), info
+
+    def step(self, action):
+        command = np.asarray(action, dtype=np.float64)
+        if self.p.drop_rate > 0 and self.rng.random() < self.p.drop_rate:
+            command = self.commands[-1]  # the fallback: hold the last applied command
+        self.commands.append(command)
+        applied = command if self.substep is not None else self._whole_step_delayed()
+        obs, reward, terminated, truncated, info = self.env.step(applied)
+        return self._observe(obs), reward, terminated, truncated, info
+
+    def _observe(self, obs: np.ndarray) -> np.ndarray:
+        if self.running_std is not None:
+            self.running_std.add(obs)
+        if self.p.obs_noise <= 0:
+            return obs
+        scale = self.obs_scale if self.obs_scale is not None else self.running_std.std()
+        return (obs + self.rng.standard_normal(obs.shape) * self.p.obs_noise * scale).astype(obs.dtype)
+
+    def _command_at(self, lag: float) -> np.ndarray:
+        """The command in effect `lag` seconds before this step's start: the one of the step
+        that began ceil(lag / dt) steps earlier (zero before the episode's first)."""
+        back = math.ceil(lag / self.dt - 1e-9)
+        return self.commands[-1 - back] if back < len(self.commands) else self.commands[0]
+
+    def _whole_step_delayed(self) -> np.ndarray:
+        steps = round(self.p.action_delay_ms / 1e3 / self.dt)
+        return self._command_at(steps * self.dt) if steps else self.commands[-1]
+
+    def _delayed_substeps(self, ctrl, n_frames: int) -> None:
+        """MujocoEnv._step_mujoco_simulation with the delay: each substep applies the command in
+        effect at (its time - delay)."""
+        unwrapped, delay = self.env.unwrapped, self.p.action_delay_ms / 1e3
+        for i in range(n_frames):
+            lag = delay - i * self.substep  # how far before this step's start the command came
+            unwrapped.data.ctrl[:] = self._command_at(lag) if lag > 1e-12 else ctrl
+            mujoco.mj_step(unwrapped.model, unwrapped.data)
+        mujoco.mj_rnePostConstraint(unwrapped.model, unwrapped.data)
