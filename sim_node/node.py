@@ -14,6 +14,10 @@ realtime: a tick every 1/rate_hz seconds. The tick applies the action that answe
 lockstep: steps as soon as the valid answer arrives, or after action_timeout with the
     fallback: as fast as the policy answers, for data collection.
 
+Perturbations for robustness tests (obs_noise, inject_delay_ms: ddpg_ros.perturbation's
+PerturbedEnv around the env; drop_rate: a valid answer dropped, so the fallback applies and
+the observation says so) are parameters, live like the rate.
+
 Latency is measured here, on this process's monotonic clock: from publishing observation
 t to receiving the action that echoes its stamp.
 """
@@ -40,6 +44,7 @@ from std_srvs.srv import Trigger
 from ddpg_ros.atomic import atomic_write_bytes, atomic_write_text
 from ddpg_ros.envs import make_env
 from ddpg_ros.joints import MujocoJoints
+from ddpg_ros.perturbation import Perturbation, PerturbedEnv
 from ddpg_ros.ros import diagnostics, discovery, names, qos
 from ddpg_ros.ros.lean import GcControl, LeanWait
 from ddpg_ros.ros.node_main import ConfigError, run_node
@@ -66,8 +71,9 @@ class SimNode(Node):
         super().__init__("sim_node")
         params = NodeParameters(self, PARAMETERS, apply=self._apply_live)
         self._take_parameters(params)
-        self.env = make_env(self.env_id, seed=self.seed, max_episode_steps=self.max_episode_steps or None)
-        self.dt = float(getattr(self.env.unwrapped, "dt", 0.0) or 0.0)
+        env = make_env(self.env_id, seed=self.seed, max_episode_steps=self.max_episode_steps or None)
+        self.dt = float(getattr(env.unwrapped, "dt", 0.0) or 0.0)
+        self.env = PerturbedEnv(env, self._perturbation(params), self._noise_scale(params, env), self.seed)
         self.last_tick = None
         self._set_rate(self._rate_for(params["rate_hz"]))
         space = self.env.action_space
@@ -87,12 +93,27 @@ class SimNode(Node):
 
     def _take_parameters(self, params: NodeParameters) -> None:
         """The start-up values, as attributes the hot path reads directly."""
-        for name in ("env_id", "seed", "mode", "action_timeout", "fallback", "max_episode_steps",
-                     "publish_joint_states", "publish_clock", "max_steps", "wait_for_policy", "wait_for_recorder",
+        for name in ("env_id", "seed", "mode", "action_timeout", "fallback", "max_episode_steps", "drop_rate",
+                     "publish_joint_states", "publish_clock", "max_steps", "max_episodes", "wait_for_policy",
+                     "wait_for_recorder",
                      "min_subscribers", "diagnostics_period", "stats_file", "latency_file", "stats_window",
                      "lean_wait", "housekeeping_period"):
             setattr(self, name, params[name])
         self.gc_control = GcControl(params["gc_in_slack"])
+        self.drop_rng = np.random.default_rng(self.seed)
+
+    def _perturbation(self, values) -> Perturbation:
+        """The obs_noise and inject_delay_ms of `values` (drops are the node's, not the env's)."""
+        if values["inject_delay_ms"] > 0 and not self.dt:
+            raise ConfigError(f"{self.env_id} has no env.dt, so inject_delay_ms has no step to delay within")
+        return Perturbation(obs_noise=values["obs_noise"], action_delay_ms=values["inject_delay_ms"])
+
+    def _noise_scale(self, params: NodeParameters, env) -> np.ndarray:
+        scale, obs_dim = np.asarray(params["obs_noise_scale"], dtype=np.float64), env.observation_space.shape[0]
+        if scale.shape not in ((1,), (obs_dim,)):
+            raise ConfigError(f"obs_noise_scale must have 1 or {obs_dim} values ({self.env_id}'s observation), "
+                              f"got {len(scale)}")
+        return np.broadcast_to(scale, (obs_dim,)).copy()
 
     def _rate_for(self, rate_hz: float) -> float:
         """The loop rate for a rate_hz value: itself, else 1/env.dt (ConfigError where the env has none
@@ -117,8 +138,12 @@ class SimNode(Node):
         """A `ros2 param set` the checks passed: applied from the next tick, or the reason it is not."""
         try:
             rate_hz = self._rate_for(values["rate_hz"])
+            perturbation = self._perturbation(values)
         except ConfigError as exc:
             return str(exc)
+        if perturbation != self.env.p:
+            self.env.set(perturbation)
+        self.drop_rate = values["drop_rate"]
         self.fallback = values["fallback"]
         self.action_timeout = values["action_timeout"]
         self.diagnostics_period = values["diagnostics_period"]
@@ -167,6 +192,7 @@ class SimNode(Node):
         self.first_tick = None
         self.ticks = 0
         self.misses = 0
+        self.dropped = 0  # drop_rate's: valid answers not applied
         self.overruns = 0
         self.rejected = Counter()
         self.reject_log = ReasonLog()
@@ -272,7 +298,7 @@ class SimNode(Node):
         self.joint_pub.publish(js)
 
     def _reset_env(self) -> None:
-        if self.episode >= 0:
+        if self.episode >= 0 and not self.episode_over:  # a reset asked for mid-episode ends it
             self.episode_returns.append(self.episode_return)
         self.episode += 1
         self.step_in_episode = 0
@@ -290,9 +316,12 @@ class SimNode(Node):
             self._reset_env()
             return
         action = self.answer
+        if action is not None and self.drop_rate > 0 and self.drop_rng.random() < self.drop_rate:
+            action, self.dropped = None, self.dropped + 1
+        elif action is None:
+            self.misses += 1
         fallback_action = action is None
         if fallback_action:
-            self.misses += 1
             action = self.last_action if self.fallback == "hold" else self.gate.zero()
         # The gate only lets finite actions through and the fallbacks are finite by
         # construction; this is the last line that guarantees the physics never sees NaN.
@@ -309,6 +338,8 @@ class SimNode(Node):
             self.get_logger().error(f"{self.env_id} produced a non-finite observation; resetting")
             obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
             truncated = True
+        if terminated or truncated:
+            self.episode_returns.append(self.episode_return)
         self._publish(obs, reward, terminated, truncated, fallback_action)
 
     def _ready(self) -> tuple[bool, str]:
@@ -350,7 +381,8 @@ class SimNode(Node):
             self.executor_.spin_once(timeout_sec=0.05)
 
     def _done(self) -> bool:
-        return self.max_steps > 0 and self.total_steps >= self.max_steps
+        return ((self.max_steps > 0 and self.total_steps >= self.max_steps)
+                or (self.max_episodes > 0 and len(self.episode_returns) >= self.max_episodes))
 
     def _wait(self, timeout: float) -> None:
         """Wait for an action (or anything else, without the lean wait) up to `timeout` s."""
@@ -446,7 +478,7 @@ class SimNode(Node):
             "env_id": self.env_id, "mode": self.mode, "rate_hz": self.rate_hz,
             "steps": self.total_steps, "ticks": self.ticks, "episodes": self.episode + 1,
             "achieved_rate_hz": (self.ticks / elapsed) if elapsed > 0 else 0.0,
-            "deadline_misses": self.misses, "overruns": self.overruns,
+            "deadline_misses": self.misses, "dropped": self.dropped, "overruns": self.overruns,
             "rejected": dict(self.rejected), "non_finite_observations": self.non_finite_observations,
             "latency_ms": self.latency.summary(1e3), "tick_lateness_ms": self.tick_lateness.summary(1e3),
             "episode_returns": self.episode_returns[-100:],

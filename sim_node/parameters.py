@@ -6,6 +6,14 @@ shape the node at start-up (the env, the mode, what it publishes) and are read-o
 
 from ddpg_ros.ros.parameters import ParameterSpec, at_least, one_of, positive
 
+
+def _probability(v) -> str | None:
+    return None if 0 <= v <= 1 else f"must be in [0, 1], got {v:g}"
+
+
+def _all_at_least_zero(values) -> str | None:
+    return None if all(v >= 0 for v in values) else f"must all be >= 0, got {list(values)}"
+
 MODES = ("realtime", "lockstep")
 FALLBACKS = ("hold", "zero")
 
@@ -25,6 +33,17 @@ PARAMETERS = (
     ParameterSpec("publish_joint_states", True, "publish joint_states (MuJoCo envs)"),
     ParameterSpec("publish_clock", False, "publish simulated time on /clock and stamp with it"),
     ParameterSpec("max_steps", 0, "stop after this many physics steps; 0 = run until stopped", check=at_least(0)),
+    ParameterSpec("max_episodes", 0, "stop once this many episodes have ended; 0 = run until stopped",
+                  check=at_least(0)),
+    # Perturbations of a real loop (trainer robustness --live; ddpg_ros.perturbation says what each does).
+    ParameterSpec("obs_noise", 0.0, "Gaussian noise on each published observation: obs_noise x obs_noise_scale "
+                  "(per dimension) std", live=True, check=at_least(0.0)),
+    ParameterSpec("obs_noise_scale", [1.0], "obs_noise's unit: one value for every dimension, or one per "
+                  "dimension (e.g. each dimension's std)", check=_all_at_least_zero),
+    ParameterSpec("inject_delay_ms", 0.0, "the previous action holds for the first inject_delay_ms of each step "
+                  "(in the physics substeps; beyond the env's dt, whole steps)", live=True, check=at_least(0.0)),
+    ParameterSpec("drop_rate", 0.0, "probability that a valid answer is dropped and the fallback applies "
+                  "(counted as dropped, flagged fallback_action)", live=True, check=_probability),
     ParameterSpec("wait_for_policy", True,
                   "start only once one node both subscribes to observation and publishes action"),
     ParameterSpec("wait_for_recorder", False,

@@ -13,7 +13,7 @@ import pytest
 from ddpg_ros.checkpoint import load_training
 from ddpg_ros.config import make_config
 from trainer.gym_loop import GymRun
-from trainer.perturbation import PerturbedEnv, TrainingPerturbation
+from ddpg_ros.perturbation import PerturbedEnv, TrainingPerturbation
 from trainer.run_record import RunRecord
 
 

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from ros_testing import make_checkpoint
-from trainer.perturbation import PerturbedEnv, Perturbation
+from ddpg_ros.perturbation import PerturbedEnv, Perturbation
 
 ACTIONS = np.random.default_rng(0).uniform(-1, 1, (30, 6))  # HalfCheetah-v5: dt 50 ms = 5 substeps of 10 ms
 

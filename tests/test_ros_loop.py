@@ -227,3 +227,34 @@ def test_simulated_time_on_clock_drives_the_stamps(tmp_path):
     assert stats["episodes"] == 2
     clocks = {c.clock.sec * 1_000_000_000 + c.clock.nanosec for _, c in clock}
     assert set(stamps) <= clocks
+
+
+def test_injected_delay_noise_and_drops_are_what_the_loop_ran(tmp_path):
+    """sim_node's perturbation parameters: the published observations are the physics of the
+    applied commands delayed by inject_delay_ms (replayed in-process by ddpg_ros.perturbation,
+    itself checked against MuJoCo stepped by hand), plus noise of std obs_noise x
+    obs_noise_scale per dimension; each dropped answer is flagged and the hold applied."""
+    import gymnasium as gym
+
+    from ddpg_ros.perturbation import Perturbation, PerturbedEnv
+
+    scale = np.linspace(0.01, 0.17, 17)
+    sim, _, observations, actions, _ = run_loop(tmp_path, "HalfCheetah-v5", "lockstep", 0, {
+        "max_episodes": 1, "max_episode_steps": 150, "inject_delay_ms": 70.0, "obs_noise": 0.5,
+        "obs_noise_scale": scale.tolist(), "drop_rate": 0.3, "action_timeout": 5.0})
+    published = [m for _, m in observations]
+    assert sim["episode_returns"] == [pytest.approx(sum(m.reward for m in published), rel=1e-5)]
+    assert [m.step for m in published] == list(range(151)) and sim["steps"] == 150
+    answers = {a.step: a.action for _, a in actions}
+    flagged = [m.fallback_action for m in published[1:]]
+    assert sum(flagged) == sim["dropped"] + sim["deadline_misses"] and sim["dropped"] > 20, sim
+    # Replay: each step applies its answer unless the observation it led to is flagged (hold).
+    env = PerturbedEnv(gym.make("HalfCheetah-v5"), Perturbation(action_delay_ms=70.0), np.ones(17), seed=0)
+    clean = [env.reset(seed=0)[0]]
+    applied = np.zeros(6)
+    for step, held in enumerate(flagged):
+        applied = applied if held else np.asarray(answers[step], dtype=np.float64)
+        clean.append(env.step(applied)[0])
+    noise = (np.array([m.observation for m in published]) - np.array(clean)) / scale
+    # 2567 draws: the std is known to +-0.007, the mean to +-0.01 (1 sigma); a replay 20 ms off gives 0.533
+    assert abs(noise.std() - 0.5) < 0.02 and abs(noise.mean()) < 0.03, (noise.std(), noise.mean())

@@ -86,6 +86,11 @@ def test_sim_node_applies_live_parameters_and_refuses_bad_ones(tmp_path):
         assert params.get("fallback", "rate_hz", "env_id") == ["hold", 50.0, "Pendulum-v1"]
         (zero,) = params.set(fallback="zero")
         assert zero.successful and params.get("fallback") == ["zero"]
+        # The perturbations are live too (trainer robustness --live, a robustness test by hand).
+        assert all(r.successful for r in params.set(inject_delay_ms=100, obs_noise=0.2, drop_rate=0.1))
+        assert params.get("inject_delay_ms", "obs_noise", "drop_rate") == [100.0, 0.2, 0.1]
+        (drop,) = params.set(drop_rate=1.5)
+        assert not drop.successful and "drop_rate must be in [0, 1]" in drop.reason
     finally:
         probe.close()
         assert sim.stop() == 0, sim.log()
@@ -160,6 +165,11 @@ def test_integers_are_taken_for_double_parameters(tmp_path, how):
     ("sim_node", ["-p", "seed:=1.5"], "seed must be an integer, got 1.5"),
     ("sim_node", ["-p", "rate_hz:=fast"], "rate_hz must be a double, got 'fast'"),
     ("sim_node", ["-p", "rate_hz:=-5.0"], "rate_hz must be >= 0, got -5"),
+    ("sim_node", ["-p", "drop_rate:=1.5"], "drop_rate must be in [0, 1], got 1.5"),
+    ("sim_node", ["-p", "obs_noise:=-0.1"], "obs_noise must be >= 0, got -0.1"),
+    ("sim_node", ["-p", "obs_noise_scale:=[1.0, 2.0]"], "obs_noise_scale must have 1 or 3 values"),
+    ("sim_node", ["-p", "env_id:=MountainCarContinuous-v0", "-p", "inject_delay_ms:=20.0"],
+     "MountainCarContinuous-v0 has no env.dt, so inject_delay_ms has no step to delay within"),
     ("policy_node", ["-p", "exploration_sigma:=[1]"], "exploration_sigma must be a double"),
 ])
 def test_a_value_of_the_wrong_type_is_one_line_and_exit_2(tmp_path, exe, args, message):

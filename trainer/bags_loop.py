@@ -38,7 +38,7 @@ from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, STATS_CSV, TRA
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate
 from trainer.gym_loop import policy_meta
-from trainer.perturbation import TrainingPerturbation
+from ddpg_ros.perturbation import TrainingPerturbation
 from trainer.run_record import RunRecord
 
 STATS_FIELDS = ("update", "transitions", "critic_loss", "actor_loss", "q_mean", "updates_per_s", "wall_s")

@@ -103,7 +103,7 @@ def cmd_gym(args: argparse.Namespace) -> int:
 
 
 def _training_perturbation(args: argparse.Namespace):
-    from trainer.perturbation import TrainingPerturbation
+    from ddpg_ros.perturbation import TrainingPerturbation
 
     return TrainingPerturbation(args.obs_noise, args.action_delay_ms, args.drop_rate)
 
@@ -111,7 +111,7 @@ def _training_perturbation(args: argparse.Namespace):
 def _resumed_perturbation(args: argparse.Namespace, progress: dict, asked):
     """The perturbation a resumed run trained under: the checkpoint's; options that say
     otherwise are an error, not a silent change of what the run learns from."""
-    from trainer.perturbation import TrainingPerturbation
+    from ddpg_ros.perturbation import TrainingPerturbation
 
     saved = TrainingPerturbation.from_dict(progress.get("perturbation", {}))
     if asked.active and asked != saved:
@@ -141,7 +141,7 @@ def _check_bag_args(args: argparse.Namespace) -> None:
 def _bags_start(args: argparse.Namespace):
     """(agent or None, config, training meta or None, progress, perturbation) for a new or a
     resumed `trainer bags`."""
-    from trainer.perturbation import TrainingPerturbation
+    from ddpg_ros.perturbation import TrainingPerturbation
 
     asked = TrainingPerturbation(obs_noise=args.obs_noise)
     if not asked.obs_noise >= 0:
@@ -292,7 +292,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
 
     from ddpg_ros.atomic import atomic_write_text
     from ddpg_ros.policy import Policy
-    from trainer.perturbation import Perturbation
+    from ddpg_ros.perturbation import Perturbation
     from trainer.robustness import check_grid, plot_grid, run_grid
 
     actor, meta = load_policy(args.actor)

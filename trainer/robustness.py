@@ -1,5 +1,5 @@
 """`trainer robustness ACTOR`: how a trained actor's noise-free return degrades under sensor
-noise, action delay and dropped steps (trainer.perturbation says what each does), over a
+noise, action delay and dropped steps (ddpg_ros.perturbation says what each does), over a
 grid of every combination.
 """
 
@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 
 from trainer.evaluation import episode_returns
-from trainer.perturbation import Perturbation, PerturbedEnv
+from ddpg_ros.perturbation import Perturbation, PerturbedEnv
 
 
 def check_grid(env: gym.Env, noises: list[float], delays_ms: list[float], drops: list[float]) -> None:

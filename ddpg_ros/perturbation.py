@@ -1,7 +1,8 @@
 """The env as a perturbed real-time loop presents it to the actor: sensor noise, action delay
 and dropped steps. `trainer robustness` measures an actor under a fixed `Perturbation`;
 `trainer gym --obs-noise/--action-delay-ms/--drop-rate` trains under a `TrainingPerturbation`,
-which draws each episode's delay anew.
+which draws each episode's delay anew; sim_node (obs_noise, inject_delay_ms) perturbs its env
+with `PerturbedEnv.set` while it runs. No torch, no rclpy.
 
 - Observation noise: Gaussian, `obs_noise` times each dimension's standard deviation (over the
   nominal episodes, or over the observations seen so far in training), or in raw units, on
@@ -104,12 +105,24 @@ class PerturbedEnv(gym.Wrapper):
         self.dt = float(getattr(env.unwrapped, "dt", 1.0))  # no dt (MountainCar): no delay, checked before
         unwrapped = env.unwrapped
         self.substep = float(unwrapped.model.opt.timestep) if hasattr(unwrapped, "_step_mujoco_simulation") else None
-        steps_back = math.ceil(perturbations.longest_delay_ms / 1e3 / self.dt)
-        self.commands: deque[np.ndarray] = deque(maxlen=steps_back + 2)  # newest last
-        if self.substep is not None and perturbations.longest_delay_ms > 0:
+        self.commands: deque[np.ndarray] = deque(maxlen=2)  # newest last
+        self._make_room(perturbations.longest_delay_ms)
+
+    def set(self, perturbation: Perturbation) -> None:
+        """From the next step on, `perturbation` (sim_node's live parameters); the commands
+        already given stay, so a longer delay reaches back into them."""
+        self.perturbations = self.p = perturbation
+        self._make_room(perturbation.longest_delay_ms)
+
+    def _make_room(self, delay_ms: float) -> None:
+        """Keep enough past commands for `delay_ms`, and split MuJoCo's substeps once there is one."""
+        steps_back = math.ceil(delay_ms / 1e3 / self.dt)
+        if steps_back + 2 > self.commands.maxlen:
+            self.commands = deque(self.commands, maxlen=steps_back + 2)
+        if self.substep is not None and delay_ms > 0:
             # gymnasium's MujocoEnv steps all frame-skip substeps with one ctrl here; ours
             # splits them. (A delay off the substep grid takes effect at the next substep.)
-            unwrapped._step_mujoco_simulation = self._delayed_substeps
+            self.env.unwrapped._step_mujoco_simulation = self._delayed_substeps
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
