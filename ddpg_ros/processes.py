@@ -1,6 +1,7 @@
-"""Stopping child processes politely, then firmly (no rclpy, no torch).
+"""Stopping child processes politely, then firmly (no rclpy, no torch); `Children`, a group of
+them that log to files.
 
-The launcher, the latency tool and the demo all own child processes. Each child gets
+The launcher, the latency tool, the demo and `trainer robustness --live` own child processes. Each child gets
 `first_signal` (SIGINT: a node drains its queues and closes its bag) and `grace_s` to
 exit, then SIGTERM, then SIGKILL, so nothing outlives the program that started it.
 """
@@ -10,6 +11,7 @@ from __future__ import annotations
 import signal
 import subprocess
 import time
+from pathlib import Path
 from typing import Callable
 
 
@@ -32,3 +34,30 @@ def stop_processes(procs: list[subprocess.Popen], first_signal: int = signal.SIG
         while time.monotonic() < end and any(p.poll() is None for p in running):
             time.sleep(0.05)
     return [p.wait() for p in procs]
+
+
+class Children:
+    """Child processes of one run (a measurement, a robustness cell), each in its own session,
+    logging to `logs`/NAME.log."""
+
+    def __init__(self, env: dict, logs: Path):
+        self.env = env
+        self.logs = logs
+        self.procs: list[tuple[str, subprocess.Popen, object]] = []
+
+    def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
+        log = open(self.logs / f"{name}.log", "w")
+        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        self.procs.append((name, proc, log))
+        return proc
+
+    def log_tail(self, name: str, n: int = 2000) -> str:
+        path = self.logs / f"{name}.log"
+        return path.read_text()[-n:] if path.exists() else ""
+
+    def stop(self, grace_s: float = 10.0) -> dict[str, int]:
+        codes = dict(zip((name for name, _, _ in self.procs),
+                         stop_processes([p for _, p, _ in self.procs], signal.SIGINT, grace_s)))
+        for _, _, log in self.procs:
+            log.close()
+        return codes

@@ -36,23 +36,12 @@ from pathlib import Path
 import numpy as np
 
 from ddpg_ros.errors import UserInputError
-from ddpg_ros.ros.discovery import localhost_by_default
+from ddpg_ros.ros.discovery import default_domain, localhost_by_default
 from ddpg_ros.ros.launch_description import NodeSpec, apply_overrides
 from ddpg_ros.ros.scheduling import PRIORITY_VARIABLE
 from ddpg_ros.run_files import POLICY_FILE
 from latency.measure import RunError, env_dims, make_actor, measure_floor, measure_loop, write_interface
 from latency.report import check_budget, histogram, load_average, ratios, summary_ms, table
-
-
-def default_domain() -> int:
-    """$ROS_DOMAIN_ID, else one derived from the process id (two runs rarely share it)."""
-    value = os.environ.get("ROS_DOMAIN_ID", "")
-    if not value:
-        return 1 + os.getpid() % 100
-    try:
-        return int(value)
-    except ValueError:
-        raise UserInputError(f"ROS_DOMAIN_ID must be an integer, got {value!r}") from None
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import shutil
-import signal
 import subprocess
 import sys
 import tempfile
@@ -13,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ddpg_ros.processes import stop_processes
+from ddpg_ros.processes import Children
 from ddpg_ros.ros.launch_description import NodeSpec, apply_overrides, command
 from latency.report import summary_ms
 
@@ -66,32 +65,6 @@ def env_dims(env_id: str) -> tuple[int, int]:
         return env.observation_space.shape[0], env.action_space.shape[0]
     finally:
         env.close()
-
-
-class Children:
-    """Child processes of one measurement, each in its own session, logging to a file."""
-
-    def __init__(self, env: dict, logs: Path):
-        self.env = env
-        self.logs = logs
-        self.procs: list[tuple[str, subprocess.Popen, object]] = []
-
-    def start(self, name: str, cmd: list[str]) -> subprocess.Popen:
-        log = open(self.logs / f"{name}.log", "w")
-        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-        self.procs.append((name, proc, log))
-        return proc
-
-    def log_tail(self, name: str, n: int = 2000) -> str:
-        path = self.logs / f"{name}.log"
-        return path.read_text()[-n:] if path.exists() else ""
-
-    def stop(self, grace_s: float = 10.0) -> dict[str, int]:
-        codes = dict(zip((name for name, _, _ in self.procs),
-                         stop_processes([p for _, p, _ in self.procs], signal.SIGINT, grace_s)))
-        for _, _, log in self.procs:
-            log.close()
-        return codes
 
 
 def measure_floor(args, env: dict, work: Path, obs_dim: int, act_dim: int) -> dict:

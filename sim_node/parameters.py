@@ -20,6 +20,8 @@ FALLBACKS = ("hold", "zero")
 PARAMETERS = (
     ParameterSpec("env_id", "Pendulum-v1", "gymnasium id of an env with a Box action space"),
     ParameterSpec("seed", 0, "seed of the first reset and of the action space"),
+    ParameterSpec("seed_every_episode", False, "reset episode k with seed + k, as trainer eval and trainer "
+                  "robustness do (false: only the first reset is seeded)"),
     ParameterSpec("mode", "realtime", "realtime (fixed rate) | lockstep (step on each answer)", check=one_of(*MODES)),
     ParameterSpec("rate_hz", 0.0, "loop rate in realtime mode; 0 = 1/env.dt", live=True, check=at_least(0.0)),
     ParameterSpec("action_timeout", 0.1, "lockstep: seconds to wait for an answer before the fallback",

@@ -88,9 +88,41 @@ def test_the_grid_json_plot_and_nominal_cell(tmp_path, trainer):
     (["--drop-rate", "1.5"], "--drop-rate must be in [0, 1]"),
     (["--action-delay-ms", "10000"], "is not shorter than an episode of Pendulum-v1 (200 steps of 50 ms"),
     (["--env", "MountainCarContinuous-v0"], "is for obs 3 / act 1, MountainCarContinuous-v0 has 2 / 1"),
+    (["--live", "logs", "--episodes", "101"], "--live runs at most 100 --episodes per cell, got 101"),
 ])
 def test_bad_grids_fail_with_one_line(tmp_path, trainer, args, message):
     actor = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
     result = trainer("robustness", str(actor), *args, "--json", str(tmp_path / "r.json"), "--no-progress")
     assert result.returncode == 2 and message in result.stderr and "Traceback" not in result.stderr, result.stderr
     assert not (tmp_path / "r.json").exists()
+
+
+def test_live_cells_through_sim_node_and_policy_node_are_the_in_process_ones(tmp_path, trainer):
+    """--live runs each cell through the real loop; with the same episode seeds and noise seed,
+    what the loop adds (float32 messages) must not change a return beyond rounding. Drops are
+    drawn by sim_node's own generator, so that cell is compared only with the nominal one."""
+    actor = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
+    grids = {}
+    for mode, extra in (("live", ["--live", str(tmp_path / "logs")]), ("in-process", [])):
+        result = trainer("robustness", str(actor), "--obs-noise", "0", "0.3", "--action-delay-ms", "0", "100",
+                         "--episodes", "2", "--json", str(tmp_path / f"{mode}.json"),
+                         "--plot", str(tmp_path / f"{mode}.png"), "--no-progress", *extra)
+        assert result.returncode == 0, result.stderr
+        grids[mode] = json.loads((tmp_path / f"{mode}.json").read_text())
+    live, in_process = grids["live"], grids["in-process"]
+    assert live["mode"] == "live" and in_process["mode"] == "in-process"
+    assert live["nominal_in_process"]["return_mean"] == in_process["nominal"]["return_mean"]
+    assert live["nominal"]["return_mean"] == pytest.approx(in_process["nominal"]["return_mean"], rel=1e-3)
+    for got, expected in zip(live["cells"], in_process["cells"]):
+        assert got["return_mean"] == pytest.approx(expected["return_mean"], rel=1e-3), (got, expected)
+    assert len({c["return_mean"] for c in live["cells"]}) == 4  # each perturbation did something
+    assert sorted(p.name for p in (tmp_path / "logs").iterdir()) == [f"cell_{n}" for n in range(1, 6)]
+
+    dropped = trainer("robustness", str(actor), "--drop-rate", "0.5", "--episodes", "2", "--live",
+                      str(tmp_path / "logs2"), "--json", str(tmp_path / "d.json"), "--plot", str(tmp_path / "d.png"),
+                      "--no-progress")
+    assert dropped.returncode == 0, dropped.stderr
+    cell = json.loads((tmp_path / "d.json").read_text())["cells"][0]
+    assert cell["return_mean"] != live["nominal"]["return_mean"]
+    sim = json.loads((tmp_path / "logs2" / "cell_2" / "sim.json").read_text())
+    assert sim["dropped"] > 0.3 * sim["steps"] and sim["episodes"] == 2, sim

@@ -301,14 +301,22 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     try:
         check_actor_fits(args.actor, meta, env)
         check_grid(env, args.obs_noise, args.action_delay_ms, args.drop_rate)
+        episode_steps = env.spec.max_episode_steps or 1000
     finally:
         env.close()
     cells = [Perturbation(n, d, p) for n, d, p in itertools.product(args.obs_noise, args.action_delay_ms, args.drop_rate)]
+    live = None
+    if args.live is not None:
+        from trainer.robustness_live import LiveLoop
+
+        live = LiveLoop(args.actor, env_id, args.episodes, args.seed, args.live, episode_steps)
     result = run_grid(Policy(actor, meta), args.actor, env_id, cells, args.episodes, args.seed,
-                      args.obs_noise_absolute, progress=not args.no_progress)
+                      args.obs_noise_absolute, progress=not args.no_progress, live=live)
     atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
     plot_grid(result, args.plot)
-    print(f"{env_id}: nominal return {result['nominal']['return_mean']:.1f} +- {result['nominal']['return_std']:.1f}")
+    print(f"{env_id}: nominal return {result['nominal']['return_mean']:.1f} +- {result['nominal']['return_std']:.1f}"
+          + (f" live, {result['nominal_in_process']['return_mean']:.1f} +- "
+             f"{result['nominal_in_process']['return_std']:.1f} in-process" if live else ""))
     for c in result["cells"]:
         print(f"  noise {c['obs_noise']:<6g} delay {c['action_delay_ms']:>6g} ms  drop {c['drop_rate']:<5g}  "
               f"return {c['return_mean']:9.1f} +- {c['return_std']:.1f}")
@@ -399,6 +407,9 @@ def _add_robustness_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=Path("robustness.json"))
     p.add_argument("--plot", type=Path, default=Path("robustness.png"))
+    p.add_argument("--live", type=Path, metavar="DIR",
+                   help="run every cell through sim_node + policy_node (lockstep, the cell as sim_node's "
+                        "obs_noise, inject_delay_ms, drop_rate), their logs in DIR")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_robustness)
 

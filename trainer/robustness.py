@@ -53,10 +53,16 @@ def cell_returns(env: gym.Env, policy, perturbation: Perturbation, obs_scale: np
     return episode_returns(perturbed, policy, range(seed, seed + episodes))
 
 
+def _summary(returns: np.ndarray) -> dict:
+    return {"return_mean": float(returns.mean()), "return_std": float(returns.std())}
+
+
 def run_grid(policy, actor_path, env_id: str, cells: list[Perturbation], episodes: int, seed: int,
-             absolute: bool, progress: bool = True) -> dict:
+             absolute: bool, progress: bool = True, live=None) -> dict:
     """The JSON of `trainer robustness` for `policy` (a ddpg_ros.policy.Policy, loaded from
-    `actor_path`): the nominal returns and one entry per cell."""
+    `actor_path`): the nominal returns and one entry per cell; with `live` (a
+    trainer.robustness_live.LiveLoop) every cell and the nominal one run through the real loop,
+    and the in-process nominal returns are kept beside them for comparison."""
     from tqdm import tqdm
 
     from ddpg_ros.envs import make_env
@@ -65,16 +71,26 @@ def run_grid(policy, actor_path, env_id: str, cells: list[Perturbation], episode
     returns, obs_std = nominal(env, policy, episodes, seed)
     env.close()
     scale = np.ones_like(obs_std) if absolute else np.maximum(obs_std, 1e-8)
+
+    def run_cell(cell: Perturbation) -> np.ndarray:
+        if live is not None:
+            return live.returns(cell, scale)
+        cell_env = make_env(env_id)  # a fresh env per cell: the delay patches its MuJoCo stepping
+        try:
+            return cell_returns(cell_env, policy, cell, scale, episodes, seed)
+        finally:
+            cell_env.close()
+
     out = {"env": env_id, "actor": str(actor_path), "episodes": episodes, "seed": seed,
-           "obs_noise_unit": "raw" if absolute else "nominal std",
-           "nominal": {"return_mean": float(returns.mean()), "return_std": float(returns.std()),
-                       "obs_std": obs_std.tolist()}, "cells": []}
+           "mode": "live" if live is not None else "in-process",
+           "obs_noise_unit": "raw" if absolute else "nominal std"}
+    if live is not None:
+        out["nominal_in_process"] = _summary(returns)
+        returns = run_cell(Perturbation())
+    out["nominal"] = {**_summary(returns), "obs_std": obs_std.tolist()}
+    out["cells"] = []
     for cell in tqdm(cells, disable=not progress, unit="cell", desc="robustness"):
-        env = make_env(env_id)  # a fresh env per cell: the delay patches its MuJoCo stepping
-        got = cell_returns(env, policy, cell, scale, episodes, seed)
-        env.close()
-        out["cells"].append({**cell.to_dict(), "return_mean": float(got.mean()), "return_std": float(got.std()),
-                             "episodes": episodes})
+        out["cells"].append({**cell.to_dict(), **_summary(run_cell(cell)), "episodes": episodes})
     return out
 
 

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import os
 
+from ddpg_ros.errors import UserInputError
+
 VARIABLE = "ROS_AUTOMATIC_DISCOVERY_RANGE"
 
 
@@ -26,3 +28,14 @@ def localhost_by_default(environ=None) -> str:
 def describe(environ=None) -> str:
     environ = os.environ if environ is None else environ
     return f"discovery {environ.get(VARIABLE, 'SUBNET')}, ROS_DOMAIN_ID {environ.get('ROS_DOMAIN_ID') or 0}"
+
+
+def default_domain() -> int:
+    """$ROS_DOMAIN_ID, else one derived from the process id (two runs rarely share it)."""
+    value = os.environ.get("ROS_DOMAIN_ID", "")
+    if not value:
+        return 1 + os.getpid() % 100
+    try:
+        return int(value)
+    except ValueError:
+        raise UserInputError(f"ROS_DOMAIN_ID must be an integer, got {value!r}") from None
