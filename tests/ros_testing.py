@@ -141,24 +141,6 @@ def assert_replayed(env_id: str, observations: list, applied: list) -> np.ndarra
     return rewards
 
 
-def random_policy_return(env_id: str, episodes: int = 10) -> float:
-    """The mean return of uniform random actions: what 'learned' must beat by a margin."""
-    import gymnasium as gym
-
-    env = gym.make(env_id)
-    env.action_space.seed(0)
-    returns = []
-    for episode in range(episodes):
-        env.reset(seed=episode)
-        total, done = 0.0, False
-        while not done:
-            _, reward, terminated, truncated, _ = env.step(env.action_space.sample())
-            total, done = total + float(reward), terminated or truncated
-        returns.append(total)
-    env.close()
-    return float(np.mean(returns))
-
-
 class Probe:
     """An rclpy node inside the test, on its own context and domain."""
 

@@ -21,7 +21,8 @@ from ddpg_ros.bags import BagWriter, load_transitions
 from ddpg_ros.checkpoint import load_policy
 from ddpg_ros.config import make_config
 from recording_support import record_loop, wait_for_log
-from ros_testing import ROOT, NodeProcess, new_domain, random_policy_return, read_json
+from ros_testing import ROOT, NodeProcess, new_domain, read_json
+from trainer.evaluation import random_policy_return
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -12,7 +12,8 @@ import pytest
 
 from ddpg_ros.checkpoint import load_policy
 from ros_testing import new_domain
-from ros_testing import ROOT, random_policy_return, ros_env
+from ros_testing import ROOT, ros_env
+from trainer.evaluation import random_policy_return
 
 pytestmark = pytest.mark.timeout(360)
 

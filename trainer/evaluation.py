@@ -29,3 +29,16 @@ def evaluate(agent, env, scaler, episodes: int, seed: int) -> np.ndarray:
     first = seed + EVAL_SEED_OFFSET
     return episode_returns(env, lambda obs: scaler.to_env(agent.act(obs, explore=False)),
                            range(first, first + episodes))
+
+
+def random_policy_return(env_id: str, episodes: int = 10) -> float:
+    """The mean return of uniform random actions on seeds 0.. (the action space seeded 0):
+    what 'learned' must beat by a margin, and the floor robustness figures are measured from."""
+    from ddpg_ros.envs import make_env
+
+    env = make_env(env_id)
+    env.action_space.seed(0)
+    try:
+        return float(episode_returns(env, lambda _: env.action_space.sample(), range(episodes)).mean())
+    finally:
+        env.close()
