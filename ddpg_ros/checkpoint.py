@@ -47,6 +47,11 @@ class PolicyMeta:
     policy_version: int = 0
     eval_return: float | None = None  # the noise-free evaluation mean it was kept for (best_actor)
 
+    @property
+    def input_dim(self) -> int:
+        """What the actor takes: the observation, and the last action where the config says so."""
+        return self.obs_dim + (self.act_dim if self.config.last_action_in_observation else 0)
+
     def to_dict(self) -> dict:
         return {
             "env_id": self.env_id, "obs_dim": self.obs_dim, "act_dim": self.act_dim,
@@ -166,7 +171,7 @@ def load_policy(path: Path):
 
     tensors, raw = _read(path, POLICY_KIND)
     meta = PolicyMeta.from_dict(raw)
-    actor = Actor(meta.obs_dim, meta.act_dim, meta.config.network)
+    actor = Actor(meta.input_dim, meta.act_dim, meta.config.network)
     _load_module(actor, tensors, "actor.", Path(path))
     return actor.eval(), meta
 
@@ -191,7 +196,7 @@ def load_training(path: Path):
     path = Path(path)
     tensors, raw = _read(path, TRAINING_KIND)
     meta = PolicyMeta.from_dict(raw)
-    agent = DDPGAgent(meta.obs_dim, meta.act_dim, meta.config)
+    agent = DDPGAgent(meta.input_dim, meta.act_dim, meta.config)
     for name, module in agent.modules().items():
         _load_module(module, tensors, f"{name}.", path)
     for name, opt in agent.optimizers().items():

@@ -62,6 +62,11 @@ class DDPGConfig:
     # TD3+BC (Fujimoto & Gu 2021): actor loss -lambda Q(s, pi(s)) + (pi(s) - a)^2 with
     # lambda = bc_alpha / mean|Q| (detached); 0 = plain. For learning from one policy's data.
     bc_alpha: float = 0.0
+    # The actor and critic see the observation followed by the last action sent, normalised
+    # (zero at an episode's start): with an actuation delay the command still in effect is part
+    # of the state, which the observation alone does not show. Every consumer of the actor
+    # composes it: envs.LastActionInObservation in-process, policy_node in the loop.
+    last_action_in_observation: bool = False
 
     def replace(self, **changes) -> "DDPGConfig":
         if "network" in changes and isinstance(changes["network"], dict):

@@ -53,3 +53,36 @@ class ActionScaler:
 
     def to_normalised(self, action: np.ndarray) -> np.ndarray:
         return (np.asarray(action, dtype=np.float64) - self._mid) / self._half_range
+
+
+class LastActionInObservation(gym.Wrapper):
+    """The observation followed by the last action given to `step`, normalised into [-1, 1]
+    (zero at an episode's start): what an actor with `config.last_action_in_observation`
+    takes. policy_node composes the same vector from the actions it sends."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        space, act_dim = env.observation_space, env.action_space.shape[0]
+        self.scaler = ActionScaler(env.action_space.low, env.action_space.high)
+        ones = np.ones(act_dim, dtype=space.dtype)
+        self.observation_space = gym.spaces.Box(np.concatenate([space.low, -ones]), np.concatenate([space.high, ones]),
+                                                dtype=space.dtype)
+        self.last = np.zeros(act_dim)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self.last = np.zeros_like(self.last)
+        return self._compose(obs), info
+
+    def step(self, action):
+        self.last = np.clip(self.scaler.to_normalised(action), -1.0, 1.0)
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return self._compose(obs), reward, terminated, truncated, info
+
+    def _compose(self, obs: np.ndarray) -> np.ndarray:
+        return np.concatenate([obs, self.last]).astype(obs.dtype)
+
+
+def env_for_actor(env: gym.Env, config) -> gym.Env:
+    """`env` as an actor trained with `config` (a DDPGConfig) sees it."""
+    return LastActionInObservation(env) if config.last_action_in_observation else env

@@ -21,7 +21,7 @@ class Policy:
         self.actor = actor.eval()
         self.meta = meta
         self.scaler = ActionScaler(meta.action_low, meta.action_high)
-        self._forward = numpy_forward(self.actor, meta.obs_dim)
+        self._forward = numpy_forward(self.actor, meta.input_dim)
         self.backend = self._forward.backend
 
     @classmethod
@@ -30,10 +30,10 @@ class Policy:
         return cls(actor, meta)
 
     def normalised_action(self, obs: np.ndarray) -> np.ndarray:
-        """The actor's output in [-1, 1]^n."""
-        if np.shape(obs) != (self.meta.obs_dim,):
+        """The actor's output in [-1, 1]^n (`obs` followed by the last action where the actor takes it)."""
+        if np.shape(obs) != (self.meta.input_dim,):
             raise ValueError(
-                f"observation has shape {np.shape(obs)}, the actor expects ({self.meta.obs_dim},)"
+                f"observation has shape {np.shape(obs)}, the actor expects ({self.meta.input_dim},)"
             )
         return self._forward(obs)
 

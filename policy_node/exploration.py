@@ -31,7 +31,7 @@ class Exploration:
                                 generator=torch.Generator().manual_seed(seed), ou_theta=ou_theta)
         self.noise.reset()  # parameter noise: the first perturbation, before the first observation
         self.backend = policy.backend  # parameter noise acts with a perturbed copy, translated alike
-        self._window = np.zeros((adapt_window, policy.meta.obs_dim), dtype=np.float32)
+        self._window = np.zeros((adapt_window, policy.meta.input_dim), dtype=np.float32)
         self._seen = 0
         self.adapt_every = adapt_every
 

@@ -86,6 +86,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
 
     def _init_statistics(self) -> None:
         self.answered = 0
+        self.last_sent, self.last_sent_episode = None, None  # the last action, for actors that take it
         self.last_observation_at: float | None = None  # monotonic
         self.stale = False
         self.stale_episodes = 0  # times the input went stale
@@ -300,9 +301,16 @@ class PolicyNode(LifecycleNodeMixin, Node):
         self.answered += 1
 
     def _act(self, obs: np.ndarray, scaler=None, episode: int = 0) -> np.ndarray:
-        """The action for `obs` in env units: the checkpoint's bounds, or `scaler`'s (an interface's)."""
+        """The action for `obs` in env units: the checkpoint's bounds, or `scaler`'s (an interface's).
+        An actor that takes its last action gets the one sent last in this episode (zero at its
+        start), as envs.LastActionInObservation composes it in training."""
         t0 = time.perf_counter()
+        if self.policy.meta.config.last_action_in_observation:
+            if episode != self.last_sent_episode or self.last_sent is None:
+                self.last_sent, self.last_sent_episode = np.zeros(self.policy.meta.act_dim), episode
+            obs = np.concatenate([obs, self.last_sent]).astype(np.float32)
         normalised = self.exploration(obs, episode)
+        self.last_sent = np.clip(normalised, -1.0, 1.0)
         action = (scaler or self.policy.scaler).to_env(normalised)
         self.inference.add(time.perf_counter() - t0)
         return action

@@ -42,10 +42,11 @@ class Reloader:
             policy = Policy.load(self.path)
             if current is not None:
                 old, new = current.meta, policy.meta
-                if (old.obs_dim, old.act_dim) != (new.obs_dim, new.act_dim):
+                if (old.obs_dim, old.act_dim, old.input_dim) != (new.obs_dim, new.act_dim, new.input_dim):
                     raise CheckpointError(
-                        f"{self.path}: new actor has obs_dim={new.obs_dim}, act_dim={new.act_dim}; "
-                        f"the running one has obs_dim={old.obs_dim}, act_dim={old.act_dim}")
+                        f"{self.path}: new actor has obs_dim={new.obs_dim}, act_dim={new.act_dim}, "
+                        f"input {new.input_dim}; the running one has obs_dim={old.obs_dim}, "
+                        f"act_dim={old.act_dim}, input {old.input_dim}")
         except CheckpointError as exc:
             self.failures += 1
             self.failed_signature = signature

@@ -91,8 +91,9 @@ def read_json(path: Path) -> dict:
     return json.loads(Path(path).read_text())
 
 
-def make_checkpoint(path: Path, env_id: str, seed: int = 0) -> Path:
-    """An untrained actor for `env_id`, saved as policy_node loads it."""
+def make_checkpoint(path: Path, env_id: str, seed: int = 0, last_action_in_observation: bool = False) -> Path:
+    """An untrained actor for `env_id`, saved as policy_node loads it (taking its last action
+    after the observation where asked)."""
     import gymnasium as gym
     import torch
 
@@ -104,9 +105,9 @@ def make_checkpoint(path: Path, env_id: str, seed: int = 0) -> Path:
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     low, high = env.action_space.low.tolist(), env.action_space.high.tolist()
     env.close()
-    cfg = make_config("modern")
+    cfg = make_config("modern", last_action_in_observation=last_action_in_observation)
     torch.manual_seed(seed)
-    actor = Actor(obs_dim, act_dim, cfg.network)
+    actor = Actor(obs_dim + (act_dim if last_action_in_observation else 0), act_dim, cfg.network)
     save_policy(path, actor, PolicyMeta(env_id, obs_dim, act_dim, low, high, cfg, step=seed))
     return path
 

@@ -122,3 +122,57 @@ def test_trainer_bags_records_its_noise_and_a_resume_keeps_it(tmp_path, trainer)
     assert changed.returncode == 2 and "--resume goes on with it" in changed.stderr, changed.stderr
     negative = trainer("bags", str(bag), "--obs-noise", "-1", "--out", str(tmp_path / "other"), "--no-progress")
     assert negative.returncode == 2 and "--obs-noise must be >= 0" in negative.stderr, negative.stderr
+
+
+def test_the_last_action_follows_the_observation_normalised_and_zero_at_each_start():
+    from ddpg_ros.envs import LastActionInObservation, make_env
+
+    env = LastActionInObservation(make_env("Pendulum-v1"))  # bounds +-2: the action 1.0 is 0.5
+    assert env.observation_space.shape == (4,)
+    first, _ = env.reset(seed=0)
+    assert first[3] == 0.0
+    after, *_ = env.step(np.array([1.0]))
+    clipped, *_ = env.step(np.array([-7.0]))
+    assert after[3] == 0.5 and clipped[3] == -1.0
+    assert env.reset(seed=1)[0][3] == 0.0
+
+
+def test_policy_node_composes_the_last_action_as_training_did(tmp_path, trainer):
+    """The same grid live (policy_node composing the vector from the actions it sends) and
+    in-process (envs.LastActionInObservation): the same returns to rounding."""
+    from ros_testing import make_checkpoint
+
+    actor = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1", last_action_in_observation=True)
+    grids = {}
+    for mode, extra in (("live", ["--live", str(tmp_path / "logs")]), ("in-process", [])):
+        result = trainer("robustness", str(actor), "--action-delay-ms", "0", "100", "--episodes", "2",
+                         "--json", str(tmp_path / f"{mode}.json"), "--plot", str(tmp_path / f"{mode}.png"),
+                         "--no-progress", *extra)
+        assert result.returncode == 0, result.stderr
+        grids[mode] = json.loads((tmp_path / f"{mode}.json").read_text())
+    for got, expected in zip(grids["live"]["cells"], grids["in-process"]["cells"]):
+        assert got["return_mean"] == pytest.approx(expected["return_mean"], rel=1e-3), (got, expected)
+
+
+def test_an_actor_trained_on_its_last_action_says_so_everywhere(tmp_path, trainer):
+    import onnxruntime
+
+    from ddpg_ros.checkpoint import load_policy
+
+    out = tmp_path / "run"
+    common = ["gym", "--env", "Pendulum-v1", "--eval-every", "200", "--eval-episodes", "1", "--learning-starts", "100",
+              "--out", str(out), "--no-progress"]
+    assert trainer(*common, "--steps", "200", "--last-action-in-observation").returncode == 0
+    actor, meta = load_policy(out / "actor.safetensors")
+    assert meta.config.last_action_in_observation and (meta.obs_dim, meta.input_dim) == (3, 4)
+    assert actor.obs_dim == 4  # what the network takes: the observation and the last action
+    assert trainer("eval", str(out / "actor.safetensors"), "--episodes", "1").returncode == 0
+    exported = trainer("export", str(out / "actor.safetensors"), "--onnx", str(tmp_path / "a.onnx"))
+    assert exported.returncode == 0, exported.stderr
+    (graph_input,) = onnxruntime.InferenceSession(str(tmp_path / "a.onnx")).get_inputs()
+    assert graph_input.shape[1] == 4
+    resumed = trainer(*common, "--steps", "400", "--resume", str(out / "checkpoint.safetensors"))
+    assert resumed.returncode == 0, resumed.stderr
+    assert load_policy(out / "actor.safetensors")[1].config.last_action_in_observation
+    bags = trainer("bags", str(tmp_path), "--resume", str(out / "checkpoint.safetensors"), "--out", str(tmp_path / "b"))
+    assert bags.returncode == 2 and "takes the last action in its observation" in bags.stderr, bags.stderr

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ddpg_ros.checkpoint import CheckpointError, load_policy, load_training
 from ddpg_ros.config import NOISE_KINDS, PRESETS, make_config
-from ddpg_ros.envs import EnvError, make_env
+from ddpg_ros.envs import EnvError, env_for_actor, make_env
 from ddpg_ros.heap import keep_freed_memory
 from ddpg_ros.run_files import CURVE_CSV, POLICY_FILE, TRAINING_FILE
 
@@ -51,12 +51,13 @@ def config_from_args(args: argparse.Namespace):
         network["batch_norm"] = args.batch_norm
     if getattr(args, "normalize_observations", False):
         network["normalize_observations"] = True
+    last_action = True if getattr(args, "last_action_in_observation", False) else None
     return make_config(
         args.preset, network=network or None, noise=args.noise, noise_sigma=args.noise_sigma,
         param_noise_delta=args.param_noise_delta, actor_lr=args.actor_lr, critic_lr=args.critic_lr,
         critic_weight_decay=args.critic_weight_decay, gamma=args.gamma, tau=args.tau,
         batch_size=args.batch_size, buffer_size=args.buffer_size, learning_starts=args.learning_starts,
-        algo=args.algo, bc_alpha=args.bc_alpha,
+        algo=args.algo, bc_alpha=args.bc_alpha, last_action_in_observation=last_action,
     )
 
 
@@ -149,6 +150,9 @@ def _bags_start(args: argparse.Namespace):
     if not args.resume:
         return None, config_from_args(args), None, {}, asked
     agent, meta, progress = load_training(args.resume)
+    if meta.config.last_action_in_observation:
+        raise CheckpointError(f"{args.resume} takes the last action in its observation; trainer bags does not "
+                              f"compose that from bags (train it with trainer gym)")
     if int(progress.get("update", 0)) >= args.updates:
         raise ValueError(f"{args.resume} is already at update {progress.get('update')}; "
                          f"--updates {args.updates} adds nothing")
@@ -260,7 +264,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
     policy = Policy(actor, meta)
     env = make_env(args.env or meta.env_id)
     check_actor_fits(args.checkpoint, meta, env)
-    returns = episode_returns(env, policy, range(args.seed, args.seed + args.episodes))
+    returns = episode_returns(env_for_actor(env, meta.config), policy, range(args.seed, args.seed + args.episodes))
     print(f"{env.spec.id}: return {np.mean(returns):.2f} +- {np.std(returns):.2f} over {args.episodes} episodes")
     return 0
 
@@ -433,6 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "d drawn uniformly from [0, D]")
     robust.add_argument("--drop-rate", type=float, default=0.0, metavar="P",
                         help="probability that a step holds the last applied action instead")
+    robust.add_argument("--last-action-in-observation", action="store_true",
+                        help="the actor sees the observation followed by its last action (the checkpoint says so: "
+                             "policy_node, trainer eval and trainer robustness compose the same)")
     _add_run_options(gym_p, Path("runs/gym"), "no progress bar")
     add_algorithm_options(gym_p)
     gym_p.set_defaults(func=cmd_gym)

@@ -67,12 +67,13 @@ def onnx_bytes(policy: EnvUnitsPolicy, meta: PolicyMeta) -> bytes:
         # torch's TorchScript exporter is deprecated for torch.export's, which needs onnxscript
         # and gives nothing more for a feed-forward network.
         warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(policy, (torch.zeros(1, meta.obs_dim),), buffer, dynamo=False, opset_version=OPSET,
+        torch.onnx.export(policy, (torch.zeros(1, meta.input_dim),), buffer, dynamo=False, opset_version=OPSET,
                           input_names=["observation"], output_names=["action"],
                           dynamic_axes={"observation": {0: "batch"}, "action": {0: "batch"}})
     model = onnx.load_from_string(buffer.getvalue())
     onnx.checker.check_model(model)
     description = {"env_id": meta.env_id, "obs_dim": meta.obs_dim, "act_dim": meta.act_dim,
+                   "last_action_in_observation": meta.config.last_action_in_observation,
                    "action_low": meta.action_low, "action_high": meta.action_high, "step": meta.step}
     onnx.helper.set_model_props(model, {"ddpg_ros": json.dumps(description)})
     return model.SerializeToString()
@@ -94,7 +95,7 @@ def export_onnx(checkpoint: Path, out: Path, samples: int = 1000, seed: int = 0)
     actor, meta = load_policy(checkpoint)
     policy = EnvUnitsPolicy(actor, meta)
     graph = onnx_bytes(policy, meta)
-    difference = largest_difference(graph, policy, meta.obs_dim, samples, seed)
+    difference = largest_difference(graph, policy, meta.input_dim, samples, seed)
     if not difference <= TOLERANCE:
         raise ExportError(f"the ONNX graph's actions differ from the actor's by {difference:.3g} "
                           f"(at most {TOLERANCE:g} allowed); {out} not written")

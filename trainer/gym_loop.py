@@ -21,7 +21,7 @@ from tqdm import tqdm
 from ddpg_ros.agent import DDPGAgent
 from ddpg_ros.checkpoint import PolicyMeta, save_policy, save_training
 from ddpg_ros.config import DDPGConfig
-from ddpg_ros.envs import ActionScaler, make_env
+from ddpg_ros.envs import ActionScaler, env_for_actor, make_env
 from ddpg_ros.replay import ReplayBuffer
 from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
 from trainer.curve import LearningCurve
@@ -61,8 +61,10 @@ class EpisodeTally:
 
 
 def policy_meta(env, env_id: str, config: DDPGConfig, step: int, version: int) -> PolicyMeta:
+    """The policy file's description of an actor for `env` (its own observation: the base
+    env's, whatever the wrappers the training saw it through)."""
     return PolicyMeta(
-        env_id=env_id, obs_dim=env.observation_space.shape[0], act_dim=env.action_space.shape[0],
+        env_id=env_id, obs_dim=env.unwrapped.observation_space.shape[0], act_dim=env.action_space.shape[0],
         action_low=env.action_space.low.tolist(), action_high=env.action_space.high.tolist(),
         config=config, step=step, policy_version=version,
     )
@@ -79,7 +81,8 @@ class GymRun:
         self.env = make_env(env_id, seed=seed)
         if perturbation.active:  # noise in units of the running std of what the env shows
             self.env = PerturbedEnv(self.env, perturbation, obs_scale=None, seed=seed)
-        self.eval_env = make_env(env_id)
+        self.env = env_for_actor(self.env, config)
+        self.eval_env = env_for_actor(make_env(env_id), config)
         obs_dim, self.act_dim = self.env.observation_space.shape[0], self.env.action_space.shape[0]
         self.scaler = ActionScaler(self.env.action_space.low, self.env.action_space.high)
         resumed = agent is not None

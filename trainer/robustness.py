@@ -10,6 +10,7 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
+from ddpg_ros.envs import env_for_actor
 from trainer.evaluation import episode_returns
 from ddpg_ros.perturbation import Perturbation, PerturbedEnv
 
@@ -48,8 +49,9 @@ def nominal(env: gym.Env, policy, episodes: int, seed: int) -> tuple[np.ndarray,
 def cell_returns(env: gym.Env, policy, perturbation: Perturbation, obs_scale: np.ndarray,
                  episodes: int, seed: int) -> np.ndarray:
     """The returns of the same episode seeds as the nominal ones, perturbed (noise and drops
-    drawn from `seed`: every cell sees the same random numbers)."""
-    perturbed = PerturbedEnv(env, perturbation, obs_scale, seed)
+    drawn from `seed`: every cell sees the same random numbers). The last action, where the
+    actor takes it, is composed outside the perturbation: the actor knows what it sent."""
+    perturbed = env_for_actor(PerturbedEnv(env, perturbation, obs_scale, seed), policy.meta.config)
     return episode_returns(perturbed, policy, range(seed, seed + episodes))
 
 
@@ -68,7 +70,8 @@ def run_grid(policy, actor_path, env_id: str, cells: list[Perturbation], episode
     from ddpg_ros.envs import make_env
 
     env = make_env(env_id)
-    returns, obs_std = nominal(env, policy, episodes, seed)
+    returns, obs_std = nominal(env_for_actor(env, policy.meta.config), policy, episodes, seed)
+    obs_std = obs_std[:policy.meta.obs_dim]  # the observation's own dimensions, not the last action's
     env.close()
     scale = np.ones_like(obs_std) if absolute else np.maximum(obs_std, 1e-8)
 
