@@ -1,8 +1,10 @@
 """How much delay and sensor noise a trained actor survives, nominal- against robust-trained.
 
-For each env: two `trainer gym` runs side by side with the same seed and steps, one nominal
-and one under robust training (--obs-noise, --action-delay-ms: a delay drawn per episode),
-then `trainer robustness` on each run's best actor over the same grid. Written to
+For each env: three `trainer gym` runs side by side with the same seed and steps: nominal,
+robust (--obs-noise, --action-delay-ms: a delay drawn per episode), and robust with the last
+action in the observation (--last-action-in-observation: the command still in effect during a
+delay is then part of what the actor sees); then `trainer robustness` on each run's best actor
+over the same grid. Written to
 docs/benchmarks/robustness-<env>.json and .png, with the headline figures: the return at
 nominal, at one control period of delay and at noise 0.1 and 0.3, and the largest delay and
 noise at which an actor keeps 90 % of its return above a random policy's (returns can be
@@ -38,19 +40,21 @@ SETUPS = {
 }
 
 
-def train_both(env_id: str, setup: dict, out: Path, seed: int, threads: int) -> dict[str, Path]:
-    """Both runs at once (one torch thread each); their folders."""
-    runs = {"nominal": out / "nominal", "robust": out / "robust"}
+def train_all(env_id: str, setup: dict, out: Path, seed: int, threads: int) -> dict[str, Path]:
+    """The three runs at once (one torch thread each); their folders."""
+    options = {"nominal": [], "robust": setup["train"],
+               "robust+last action": [*setup["train"], "--last-action-in-observation"]}
+    runs = {name: out / name.replace(" ", "_").replace("+", "_") for name in options}
     procs = []
     for name, run in runs.items():
-        extra = setup["train"] if name == "robust" else []
+        extra = options[name]
         cmd = [*TRAINER, "gym", "--env", env_id, "--steps", str(setup["steps"]), "--seed", str(seed),
                "--threads", str(threads), "--out", str(run), "--overwrite", "--no-progress", *extra]
         print(" ".join(cmd[2:]), flush=True)
-        procs.append(subprocess.Popen(cmd, cwd=ROOT, stdout=open(out / f"{name}.log", "w"), stderr=subprocess.STDOUT))
+        procs.append(subprocess.Popen(cmd, cwd=ROOT, stdout=open(run.with_suffix(".log"), "w"), stderr=subprocess.STDOUT))
     for p, name in zip(procs, runs):
         if p.wait() != 0:
-            sys.exit(f"{name} training failed: see {out / f'{name}.log'}")
+            sys.exit(f"{name} training failed: see {runs[name].with_suffix('.log')}")
     return runs
 
 
@@ -115,6 +119,7 @@ def plot(env_id: str, results: dict, random: float, png: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--envs", nargs="+", default=list(SETUPS), choices=list(SETUPS))
+    parser.add_argument("--steps", type=int, help="training steps (default: the env's, in SETUPS)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--episodes", type=int, default=10, help="episodes per grid cell")
     parser.add_argument("--threads", type=int, default=1, help="torch threads per training run")
@@ -122,9 +127,9 @@ def main() -> None:
     parser.add_argument("--docs", type=Path, default=ROOT / "docs" / "benchmarks")
     args = parser.parse_args()
     for env_id in args.envs:
-        setup, out = SETUPS[env_id], args.out / env_id
+        setup, out = {**SETUPS[env_id], **({"steps": args.steps} if args.steps else {})}, args.out / env_id
         out.mkdir(parents=True, exist_ok=True)
-        runs = train_both(env_id, setup, out, args.seed, args.threads)
+        runs = train_all(env_id, setup, out, args.seed, args.threads)
         results = {name: grid(run, setup, args.episodes) for name, run in runs.items()}
         random = random_policy_return(env_id, args.episodes)
         period_ms = float(make_env(env_id).unwrapped.dt) * 1e3
@@ -132,13 +137,13 @@ def main() -> None:
         record = {"env": env_id, "seed": args.seed, "steps": setup["steps"], "robust_training": setup["train"],
                   "random_policy_return": random, "headline": summary, "grids": results,
                   "command": f"python benchmarks/robustness.py --envs {env_id} --seed {args.seed} "
-                             f"--episodes {args.episodes}"}
+                             f"--episodes {args.episodes} --steps {setup['steps']}"}
         stem = args.docs / f"robustness-{env_id.split('-')[0].lower()}"
         stem.with_suffix(".json").write_text(json.dumps(record, indent=2) + "\n")
         plot(env_id, results, random, stem.with_suffix(".png"))
         print(f"\n{env_id} (random policy {random:.1f}):")
         for name, figures in summary.items():
-            print(f"  {name:>8}: " + ", ".join(f"{k} {v:.1f}" for k, v in figures.items()))
+            print(f"  {name:>18}: " + ", ".join(f"{k} {v:.1f}" for k, v in figures.items()))
         print(f"wrote {stem}.json and .png", flush=True)
 
 
