@@ -93,11 +93,10 @@ class SimNode(Node):
 
     def _take_parameters(self, params: NodeParameters) -> None:
         """The start-up values, as attributes the hot path reads directly."""
-        for name in ("env_id", "seed", "seed_every_episode", "mode", "action_timeout", "fallback", "max_episode_steps", "drop_rate",
-                     "publish_joint_states", "publish_clock", "max_steps", "max_episodes", "wait_for_policy",
-                     "wait_for_recorder",
-                     "min_subscribers", "diagnostics_period", "stats_file", "latency_file", "stats_window",
-                     "lean_wait", "housekeeping_period"):
+        for name in ("env_id", "seed", "seed_every_episode", "mode", "action_timeout", "fallback",
+                     "max_episode_steps", "drop_rate", "publish_joint_states", "publish_clock", "max_steps",
+                     "max_episodes", "wait_for_policy", "wait_for_recorder", "min_subscribers", "diagnostics_period",
+                     "stats_file", "latency_file", "stats_window", "lean_wait", "housekeeping_period"):
             setattr(self, name, params[name])
         self.gc_control = GcControl(params["gc_in_slack"])
         self.drop_rng = np.random.default_rng(self.seed)
@@ -304,8 +303,8 @@ class SimNode(Node):
         self.step_in_episode = 0
         self.episode_return = 0.0
         self.reset_requested = False
-        first = self.episode == 0
-        obs, _ = self.env.reset(seed=self.seed + self.episode if self.seed_every_episode or first else None)
+        seeded = self.seed_every_episode or self.episode == 0
+        obs, _ = self.env.reset(seed=self.seed + self.episode if seeded else None)
         self._publish(obs, 0.0, False, False)
 
     def _tick(self) -> None:

@@ -33,12 +33,12 @@ from ddpg_ros.checkpoint import save_policy, save_training
 from ddpg_ros.config import DDPGConfig
 from ddpg_ros.envs import ActionScaler, make_env
 from ddpg_ros.errors import UserInputError
+from ddpg_ros.perturbation import TrainingPerturbation
 from ddpg_ros.replay import ReplayBuffer, ReplaySample
 from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, STATS_CSV, TRAINING_FILE
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate
 from trainer.gym_loop import policy_meta
-from ddpg_ros.perturbation import TrainingPerturbation
 from trainer.run_record import RunRecord
 
 STATS_FIELDS = ("update", "transitions", "critic_loss", "actor_loss", "q_mean", "updates_per_s", "wall_s")

@@ -22,11 +22,11 @@ from ddpg_ros.agent import DDPGAgent
 from ddpg_ros.checkpoint import PolicyMeta, save_policy, save_training
 from ddpg_ros.config import DDPGConfig
 from ddpg_ros.envs import ActionScaler, env_for_actor, make_env
+from ddpg_ros.perturbation import PerturbedEnv, TrainingPerturbation
 from ddpg_ros.replay import ReplayBuffer
 from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate
-from ddpg_ros.perturbation import PerturbedEnv, TrainingPerturbation
 from trainer.run_record import RunRecord
 
 TRAIN_SCALARS_EVERY = 1000  # steps; reading the losses back costs a few microseconds
