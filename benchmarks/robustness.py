@@ -58,14 +58,19 @@ def train_all(env_id: str, setup: dict, out: Path, seed: int, threads: int) -> d
     return runs
 
 
-def grid(run: Path, setup: dict, episodes: int) -> dict:
-    actor, out = run / "best_actor.safetensors", run / "robustness.json"
-    cmd = [*TRAINER, "robustness", str(actor), "--obs-noise", *map(str, setup["noises"]),
-           "--action-delay-ms", *map(str, setup["delays"]), "--episodes", str(episodes),
-           "--json", str(out), "--plot", str(run / "robustness.png"), "--no-progress"]
-    print(" ".join(cmd[2:]), flush=True)
-    subprocess.run(cmd, cwd=ROOT, check=True, stdout=subprocess.DEVNULL)
-    return json.loads(out.read_text())
+def grids(runs: dict[str, Path], setup: dict, episodes: int) -> dict[str, dict]:
+    """`trainer robustness` on each run's best actor, all at once; their results."""
+    procs = {}
+    for name, run in runs.items():
+        cmd = [*TRAINER, "robustness", str(run / "best_actor.safetensors"), "--obs-noise", *map(str, setup["noises"]),
+               "--action-delay-ms", *map(str, setup["delays"]), "--episodes", str(episodes),
+               "--json", str(run / "robustness.json"), "--plot", str(run / "robustness.png"), "--no-progress"]
+        print(" ".join(cmd[2:]), flush=True)
+        procs[name] = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL)
+    for name, proc in procs.items():
+        if proc.wait() != 0:
+            sys.exit(f"trainer robustness failed on {runs[name]}")
+    return {name: json.loads((run / "robustness.json").read_text()) for name, run in runs.items()}
 
 
 def at(result: dict, noise: float, delay: float) -> float:
@@ -130,7 +135,7 @@ def main() -> None:
         setup, out = {**SETUPS[env_id], **({"steps": args.steps} if args.steps else {})}, args.out / env_id
         out.mkdir(parents=True, exist_ok=True)
         runs = train_all(env_id, setup, out, args.seed, args.threads)
-        results = {name: grid(run, setup, args.episodes) for name, run in runs.items()}
+        results = grids(runs, setup, args.episodes)
         random = random_policy_return(env_id, args.episodes)
         period_ms = float(make_env(env_id).unwrapped.dt) * 1e3
         summary = {name: headline(r, random, period_ms) for name, r in results.items()}
