@@ -33,7 +33,7 @@ KEEP = 0.9
 # steps of 50 ms). The robust runs train with delays up to two control periods and noise 0.2
 # of the observations' std: beyond the grid's middle, short of its ends.
 SETUPS = {
-    "Pendulum-v1": {"steps": 20_000, "train": ["--obs-noise", "0.2", "--action-delay-ms", "100"],
+    "Pendulum-v1": {"steps": 20_000, "train": ["--obs-noise", "0.1", "--action-delay-ms", "50"],
                     "delays": [0, 50, 100, 150, 200], "noises": [0, 0.1, 0.2, 0.3, 0.5]},
     "HalfCheetah-v5": {"steps": 100_000, "train": ["--obs-noise", "0.2", "--action-delay-ms", "100"],
                        "delays": [0, 10, 20, 30, 50, 75, 100, 150], "noises": [0, 0.1, 0.2, 0.3, 0.5]},
