@@ -28,31 +28,42 @@ ROOT = Path(__file__).resolve().parents[1]
 TRAINER = [sys.executable, "-m", "trainer.cli"]
 KEEP = 0.9
 
-# Per env: training steps, the robust run's training perturbation, the grid. Delays: HalfCheetah
+# Per env: training steps, the robust runs' training perturbation, the grid. Delays: HalfCheetah
 # steps its 5 substeps of 10 ms, so 10 ms is the resolution; Pendulum has no substeps (whole
-# steps of 50 ms). The robust runs train with delays up to two control periods and noise 0.2
-# of the observations' std: beyond the grid's middle, short of its ends.
+# steps of 50 ms). The robust runs train with noise 0.1 of the observations' std and a delay up
+# to one control period (50 ms). Twice that (noise 0.2, delays up to 100 ms) did not learn
+# within the nominal budget: Pendulum -633 against the nominal -134 at 20k steps, HalfCheetah
+# -411 against 1307 at 55k.
 SETUPS = {
     "Pendulum-v1": {"steps": 20_000, "train": ["--obs-noise", "0.1", "--action-delay-ms", "50"],
                     "delays": [0, 50, 100, 150, 200], "noises": [0, 0.1, 0.2, 0.3, 0.5]},
-    "HalfCheetah-v5": {"steps": 100_000, "train": ["--obs-noise", "0.2", "--action-delay-ms", "100"],
+    "HalfCheetah-v5": {"steps": 100_000, "train": ["--obs-noise", "0.1", "--action-delay-ms", "50"],
                        "delays": [0, 10, 20, 30, 50, 75, 100, 150], "noises": [0, 0.1, 0.2, 0.3, 0.5]},
 }
 
 
-def train_all(env_id: str, setup: dict, out: Path, seed: int, threads: int) -> dict[str, Path]:
-    """The three runs at once (one torch thread each); their folders."""
+def finished(run: Path, steps: int) -> bool:
+    summary = run / "summary.json"
+    return summary.exists() and json.loads(summary.read_text()).get("steps") == steps
+
+
+def train_all(env_id: str, setup: dict, out: Path, seed: int, threads: int, keep: bool) -> dict[str, Path]:
+    """The three runs at once (one torch thread each; with `keep`, not those already finished);
+    their folders."""
     options = {"nominal": [], "robust": setup["train"],
                "robust+last action": [*setup["train"], "--last-action-in-observation"]}
     runs = {name: out / name.replace(" ", "_").replace("+", "_") for name in options}
     procs = []
     for name, run in runs.items():
+        if keep and finished(run, setup["steps"]):
+            print(f"{name}: kept {run}", flush=True)
+            continue
         extra = options[name]
         cmd = [*TRAINER, "gym", "--env", env_id, "--steps", str(setup["steps"]), "--seed", str(seed),
                "--threads", str(threads), "--out", str(run), "--overwrite", "--no-progress", *extra]
         print(" ".join(cmd[2:]), flush=True)
-        procs.append(subprocess.Popen(cmd, cwd=ROOT, stdout=open(run.with_suffix(".log"), "w"), stderr=subprocess.STDOUT))
-    for p, name in zip(procs, runs):
+        procs.append((name, subprocess.Popen(cmd, cwd=ROOT, stdout=open(run.with_suffix(".log"), "w"), stderr=subprocess.STDOUT)))
+    for name, p in procs:
         if p.wait() != 0:
             sys.exit(f"{name} training failed: see {runs[name].with_suffix('.log')}")
     return runs
@@ -130,11 +141,13 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch threads per training run")
     parser.add_argument("--out", type=Path, default=Path("runs/robustness"))
     parser.add_argument("--docs", type=Path, default=ROOT / "docs" / "benchmarks")
+    parser.add_argument("--keep-finished", action="store_true",
+                        help="do not retrain a run whose folder already holds its finished summary")
     args = parser.parse_args()
     for env_id in args.envs:
         setup, out = {**SETUPS[env_id], **({"steps": args.steps} if args.steps else {})}, args.out / env_id
         out.mkdir(parents=True, exist_ok=True)
-        runs = train_all(env_id, setup, out, args.seed, args.threads)
+        runs = train_all(env_id, setup, out, args.seed, args.threads, args.keep_finished)
         results = grids(runs, setup, args.episodes)
         random = random_policy_return(env_id, args.episodes)
         period_ms = float(make_env(env_id).unwrapped.dt) * 1e3
