@@ -512,7 +512,8 @@ class SimNode(Node):
         s = self.statistics()
         self.get_logger().info(
             f"stopped after {s['steps']} steps, {s['episodes']} episodes: rate {s['achieved_rate_hz']:.2f} Hz, "
-            f"misses {s['deadline_misses']}, rejected {s['rejected']}, latency ms {s['latency_ms']}")
+            f"misses {s['deadline_misses']}" + (f", dropped {s['dropped']}" if s["dropped"] else "")
+            + f", rejected {s['rejected']}, latency ms {s['latency_ms']}")
         self.env.close()
 
 
