@@ -306,7 +306,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
         start), as envs.LastActionInObservation composes it in training."""
         t0 = time.perf_counter()
         if self.policy.meta.config.last_action_in_observation:
-            if episode != self.last_sent_episode or self.last_sent is None:
+            if episode != self.last_sent_episode:
                 self.last_sent, self.last_sent_episode = np.zeros(self.policy.meta.act_dim), episode
             obs = np.concatenate([obs, self.last_sent]).astype(np.float32)
         normalised = self.exploration(obs, episode)

@@ -131,6 +131,18 @@ def replay_physics(env_id: str, actions: list, seed: int = 0) -> tuple[np.ndarra
     return np.array(observations), np.array(rewards)
 
 
+def live_and_in_process_grids(trainer, actor: Path, out: Path, *grid_args: str) -> tuple[dict, dict]:
+    """`trainer robustness ACTOR GRID_ARGS` run live (its node logs in out/logs) and in-process:
+    the two JSON results."""
+    grids = {}
+    for mode, extra in (("live", ["--live", str(out / "logs")]), ("in-process", [])):
+        result = trainer("robustness", str(actor), *grid_args, "--json", str(out / f"{mode}.json"),
+                         "--plot", str(out / f"{mode}.png"), "--no-progress", *extra)
+        assert result.returncode == 0, result.stderr
+        grids[mode] = json.loads((out / f"{mode}.json").read_text())
+    return grids["live"], grids["in-process"]
+
+
 def assert_replayed(env_id: str, observations: list, applied: list) -> np.ndarray:
     """The published `observations` (messages with .observation, from reset on) must be the
     replayed physics of `applied` (replay_physics) to float32 precision; the replay's rewards."""

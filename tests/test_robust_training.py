@@ -140,17 +140,12 @@ def test_the_last_action_follows_the_observation_normalised_and_zero_at_each_sta
 def test_policy_node_composes_the_last_action_as_training_did(tmp_path, trainer):
     """The same grid live (policy_node composing the vector from the actions it sends) and
     in-process (envs.LastActionInObservation): the same returns to rounding."""
-    from ros_testing import make_checkpoint
+    from ros_testing import live_and_in_process_grids, make_checkpoint
 
     actor = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1", last_action_in_observation=True)
-    grids = {}
-    for mode, extra in (("live", ["--live", str(tmp_path / "logs")]), ("in-process", [])):
-        result = trainer("robustness", str(actor), "--action-delay-ms", "0", "100", "--episodes", "2",
-                         "--json", str(tmp_path / f"{mode}.json"), "--plot", str(tmp_path / f"{mode}.png"),
-                         "--no-progress", *extra)
-        assert result.returncode == 0, result.stderr
-        grids[mode] = json.loads((tmp_path / f"{mode}.json").read_text())
-    for got, expected in zip(grids["live"]["cells"], grids["in-process"]["cells"]):
+    live, in_process = live_and_in_process_grids(trainer, actor, tmp_path, "--action-delay-ms", "0", "100",
+                                                 "--episodes", "2")
+    for got, expected in zip(live["cells"], in_process["cells"]):
         assert got["return_mean"] == pytest.approx(expected["return_mean"], rel=1e-3), (got, expected)
 
 

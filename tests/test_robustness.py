@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from ros_testing import make_checkpoint
+from ros_testing import live_and_in_process_grids, make_checkpoint
 from ddpg_ros.perturbation import PerturbedEnv, Perturbation
 
 ACTIONS = np.random.default_rng(0).uniform(-1, 1, (30, 6))  # HalfCheetah-v5: dt 50 ms = 5 substeps of 10 ms
@@ -102,15 +102,10 @@ def test_live_cells_through_sim_node_and_policy_node_are_the_in_process_ones(tmp
     what the loop adds (float32 messages) must not change a return beyond rounding. Drops are
     drawn by sim_node's own generator, so that cell is compared only with the nominal one."""
     actor = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
-    grids = {}
-    for mode, extra in (("live", ["--live", str(tmp_path / "logs")]), ("in-process", [])):
-        result = trainer("robustness", str(actor), "--obs-noise", "0", "0.3", "--action-delay-ms", "0", "100",
-                         "--episodes", "2", "--json", str(tmp_path / f"{mode}.json"),
-                         "--plot", str(tmp_path / f"{mode}.png"), "--no-progress", *extra)
-        assert result.returncode == 0, result.stderr
-        grids[mode] = json.loads((tmp_path / f"{mode}.json").read_text())
-    live, in_process = grids["live"], grids["in-process"]
+    live, in_process = live_and_in_process_grids(trainer, actor, tmp_path, "--obs-noise", "0", "0.3",
+                                                 "--action-delay-ms", "0", "100", "--episodes", "2")
     assert live["mode"] == "live" and in_process["mode"] == "in-process"
+    assert live["deadline_misses"] == 0 and "deadline_misses" not in in_process  # a 5 s timeout, an idle policy
     assert live["nominal_in_process"]["return_mean"] == in_process["nominal"]["return_mean"]
     assert live["nominal"]["return_mean"] == pytest.approx(in_process["nominal"]["return_mean"], rel=1e-3)
     for got, expected in zip(live["cells"], in_process["cells"]):

@@ -311,7 +311,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     cells = [Perturbation(n, d, p) for n, d, p in itertools.product(args.obs_noise, args.action_delay_ms, args.drop_rate)]
     live = None
     if args.live is not None:
-        from trainer.robustness_live import LiveLoop
+        from trainer.robustness_live import ACTION_TIMEOUT_S, LiveLoop
 
         live = LiveLoop(args.actor, env_id, args.episodes, args.seed, args.live, episode_steps)
     result = run_grid(Policy(actor, meta), args.actor, env_id, cells, args.episodes, args.seed,
@@ -324,6 +324,9 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     for c in result["cells"]:
         print(f"  noise {c['obs_noise']:<6g} delay {c['action_delay_ms']:>6g} ms  drop {c['drop_rate']:<5g}  "
               f"return {c['return_mean']:9.1f} +- {c['return_std']:.1f}")
+    if live is not None and result["deadline_misses"]:
+        print(f"warning: {result['deadline_misses']} live steps missed the {ACTION_TIMEOUT_S:g} s action timeout "
+              f"and held the last action; see the logs in {args.live}")
     print(f"wrote {args.json} and {args.plot}")
     return 0
 

@@ -94,6 +94,8 @@ def run_grid(policy, actor_path, env_id: str, cells: list[Perturbation], episode
     out["cells"] = []
     for cell in tqdm(cells, disable=not progress, unit="cell", desc="robustness"):
         out["cells"].append({**cell.to_dict(), **_summary(run_cell(cell)), "episodes": episodes})
+    if live is not None:  # steps that waited out the 5 s action timeout: the machine's, not the cell's
+        out["deadline_misses"] = live.misses
     return out
 
 
