@@ -3,7 +3,7 @@
 SHELL := /bin/bash
 VENV := .venv
 STAMP := $(VENV)/.setup-done
-SETUP_INPUTS := pyproject.toml $(wildcard scripts/*.sh) $(wildcard msgs_schema/*.* msgs_schema/msg/*.msg)
+SETUP_INPUTS := pyproject.toml $(wildcard scripts/*.sh) $(wildcard ddpg_ros_msgs/*.* ddpg_ros_msgs/msg/*.msg)
 PYTEST_ARGS ?=
 
 .PHONY: setup test demo clean

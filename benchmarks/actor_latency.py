@@ -1,7 +1,7 @@
 """Actor inference latency: one observation at a time, numpy views against torch and onnxruntime.
 
 The design's goal: p99 under 50 us for the 256-256 actor on policy_node's single-threaded
-path. Both backends of ddpg_ros.fast_actor.numpy_forward, and the graph `trainer export
+path. Both backends of ddpg_ros.ddpg.fast_actor.numpy_forward, and the graph `trainer export
 --onnx` writes run under onnxruntime (one thread), run here one after the other on the same
 module (an untrained actor, HalfCheetah-v5's sizes by default), in two regimes:
   hot     back-to-back calls: the cost of the arithmetic and the dispatch;
@@ -23,9 +23,9 @@ import time
 import numpy as np
 import torch
 
-from ddpg_ros.config import PRESETS, make_config
-from ddpg_ros.fast_actor import NumpyActor, TorchActor
-from ddpg_ros.networks import Actor
+from ddpg_ros.ddpg.config import PRESETS, make_config
+from ddpg_ros.ddpg.fast_actor import NumpyActor, TorchActor
+from ddpg_ros.ddpg.networks import Actor
 from ddpg_ros.ros.stats import Samples
 
 
@@ -34,7 +34,7 @@ def onnxruntime_forward(actor: Actor, obs_dim: int, act_dim: int):
     one thread: what a C++ controller would run, called from Python one observation at a time."""
     import onnxruntime
 
-    from ddpg_ros.checkpoint import PolicyMeta
+    from ddpg_ros.ddpg.checkpoint import PolicyMeta
     from trainer.export import EnvUnitsPolicy, onnx_bytes
 
     meta = PolicyMeta("benchmark", obs_dim, act_dim, [-1.0] * act_dim, [1.0] * act_dim, make_config("modern"))

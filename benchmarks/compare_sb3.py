@@ -24,11 +24,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ddpg_ros.agent import DDPGAgent
-from ddpg_ros.config import make_config
+from ddpg_ros.ddpg.agent import DDPGAgent
+from ddpg_ros.ddpg.config import make_config
 from ddpg_ros.envs import make_env
-from ddpg_ros.heap import keep_freed_memory
-from ddpg_ros.replay import ReplayBuffer
+from ddpg_ros.malloc_tuning import keep_freed_memory
+from ddpg_ros.ddpg.replay import ReplayBuffer
 from trainer.evaluation import EVAL_SEED_OFFSET, episode_returns
 from trainer.gym_loop import train_gym
 
@@ -173,7 +173,7 @@ def main() -> None:
 
     if args.threads:
         torch.set_num_threads(args.threads)
-    # The trainer's malloc tuning (ddpg_ros.heap), for both implementations alike: this
+    # The trainer's malloc tuning (ddpg_ros.malloc_tuning), for both implementations alike: this
     # compares the code of the two, not their allocators.
     keep_freed_memory()
     config = make_config("modern", noise="gaussian", noise_sigma=0.1, learning_starts=args.learning_starts)

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import torch
 
-from ddpg_ros.config import make_config
-from ddpg_ros.heap import keep_freed_memory
+from ddpg_ros.ddpg.config import make_config
+from ddpg_ros.malloc_tuning import keep_freed_memory
 from ddpg_ros.run_files import CURVE_CSV, SUMMARY_JSON
 from trainer.gym_loop import train_gym
 

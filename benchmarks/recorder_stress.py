@@ -44,12 +44,12 @@ def publisher(rate: float, seconds: float, subscribers: int, report: Path) -> in
     import rclpy
     from ddpg_ros_msgs.msg import Action, Observation
 
-    from ddpg_ros.ros import names, qos
+    from ddpg_ros.ros import names, loop_qos
 
     rclpy.init()
     node = rclpy.create_node("stress_publisher")
-    obs_pub = node.create_publisher(Observation, names.OBSERVATION, qos.STREAM_PUBLISHER)
-    act_pub = node.create_publisher(Action, names.ACTION, qos.STREAM_PUBLISHER)
+    obs_pub = node.create_publisher(Observation, names.OBSERVATION, loop_qos.STREAM_PUBLISHER)
+    act_pub = node.create_publisher(Action, names.ACTION, loop_qos.STREAM_PUBLISHER)
     end = time.monotonic() + 30
     while obs_pub.get_subscription_count() < subscribers or act_pub.get_subscription_count() < subscribers:
         if time.monotonic() > end:

@@ -46,7 +46,7 @@ def run_loop(work: Path, face: str, checkpoint: Path, env_id: str, episodes: int
 
 def trainer_eval(checkpoint: Path, env_id: str, episodes: int, seed: int) -> list[float]:
     from ddpg_ros.envs import make_env
-    from ddpg_ros.policy import Policy
+    from ddpg_ros.ddpg.policy import Policy
     from trainer.evaluation import episode_returns
 
     env = make_env(env_id)
@@ -65,7 +65,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--domain", type=int, default=os.getpid() % 100 + 1)
     args = parser.parse_args()
-    from ddpg_ros.checkpoint import load_policy
+    from ddpg_ros.ddpg.checkpoint import load_policy
 
     env_id = args.env or load_policy(args.checkpoint)[1].env_id
     rows = {"trainer eval": trainer_eval(args.checkpoint, env_id, args.episodes, args.seed)}

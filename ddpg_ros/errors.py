@@ -8,3 +8,7 @@ message on one line and exit with status 2, never a traceback; anything else is 
 
 class UserInputError(ValueError):
     """Input the user gave that cannot be used; the message says which and why."""
+
+
+class ConfigError(UserInputError):
+    """A parameter value a node cannot run with; the message says which and why."""

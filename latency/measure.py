@@ -29,10 +29,10 @@ def make_actor(path: Path, env_id: str) -> Path:
     """An untrained actor of the modern preset (256-256) for `env_id`: the compute of a trained one."""
     import torch
 
-    from ddpg_ros.checkpoint import PolicyMeta, save_policy
-    from ddpg_ros.config import make_config
+    from ddpg_ros.ddpg.checkpoint import PolicyMeta, save_policy
+    from ddpg_ros.ddpg.config import make_config
     from ddpg_ros.envs import make_env
-    from ddpg_ros.networks import Actor
+    from ddpg_ros.ddpg.networks import Actor
 
     env = make_env(env_id)
     try:

@@ -24,7 +24,7 @@ import rclpy
 from ddpg_ros_msgs.msg import Action, Observation
 
 from ddpg_ros.atomic import atomic_write_text
-from ddpg_ros.ros import qos
+from ddpg_ros.ros import loop_qos
 from ddpg_ros.ros.lean import GcControl, LeanWait
 from ddpg_ros.ros.node_main import init_without_signal_handlers
 from ddpg_ros.ros.scheduling import realtime_priority_from_env
@@ -45,7 +45,7 @@ def _matched(pub, sub, timeout: float, stop) -> bool:
 
 def echo(args, stop) -> int:
     node = rclpy.create_node("latency_floor_echo")
-    pub = node.create_publisher(Action, PONG, qos.STREAM_PUBLISHER)
+    pub = node.create_publisher(Action, PONG, loop_qos.STREAM_PUBLISHER)
     act_dim = args.act_dim
 
     def on_ping(msg: Observation) -> None:
@@ -56,7 +56,7 @@ def echo(args, stop) -> int:
         out.action = np.frombuffer(msg.observation, dtype=np.float32)[:act_dim].tolist()
         pub.publish(out)
 
-    sub = node.create_subscription(Observation, PING, on_ping, qos.CONTROL_SUBSCRIBER)
+    sub = node.create_subscription(Observation, PING, on_ping, loop_qos.CONTROL_SUBSCRIBER)
     lean = LeanWait(node.context, [sub])
     gc_control = GcControl()
     gc_control.start()
@@ -75,8 +75,8 @@ class Pinger:
 
     def __init__(self, node, args):
         self.node, self.args = node, args
-        self.pub = node.create_publisher(Observation, PING, qos.STREAM_PUBLISHER)
-        self.sub = node.create_subscription(Action, PONG, self._on_pong, qos.CONTROL_SUBSCRIBER)
+        self.pub = node.create_publisher(Observation, PING, loop_qos.STREAM_PUBLISHER)
+        self.sub = node.create_subscription(Action, PONG, self._on_pong, loop_qos.CONTROL_SUBSCRIBER)
         self.samples = np.full(args.steps, np.nan)
         self.step, self.sent, self.late = -1, 0.0, 0
 

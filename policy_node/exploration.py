@@ -2,7 +2,7 @@
 
 All noise acts in the actor's normalised action space [-1, 1]^n (as in training), and the
 result is clipped back into it before scaling to the env's bounds. Every kind follows
-ddpg_ros.noise.ExplorationNoise; parameter noise adapts its scale on the most recent
+ddpg_ros.ddpg.noise.ExplorationNoise; parameter noise adapts its scale on the most recent
 observations, which this keeps in a window (there is no replay buffer here).
 """
 
@@ -11,9 +11,9 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ddpg_ros.config import NOISE_KINDS
-from ddpg_ros.noise import make_noise
-from ddpg_ros.policy import Policy
+from ddpg_ros.ddpg.config import NOISE_KINDS
+from ddpg_ros.ddpg.noise import make_noise
+from ddpg_ros.ddpg.policy import Policy
 
 
 class Exploration:

@@ -7,7 +7,7 @@ The actor is swapped only between two callbacks: a reload (file change or the ~/
 service) runs on the same thread, so no observation is ever answered by half of each.
 
 With an interface file (`-p interface:=FILE.yaml`) it reads standard topics instead and
-publishes a standard command (policy_node.standard_face). With `managed:=true` it is a
+publishes a standard command (policy_node.standard_topics). With `managed:=true` it is a
 lifecycle node: configure loads, activate subscribes, deactivate unsubscribes.
 
 The hot path waits on a lean wait set (ddpg_ros.ros.lean: the observation subscription
@@ -34,21 +34,21 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from ddpg_ros.atomic import atomic_write_text
-from ddpg_ros.checkpoint import CheckpointError
-from ddpg_ros.errors import UserInputError
-from ddpg_ros.ros import diagnostics, names, qos
+from ddpg_ros.ddpg.checkpoint import CheckpointError
+from ddpg_ros.errors import ConfigError, UserInputError
+from ddpg_ros.ros import diagnostics, loop_qos, names
 from ddpg_ros.ros.interface_file import check_against_actor, load_interface
 from ddpg_ros.ros.lean import GcControl, LeanWait
-from ddpg_ros.ros.node_main import ConfigError, run_node
+from ddpg_ros.ros.node_main import run_node
 from ddpg_ros.ros.parameters import NodeParameters
 from ddpg_ros.ros.reason_log import ReasonLog
 from ddpg_ros.ros.stamps import stamp_ns
 from ddpg_ros.ros.standard_messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
 from ddpg_ros.ros.stats import Samples
 from policy_node.exploration import Exploration
-from policy_node.parameters import PARAMETERS
+from policy_node.parameters import PARAMETERS, PolicyParameters
 from policy_node.reloader import Reloader
-from policy_node.standard_face import StandardFace
+from policy_node.standard_topics import StandardTopics
 
 class PolicyNode(LifecycleNodeMixin, Node):
     """A lifecycle node as ros2_control controllers are. managed:=true: the lifecycle services
@@ -60,7 +60,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
 
     def __init__(self):
         Node.__init__(self, "policy_node")
-        self._take_parameters(NodeParameters(self, PARAMETERS, apply=self._apply_live))
+        self._take_parameters(NodeParameters(self, PolicyParameters, apply=self._apply_live).current)
         LifecycleNodeMixin.__init__(self, enable_communication_interface=self.managed)
         # One thread: a 256-256 actor gains nothing from intra-op threads, and they would
         # compete with the sim for the cores and make the latency tail worse.
@@ -72,7 +72,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
         self.rate_timer = None
         self.tick_period, self.next_tick = 0.0, math.inf  # the interface's rate_hz, while active
         self.warned_env = set()
-        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, loop_qos.DIAGNOSTICS_QOS)
         self.create_service(Trigger, names.RELOAD, self._on_reload)
         if not self.lean_wait:
             if self.watch:
@@ -110,7 +110,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
         self.reloader, self.policy, self.exploration, self.face = reloader, policy, exploration, face
         self.policy_version += 1
         if not face:
-            self.action_pub = self.create_publisher(Action, names.ACTION, qos.STREAM_PUBLISHER)
+            self.action_pub = self.create_publisher(Action, names.ACTION, loop_qos.STREAM_PUBLISHER)
         meta = policy.meta
         self.get_logger().info(
             f"loaded {reloader.path} (env {meta.env_id}, obs_dim {meta.obs_dim}, act_dim {meta.act_dim},"
@@ -121,7 +121,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
         """Subscribe (last, right before answering: with a depth-1 queue, what arrives before
         would be dropped unanswered)."""
         self.subscriptions_ = self.face.subscribe() if self.face else [self.create_subscription(
-            Observation, names.OBSERVATION, self._on_observation, qos.CONTROL_SUBSCRIBER)]
+            Observation, names.OBSERVATION, self._on_observation, loop_qos.CONTROL_SUBSCRIBER)]
         self.tick_period = self.face.period_s if self.face and not self.face.interface.trigger else 0.0
         if self.lean_wait:
             self.lean = LeanWait(self.context, self.subscriptions_)
@@ -178,43 +178,43 @@ class PolicyNode(LifecycleNodeMixin, Node):
     def _state(self) -> str:
         return "active" if self.subscriptions_ else ("inactive" if self.policy else "unconfigured")
 
-    def _take_parameters(self, params: NodeParameters) -> None:
+    def _take_parameters(self, params: PolicyParameters) -> None:
         """The start-up values, as attributes the hot path reads directly."""
-        self.interface_file = params["interface"]
-        self.managed = params["managed"]
-        self.safe_command = params["safe_command"]
+        self.interface_file = params.interface
+        self.managed = params.managed
+        self.safe_command = params.safe_command
         for name in ("checkpoint", "exploration_sigma", "ou_theta", "seed", "watch_period", "stats_file",
                      "stale_after", "lean_wait", "housekeeping_period"):
-            setattr(self, name, params[name])
-        self.exploration_kind = params["exploration"]
-        self.max_age = params["max_observation_age"]
-        self.watch = params["watch_checkpoint"]
-        self.diag_period = params["diagnostics_period"]
-        self.gc_control = GcControl(params["gc_in_slack"])
+            setattr(self, name, getattr(params, name))
+        self.exploration_kind = params.exploration
+        self.max_age = params.max_observation_age
+        self.watch = params.watch_checkpoint
+        self.diag_period = params.diagnostics_period
+        self.gc_control = GcControl(params.gc_in_slack)
 
-    def _apply_live(self, values: dict) -> str | None:
+    def _apply_live(self, values: PolicyParameters) -> str | None:
         """A `ros2 param set` the checks passed: a new checkpoint is loaded and a new exploration
         built before anything changes; the reason when either fails (the running ones stay).
         Unconfigured, the values are kept for the next configure."""
-        self.safe_command = values["safe_command"]
-        self.max_age = values["max_observation_age"]
-        self.stale_after = values["stale_after"]
+        self.safe_command = values.safe_command
+        self.max_age = values.max_observation_age
+        self.stale_after = values.stale_after
         if self.policy is None:
-            self.checkpoint = values["checkpoint"]
+            self.checkpoint = values.checkpoint
             self.exploration_kind, self.exploration_sigma, self.ou_theta = (
-                values["exploration"], values["exploration_sigma"], values["ou_theta"])
+                values.exploration, values.exploration_sigma, values.ou_theta)
             return None
         reloader, policy = self.reloader, self.policy
-        if values["checkpoint"] != self.checkpoint:
-            if not values["checkpoint"]:
+        if values.checkpoint != self.checkpoint:
+            if not values.checkpoint:
                 return "checkpoint must name an actor file"
-            reloader = Reloader(Path(values["checkpoint"]).expanduser())
+            reloader = Reloader(Path(values.checkpoint).expanduser())
             try:
                 policy = reloader.load(current=self.policy)
             except CheckpointError as exc:
                 return f"checkpoint not loaded, keeping {self.reloader.path}: {exc}"
         exploration = self.exploration
-        noise = (values["exploration"], values["exploration_sigma"], values["ou_theta"])
+        noise = (values.exploration, values.exploration_sigma, values.ou_theta)
         version = self.policy_version + (policy is not self.policy)
         if policy is not self.policy or noise != self._noise:
             try:
@@ -226,14 +226,14 @@ class PolicyNode(LifecycleNodeMixin, Node):
             self.get_logger().info(f"policy version {version} from {reloader.path}")
         self.exploration = exploration
         self.exploration_kind, self.exploration_sigma, self.ou_theta = noise
-        self.checkpoint = values["checkpoint"]
+        self.checkpoint = values.checkpoint
         return None
 
-    def _make_face(self, policy) -> StandardFace:
+    def _make_face(self, policy) -> StandardTopics:
         """The standard-message face of an interface file, checked against the actor (InterfaceError)."""
         interface = load_interface(self.interface_file)
         check_against_actor(interface, policy.meta.obs_dim, policy.meta.act_dim)
-        return StandardFace(self, interface, self._act, self._skip, self.compute)
+        return StandardTopics(self, interface, self._act, self._skip, self.compute)
 
     def _describe_face(self) -> str:
         interface = self.face.interface

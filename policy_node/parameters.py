@@ -4,8 +4,8 @@ Live ones apply between two answers: a new `checkpoint` is loaded first and the 
 actor kept if it fails; a new exploration is built before it replaces the old one.
 """
 
-from ddpg_ros.config import NOISE_KINDS
-from ddpg_ros.ros.parameters import ParameterSpec, at_least, one_of, positive
+from ddpg_ros.ddpg.config import NOISE_KINDS
+from ddpg_ros.ros.parameters import ParameterSpec, at_least, one_of, parameters_class, positive
 
 PARAMETERS = (
     ParameterSpec("checkpoint", "", "path of the actor checkpoint (actor.safetensors); required", live=True),
@@ -33,3 +33,5 @@ PARAMETERS = (
     ParameterSpec("gc_in_slack", True, "garbage-collect only in slack time"),
     ParameterSpec("housekeeping_period", 0.1, "seconds between executor spins in slack time", check=positive),
 )
+
+PolicyParameters = parameters_class("PolicyParameters", PARAMETERS)

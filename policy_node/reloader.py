@@ -12,8 +12,8 @@ import os
 import time
 from pathlib import Path
 
-from ddpg_ros.checkpoint import CheckpointError
-from ddpg_ros.policy import Policy
+from ddpg_ros.ddpg.checkpoint import CheckpointError
+from ddpg_ros.ddpg.policy import Policy
 
 
 def _signature(path: Path):

@@ -52,10 +52,10 @@ from rclpy.qos import QoSProfile
 
 from ddpg_ros.atomic import atomic_write_text
 from ddpg_ros.bags import ACTION_TYPE, OBSERVATION_TYPE, BagWriter, BagWriterError, QosProfile
-from ddpg_ros.ros import diagnostics, names
-from ddpg_ros.ros import qos as loop_qos
-from ddpg_ros.ros.node_main import ConfigError, run_node
-from ddpg_ros.ros.parameters import NodeParameters, ParameterSpec, at_least, one_of, positive
+from ddpg_ros.errors import ConfigError
+from ddpg_ros.ros import diagnostics, loop_qos, names
+from ddpg_ros.ros.node_main import run_node
+from ddpg_ros.ros.parameters import NodeParameters, ParameterSpec, at_least, one_of, parameters_class, positive
 from ddpg_ros.ros.message_types import import_message
 from recorder.subscriptions import subscription_qos
 
@@ -85,6 +85,7 @@ PARAMETERS = (
     ParameterSpec("record_loop", True, "record observation and action (false: only 'topics')"),
     ParameterSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages", check=positive),
 )
+RecorderParameters = parameters_class("RecorderParameters", PARAMETERS)
 
 
 class Recorder(Node):
@@ -92,19 +93,17 @@ class Recorder(Node):
 
     def __init__(self):
         super().__init__("recorder")
-        settings = NodeParameters(self, PARAMETERS).values  # all read-only: a bag is set up once
-        self.flush_period, self.qos_depth, self.stats_file = (
-            settings["flush_period"], settings["qos_depth"], settings["stats_file"])
-        wanted = ([names.OBSERVATION, names.ACTION] if settings["record_loop"] else []) + \
-            [t for t in settings["topics"] or [] if t]
+        self.params = NodeParameters(self, RecorderParameters).current  # all read-only: a bag is set up once
+        wanted = ([names.OBSERVATION, names.ACTION] if self.params.record_loop else []) + \
+            [t for t in self.params.topics or [] if t]
         if not wanted:
             raise ConfigError("nothing to record: record_loop is false and 'topics' is empty")
         try:
             self.topics = {self.resolve_topic_name(t): t for t in wanted}  # resolved -> as given
         except Exception as exc:  # rclpy raises its own InvalidTopicNameException types
             raise ConfigError(f"bad topic name in {wanted}: {exc}") from exc
-        self.path = Path(settings["output"] or default_bag_name()).expanduser()
-        self.writer = self._open_writer(settings)
+        self.path = Path(self.params.output or default_bag_name()).expanduser()
+        self.writer = self._open_writer()
 
         self.use_sim_time = self.get_parameter("use_sim_time").value
         self._now = (lambda: self.get_clock().now().nanoseconds) if self.use_sim_time else time.time_ns
@@ -119,26 +118,26 @@ class Recorder(Node):
             if given in LOOP_TOPICS:
                 # The loop's topics are known: subscribe now, so the first message is not missed.
                 self._subscribe(resolved, LOOP_TOPICS[given], expected=loop_qos.STREAM_PUBLISHER)
-        self.create_timer(self.flush_period, self.writer.flush)
+        self.create_timer(self.params.flush_period, self.writer.flush)
         # The matched event alone is not enough: under load a match was seen to raise no event
         # (the sim listed this recorder as a subscriber, the recorder never logged the match).
-        self.create_timer(settings["discovery_period"], self._poll_matches)
+        self.create_timer(self.params.discovery_period, self._poll_matches)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, loop_qos.DIAGNOSTICS_QOS)
-        self.create_timer(settings["diagnostics_period"], self._publish_diagnostics)
+        self.create_timer(self.params.diagnostics_period, self._publish_diagnostics)
         if len(self.subscriptions_) < len(self.topics):
-            self.create_timer(settings["discovery_period"], self._discover)
+            self.create_timer(self.params.discovery_period, self._discover)
             self._discover()
         self.get_logger().info(
-            f"recording {sorted(self.topics)} into {self.path} (compression {settings['compression']}, split at "
-            f"{settings['max_file_size'] or '-'} bytes / {settings['max_file_duration'] or '-'} s, "
-            f"flush every {self.flush_period} s)")
+            f"recording {sorted(self.topics)} into {self.path} (compression {self.params.compression}, split at "
+            f"{self.params.max_file_size or '-'} bytes / {self.params.max_file_duration or '-'} s, "
+            f"flush every {self.params.flush_period} s)")
 
-    def _open_writer(self, settings: dict) -> BagWriter:
+    def _open_writer(self) -> BagWriter:
         try:
             return BagWriter(
-                self.path, compression=settings["compression"], chunk_size=settings["chunk_size"],
-                max_file_size=settings["max_file_size"], max_file_duration_s=settings["max_file_duration"],
-                chunk_interval_s=self.flush_period, custom_data={"recorder": self.get_fully_qualified_name()},
+                self.path, compression=self.params.compression, chunk_size=self.params.chunk_size,
+                max_file_size=self.params.max_file_size, max_file_duration_s=self.params.max_file_duration,
+                chunk_interval_s=self.params.flush_period, custom_data={"recorder": self.get_fully_qualified_name()},
             )
         except (BagWriterError, OSError) as exc:
             raise ConfigError(f"output {str(self.path)!r}: {exc}") from exc
@@ -149,7 +148,7 @@ class Recorder(Node):
 
     def _subscribe(self, topic: str, type_name: str, expected: QoSProfile | None = None) -> None:
         msg_type = import_message(type_name)
-        qos = subscription_qos(self._offered(topic), self.qos_depth, expected)
+        qos = subscription_qos(self._offered(topic), self.params.qos_depth, expected)
         events = SubscriptionEventCallbacks(
             incompatible_qos=lambda event, t=topic: self._on_incompatible(t, event),
             matched=lambda event, t=topic: self._on_matched(t, event),
@@ -258,8 +257,8 @@ class Recorder(Node):
         self.writer.close()
         s = self.statistics()
         self.get_logger().info(f"closed {self.path}: {s['total']} messages {s['messages']} in {len(s['files'])} files")
-        if self.stats_file:
-            atomic_write_text(self.stats_file, json.dumps(s, indent=2))
+        if self.params.stats_file:
+            atomic_write_text(self.params.stats_file, json.dumps(s, indent=2))
 
 
 def make_executor(context, events: bool = True):

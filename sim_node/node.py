@@ -43,18 +43,19 @@ from std_srvs.srv import Trigger
 
 from ddpg_ros.atomic import atomic_write_bytes, atomic_write_text
 from ddpg_ros.envs import make_env
+from ddpg_ros.errors import ConfigError
 from ddpg_ros.joints import MujocoJoints
 from ddpg_ros.perturbation import Perturbation, PerturbedEnv
-from ddpg_ros.ros import diagnostics, discovery, names, qos
+from ddpg_ros.ros import diagnostics, discovery, loop_qos, names
 from ddpg_ros.ros.lean import GcControl, LeanWait
-from ddpg_ros.ros.node_main import ConfigError, run_node
+from ddpg_ros.ros.node_main import run_node
 from ddpg_ros.ros.parameters import NodeParameters
 from ddpg_ros.ros.reason_log import ReasonLog
 from ddpg_ros.ros.stamps import stamp_ns, time_msg
 from ddpg_ros.ros.stats import Samples
 from sim_node import action_gate, peers
 from sim_node.action_gate import ActionGate
-from sim_node.parameters import PARAMETERS
+from sim_node.parameters import PARAMETERS, SimParameters
 
 # Time step of envs without env.dt (MountainCarContinuous) when no rate_hz is given.
 DEFAULT_DT = 0.02
@@ -69,16 +70,16 @@ class SimNode(Node):
 
     def __init__(self):
         super().__init__("sim_node")
-        params = NodeParameters(self, PARAMETERS, apply=self._apply_live)
+        params = NodeParameters(self, SimParameters, apply=self._apply_live).current
         self._take_parameters(params)
         env = make_env(self.env_id, seed=self.seed, max_episode_steps=self.max_episode_steps or None)
         self.dt = float(getattr(env.unwrapped, "dt", 0.0) or 0.0)
         self.env = PerturbedEnv(env, self._perturbation(params), self._noise_scale(params, env), self.seed)
         self.last_tick = None
-        self._set_rate(self._rate_for(params["rate_hz"]))
+        self._set_rate(self._rate_for(params.rate_hz))
         space = self.env.action_space
         self.gate = ActionGate(space.low, space.high)
-        self.ros2_control = params["interface"] == "ros2_control"
+        self.ros2_control = params.interface == "ros2_control"
         self.joints = MujocoJoints.of_env(self.env) if self.publish_joint_states or self.ros2_control else None
         if self.ros2_control and self.joints is None:
             raise ConfigError(f"{self.env_id} is not a MuJoCo env: interface ros2_control needs joints to publish")
@@ -91,24 +92,24 @@ class SimNode(Node):
             f"obs_dim={self.env.observation_space.shape[0]} act_dim={self.gate.act_dim}"
             + (f" joints={len(self.joints.names)}" if self.joints else "") + f"; {discovery.describe()}")
 
-    def _take_parameters(self, params: NodeParameters) -> None:
+    def _take_parameters(self, params: SimParameters) -> None:
         """The start-up values, as attributes the hot path reads directly."""
         for name in ("env_id", "seed", "seed_every_episode", "mode", "action_timeout", "fallback",
                      "max_episode_steps", "drop_rate", "publish_joint_states", "publish_clock", "max_steps",
                      "max_episodes", "wait_for_policy", "wait_for_recorder", "min_subscribers", "diagnostics_period",
                      "stats_file", "latency_file", "stats_window", "lean_wait", "housekeeping_period"):
-            setattr(self, name, params[name])
-        self.gc_control = GcControl(params["gc_in_slack"])
+            setattr(self, name, getattr(params, name))
+        self.gc_control = GcControl(params.gc_in_slack)
         self.drop_rng = np.random.default_rng(self.seed)
 
     def _perturbation(self, values) -> Perturbation:
         """The obs_noise and inject_delay_ms of `values` (drops are the node's, not the env's)."""
-        if values["inject_delay_ms"] > 0 and not self.dt:
+        if values.inject_delay_ms > 0 and not self.dt:
             raise ConfigError(f"{self.env_id} has no env.dt, so inject_delay_ms has no step to delay within")
-        return Perturbation(obs_noise=values["obs_noise"], action_delay_ms=values["inject_delay_ms"])
+        return Perturbation(obs_noise=values.obs_noise, action_delay_ms=values.inject_delay_ms)
 
-    def _noise_scale(self, params: NodeParameters, env) -> np.ndarray:
-        scale, obs_dim = np.asarray(params["obs_noise_scale"], dtype=np.float64), env.observation_space.shape[0]
+    def _noise_scale(self, params: SimParameters, env) -> np.ndarray:
+        scale, obs_dim = np.asarray(params.obs_noise_scale, dtype=np.float64), env.observation_space.shape[0]
         if scale.shape not in ((1,), (obs_dim,)):
             raise ConfigError(f"obs_noise_scale must have 1 or {obs_dim} values ({self.env_id}'s observation), "
                               f"got {len(scale)}")
@@ -133,35 +134,35 @@ class SimNode(Node):
         if self.last_tick is not None and self.mode == "realtime":
             self.next_tick = self.last_tick + self.period  # the next tick keeps to the new period
 
-    def _apply_live(self, values: dict) -> str | None:
+    def _apply_live(self, values: SimParameters) -> str | None:
         """A `ros2 param set` the checks passed: applied from the next tick, or the reason it is not."""
         try:
-            rate_hz = self._rate_for(values["rate_hz"])
+            rate_hz = self._rate_for(values.rate_hz)
             perturbation = self._perturbation(values)
         except ConfigError as exc:
             return str(exc)
         if perturbation != self.env.p:
             self.env.set(perturbation)
-        self.drop_rate = values["drop_rate"]
-        self.fallback = values["fallback"]
-        self.action_timeout = values["action_timeout"]
-        self.diagnostics_period = values["diagnostics_period"]
+        self.drop_rate = values.drop_rate
+        self.fallback = values.fallback
+        self.action_timeout = values.action_timeout
+        self.diagnostics_period = values.diagnostics_period
         if rate_hz != self.rate_hz:
             self._set_rate(rate_hz)
         return None
 
     def _create_endpoints(self) -> None:
-        self.obs_pub = self.create_publisher(Observation, names.OBSERVATION, qos.STREAM_PUBLISHER)
-        self.joint_pub = (self.create_publisher(JointState, names.JOINT_STATES, qos.STREAM_PUBLISHER)
+        self.obs_pub = self.create_publisher(Observation, names.OBSERVATION, loop_qos.STREAM_PUBLISHER)
+        self.joint_pub = (self.create_publisher(JointState, names.JOINT_STATES, loop_qos.STREAM_PUBLISHER)
                           if self.joints else None)
         self.clock_pub = self.create_publisher(Clock, names.CLOCK, 10) if self.publish_clock else None
-        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, qos.DIAGNOSTICS_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, loop_qos.DIAGNOSTICS_QOS)
         if self.ros2_control:  # joint_states out (at each step), forward_command_controller's commands in
             self.action_sub = self.create_subscription(Float64MultiArray, names.COMMANDS, self._on_command,
-                                                       qos.ACTION_GATE_SUBSCRIBER)
+                                                       loop_qos.ACTION_GATE_SUBSCRIBER)
         else:
             self.action_sub = self.create_subscription(Action, names.ACTION, self._on_action,
-                                                       qos.ACTION_GATE_SUBSCRIBER)
+                                                       loop_qos.ACTION_GATE_SUBSCRIBER)
         self.state_pub = self.joint_pub if self.ros2_control else self.obs_pub  # what the policy acts on
         self.create_service(Trigger, names.RESET, self._on_reset)
         self.executor_ = SingleThreadedExecutor(context=self.context)

@@ -4,7 +4,7 @@ Live ones (`ros2 param set /sim_node rate_hz 50.0`) apply from the next tick; th
 shape the node at start-up (the env, the mode, what it publishes) and are read-only.
 """
 
-from ddpg_ros.ros.parameters import ParameterSpec, at_least, one_of, positive
+from ddpg_ros.ros.parameters import ParameterSpec, at_least, one_of, parameters_class, positive
 
 
 def _probability(v) -> str | None:
@@ -61,3 +61,5 @@ PARAMETERS = (
     ParameterSpec("gc_in_slack", True, "garbage-collect only in slack time"),
     ParameterSpec("housekeeping_period", 0.1, "seconds between executor spins in slack time", check=positive),
 )
+
+SimParameters = parameters_class("SimParameters", PARAMETERS)

@@ -16,7 +16,7 @@ import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 
-from ddpg_ros.ros import diagnostics, names, qos
+from ddpg_ros.ros import diagnostics, loop_qos, names
 
 UNKNOWN_NODE_NAME = "_NODE_NAME_UNKNOWN_"  # rmw's name for an endpoint whose node is not yet known
 SILENT_RECORDER_GRACE_S = 5.0
@@ -49,7 +49,7 @@ class RecorderReports:
         self.reporting: set[str] = set()
         self.first_seen: dict[str, float] = {}
         self.subscription = node.create_subscription(
-            DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, qos.DIAGNOSTICS_QOS)
+            DiagnosticArray, names.DIAGNOSTICS, self._on_diagnostics, loop_qos.DIAGNOSTICS_QOS)
 
     def _on_diagnostics(self, msg: DiagnosticArray) -> None:
         for status in msg.status:

@@ -97,9 +97,9 @@ def make_checkpoint(path: Path, env_id: str, seed: int = 0, last_action_in_obser
     import gymnasium as gym
     import torch
 
-    from ddpg_ros.checkpoint import PolicyMeta, save_policy
-    from ddpg_ros.config import make_config
-    from ddpg_ros.networks import Actor
+    from ddpg_ros.ddpg.checkpoint import PolicyMeta, save_policy
+    from ddpg_ros.ddpg.config import make_config
+    from ddpg_ros.ddpg.networks import Actor
 
     env = gym.make(env_id)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
@@ -171,22 +171,22 @@ class Probe:
         self.executor.add_node(self.node)
 
     def record(self, msg_type, topic: str) -> list:
-        from ddpg_ros.ros import qos
+        from ddpg_ros.ros import loop_qos
 
         got: list = []
         self.node.create_subscription(msg_type, topic, lambda m: got.append((time.monotonic(), m)),
-                                      qos.RECORDER_SUBSCRIBER)
+                                      loop_qos.RECORDER_SUBSCRIBER)
         return got
 
     def subscribe(self, msg_type, topic: str, callback):
-        from ddpg_ros.ros import qos
+        from ddpg_ros.ros import loop_qos
 
-        return self.node.create_subscription(msg_type, topic, callback, qos.RECORDER_SUBSCRIBER)
+        return self.node.create_subscription(msg_type, topic, callback, loop_qos.RECORDER_SUBSCRIBER)
 
     def publisher(self, msg_type, topic: str):
-        from ddpg_ros.ros import qos
+        from ddpg_ros.ros import loop_qos
 
-        return self.node.create_publisher(msg_type, topic, qos.STREAM_PUBLISHER)
+        return self.node.create_publisher(msg_type, topic, loop_qos.STREAM_PUBLISHER)
 
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds

@@ -22,7 +22,7 @@ def test_embedded_definitions_when_no_ros_is_installed(tmp_path, monkeypatch):
     monkeypatch.setattr(sys, "prefix", str(tmp_path))
     for name, text in installed.items():
         assert msgdef.find_msg_text(name) == text  # the embedded copy is the installed text, byte for byte
-    text = full_definition_text("ddpg_ros_msgs/msg/Observation")  # from the repo's msgs_schema
+    text = full_definition_text("ddpg_ros_msgs/msg/Observation")  # from the repo's ddpg_ros_msgs
     assert "MSG: std_msgs/Header" in text
     with pytest.raises(msgdef.MsgDefError, match="no .msg definition"):
         msgdef.find_msg_text("sensor_msgs/msg/JointState")

@@ -11,7 +11,7 @@ import yaml
 
 from bags_support import ACT, OBS, Episode, make_loop, obs_value, write_loop
 from ddpg_ros.bags import BagWriter, BagWriterError, QosProfile, load_transitions
-from ddpg_ros.bags.qos import qos_list_from_yaml
+from ddpg_ros.bags.offered_qos import qos_list_from_yaml
 
 SEPARATOR = "=" * 80
 
@@ -68,7 +68,7 @@ def test_schema_text_has_dependencies_appended_as_rosbag2_writes_them(recorded):
     with open(next(path.glob("*.mcap")), "rb") as f:
         schemas = {s.name: s.data.decode() for s in make_reader(f).get_summary().schemas.values()}
     text = schemas[OBS]
-    own = (Path(__file__).resolve().parents[1] / "msgs_schema" / "msg" / "Observation.msg").read_text()
+    own = (Path(__file__).resolve().parents[1] / "ddpg_ros_msgs" / "msg" / "Observation.msg").read_text()
     assert text.startswith(own)
     assert f"\n{SEPARATOR}\nMSG: std_msgs/Header\n" in text
     assert f"\n{SEPARATOR}\nMSG: builtin_interfaces/Time\n" in text

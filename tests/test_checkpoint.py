@@ -10,11 +10,11 @@ import pytest
 import torch
 
 from ddpg_ros import atomic
-from ddpg_ros.agent import DDPGAgent
-from ddpg_ros.checkpoint import CheckpointError, PolicyMeta, load_policy, load_training, save_policy, save_training
-from ddpg_ros.config import make_config
-from ddpg_ros.policy import Policy
-from ddpg_ros.replay import ReplayBuffer, ReplaySample
+from ddpg_ros.ddpg.agent import DDPGAgent
+from ddpg_ros.ddpg.checkpoint import CheckpointError, PolicyMeta, load_policy, load_training, save_policy, save_training
+from ddpg_ros.ddpg.config import make_config
+from ddpg_ros.ddpg.policy import Policy
+from ddpg_ros.ddpg.replay import ReplayBuffer, ReplaySample
 
 
 def _meta(config, obs_dim=3, act_dim=1):

@@ -7,11 +7,11 @@ import pytest
 import torch
 from torch import nn
 
-from ddpg_ros.agent import DDPGAgent
-from ddpg_ros.config import make_config
-from ddpg_ros.networks import Actor, Critic, perturbable_parameters
-from ddpg_ros.noise import GaussianNoise, NoNoise, OrnsteinUhlenbeckNoise, ParameterNoise, make_noise
-from ddpg_ros.replay import ReplayBuffer, ReplaySample
+from ddpg_ros.ddpg.agent import DDPGAgent
+from ddpg_ros.ddpg.config import make_config
+from ddpg_ros.ddpg.networks import Actor, Critic, perturbable_parameters
+from ddpg_ros.ddpg.noise import GaussianNoise, NoNoise, OrnsteinUhlenbeckNoise, ParameterNoise, make_noise
+from ddpg_ros.ddpg.replay import ReplayBuffer, ReplaySample
 
 
 def test_paper_preset_is_lillicrap_section_7():
@@ -257,7 +257,7 @@ def test_bc_alpha_keeps_the_actor_at_the_behaviour_policy():
 
 
 def test_td3_has_twin_critics_smooths_targets_and_delays_the_actor(tmp_path):
-    from ddpg_ros.checkpoint import PolicyMeta, load_training, save_training
+    from ddpg_ros.ddpg.checkpoint import PolicyMeta, load_training, save_training
 
     config = make_config("modern", algo="td3", policy_delay=2)
     agent = DDPGAgent(3, 2, config, seed=0)
@@ -282,9 +282,9 @@ def test_td3_has_twin_critics_smooths_targets_and_delays_the_actor(tmp_path):
 
 
 def test_observation_statistics_are_part_of_the_saved_actor(tmp_path):
-    from ddpg_ros.checkpoint import PolicyMeta, save_policy
-    from ddpg_ros.fast_actor import numpy_forward
-    from ddpg_ros.policy import Policy
+    from ddpg_ros.ddpg.checkpoint import PolicyMeta, save_policy
+    from ddpg_ros.ddpg.fast_actor import numpy_forward
+    from ddpg_ros.ddpg.policy import Policy
 
     config = make_config("modern", network={"normalize_observations": True})
     agent = DDPGAgent(3, 1, config, seed=0)

@@ -25,10 +25,10 @@ def _imported_after(statement: str) -> set[str]:
 
 @pytest.mark.parametrize("statement, forbidden", [
     ("import ddpg_ros.bags", {"torch", "rclpy"}),          # bags tools run without either
-    ("import ddpg_ros.errors, ddpg_ros.atomic, ddpg_ros.processes, ddpg_ros.run_files, ddpg_ros.config, "
+    ("import ddpg_ros.errors, ddpg_ros.atomic, ddpg_ros.processes, ddpg_ros.run_files, ddpg_ros.ddpg.config, "
      "ddpg_ros.envs, ddpg_ros.perturbation, ddpg_ros.ros.names, ddpg_ros.ros.stats, ddpg_ros.ros.discovery, ddpg_ros.ros.scheduling",
      {"torch", "rclpy"}),                                    # the lowest layer
-    ("import ddpg_ros.agent, ddpg_ros.checkpoint, trainer.cli", {"rclpy"}),  # training needs no ROS
+    ("import ddpg_ros.ddpg.agent, ddpg_ros.ddpg.checkpoint, trainer.cli", {"rclpy"}),  # training needs no ROS
     ("import ddpg_ros.ros.interface_file, ddpg_ros.ros.env_interface, ddpg_ros.ros.standard_messages",
      {"torch", "rclpy"}),                                    # trainer interface, trainer bags --interface
     ("import sim_node.node", {"torch"}),                     # the sim writes its files without torch

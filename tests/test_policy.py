@@ -6,12 +6,12 @@ import pytest
 import torch
 from torch import nn
 
-from ddpg_ros.agent import DDPGAgent
-from ddpg_ros.checkpoint import PolicyMeta
-from ddpg_ros.config import make_config
-from ddpg_ros.networks import Actor
-from ddpg_ros.policy import Policy
-from ddpg_ros.replay import ReplayBuffer
+from ddpg_ros.ddpg.agent import DDPGAgent
+from ddpg_ros.ddpg.checkpoint import PolicyMeta
+from ddpg_ros.ddpg.config import make_config
+from ddpg_ros.ddpg.networks import Actor
+from ddpg_ros.ddpg.policy import Policy
+from ddpg_ros.ddpg.replay import ReplayBuffer
 
 
 def _policy(config, obs_dim=5, act_dim=2, train_batch_norm=False) -> Policy:

@@ -143,7 +143,7 @@ def run_trainer(tmp_path, *args):
 
 
 def test_trainer_bags_learns_from_a_robot_log_with_td3_bc(tmp_path, interface_file):
-    from ddpg_ros.checkpoint import load_policy
+    from ddpg_ros.ddpg.checkpoint import load_policy
 
     rows = robot_rollout(episodes=8, steps=50)
     write_robot_bag(tmp_path / "bag", rows)

@@ -10,8 +10,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from ddpg_ros.checkpoint import load_training
-from ddpg_ros.config import make_config
+from ddpg_ros.ddpg.checkpoint import load_training
+from ddpg_ros.ddpg.config import make_config
 from trainer.gym_loop import GymRun
 from ddpg_ros.perturbation import PerturbedEnv, TrainingPerturbation
 from trainer.run_record import RunRecord
@@ -89,7 +89,7 @@ def test_bad_training_perturbations_fail_with_one_line(tmp_path, trainer, args, 
 def test_bags_noise_perturbs_each_batch_by_the_datas_std_and_leaves_the_data_clean():
     import torch
 
-    from ddpg_ros.replay import ReplayBuffer
+    from ddpg_ros.ddpg.replay import ReplayBuffer
     from trainer.bags_loop import BatchObservationNoise
 
     rng = np.random.default_rng(0)
@@ -152,7 +152,7 @@ def test_policy_node_composes_the_last_action_as_training_did(tmp_path, trainer)
 def test_an_actor_trained_on_its_last_action_says_so_everywhere(tmp_path, trainer):
     import onnxruntime
 
-    from ddpg_ros.checkpoint import load_policy
+    from ddpg_ros.ddpg.checkpoint import load_policy
 
     out = tmp_path / "run"
     common = ["gym", "--env", "Pendulum-v1", "--eval-every", "200", "--eval-episodes", "1", "--learning-starts", "100",

@@ -94,7 +94,7 @@ def test_the_sim_waits_until_the_recorder_reports_its_publishers_matched(tmp_pat
     from ddpg_ros_msgs.msg import Action
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from ddpg_ros.ros import qos
+    from ddpg_ros.ros import loop_qos
 
     domain = new_domain()
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
@@ -105,7 +105,7 @@ def test_the_sim_waits_until_the_recorder_reports_its_publishers_matched(tmp_pat
     try:
         observations = probe.record(Observation, "/observation")
         probe.record(Action, "/action")
-        diag = probe.node.create_publisher(DiagnosticArray, "/diagnostics", qos.DIAGNOSTICS_QOS)
+        diag = probe.node.create_publisher(DiagnosticArray, "/diagnostics", loop_qos.DIAGNOSTICS_QOS)
         probe.spin_until(lambda: "waiting for" in sim.log() and "recorder /probe" in sim.log(), 60,
                          "the sim to see the probe as a recorder")
         for _ in range(6):  # 3 s of 'not matched yet', less than the grace given a silent recorder

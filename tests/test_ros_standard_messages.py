@@ -16,7 +16,7 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from ddpg_ros.policy import Policy
+from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.ros.interface_file import dump_interface
 from ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
 from ddpg_ros.ros.env_interface import interface_for_env

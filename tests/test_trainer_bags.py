@@ -16,10 +16,10 @@ import pytest
 import torch
 
 from bags_support import Episode, make_loop, reacher_bag, typestore, write_loop
-from ddpg_ros.agent import DDPGAgent
+from ddpg_ros.ddpg.agent import DDPGAgent
 from ddpg_ros.bags import BagWriter, load_transitions
-from ddpg_ros.checkpoint import load_policy
-from ddpg_ros.config import make_config
+from ddpg_ros.ddpg.checkpoint import load_policy
+from ddpg_ros.ddpg.config import make_config
 from recording_support import record_loop, wait_for_log
 from ros_testing import ROOT, NodeProcess, new_domain, read_json
 from trainer.evaluation import random_policy_return

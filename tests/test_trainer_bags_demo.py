@@ -10,7 +10,7 @@ import sys
 
 import pytest
 
-from ddpg_ros.checkpoint import load_policy
+from ddpg_ros.ddpg.checkpoint import load_policy
 from ros_testing import new_domain
 from ros_testing import ROOT, ros_env
 from trainer.evaluation import random_policy_return

@@ -9,10 +9,10 @@ import onnx
 import onnxruntime
 import torch
 
-from ddpg_ros.checkpoint import PolicyMeta, save_policy
-from ddpg_ros.config import make_config
-from ddpg_ros.networks import Actor
-from ddpg_ros.policy import Policy
+from ddpg_ros.ddpg.checkpoint import PolicyMeta, save_policy
+from ddpg_ros.ddpg.config import make_config
+from ddpg_ros.ddpg.networks import Actor
+from ddpg_ros.ddpg.policy import Policy
 from trainer.export import EnvUnitsPolicy, TOLERANCE, largest_difference, onnx_bytes
 
 
@@ -52,7 +52,7 @@ def test_the_graph_answers_as_policy_node_does(tmp_path, trainer):
 
 
 def test_the_check_sees_a_graph_of_another_actor(tmp_path):
-    from ddpg_ros.checkpoint import load_policy
+    from ddpg_ros.ddpg.checkpoint import load_policy
 
     first, meta = load_policy(_paper_actor(tmp_path, seed=0))
     second, _ = load_policy(_paper_actor(tmp_path, seed=1))

@@ -6,7 +6,7 @@ import pickle
 import pytest
 import torch
 
-from ddpg_ros.checkpoint import load_policy
+from ddpg_ros.ddpg.checkpoint import load_policy
 
 # A run short enough for every test: 300 random steps, then 300 steps with updates.
 SHORT = ["--env", "Pendulum-v1", "--steps", "600", "--eval-every", "300", "--eval-episodes", "2",

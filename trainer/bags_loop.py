@@ -27,14 +27,14 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ddpg_ros.agent import DDPGAgent
+from ddpg_ros.ddpg.agent import DDPGAgent
 from ddpg_ros.bags import BagIngestor, Transitions, has_bag_data
-from ddpg_ros.checkpoint import save_policy, save_training
-from ddpg_ros.config import DDPGConfig
+from ddpg_ros.ddpg.checkpoint import save_policy, save_training
+from ddpg_ros.ddpg.config import DDPGConfig
 from ddpg_ros.envs import ActionScaler, make_env
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.perturbation import TrainingPerturbation
-from ddpg_ros.replay import ReplayBuffer, ReplaySample
+from ddpg_ros.ddpg.replay import ReplayBuffer, ReplaySample
 from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, STATS_CSV, TRAINING_FILE
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate

@@ -11,10 +11,10 @@ import logging
 import sys
 from pathlib import Path
 
-from ddpg_ros.checkpoint import CheckpointError, load_policy, load_training
-from ddpg_ros.config import NOISE_KINDS, PRESETS, make_config
+from ddpg_ros.ddpg.checkpoint import CheckpointError, load_policy, load_training
+from ddpg_ros.ddpg.config import NOISE_KINDS, PRESETS, make_config
 from ddpg_ros.envs import EnvError, env_for_actor, make_env
-from ddpg_ros.heap import keep_freed_memory
+from ddpg_ros.malloc_tuning import keep_freed_memory
 from ddpg_ros.run_files import CURVE_CSV, POLICY_FILE, TRAINING_FILE
 
 
@@ -257,7 +257,7 @@ def check_actor_fits(path: Path, meta, env) -> None:
 def cmd_eval(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ddpg_ros.policy import Policy
+    from ddpg_ros.ddpg.policy import Policy
     from trainer.evaluation import episode_returns
 
     actor, meta = load_policy(args.checkpoint)
@@ -295,7 +295,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     import json
 
     from ddpg_ros.atomic import atomic_write_text
-    from ddpg_ros.policy import Policy
+    from ddpg_ros.ddpg.policy import Policy
     from ddpg_ros.perturbation import Perturbation
     from trainer.robustness import check_grid, plot_grid, run_grid
 

@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from ddpg_ros.atomic import atomic_write_bytes
-from ddpg_ros.checkpoint import PolicyMeta, load_policy
+from ddpg_ros.ddpg.checkpoint import PolicyMeta, load_policy
 from ddpg_ros.errors import UserInputError
 
 OPSET = 17

@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from ddpg_ros.agent import DDPGAgent
-from ddpg_ros.checkpoint import PolicyMeta, save_policy, save_training
-from ddpg_ros.config import DDPGConfig
+from ddpg_ros.ddpg.agent import DDPGAgent
+from ddpg_ros.ddpg.checkpoint import PolicyMeta, save_policy, save_training
+from ddpg_ros.ddpg.config import DDPGConfig
 from ddpg_ros.envs import ActionScaler, env_for_actor, make_env
 from ddpg_ros.perturbation import PerturbedEnv, TrainingPerturbation
-from ddpg_ros.replay import ReplayBuffer
+from ddpg_ros.ddpg.replay import ReplayBuffer
 from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate

@@ -61,7 +61,7 @@ def _summary(returns: np.ndarray) -> dict:
 
 def run_grid(policy, actor_path, env_id: str, cells: list[Perturbation], episodes: int, seed: int,
              absolute: bool, progress: bool = True, live=None) -> dict:
-    """The JSON of `trainer robustness` for `policy` (a ddpg_ros.policy.Policy, loaded from
+    """The JSON of `trainer robustness` for `policy` (a ddpg_ros.ddpg.policy.Policy, loaded from
     `actor_path`): the nominal returns and one entry per cell; with `live` (a
     trainer.robustness_live.LiveLoop) every cell and the nominal one run through the real loop,
     and the in-process nominal returns are kept beside them for comparison."""

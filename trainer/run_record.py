@@ -17,7 +17,7 @@ from importlib import metadata
 from pathlib import Path
 
 from ddpg_ros.atomic import atomic_write_text
-from ddpg_ros.checkpoint import CheckpointError, PolicyMeta, load_policy, save_policy
+from ddpg_ros.ddpg.checkpoint import CheckpointError, PolicyMeta, load_policy, save_policy
 from ddpg_ros.run_files import BEST_FILE, SUMMARY_JSON
 
 VERSIONED = ("ddpg_ros", "torch", "numpy", "gymnasium", "mujoco", "safetensors")

@@ -21,7 +21,7 @@ Incrementally, as a recorder splits files (for `trainer bags --watch`)::
 
 from .ingest import BagIngestor, IngestStats, StreamInfo, has_bag_data, load_transitions
 from .msgdef import ACTION_TYPE, OBSERVATION_TYPE, full_definition_text, rosbags_typestore
-from .qos import QosProfile
+from .offered_qos import QosProfile
 from .transitions import JoinStats, Transitions
 from .writer import BagWriter, BagWriterError
 

@@ -16,7 +16,7 @@ from typing import Any
 import yaml
 
 from .msgdef import _ament_prefixes, normalize_type_name
-from .qos import QosProfile
+from .offered_qos import QosProfile
 
 METADATA_FILE = "metadata.yaml"
 ROSBAG2_VERSION = 9  # Jazzy's rosbag2 writes version 9 (QoS as lists, type_description_hash, ros_distro)

@@ -29,7 +29,7 @@ from .. import __version__
 from ..atomic import atomic_write_text
 from .metadata import METADATA_FILE, FileInfo, TopicInfo, render_metadata, type_description_hash
 from .msgdef import full_definition_text, normalize_type_name
-from .qos import QosProfile, qos_list_to_yaml
+from .offered_qos import QosProfile, qos_list_to_yaml
 
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE, "": CompressionType.NONE}
 # A message record's framing around its data: opcode, length, channel, sequence, two times.

@@ -16,11 +16,8 @@ from rclpy.signals import SignalHandlerOptions
 
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.ros.discovery import localhost_by_default
+from ddpg_ros.ros.parameters import usage
 from ddpg_ros.ros.scheduling import realtime_priority_from_env
-
-
-class ConfigError(UserInputError):
-    """A parameter value the node cannot run with; the message says which and why."""
 
 
 class StopSignal:
@@ -60,8 +57,6 @@ def wants_help(args: list[str]) -> bool:
 
 
 def print_usage(make_node: Callable) -> None:
-    from ddpg_ros.ros.parameters import usage
-
     prog = os.path.basename(sys.argv[0])
     doc = sys.modules[make_node.__module__].__doc__ or ""
     try:

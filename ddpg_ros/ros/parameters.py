@@ -1,21 +1,25 @@
 """A node's ROS parameters as users of ROS 2 nodes expect them.
 
 Each node lists its parameters once, as `ParameterSpec`s: name, default, description,
-whether it is applied while running (`live`) and what values it accepts (`check`). From
-that list `NodeParameters`
+whether it is applied while running (`live`) and what values it accepts (`check`).
+`parameters_class` makes that list one frozen dataclass, the node's typed parameters (as
+ros2_controllers' generate_parameter_library makes a `params_` struct of a YAML file), read as
+`node.params.rate_hz`. From the class `NodeParameters`
 - declares them, read-only unless live, so `ros2 param set` on env_id answers "failed"
   with the reason instead of "successful" and nothing;
 - takes an integer where a float is expected (`-p rate_hz:=50`, `rate_hz: 50` in a params
   file or a launch file, `ros2 param set ... rate_hz 50`), as the YAML and the command line
   type it, and turns any other wrong type into one line (ConfigError, exit 2) at start-up;
 - checks every start-up value and every live change, refusing a bad one with its reason;
-- hands accepted live changes to the node's `apply` on the node's own thread (the
-  parameter services run in its slack time), which may still refuse them;
+- hands accepted live changes to the node's `apply`, as a new instance, on the node's own
+  thread (the parameter services run in its slack time); `apply` may still refuse it, else
+  the new instance replaces the current one whole;
 and `usage` prints the list for `--help`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any, Callable
 
@@ -23,7 +27,7 @@ from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
 from rclpy.parameter import Parameter
 
-from ddpg_ros.ros.node_main import ConfigError
+from ddpg_ros.errors import ConfigError
 
 Check = Callable[[Any], "str | None"]  # why a value is refused, or None
 
@@ -41,6 +45,19 @@ class ParameterSpec:
         if isinstance(self.default, Parameter.Type):
             return self.default.name.lower()
         return {bool: "bool", int: "integer", float: "double", str: "string"}.get(type(self.default), "array")
+
+    @property
+    def python_type(self) -> type:
+        """The type of its value: an array parameter's is a list (None where it has no default)."""
+        if isinstance(self.default, (bool, int, float, str)):
+            return type(self.default)
+        return list
+
+
+def parameters_class(class_name: str, specs: tuple[ParameterSpec, ...]) -> type:
+    """A frozen dataclass with one field per spec, in their order; `SPECS` holds the specs."""
+    fields = [(spec.name, spec.python_type) for spec in specs]
+    return dataclasses.make_dataclass(class_name, fields, frozen=True, namespace={"SPECS": specs})
 
 
 def one_of(*choices: str) -> Check:
@@ -76,25 +93,22 @@ def _as_declared_type(spec: ParameterSpec, given: Parameter) -> Parameter:
 
 
 class NodeParameters:
-    """Declares `specs` on `node` and keeps their current values (`params[name]`)."""
+    """Declares the parameters of `params_class` (a `parameters_class`) on `node` and keeps their
+    current values as one instance of it (`current`)."""
 
-    def __init__(self, node, specs: tuple[ParameterSpec, ...], apply: Callable[[dict], str | None] | None = None):
+    def __init__(self, node, params_class: type, apply: Callable[[Any], str | None] | None = None):
         self.node = node
-        self.specs = {s.name: s for s in specs}
+        self.specs = {s.name: s for s in params_class.SPECS}
         self.apply = apply
-        self.values: dict[str, Any] = {}
-        for spec in specs:
-            self.values[spec.name] = self._declare(spec)
-        for name, value in self.values.items():
+        values = {spec.name: self._declare(spec) for spec in params_class.SPECS}
+        for name, value in values.items():
             reason = self._refusal(name, value)
             if reason:
                 raise ConfigError(f"{name} {reason}")
+        self.current = params_class(**values)
         # Registered after declaring: rclpy also calls on-set callbacks for each declaration.
         node.add_pre_set_parameters_callback(self._as_declared_types)
         node.add_on_set_parameters_callback(self._on_set)
-
-    def __getitem__(self, name: str):
-        return self.values[name]
 
     def _declare(self, spec: ParameterSpec):
         descriptor = ParameterDescriptor(description=spec.description, read_only=not spec.live)
@@ -123,14 +137,16 @@ class NodeParameters:
             reason = self._refusal(name, value)
             if reason:
                 return self._refuse(f"{name} {reason}")
-        if changes and self.apply is not None:
-            reason = self.apply({**self.values, **changes})
-            if reason:
-                return self._refuse(reason)
+        if not changes:
+            return SetParametersResult(successful=True)
+        new = dataclasses.replace(self.current, **changes)
+        reason = self.apply(new) if self.apply is not None else None
+        if reason:
+            return self._refuse(reason)
         for name, value in changes.items():
-            if value != self.values[name]:
-                self.node.get_logger().info(f"parameter {name}: {self.values[name]!r} -> {value!r}")
-        self.values.update(changes)
+            if value != getattr(self.current, name):
+                self.node.get_logger().info(f"parameter {name}: {getattr(self.current, name)!r} -> {value!r}")
+        self.current = new
         return SetParametersResult(successful=True)
 
     def _refuse(self, reason: str) -> SetParametersResult:

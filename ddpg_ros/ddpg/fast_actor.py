@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from ddpg_ros.networks import ObservationScale
+from ddpg_ros.ddpg.networks import ObservationScale
 
 
 class NumpyActor:

@@ -22,7 +22,7 @@ from safetensors.torch import load as load_bytes
 from safetensors.torch import save as save_bytes
 
 from ddpg_ros.atomic import atomic_write_bytes
-from ddpg_ros.config import DDPGConfig
+from ddpg_ros.ddpg.config import DDPGConfig
 from ddpg_ros.errors import UserInputError
 
 FORMAT_VERSION = 1
@@ -167,7 +167,7 @@ def save_policy(path: Path, actor: torch.nn.Module, meta: PolicyMeta) -> None:
 
 def load_policy(path: Path):
     """(actor in eval mode, PolicyMeta) from a policy file, or CheckpointError."""
-    from ddpg_ros.networks import Actor
+    from ddpg_ros.ddpg.networks import Actor
 
     tensors, raw = _read(path, POLICY_KIND)
     meta = PolicyMeta.from_dict(raw)
@@ -191,7 +191,7 @@ def save_training(path: Path, agent, meta: PolicyMeta, progress: dict) -> None:
 
 def load_training(path: Path):
     """(agent restored from the file, PolicyMeta, progress dict), or CheckpointError."""
-    from ddpg_ros.agent import DDPGAgent
+    from ddpg_ros.ddpg.agent import DDPGAgent
 
     path = Path(path)
     tensors, raw = _read(path, TRAINING_KIND)

@@ -13,9 +13,9 @@ from typing import Callable
 import numpy as np
 import torch
 
-from ddpg_ros.config import NOISE_KINDS
-from ddpg_ros.fast_actor import numpy_forward
-from ddpg_ros.networks import Actor, perturbable_parameters
+from ddpg_ros.ddpg.config import NOISE_KINDS
+from ddpg_ros.ddpg.fast_actor import numpy_forward
+from ddpg_ros.ddpg.networks import Actor, perturbable_parameters
 
 ActFn = Callable[[np.ndarray], np.ndarray]
 

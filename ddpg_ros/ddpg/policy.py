@@ -1,6 +1,6 @@
 """A trained actor ready to deploy: observation in, bounded action out.
 
-Inference runs on the numpy twin of the actor (ddpg_ros.fast_actor) where it translates
+Inference runs on the numpy twin of the actor (ddpg_ros.ddpg.fast_actor) where it translates
 exactly, and on torch otherwise.
 """
 
@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ddpg_ros.checkpoint import PolicyMeta, load_policy
+from ddpg_ros.ddpg.checkpoint import PolicyMeta, load_policy
 from ddpg_ros.envs import ActionScaler
-from ddpg_ros.fast_actor import numpy_forward
+from ddpg_ros.ddpg.fast_actor import numpy_forward
 
 
 class Policy:

@@ -1,7 +1,7 @@
 """Actor mu(s) and critic Q(s, a) of DDPG.
 
 Both work in the normalised action space [-1, 1]^n; mapping to the environment's
-bounds happens once, in the deployed policy (ddpg_ros.policy), so the critic, the
+bounds happens once, in the deployed policy (ddpg_ros.ddpg.policy), so the critic, the
 replay buffer and the noise never see environment units.
 """
 
@@ -12,7 +12,7 @@ import math
 import torch
 from torch import nn
 
-from ddpg_ros.config import NetworkConfig
+from ddpg_ros.ddpg.config import NetworkConfig
 
 
 def _fan_in_init(layer: nn.Linear) -> nn.Linear:

@@ -26,7 +26,7 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=
                          durability=DurabilityPolicy.VOLATILE)
 
 
-class StandardFace:
+class StandardTopics:
     """From the node: `act(obs, scaler)` -> the action in env units, `skip(reason, text)` counts what is
     not acted on, `compute` (Samples) takes each tick's time from composing to publishing."""
 

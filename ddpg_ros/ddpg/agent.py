@@ -5,7 +5,7 @@ config.bc_alpha > 0 the behaviour-cloning term of TD3+BC in the actor's loss.
 The update step is the hot path of training. It allocates nothing it can avoid,
 reads no value back to the host, takes gradients with autograd.grad (the actor's
 without the critic's weight gradients, and no .grad to store or zero), steps each
-network with one fused Adam kernel (ddpg_ros.optim) and moves all target parameters
+network with one fused Adam kernel (ddpg_ros.ddpg.optim) and moves all target parameters
 in one fused `_foreach_lerp_`.
 """
 
@@ -17,12 +17,12 @@ import numpy as np
 import torch
 from torch import nn
 
-from ddpg_ros.config import DDPGConfig
-from ddpg_ros.fast_actor import numpy_forward
-from ddpg_ros.networks import Actor, Critic, ObservationScale
-from ddpg_ros.noise import make_noise
-from ddpg_ros.optim import FusedAdam
-from ddpg_ros.replay import ReplaySample
+from ddpg_ros.ddpg.config import DDPGConfig
+from ddpg_ros.ddpg.fast_actor import numpy_forward
+from ddpg_ros.ddpg.networks import Actor, Critic, ObservationScale
+from ddpg_ros.ddpg.noise import make_noise
+from ddpg_ros.ddpg.optim import FusedAdam
+from ddpg_ros.ddpg.replay import ReplaySample
 
 
 class DDPGAgent:
