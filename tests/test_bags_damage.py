@@ -15,7 +15,7 @@ import time
 from pathlib import Path
 
 
-from bags_support import Episode, make_loop, write_loop
+from helpers.bags_support import Episode, make_loop, write_loop
 from ddpg_ros.bags import BagWriter, load_transitions
 
 REPO = Path(__file__).resolve().parents[1]
@@ -148,7 +148,7 @@ _KILLED_WRITER = textwrap.dedent(
     """
     import sys, time
     sys.path[:0] = [{repo!r}, {tests!r}]
-    from bags_support import Episode, make_loop
+    from helpers.bags_support import Episode, make_loop
     from ddpg_ros.bags import BagWriter
 
     loop = make_loop([Episode(400, "truncated")] * 50)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from bags_support import Episode, make_loop
+from helpers.bags_support import Episode, make_loop
 from ddpg_ros.bags import BagIngestor, BagWriter, Transitions, load_transitions
 
 

@@ -68,7 +68,7 @@ def test_bulk_decoding_matches_rosbags_on_joint_states_and_rejects_string_sequen
 
 
 def test_cut_off_messages_are_flagged_not_misread():
-    from bags_support import obs_cdr
+    from helpers.bags_support import obs_cdr
 
     ops = compile_layout(resolve_definitions(None, "ddpg_ros_msgs/msg/Observation"), "ddpg_ros_msgs/msg/Observation")
     good = obs_cdr(0, 1)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bags_support import (
+from helpers.bags_support import (
     ACT,
     ACT_DIM,
     OBS,
@@ -98,7 +98,7 @@ def test_steps_the_sims_fallback_drove_make_no_transition_and_are_counted(tmp_pa
 
 
 def test_older_schema_without_the_fallback_flag_still_decodes(tmp_path):
-    from bags_support import MSGS_DIR
+    from helpers.bags_support import MSGS_DIR
 
     text = (MSGS_DIR / "Observation.msg").read_text()
     older = text[: text.index("# True when no valid answer")]
@@ -159,7 +159,7 @@ def test_vectors_of_another_length_than_the_stream_are_skipped_and_counted(tmp_p
 def test_rosbags_writer_bag_is_read(tmp_path):
     from rosbags.rosbag2 import StoragePlugin, Writer
 
-    from bags_support import typestore
+    from helpers.bags_support import typestore
 
     loop = make_loop([Episode(20, "terminated"), Episode(15, "truncated")], namespace="/sim")
     store = typestore()
@@ -216,7 +216,7 @@ def _write_with_observation_schema(path, text: str, steps: int, **fields) -> Non
     with the Observation definition `text` (rosbags' serializer) and embed that schema."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    from bags_support import act_cdr
+    from helpers.bags_support import act_cdr
 
     store = get_typestore(Stores.ROS2_JAZZY)
     store.register(get_types_from_msg(text, OBS))
@@ -235,7 +235,7 @@ def _write_with_observation_schema(path, text: str, steps: int, **fields) -> Non
 
 def test_schema_with_an_extra_field_still_decodes(tmp_path):
     """Decoding follows the embedded schema, not a layout baked into the reader."""
-    from bags_support import MSGS_DIR
+    from helpers.bags_support import MSGS_DIR
 
     text = (MSGS_DIR / "Observation.msg").read_text().replace("float32 reward", "float64 extra\nfloat32 reward")
     _write_with_observation_schema(tmp_path / "b", text, 5, extra=1.5, fallback_action=False)
@@ -246,7 +246,7 @@ def test_schema_with_an_extra_field_still_decodes(tmp_path):
 
 @pytest.mark.parametrize("little_endian", [True, False])
 def test_big_and_little_endian_cdr(tmp_path, little_endian):
-    from bags_support import typestore
+    from helpers.bags_support import typestore
 
     store = typestore()
     Obs, Act = store.types[OBS], store.types[ACT]

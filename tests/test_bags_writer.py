@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from bags_support import ACT, OBS, Episode, make_loop, obs_value, write_loop
+from helpers.bags_support import ACT, OBS, Episode, make_loop, obs_value, write_loop
 from ddpg_ros.bags import BagWriter, BagWriterError, QosProfile, load_transitions
 from ddpg_ros.bags.offered_qos import qos_list_from_yaml
 

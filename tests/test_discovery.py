@@ -7,8 +7,8 @@ import signal
 import subprocess
 
 from ddpg_ros.ros.discovery import describe, localhost_by_default
-from ros_testing import new_domain
-from ros_testing import BIN
+from helpers.ros_testing import new_domain
+from helpers.ros_testing import BIN
 
 
 def test_unset_range_becomes_localhost_and_a_users_choice_is_kept():
@@ -25,7 +25,7 @@ def test_the_range_a_node_starts_with_is_the_one_it_discovers_with(tmp_path):
     """Two sim_nodes on one domain: one started without the variable (LOCALHOST by default:
     found by a local peer), one with the user's OFF (kept, so it discovers nobody and nobody
     finds it, even on this host). Once the first is found, the second stays unseen."""
-    from ros_testing import Probe
+    from helpers.ros_testing import Probe
 
     domain = new_domain()
     base = {k: v for k, v in os.environ.items() if k != "ROS_AUTOMATIC_DISCOVERY_RANGE"}

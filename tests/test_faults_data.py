@@ -15,12 +15,12 @@ import time
 
 import pytest
 
-from bags_support import reacher_bag
+from helpers.bags_support import reacher_bag
 from ddpg_ros.bags import load_transitions
 from ddpg_ros.ddpg.checkpoint import load_policy
-from ros_testing import new_domain
-from recording_support import joinable_steps, read_with_mcap, wait_for_files, wait_for_log
-from ros_testing import ROOT, NodeProcess, make_checkpoint, read_json
+from helpers.ros_testing import new_domain
+from helpers.recording_support import joinable_steps, read_with_mcap, wait_for_files, wait_for_log
+from helpers.ros_testing import ROOT, NodeProcess, make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(240)
 

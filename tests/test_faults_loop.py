@@ -15,9 +15,9 @@ import pytest
 from ddpg_ros_msgs.msg import Action, Observation
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
-from ros_testing import new_domain
-from recording_support import read_with_mcap, wait_for_log
-from ros_testing import NodeProcess, Probe, assert_replayed, make_checkpoint, read_json
+from helpers.ros_testing import new_domain
+from helpers.recording_support import read_with_mcap, wait_for_log
+from helpers.ros_testing import NodeProcess, Probe, assert_replayed, make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(180)
 

@@ -9,8 +9,8 @@ import subprocess
 
 import pytest
 
-from ros_testing import new_domain
-from ros_testing import ros_env
+from helpers.ros_testing import new_domain
+from helpers.ros_testing import ros_env
 from test_ros_install import ros2run_find
 
 pytestmark = pytest.mark.timeout(240)

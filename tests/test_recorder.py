@@ -12,8 +12,8 @@ import pytest
 import yaml
 
 from ddpg_ros.bags import load_transitions
-from recording_support import joinable_steps, read_with_mcap, record_loop
-from ros_testing import NodeProcess, make_checkpoint, new_domain, read_json
+from helpers.recording_support import joinable_steps, read_with_mcap, record_loop
+from helpers.ros_testing import NodeProcess, make_checkpoint, new_domain, read_json
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -138,7 +138,7 @@ def test_extra_topics_take_the_qos_their_publishers_offer(tmp_path):
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from ros_testing import Probe
+    from helpers.ros_testing import Probe
 
     domain = new_domain()
     probe = Probe(domain)

@@ -109,7 +109,7 @@ def test_bags_noise_perturbs_each_batch_by_the_datas_std_and_leaves_the_data_cle
 
 
 def test_trainer_bags_records_its_noise_and_a_resume_keeps_it(tmp_path, trainer):
-    from bags_support import reacher_bag
+    from helpers.bags_support import reacher_bag
 
     bag, out = reacher_bag(tmp_path / "bag"), tmp_path / "run"
     common = ["bags", str(bag), "--env", "Reacher-v5", "--batch-size", "64", "--export-every", "50", "--out", str(out), "--no-progress"]
@@ -140,7 +140,7 @@ def test_the_last_action_follows_the_observation_normalised_and_zero_at_each_sta
 def test_policy_node_composes_the_last_action_as_training_did(tmp_path, trainer):
     """The same grid live (policy_node composing the vector from the actions it sends) and
     in-process (envs.LastActionInObservation): the same returns to rounding."""
-    from ros_testing import live_and_in_process_grids, make_checkpoint
+    from helpers.ros_testing import live_and_in_process_grids, make_checkpoint
 
     actor = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1", last_action_in_observation=True)
     live, in_process = live_and_in_process_grids(trainer, actor, tmp_path, "--action-delay-ms", "0", "100",

@@ -10,7 +10,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from ros_testing import live_and_in_process_grids, make_checkpoint
+from helpers.ros_testing import live_and_in_process_grids, make_checkpoint
 from ddpg_ros.perturbation import PerturbedEnv, Perturbation
 
 ACTIONS = np.random.default_rng(0).uniform(-1, 1, (30, 6))  # HalfCheetah-v5: dt 50 ms = 5 substeps of 10 ms

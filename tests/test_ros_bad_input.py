@@ -21,7 +21,7 @@ from std_srvs.srv import Trigger
 
 from ddpg_ros.atomic import atomic_write_bytes
 from ddpg_ros.ddpg.policy import Policy
-from ros_testing import NodeProcess, Probe, assert_replayed, make_checkpoint, new_domain, read_json
+from helpers.ros_testing import NodeProcess, Probe, assert_replayed, make_checkpoint, new_domain, read_json
 
 HOLD = None  # ros_testing.replay_physics: the sim's hold fallback repeats the last applied action
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from ros_testing import ROOT, NodeProcess, make_checkpoint, new_domain, read_json
+from helpers.ros_testing import ROOT, NodeProcess, make_checkpoint, new_domain, read_json
 
 PREFIX = Path(sys.prefix)
 

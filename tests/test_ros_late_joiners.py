@@ -7,8 +7,8 @@ from __future__ import annotations
 import pytest
 from ddpg_ros_msgs.msg import Observation
 
-from recording_support import read_with_mcap
-from ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
+from helpers.recording_support import read_with_mcap
+from helpers.ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
 
 pytestmark = pytest.mark.timeout(180)
 

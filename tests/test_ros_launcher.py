@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from ros_testing import ROOT, make_checkpoint, new_domain, ros_env
+from helpers.ros_testing import ROOT, make_checkpoint, new_domain, ros_env
 
 pytestmark = pytest.mark.timeout(120)
 LAUNCHER = os.path.join(os.path.dirname(sys.executable), "launcher")

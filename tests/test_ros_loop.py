@@ -7,7 +7,7 @@ import pytest
 from ddpg_ros_msgs.msg import Action, Observation
 from sensor_msgs.msg import JointState
 
-from ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
+from helpers.ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
 
 pytestmark = pytest.mark.timeout(180)
 

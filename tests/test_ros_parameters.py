@@ -10,7 +10,7 @@ import time
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 
-from ros_testing import BIN, NodeProcess, Probe, make_checkpoint, new_domain, ros_env
+from helpers.ros_testing import BIN, NodeProcess, Probe, make_checkpoint, new_domain, ros_env
 
 pytestmark = pytest.mark.timeout(180)
 

@@ -18,7 +18,7 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.ros.interface_file import dump_interface
-from ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
+from helpers.ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
 from ddpg_ros.ros.env_interface import interface_for_env
 
 pytestmark = pytest.mark.timeout(180)

@@ -9,7 +9,7 @@ import json
 import numpy as np
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
-from bags_support import reacher_bag
+from helpers.bags_support import reacher_bag
 from ddpg_ros.ddpg.checkpoint import load_policy
 
 SHORT = ["--env", "Pendulum-v1", "--eval-every", "300", "--eval-episodes", "2", "--learning-starts", "300",

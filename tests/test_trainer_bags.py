@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 import torch
 
-from bags_support import Episode, make_loop, reacher_bag, typestore, write_loop
+from helpers.bags_support import Episode, make_loop, reacher_bag, typestore, write_loop
 from ddpg_ros.ddpg.agent import DDPGAgent
 from ddpg_ros.bags import BagWriter, load_transitions
 from ddpg_ros.ddpg.checkpoint import load_policy
 from ddpg_ros.ddpg.config import make_config
-from recording_support import record_loop, wait_for_log
-from ros_testing import ROOT, NodeProcess, new_domain, read_json
+from helpers.recording_support import record_loop, wait_for_log
+from helpers.ros_testing import ROOT, NodeProcess, new_domain, read_json
 from trainer.evaluation import random_policy_return
 
 pytestmark = pytest.mark.timeout(300)
@@ -233,7 +233,7 @@ def test_bad_arguments_fail_clearly_and_write_nothing(tmp_path, trainer, args, m
 def test_recorded_env_unit_actions_are_normalised_into_the_agents_range(tmp_path):
     # Pendulum's sizes (obs 3, act 1) and bounds (+-2): a recorded action of -1.5 N m is the
     # agent's -0.75, and one beyond the bounds is clipped to -1. HalfCheetah (+-1) cannot tell.
-    from bags_support import act_value
+    from helpers.bags_support import act_value
     from trainer.bags_loop import BagsRunOptions, BagsTrainer
 
     loop = make_loop([Episode(50), Episode(50), Episode(50)], act_dim=1)

@@ -11,8 +11,8 @@ import sys
 import pytest
 
 from ddpg_ros.ddpg.checkpoint import load_policy
-from ros_testing import new_domain
-from ros_testing import ROOT, ros_env
+from helpers.ros_testing import new_domain
+from helpers.ros_testing import ROOT, ros_env
 from trainer.evaluation import random_policy_return
 
 pytestmark = pytest.mark.timeout(360)

@@ -16,7 +16,7 @@ import numpy as np
 
 from ddpg_ros.bags import rosbags_typestore
 
-MSGS_DIR = Path(__file__).resolve().parents[1] / "ddpg_ros_msgs" / "msg"
+MSGS_DIR = Path(__file__).resolve().parents[2] / "ddpg_ros_msgs" / "msg"
 OBS = "ddpg_ros_msgs/msg/Observation"
 ACT = "ddpg_ros_msgs/msg/Action"
 OBS_DIM = 3

@@ -10,7 +10,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from ros_testing import NodeProcess, make_checkpoint, new_domain, read_json
+from helpers.ros_testing import NodeProcess, make_checkpoint, new_domain, read_json
 
 
 def wait_for_log(node: NodeProcess, text: str, timeout: float, count: int = 1) -> None:
