@@ -1,0 +1,15 @@
+"""ddpg_ros.envs: the scaling between the agent's [-1, 1] actions and an env's bounds."""
+
+import numpy as np
+
+
+def test_action_scaler_maps_the_agents_range_onto_the_bounds_and_back():
+    from ddpg_ros.envs import ActionScaler
+
+    scaler = ActionScaler([-2.0, 0.0], [2.0, 10.0])  # Pendulum's +-2 and an asymmetric [0, 10]
+    np.testing.assert_allclose(scaler.to_env(np.array([-1.0, -1.0])), [-2.0, 0.0])
+    np.testing.assert_allclose(scaler.to_env(np.array([1.0, 0.0])), [2.0, 5.0])
+    np.testing.assert_allclose(scaler.to_env(np.array([3.0, -7.0])), [2.0, 0.0])  # clamped into the bounds
+    env_units = np.array([[-1.5, 2.5], [0.5, 9.0]])
+    np.testing.assert_allclose(scaler.to_normalised(env_units), [[-0.75, -0.5], [0.25, 0.8]])
+    np.testing.assert_allclose(scaler.to_env(scaler.to_normalised(env_units[0])), env_units[0])
