@@ -110,7 +110,7 @@ def count_bag(bag: Path) -> dict:
     return steps
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rate", type=float, default=1000.0, help="messages per second on each topic")
     parser.add_argument("--seconds", type=float, default=30.0)
@@ -120,14 +120,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--keep", type=Path, help="keep the bag here instead of a temporary folder")
     parser.add_argument("--publisher", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--report", type=Path, help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
-    if args.publisher:
-        return publisher(args.rate, args.seconds, 1, args.report)
+    return parser.parse_args(argv)
 
-    tmp = Path(tempfile.mkdtemp(prefix="recorder_stress_"))
-    bag = (args.keep or tmp) / "stress_bag"
-    if bag.exists():
-        shutil.rmtree(bag)
+
+def record_the_publisher(args: argparse.Namespace, tmp: Path, bag: Path) -> tuple[bool, int, float]:
+    """The recorder started, the publisher run to its end, the recorder stopped with SIGINT:
+    whether the publisher succeeded, the recorder's exit code and its CPU seconds."""
     env = ros_env(args.domain)
     rec_log = open(tmp / "recorder.log", "w")
     recorder = subprocess.Popen(
@@ -135,21 +133,24 @@ def main(argv: list[str] | None = None) -> int:
          "-p", f"max_file_size:={args.max_file_size}", "-p", f"stats_file:={tmp / 'recorder.json'}"],
         env=env, stdout=rec_log, stderr=subprocess.STDOUT)
     try:
-        report = tmp / "publisher.json"
         pub = subprocess.run(
             [sys.executable, __file__, "--publisher", "--rate", str(args.rate), "--seconds", str(args.seconds),
-             "--report", str(report)], env=env, timeout=args.seconds + 120)
+             "--report", str(tmp / "publisher.json")], env=env, timeout=args.seconds + 120)
         if pub.returncode != 0:
             print(f"publisher failed ({pub.returncode}); recorder log:\n{(tmp / 'recorder.log').read_text()}")
-            return 1
-        time.sleep(0.5)
+        else:
+            time.sleep(0.5)
     finally:
         recorder_cpu = cpu_seconds(recorder.pid)
         recorder.send_signal(signal.SIGINT)
         recorder.wait(30)
         rec_log.close()
+    return pub.returncode == 0, recorder.returncode, recorder_cpu
+
+
+def report(args: argparse.Namespace, bag: Path, published: dict, recorder_exit: int, recorder_cpu: float) -> bool:
+    """Print what was published, recorded, lost and duplicated; True when nothing was lost."""
     usage = resource.getrusage(resource.RUSAGE_CHILDREN)
-    published = json.loads(report.read_text())
     t0 = time.perf_counter()
     steps = count_bag(bag)
     read_s = time.perf_counter() - t0
@@ -157,10 +158,10 @@ def main(argv: list[str] | None = None) -> int:
     n = published["published"]
     print(f"publisher: {n} messages on each of 2 topics in {published['elapsed_s']:.2f} s "
           f"({published['rate_hz']:.1f} Hz per topic, {published['late_ticks']} ticks late by > 1 period)")
-    print(f"recorder exit code {recorder.returncode}; recorder CPU {recorder_cpu:.1f} s over the run "
+    print(f"recorder exit code {recorder_exit}; recorder CPU {recorder_cpu:.1f} s over the run "
           f"({100 * recorder_cpu / published['elapsed_s']:.0f}% of one core while publishing, start-up included); "
           f"publisher + recorder {usage.ru_utime + usage.ru_stime:.1f} s")
-    ok = recorder.returncode == 0
+    ok = recorder_exit == 0
     for topic in ("/observation", "/action"):
         got = steps.get(topic, [])
         unique = set(got)
@@ -172,6 +173,21 @@ def main(argv: list[str] | None = None) -> int:
     print(f"bag: {len(list(bag.glob('*.mcap')))} .mcap files, {size / 1e6:.2f} MB ({args.compression}); "
           f"read back and decoded with mcap + mcap_ros2 in {read_s:.2f} s")
     print("PASS: nothing lost" if ok else "FAIL: messages lost or duplicated")
+    return ok
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    if args.publisher:
+        return publisher(args.rate, args.seconds, 1, args.report)
+    tmp = Path(tempfile.mkdtemp(prefix="recorder_stress_"))
+    bag = (args.keep or tmp) / "stress_bag"
+    if bag.exists():
+        shutil.rmtree(bag)
+    published_ok, recorder_exit, recorder_cpu = record_the_publisher(args, tmp, bag)
+    if not published_ok:
+        return 1
+    ok = report(args, bag, json.loads((tmp / "publisher.json").read_text()), recorder_exit, recorder_cpu)
     if not args.keep:
         shutil.rmtree(tmp, ignore_errors=True)
     return 0 if ok else 1
