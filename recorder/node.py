@@ -16,8 +16,8 @@ all offer it); the extra topics are subscribed to once a publisher appears, as r
 The loop's topics are subscribed to at once with the loop's publisher QoS (volatile: a
 late joiner gets current data, not a replay). To have the first message, start the sim with
 wait_for_recorder: the recorder reports on /diagnostics (`<node>: recording`, loop_matched)
-once every loop topic has a matched publisher, and the sim waits for that (all nodes
-starting at once on 2 loaded cores took up to 3 s to match).
+once every loop topic has a matched publisher, and the sim waits for that (nodes that start
+together can take seconds to match: docs/benchmarks.md).
 What the publishers offered is written into the bag (metadata.yaml and the MCAP channel),
 taken from the graph when a topic's first message arrives.
 
@@ -25,10 +25,10 @@ Stopping: SIGINT and SIGTERM stop the spin, the messages already received are ta
 the queues, and the bag is closed (.mcap summary and final metadata.yaml). A timer closes
 the chunk in progress every `flush_period` seconds, so a SIGKILL loses at most that much.
 One thread runs everything (the writer is not thread-safe): rclpy's C++ EventsExecutor
-(rclpy.experimental; a third of the CPU of the Python executor, which at 2 kHz took three
-quarters of a core), or the SingleThreadedExecutor when extra topics are to be discovered
-(the EventsExecutor does not see subscriptions made after it started) or with
-DDPG_ROS_RECORDER_EXECUTOR=single.
+(rclpy.experimental; it takes far less CPU than the Python executor at the loop's rates:
+benchmarks/recorder_stress.py, figures in docs/benchmarks.md), or the SingleThreadedExecutor
+when extra topics are to be discovered (the EventsExecutor does not see subscriptions made
+after it started) or with DDPG_ROS_RECORDER_EXECUTOR=single.
 
 Exit codes: 0 after a stop by signal, 2 for a parameter or output path it cannot use.
 """
