@@ -5,7 +5,8 @@ best-effort publishers alike, and an old state is worse than none). A message on
 trigger topic, or the timer at rate_hz, composes the observation from the newest input of
 each topic, runs the actor and publishes one command. A tick that cannot be acted on
 (a missing joint, NaN, a wrong size, an input older than max_age) sends nothing; the
-reason is counted and logged once a second.
+reason is counted and logged once a second. What is acted on, counted and timed is the node's
+policy_node.answering.Answering, as for Observation messages.
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from ddpg_ros.envs import ActionScaler
 from ddpg_ros.ros.message_types import import_message
 from ddpg_ros.ros.interface_file import Interface
 from ddpg_ros.ros.standard_messages import CommandBuilder, Composer, Rejected
+from policy_node.answering import Answering
 
 INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
                        durability=DurabilityPolicy.VOLATILE)
@@ -27,11 +29,11 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=
 
 
 class StandardTopics:
-    """From the node: `act(obs, scaler)` -> the action in env units, `skip(reason, text)` counts what is
-    not acted on, `compute` (Samples) takes each tick's time from composing to publishing."""
+    """`answering` acts on each composed observation, counts what is not acted on and what is
+    (its `compute` takes each tick's time from composing to publishing), and notes each input's arrival."""
 
-    def __init__(self, node, interface: Interface, act, skip, compute):
-        self.node, self.interface, self.act, self.skip, self.compute = node, interface, act, skip, compute
+    def __init__(self, node, interface: Interface, answering: Answering):
+        self.node, self.interface, self.answering = node, interface, answering
         self.composer = Composer(interface)
         self.builder = CommandBuilder(interface.action)
         sink = interface.action
@@ -39,9 +41,7 @@ class StandardTopics:
         self.publisher = node.create_publisher(self.builder.msg_class, sink.topic, COMMAND_QOS)
         self.period_s = 1.0 / interface.rate_hz if interface.rate_hz > 0 else 0.0
         self.last_trigger_at: float | None = None
-        self.last_input_at: float | None = None
         self.last_action: np.ndarray | None = None
-        self.commands = 0
 
     def subscribe(self) -> list:
         """One subscription per input topic (made last, right before the node spins)."""
@@ -51,7 +51,7 @@ class StandardTopics:
 
     def _on_input(self, topic: str, msg) -> None:
         now = time.monotonic()
-        self.last_input_at = now
+        self.answering.last_input_at = now
         self.composer.receive(topic, msg, now)
         if topic == self.interface.trigger:
             if self.last_trigger_at is not None:  # the control period, for JointTrajectory's time_from_start
@@ -63,15 +63,16 @@ class StandardTopics:
     def tick(self, stamp=None) -> None:
         """Compose, act, publish (or count why not)."""
         t0 = time.perf_counter()
+        answering = self.answering
         try:
             obs = self.composer.compose(time.monotonic())
         except Rejected as exc:
-            self.skip(exc.reason, str(exc))
+            answering.skip(exc.reason, str(exc))
             return
-        action = self.act(obs, self.scaler)
+        action = answering.act(obs, self.scaler)
         self._publish(action, stamp)
-        self.commands += 1
-        self.compute.add(time.perf_counter() - t0)
+        answering.answered += 1
+        answering.compute.add(time.perf_counter() - t0)
 
     def send_safe(self, kind: str, checkpoint_scaler: ActionScaler) -> np.ndarray:
         """One command that leaves the robot safe: `zero` (moved into the bounds), or `hold` the last one."""

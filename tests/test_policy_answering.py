@@ -1,0 +1,190 @@
+"""policy_node's answering in-process (policy_node.answering, no node): what is answered and with
+what, what is not and how it is counted, the actor swapped by reloads and live changes only
+whole, and stale input."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import numpy as np
+import pytest
+from ddpg_ros_msgs.msg import Observation
+
+from ddpg_ros.ddpg.policy import Policy
+from ddpg_ros.errors import ConfigError
+from ddpg_ros.ros.standard_messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
+from policy_node.answering import Answering
+from policy_node.exploration import Exploration
+from policy_node.parameters import PARAMETERS, PolicyParameters
+from tests.helpers.ros_testing import make_checkpoint
+
+ENV = "Pendulum-v1"  # obs_dim 3, act_dim 1, actions in [-2, 2]
+NOW_NS = 1_700_000_000 * 1_000_000_000  # the clock the stamps are compared with
+
+
+def _params(**values) -> PolicyParameters:
+    return PolicyParameters(**{**{spec.name: spec.default for spec in PARAMETERS}, **values})
+
+
+def _answering(checkpoint, **values) -> Answering:
+    answering = Answering(_params(checkpoint=str(checkpoint), **values), logging.getLogger("policy_answering"),
+                          lambda: NOW_NS)
+    answering.use(answering.load())
+    return answering
+
+
+def _observation(values, episode=0, step=0, age_s=0.0, env_id=ENV, terminated=False) -> Observation:
+    msg = Observation()
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(NOW_NS - int(age_s * 1e9), 1_000_000_000)
+    msg.header.frame_id = env_id
+    msg.episode, msg.step, msg.terminated = episode, step, terminated
+    msg.observation = [float(v) for v in values]
+    return msg
+
+
+def _errors(caplog) -> list[str]:
+    return [r.getMessage() for r in caplog.records if r.levelno == logging.ERROR]
+
+
+@pytest.fixture
+def actor_file(tmp_path):
+    return make_checkpoint(tmp_path / "actor.safetensors", ENV, seed=1)
+
+
+def test_an_observation_is_answered_with_the_actors_action(actor_file):
+    answering = _answering(actor_file)
+    policy = Policy.load(actor_file)
+    for step, obs in enumerate(np.random.default_rng(0).normal(size=(5, 3)).astype(np.float32)):
+        np.testing.assert_allclose(answering.answer(_observation(obs, step=step)), policy(obs), atol=1e-6)
+    assert answering.skipped == {} and answering.inference.count == 5
+    assert answering.statistics()["policy_version"] == 1 and answering.statistics()["env_id"] == ENV
+
+
+def test_bad_observations_are_not_answered_and_counted_by_reason(actor_file, caplog):
+    answering = _answering(actor_file, max_observation_age=0.5)
+    caplog.set_level(logging.INFO)
+    assert answering.answer(_observation([0.1, 0.2, 0.3], age_s=0.4)) is not None  # young enough
+    bad = [_observation([0.1, 0.2, 0.3], terminated=True), _observation([0.1, 0.2, 0.3], age_s=0.6),
+           _observation([0.1, 0.2]), _observation([0.1, float("nan"), 0.3])]
+    assert [answering.answer(msg) for msg in bad] == [None] * 4
+    assert answering.skipped == {TERMINAL: 1, TOO_OLD: 1, WRONG_SIZE: 1, NON_FINITE: 1}
+    assert answering.not_answered == 3 and answering.inference.count == 1
+    errors = _errors(caplog)  # one line per fault, none for the episode's end
+    assert len(errors) == 3 and "0.600 s old" in errors[0] and "has 2 values" in errors[1]
+    assert "NaN/inf" in errors[2]
+
+
+def test_a_flood_of_bad_observations_logs_one_line_a_second_per_reason(actor_file, caplog):
+    answering = _answering(actor_file)
+    caplog.set_level(logging.INFO)
+    for step in range(50):
+        answering.answer(_observation([float("inf"), 0.0, 0.0], step=step))
+    answering.answer(_observation([0.0, 0.0]))
+    assert answering.skipped == {NON_FINITE: 50, WRONG_SIZE: 1}
+    assert len(_errors(caplog)) == 2
+
+
+def test_no_age_limit_answers_observations_of_any_age(actor_file):
+    answering = _answering(actor_file, max_observation_age=0.0)
+    assert answering.answer(_observation([0.1, 0.2, 0.3], age_s=3600.0)) is not None
+
+
+def test_the_last_action_is_composed_in_and_reset_at_each_episode_start(tmp_path):
+    path = make_checkpoint(tmp_path / "actor.safetensors", ENV, seed=2, last_action_in_observation=True)
+    answering, policy = _answering(path), Policy.load(path)
+    first, second = np.array([0.5, -0.5, 1.0], np.float32), np.array([-0.2, 0.3, -1.5], np.float32)
+
+    def expected(obs, last):  # the normalised last action, as envs.LastActionInObservation composes it
+        return policy(np.concatenate([obs, last]).astype(np.float32))
+
+    a0 = answering.answer(_observation(first, episode=0))
+    np.testing.assert_allclose(a0, expected(first, np.zeros(1)), atol=1e-6)
+    last = policy.normalised_action(np.concatenate([first, np.zeros(1)]).astype(np.float32))
+    np.testing.assert_allclose(answering.answer(_observation(second, episode=0, step=1)),
+                               expected(second, last), atol=1e-6)
+    np.testing.assert_allclose(answering.answer(_observation(second, episode=1)),
+                               expected(second, np.zeros(1)), atol=1e-6)
+
+
+def test_a_live_checkpoint_change_to_a_bad_file_is_refused_and_the_running_actor_stays(actor_file, tmp_path):
+    answering = _answering(actor_file)
+    running, params = answering.actor, answering.params
+    broken = tmp_path / "broken.safetensors"
+    broken.write_bytes(b"not a checkpoint")
+    other_env = make_checkpoint(tmp_path / "cheetah.safetensors", "HalfCheetah-v5")
+    for path in (broken, other_env, ""):
+        reason = answering.change(dataclasses.replace(params, checkpoint=str(path)))
+        assert reason and (reason.startswith(f"checkpoint not loaded, keeping {actor_file}")
+                           or reason == "checkpoint must name an actor file"), reason
+        assert answering.actor is running and answering.params is params
+    obs = np.array([0.1, 0.2, 0.3], np.float32)
+    np.testing.assert_allclose(answering.answer(_observation(obs)), Policy.load(actor_file)(obs), atol=1e-6)
+
+
+def test_a_live_checkpoint_change_answers_with_the_new_actor_as_the_next_version(actor_file, tmp_path):
+    answering = _answering(actor_file)
+    new_file = make_checkpoint(tmp_path / "new.safetensors", ENV, seed=7)
+    new_params = dataclasses.replace(answering.params, checkpoint=str(new_file))
+    assert answering.change(new_params) is None
+    assert answering.params is new_params and answering.policy_version == 2
+    obs = np.array([0.1, 0.2, 0.3], np.float32)
+    np.testing.assert_allclose(answering.answer(_observation(obs)), Policy.load(new_file)(obs), atol=1e-6)
+
+
+def test_an_exploration_change_builds_a_new_exploration_seeded_per_policy_version(actor_file):
+    answering = _answering(actor_file, seed=5)
+    policy = answering.actor.policy
+    assert answering.change(dataclasses.replace(answering.params, exploration="gaussian",
+                                                exploration_sigma=0.3)) is None
+    assert answering.actor.policy is policy and answering.actor.exploration.kind == "gaussian"
+    observations = np.random.default_rng(1).normal(size=(4, 3)).astype(np.float32)
+
+    def assert_explores_as(seed):
+        twin = Exploration("gaussian", 0.3, policy, seed=seed)
+        for obs in observations:
+            np.testing.assert_allclose(answering.act(obs), policy.scaler.to_env(twin(obs, 0)), atol=1e-6)
+
+    assert_explores_as(5 + 1)  # seed + policy version
+    assert answering.reload()[0] and answering.policy_version == 2
+    assert_explores_as(5 + 2)
+    running = answering.actor
+    reason = answering.change(dataclasses.replace(answering.params, exploration="ou", exploration_sigma=0.0))
+    assert "exploration_sigma must be > 0" in reason and answering.actor is running
+
+
+def test_a_reload_that_fails_keeps_the_running_version(actor_file, caplog):
+    answering = _answering(actor_file)
+    running = answering.actor
+    actor_file.write_bytes(b"truncated")
+    ok, text = answering.reload()
+    assert not ok and text.startswith("reload failed, keeping policy version 1")
+    assert answering.actor is running and answering.statistics()["reload_failures"] == 1
+
+
+def test_changes_before_configure_are_what_the_next_load_uses(actor_file, tmp_path):
+    answering = Answering(_params(), logging.getLogger("policy_answering"), lambda: NOW_NS)
+    with pytest.raises(ConfigError, match="'checkpoint' is required"):
+        answering.load()
+    assert answering.reload() == (False, "not configured: the checkpoint is loaded at configure")
+    assert answering.change(_params(checkpoint=str(actor_file), exploration="ou")) is None
+    answering.use(answering.load())
+    assert answering.actor.reloader.path == actor_file and answering.actor.exploration.kind == "ou"
+
+
+def test_stale_input_goes_stale_and_back(actor_file, caplog):
+    answering = _answering(actor_file, stale_after=1.0)
+    caplog.set_level(logging.INFO)
+    assert answering.check_stale(0.0) is None  # nothing came yet: not stale
+    answering.answer(_observation([0.1, 0.2, 0.3]))
+    arrived = answering.last_input_at
+    assert answering.check_stale(arrived + 0.5) == pytest.approx(0.5) and not answering.stale
+    answering.check_stale(arrived + 2.0)
+    answering.check_stale(arrived + 3.0)
+    assert answering.stale and answering.stale_episodes == 1  # one episode, however long
+    answering.answer(_observation([0.1, 0.2, 0.3], step=1))
+    answering.check_stale(answering.last_input_at)
+    assert not answering.stale and answering.statistics()["stale_episodes"] == 1
+    messages = [r.getMessage() for r in caplog.records]
+    assert any(m.startswith("stale input: no observation for 2.0 s") for m in messages)
+    assert "observations again: input no longer stale" in messages
