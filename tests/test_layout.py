@@ -1,5 +1,5 @@
 """The layout docs/architecture.md describes: which layer may import what, where programs live,
-functions short enough to read whole."""
+functions and classes short enough to read whole, no import circle."""
 
 from __future__ import annotations
 
@@ -14,6 +14,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 PROGRAMS = ("sim_node", "policy_node", "recorder", "launcher", "latency", "demo", "trainer")
 MAX_FUNCTION_LINES = 60
+MAX_CLASS_LINES = 250
+CODE_FOLDERS = ("ddpg_ros", *PROGRAMS, "tests", "benchmarks")
 
 
 def _imported_after(statement: str) -> set[str]:
@@ -32,6 +34,8 @@ def _imported_after(statement: str) -> set[str]:
     ("import ddpg_ros.ros.interface_file, ddpg_ros.ros.env_interface, ddpg_ros.ros.standard_messages",
      {"torch", "rclpy"}),                                    # trainer interface, trainer bags --interface
     ("import sim_node.node", {"torch"}),                     # the sim writes its files without torch
+    ("import sim_node.loop", {"rclpy", "torch"}),           # the sim's loop, driven in-process
+    ("import policy_node.answering", {"rclpy"}),            # the policy's answering, driven in-process
     ("import ddpg_ros.ros.launch_description, launcher.cli, ddpg_ros.processes", {"rclpy", "torch"}),
 ])
 def test_layers_import_only_what_they_may(statement, forbidden):
@@ -48,13 +52,91 @@ def test_console_scripts_point_into_program_folders_only():
         assert (ROOT / program / "__main__.py").is_file(), program
 
 
-def test_no_function_is_longer_than_a_screen():
+def _python_files(*folders: str) -> list[Path]:
+    return [path for folder in folders for path in sorted((ROOT / folder).rglob("*.py"))]
+
+
+def _longer_than(kinds: tuple[type, ...], limit: int, folders: tuple[str, ...]) -> list[str]:
+    """`path:line name (n lines)` for each definition of `kinds` in `folders` over `limit` lines."""
     long = []
-    for folder in ("ddpg_ros", *PROGRAMS):
-        for path in sorted((ROOT / folder).rglob("*.py")):
-            for node in ast.walk(ast.parse(path.read_text())):
-                if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
-                    lines = node.end_lineno - node.lineno + 1
-                    if lines > MAX_FUNCTION_LINES:
-                        long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({lines} lines)")
+    for path in _python_files(*folders):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, kinds):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > limit:
+                    long.append(f"{path.relative_to(ROOT)}:{node.lineno} {node.name} ({lines} lines)")
+    return long
+
+
+def test_no_function_is_longer_than_a_screen():
+    long = _longer_than((ast.FunctionDef, ast.AsyncFunctionDef), MAX_FUNCTION_LINES, CODE_FOLDERS)
     assert not long, "split these by step:\n" + "\n".join(long)
+
+
+def test_no_class_is_longer_than_250_lines():
+    long = _longer_than((ast.ClassDef,), MAX_CLASS_LINES, CODE_FOLDERS)
+    assert not long, "give these a core or helpers of their own:\n" + "\n".join(long)
+
+
+def _module_name(path: Path) -> str:
+    parts = list(path.relative_to(ROOT).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _module_level_imports(path: Path, modules: set[str]) -> set[str]:
+    """The first-party modules `path` imports while it loads: statements in its body, in class
+    bodies and in `if`/`try` blocks, not inside functions nor under `if TYPE_CHECKING:`. A name
+    resolves to the deepest module it names (`from ddpg_ros.ddpg import agent` -> ddpg_ros.ddpg.agent)."""
+    name = _module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    targets = []
+    pending = list(ast.parse(path.read_text()).body)
+    while pending:
+        node = pending.pop()
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            continue
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            continue
+        if isinstance(node, ast.Import):
+            targets += [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative: from the package, one level up per dot after the first
+                kept = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(kept + ([node.module] if node.module else []))
+            targets += [f"{base}.{alias.name}" if f"{base}.{alias.name}" in modules else base for alias in node.names]
+        pending += ast.iter_child_nodes(node)
+    imported = set()
+    for target in targets:
+        while target and target not in modules:
+            target = target.rpartition(".")[0]
+        if target and target != name:
+            imported.add(target)
+    return imported
+
+
+def test_no_first_party_modules_import_each_other_in_a_circle():
+    """The graph of module-level imports among the library and the programs has no circle.
+
+    Imports inside functions do not count: they run when the function is called, when both
+    modules have loaded whole, so they cannot meet a half-initialised module (what a circle
+    breaks at import time); and the house puts the heavy ones (torch, rclpy) there on purpose,
+    which test_layers_import_only_what_they_may checks.
+    """
+    paths = {_module_name(path): path for path in _python_files("ddpg_ros", *PROGRAMS)}
+    graph = {name: _module_level_imports(path, set(paths)) for name, path in paths.items()}
+    circles, state = [], {}  # state: 1 while on the depth-first path, 2 when done
+
+    def visit(name: str, path: list[str]) -> None:
+        state[name] = 1
+        for target in sorted(graph[name]):
+            if state.get(target) == 1:
+                circles.append(" -> ".join(path[path.index(target):] + [name, target]))
+            elif target not in state:
+                visit(target, path + [name])
+        state[name] = 2
+
+    for name in sorted(graph):
+        if name not in state:
+            visit(name, [])
+    assert not circles, "these import each other:\n" + "\n".join(circles)
