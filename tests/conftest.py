@@ -20,3 +20,24 @@ def run_trainer(*args: str, cwd: Path | None = None, timeout: float = 600):
 @pytest.fixture
 def trainer():
     return run_trainer
+
+
+@pytest.fixture
+def ros(tmp_path, request):
+    """Node processes and probes for one test (helpers.ros_testing.RosProcesses), all stopped
+    at its end, with their logs shown when it failed."""
+    from helpers.ros_testing import RosProcesses
+
+    processes = RosProcesses(tmp_path)
+    yield processes
+    call = getattr(request.node, "report_call", None)
+    processes.close(show_logs=call is not None and call.failed)
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Each phase's report on the test item (item.report_call), for a fixture to see whether
+    the test failed."""
+    outcome = yield
+    report = outcome.get_result()
+    setattr(item, f"report_{report.when}", report)

@@ -164,18 +164,14 @@ _KILLED_WRITER = textwrap.dedent(
 )
 
 
-def test_sigkilled_writer_leaves_a_readable_bag(tmp_path):
+def test_sigkilled_writer_leaves_a_readable_bag(tmp_path, ros):
     bag = tmp_path / "killed"
     script = _KILLED_WRITER.format(repo=str(REPO), tests=str(REPO / "tests"), bag=str(bag))
-    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, text=True)
-    try:
-        assert proc.stdout.readline().strip() == "running"
-        time.sleep(0.3)
-        os.kill(proc.pid, signal.SIGKILL)
-        assert proc.wait(timeout=10) == -signal.SIGKILL
-    finally:
-        if proc.poll() is None:
-            proc.kill()
+    proc = ros.process([sys.executable, "-c", script], None, stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "running"
+    time.sleep(0.3)
+    os.kill(proc.pid, signal.SIGKILL)
+    assert proc.wait(timeout=10) == -signal.SIGKILL
     files = sorted(bag.glob("*.mcap"))
     assert len(files) >= 2  # it had split, and was killed while writing a later file
     expected = 0

@@ -4,10 +4,8 @@ from __future__ import annotations
 
 import os
 import signal
-import subprocess
 
 from ddpg_ros.ros.discovery import describe, localhost_by_default
-from helpers.ros_testing import new_domain
 from helpers.ros_testing import BIN
 
 
@@ -21,30 +19,25 @@ def test_unset_range_becomes_localhost_and_a_users_choice_is_kept():
     assert describe({"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "ROS_DOMAIN_ID": "7"}) == "discovery SUBNET, ROS_DOMAIN_ID 7"
 
 
-def test_the_range_a_node_starts_with_is_the_one_it_discovers_with(tmp_path):
+def test_the_range_a_node_starts_with_is_the_one_it_discovers_with(tmp_path, ros):
     """Two sim_nodes on one domain: one started without the variable (LOCALHOST by default:
     found by a local peer), one with the user's OFF (kept, so it discovers nobody and nobody
     finds it, even on this host). Once the first is found, the second stays unseen."""
-    from helpers.ros_testing import Probe
-
-    domain = new_domain()
+    domain = ros.domain
     base = {k: v for k, v in os.environ.items() if k != "ROS_AUTOMATIC_DISCOVERY_RANGE"}
     base["ROS_DOMAIN_ID"] = str(domain)
     sims = {}
     for ns, extra in (("/unset", {}), ("/off", {"ROS_AUTOMATIC_DISCOVERY_RANGE": "OFF"})):
-        sims[ns] = subprocess.Popen([str(BIN / "sim_node"), "--ros-args", "-r", f"__ns:={ns}", "-p", "env_id:=Pendulum-v1",
-                                     "-p", "wait_for_policy:=false"], env={**base, **extra}, cwd=tmp_path,
-                                    stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    probe = Probe(domain)
-    try:
-        probe.spin_until(lambda: probe.node.count_publishers("/unset/observation") > 0, 60, "the default-range sim")
-        probe.spin_for(3.0)
-        assert probe.node.count_publishers("/off/observation") == 0
-    finally:
-        probe.close()
-        logs = {}
-        for ns, proc in sims.items():
-            proc.send_signal(signal.SIGINT)
-            logs[ns] = proc.communicate(timeout=30)[0]
+        sims[ns] = ros.process([str(BIN / "sim_node"), "--ros-args", "-r", f"__ns:={ns}", "-p", "env_id:=Pendulum-v1",
+                                "-p", "wait_for_policy:=false"], tmp_path / f"sim_node{ns.replace('/', '_')}.log",
+                               env={**base, **extra}, cwd=tmp_path)
+    probe = ros.probe()
+    probe.spin_until(lambda: probe.node.count_publishers("/unset/observation") > 0, 60, "the default-range sim")
+    probe.spin_for(3.0)
+    assert probe.node.count_publishers("/off/observation") == 0
+    for proc in sims.values():
+        proc.send_signal(signal.SIGINT)
+        proc.wait(30)
+    logs = {ns: (tmp_path / f"sim_node{ns.replace('/', '_')}.log").read_text() for ns in sims}
     assert f"discovery LOCALHOST, ROS_DOMAIN_ID {domain}" in logs["/unset"]
     assert f"discovery OFF, ROS_DOMAIN_ID {domain}" in logs["/off"]

@@ -15,9 +15,8 @@ import pytest
 from ddpg_ros_msgs.msg import Action, Observation
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
-from helpers.ros_testing import new_domain
 from helpers.recording_support import read_with_mcap, wait_for_log
-from helpers.ros_testing import NodeProcess, Probe, assert_replayed, make_checkpoint, read_json
+from helpers.ros_testing import assert_replayed, make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -33,48 +32,40 @@ def assert_contiguous(keys: list[tuple[int, int]]) -> None:
         assert (e1, s1) == (e0, s0 + 1) or (e1 == e0 + 1 and s1 == 0), f"gap between {(e0, s0)} and {(e1, s1)}"
 
 
-def test_policy_killed_sim_falls_back_keeps_publishing_and_recovers(tmp_path):
+def test_policy_killed_sim_falls_back_keeps_publishing_and_recovers(tmp_path, ros):
     """SIGKILL policy_node mid-run: every tick still steps (the fallback) and publishes; a new
     policy_node takes over; the recorder's bag has every observation, no gap."""
-    domain = new_domain()
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
-    probe = Probe(domain)
+    probe = ros.probe()
     observations = probe.record(Observation, "observation")
     actions = probe.record(Action, "action")
-    sim = NodeProcess("sim_node", domain, tmp_path, {
+    sim = ros.node("sim_node", {
         "env_id": "Pendulum-v1", "mode": "realtime", "rate_hz": 100.0, "fallback": "hold",
         "stats_file": str(tmp_path / "sim.json")})
-    recorder = NodeProcess("recorder", domain, tmp_path, {"output": str(tmp_path / "bag"),
-                                                          "stats_file": str(tmp_path / "recorder.json")})
-    first = second = None
-    try:
-        wait_for_log(recorder, "observation: publisher matched", 60)
-        first = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt)})
-        probe.spin_until(lambda: len(actions) >= 100, 60, "100 answers of the first policy")
-        first.proc.send_signal(signal.SIGKILL)
-        assert first.wait(10) == -signal.SIGKILL
-        killed_at = time.monotonic()
-        probe.spin_for(2.0)
-        outage = [(t, m) for t, m in observations if t > killed_at + 0.1]
-        answers_in_outage = [m for t, m in actions if t > killed_at + 0.1]
-        assert sim.proc.poll() is None, sim.log()
-        # The sim kept its rate without a policy: ~190 observations in those 1.9 s.
-        assert len(outage) >= 120, len(outage)
-        gaps = np.diff([stamp_ns(m) for _, m in outage]) / 1e9
-        assert gaps.max() < 0.25, gaps.max()
-        assert not answers_in_outage
-        n_before = len(actions)
-        second = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt),
-                                                               "stats_file": str(tmp_path / "policy2.json")})
-        probe.spin_until(lambda: len(actions) >= n_before + 100, 60, "100 answers of the second policy")
-        assert sim.stop() == 0, sim.log()
-    finally:
-        for node in (sim, first, second):
-            if node is not None:
-                node.stop()
-        recorder_code = recorder.stop()
-        probe.close()
-    assert recorder_code == 0, recorder.log()
+    recorder = ros.node("recorder", {"output": str(tmp_path / "bag"),
+                                     "stats_file": str(tmp_path / "recorder.json")})
+    wait_for_log(recorder, "observation: publisher matched", 60)
+    first = ros.node("policy_node", {"checkpoint": str(ckpt)})
+    probe.spin_until(lambda: len(actions) >= 100, 60, "100 answers of the first policy")
+    first.proc.send_signal(signal.SIGKILL)
+    assert first.wait(10) == -signal.SIGKILL
+    killed_at = time.monotonic()
+    probe.spin_for(2.0)
+    outage = [(t, m) for t, m in observations if t > killed_at + 0.1]
+    answers_in_outage = [m for t, m in actions if t > killed_at + 0.1]
+    assert sim.proc.poll() is None, sim.log()
+    # The sim kept its rate without a policy: ~190 observations in those 1.9 s.
+    assert len(outage) >= 120, len(outage)
+    gaps = np.diff([stamp_ns(m) for _, m in outage]) / 1e9
+    assert gaps.max() < 0.25, gaps.max()
+    assert not answers_in_outage
+    n_before = len(actions)
+    second = ros.node("policy_node", {"checkpoint": str(ckpt),
+                                      "stats_file": str(tmp_path / "policy2.json")})
+    probe.spin_until(lambda: len(actions) >= n_before + 100, 60, "100 answers of the second policy")
+    assert sim.stop() == 0, sim.log()
+    second.stop()
+    assert recorder.stop() == 0, recorder.log()
     stats = read_json(tmp_path / "sim.json")
     # Each tick without an answer was a miss with the fallback applied, not a skipped step.
     assert stats["deadline_misses"] >= 150, stats
@@ -103,43 +94,35 @@ def policy_statuses(diags: list, level=None) -> list[DiagnosticStatus]:
     return out
 
 
-def test_sim_killed_policy_keeps_running_and_reports_stale_input(tmp_path):
-    domain = new_domain()
+def test_sim_killed_policy_keeps_running_and_reports_stale_input(tmp_path, ros):
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
-    probe = Probe(domain)
+    probe = ros.probe()
     actions = probe.record(Action, "action")
     diags = probe.record(DiagnosticArray, "/diagnostics")
     sim_params = {"env_id": "Pendulum-v1", "mode": "realtime", "rate_hz": 100.0}
-    policy = NodeProcess("policy_node", domain, tmp_path, {
+    policy = ros.node("policy_node", {
         "checkpoint": str(ckpt), "stale_after": 0.5, "diagnostics_period": 0.25,
         "stats_file": str(tmp_path / "policy.json")})
-    sim = NodeProcess("sim_node", domain, tmp_path, sim_params)
-    sim2 = None
-    try:
-        probe.spin_until(lambda: len(actions) >= 100, 60, "100 answers")
-        sim.proc.send_signal(signal.SIGKILL)
-        assert sim.wait(10) == -signal.SIGKILL
-        probe.spin_until(lambda: policy_statuses(diags, DiagnosticStatus.WARN), 15, "a stale-input WARN")
-        warn = policy_statuses(diags, DiagnosticStatus.WARN)[0]
-        assert "stale input" in warn.message, warn.message
-        values = {kv.key: kv.value for kv in warn.values}
-        assert float(values["seconds_since_observation"]) > 0.5
-        probe.spin_for(1.0)
-        assert policy.proc.poll() is None, policy.log()  # still running, still reporting
-        assert policy_statuses(diags[-3:], DiagnosticStatus.WARN)
-        # A new sim: the same policy answers again and the warning clears.
-        n = len(actions)
-        n_diags = len(diags)
-        sim2 = NodeProcess("sim_node", domain, tmp_path, sim_params)
-        probe.spin_until(lambda: len(actions) >= n + 100, 60, "answers to the new sim")
-        probe.spin_until(lambda: policy_statuses(diags[n_diags:], DiagnosticStatus.OK), 10, "an OK status again")
-    finally:
-        for node in (sim, sim2):
-            if node is not None:
-                node.stop()
-        code = policy.stop()
-        probe.close()
-    assert code == 0, policy.log()
+    sim = ros.node("sim_node", sim_params)
+    probe.spin_until(lambda: len(actions) >= 100, 60, "100 answers")
+    sim.proc.send_signal(signal.SIGKILL)
+    assert sim.wait(10) == -signal.SIGKILL
+    probe.spin_until(lambda: policy_statuses(diags, DiagnosticStatus.WARN), 15, "a stale-input WARN")
+    warn = policy_statuses(diags, DiagnosticStatus.WARN)[0]
+    assert "stale input" in warn.message, warn.message
+    values = {kv.key: kv.value for kv in warn.values}
+    assert float(values["seconds_since_observation"]) > 0.5
+    probe.spin_for(1.0)
+    assert policy.proc.poll() is None, policy.log()  # still running, still reporting
+    assert policy_statuses(diags[-3:], DiagnosticStatus.WARN)
+    # A new sim: the same policy answers again and the warning clears.
+    n = len(actions)
+    n_diags = len(diags)
+    sim2 = ros.node("sim_node", sim_params)
+    probe.spin_until(lambda: len(actions) >= n + 100, 60, "answers to the new sim")
+    probe.spin_until(lambda: policy_statuses(diags[n_diags:], DiagnosticStatus.OK), 10, "an OK status again")
+    sim2.stop()
+    assert policy.stop() == 0, policy.log()
     stats = read_json(tmp_path / "policy.json")
     assert stats["stale_episodes"] >= 1 and "stale input" in policy.log()
 
@@ -169,42 +152,36 @@ def bad_actions(obs: Observation, i: int, act_dim: int) -> Action:
 FLOOD = 3000  # bad actions, ten per 10 ms: ~1000 per second against a 100 Hz loop
 
 
-def test_flood_of_malformed_actions_is_rejected_and_counted_and_never_applied(tmp_path):
+def test_flood_of_malformed_actions_is_rejected_and_counted_and_never_applied(tmp_path, ros):
     """A third node sends ~1000 bad actions per second while the real policy answers. Each
     step is still driven by the policy's answer or by the counted, flagged fallback, never by
     a bad action; each reason is counted, never more often than it was sent. (How many reach
     the sim's 100-deep queue, and the rate held, depend on the machine: the latency gate's.)"""
-    domain = new_domain()
     act_dim = 6
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "HalfCheetah-v5")
-    probe = Probe(domain)
+    probe = ros.probe()
     observations = probe.record(Observation, "observation")
     actions = probe.record(Action, "action")  # the policy's, and the flood's own
     pub = probe.publisher(Action, "action")
-    policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt),
-                                                           "stats_file": str(tmp_path / "policy.json")})
+    policy = ros.node("policy_node", {"checkpoint": str(ckpt),
+                                      "stats_file": str(tmp_path / "policy.json")})
     # The probe reads observations and publishes actions, so it looks like a policy to the sim:
     # min_subscribers 2 makes the sim wait for policy_node's reader too (sim_node, which no
     # longer imports torch, is up long before policy_node is).
-    sim = NodeProcess("sim_node", domain, tmp_path, {
+    sim = ros.node("sim_node", {
         "env_id": "HalfCheetah-v5", "mode": "realtime", "rate_hz": 100.0, "min_subscribers": 2,
         "max_steps": 800, "stats_file": str(tmp_path / "sim.json")})
     sent = Counter()
-    try:
-        probe.spin_until(lambda: len(observations) >= 100, 60, "the loop running")
-        for i in range(FLOOD):
-            pub.publish(bad_actions(observations[-1][1], i, act_dim))
-            sent[i % 5] += 1
-            if i % 10 == 9:
-                probe.executor.spin_once(timeout_sec=0.01)  # and new observations
-        probe.spin_until(lambda: sim.proc.poll() is not None, 60, "sim_node to finish its steps")
-        probe.spin_for(0.5)
-        assert sim.wait(5) == 0, sim.log()
-    finally:
-        sim.stop()
-        code = policy.stop()
-        probe.close()
-    assert code == 0, policy.log()
+    probe.spin_until(lambda: len(observations) >= 100, 60, "the loop running")
+    for i in range(FLOOD):
+        pub.publish(bad_actions(observations[-1][1], i, act_dim))
+        sent[i % 5] += 1
+        if i % 10 == 9:
+            probe.executor.spin_once(timeout_sec=0.01)  # and new observations
+    probe.spin_until(lambda: sim.proc.poll() is not None, 60, "sim_node to finish its steps")
+    probe.spin_for(0.5)
+    assert sim.wait(5) == 0, sim.log()
+    assert policy.stop() == 0, policy.log()
     stats = read_json(tmp_path / "sim.json")
     rejected = stats["rejected"]
     # Each reason seen, and never counted more often than sent (stale: the policy, skipping to
@@ -245,14 +222,13 @@ def loop_counts(diags: list) -> dict[str, list[tuple[float, int, int]]]:
     return out
 
 
-def test_four_namespaced_loops_share_the_machine_without_cross_talk(tmp_path):
+def test_four_namespaced_loops_share_the_machine_without_cross_talk(tmp_path, ros):
     """Four loops at once, each until it has ticked 500 times: every loop runs its own env,
     nobody answers another loop's steps or sends another loop's sizes, and each sim's applied
     answers came from its own policy. (Misses and rate on a shared machine are the latency
     gate's figures, not this test's.)"""
-    domain = new_domain()
     loops = {"/r1": "Pendulum-v1", "/r2": "MountainCarContinuous-v0", "/r3": "HalfCheetah-v5", "/r4": "Hopper-v5"}
-    probe = Probe(domain)
+    probe = ros.probe()
     diags = probe.record(DiagnosticArray, "/diagnostics")
     policies, sims = [], []
 
@@ -260,22 +236,19 @@ def test_four_namespaced_loops_share_the_machine_without_cross_talk(tmp_path):
         counts = loop_counts(diags)
         return set(counts) == set(loops) and all(series[-1][1] >= n for series in counts.values())
 
-    try:
-        for ns, env_id in loops.items():
-            d = tmp_path / ns.strip("/")
-            d.mkdir()
-            ckpt = make_checkpoint(d / "actor.safetensors", env_id)
-            policies.append(NodeProcess("policy_node", domain, d, {"checkpoint": str(ckpt),
-                                        "stats_file": str(d / "policy.json")}, namespace=ns))
-            sims.append(NodeProcess("sim_node", domain, d, {
-                "env_id": env_id, "mode": "realtime", "rate_hz": 50.0, "diagnostics_period": 0.5,
-                "stats_file": str(d / "sim.json")}, namespace=ns))
-        probe.spin_until(lambda: all_ticked(500), 150, "all four loops at 500 ticks")
-        for node in policies + sims:
-            assert node.proc.poll() is None, node.log()[-2000:]
-    finally:
-        codes = [p.stop() for p in sims + policies]
-        probe.close()
+    for ns, env_id in loops.items():
+        d = tmp_path / ns.strip("/")
+        d.mkdir()
+        ckpt = make_checkpoint(d / "actor.safetensors", env_id)
+        policies.append(ros.node("policy_node", {"checkpoint": str(ckpt), "stats_file": str(d / "policy.json")},
+                                 namespace=ns, folder=d))
+        sims.append(ros.node("sim_node", {
+            "env_id": env_id, "mode": "realtime", "rate_hz": 50.0, "diagnostics_period": 0.5,
+            "stats_file": str(d / "sim.json")}, namespace=ns, folder=d))
+    probe.spin_until(lambda: all_ticked(500), 150, "all four loops at 500 ticks")
+    for node in policies + sims:
+        assert node.proc.poll() is None, node.log()[-2000:]
+    codes = [p.stop() for p in sims + policies]
     assert codes == [0] * len(codes)
     for ns, env_id in loops.items():
         d = tmp_path / ns.strip("/")

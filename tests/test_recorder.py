@@ -13,15 +13,15 @@ import yaml
 
 from ddpg_ros.bags import load_transitions
 from helpers.recording_support import joinable_steps, read_with_mcap, record_loop
-from helpers.ros_testing import NodeProcess, make_checkpoint, new_domain, read_json
+from helpers.ros_testing import make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(240)
 
 
-def test_every_published_message_is_in_the_bag(tmp_path):
+def test_every_published_message_is_in_the_bag(tmp_path, ros):
     """HalfCheetah in lockstep: observation, action and the extra topic joint_states, counted
     against what sim_node and policy_node say they published; stopped with SIGTERM."""
-    loop = record_loop(tmp_path, env_id="HalfCheetah-v5", steps=1200, max_episode_steps=250,
+    loop = record_loop(ros, tmp_path, env_id="HalfCheetah-v5", steps=1200, max_episode_steps=250,
                        exploration="gaussian", extra_topics=["joint_states"], stop_signal="SIGTERM")
     assert loop.recorder_exit == 0, loop.recorder_log
     sim, policy = loop.sim, loop.policy
@@ -70,34 +70,29 @@ def recorded_observations(bag: Path, ns: str) -> list:
     return [m for _, m in read_with_mcap(bag).get(f"{ns}/observation", [])]
 
 
-def test_sigkill_loses_nothing_older_than_a_flush(tmp_path):
+def test_sigkill_loses_nothing_older_than_a_flush(tmp_path, ros):
     """Realtime at 100 Hz in a namespace, split every 2 s, flushed every 0.5 s. Once the loop
     has stopped and a flush has passed, every observation the sim published is on disk: a
     SIGKILL then loses none of them, and the bag stays readable (mcap's own reader, and our
     ingest finds exactly what its messages join into). A kill mid-write is
     test_faults_data's."""
-    domain = new_domain()
     ns = "/robot7"
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
     bag = tmp_path / "bag"
-    sim = NodeProcess("sim_node", domain, tmp_path, {
+    sim = ros.node("sim_node", {
         "env_id": "Pendulum-v1", "mode": "realtime", "rate_hz": 100.0, "max_episode_steps": 100, "max_steps": 450,
         "wait_for_recorder": True, "stats_file": str(tmp_path / "sim.json")}, namespace=ns)
-    recorder = NodeProcess("recorder", domain, tmp_path, {"output": str(bag), "flush_period": 0.5,
-                                                          "max_file_duration": 2.0}, namespace=ns)
-    policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt)}, namespace=ns)
-    try:
-        assert sim.wait(120) == 0, sim.log()
-        published = read_json(tmp_path / "sim.json")
-        expected = published["steps"] + published["episodes"]  # a reset observation opens each episode
-        end = time.monotonic() + 30
-        while len(recorded_observations(bag, ns)) < expected and time.monotonic() < end:
-            time.sleep(0.5)
-        recorder.proc.send_signal(signal.SIGKILL)
-        assert recorder.wait(10) == -signal.SIGKILL
-    finally:
-        for node in (sim, policy, recorder):
-            node.stop()
+    recorder = ros.node("recorder", {"output": str(bag), "flush_period": 0.5, "max_file_duration": 2.0}, namespace=ns)
+    policy = ros.node("policy_node", {"checkpoint": str(ckpt)}, namespace=ns)
+    assert sim.wait(120) == 0, sim.log()
+    published = read_json(tmp_path / "sim.json")
+    expected = published["steps"] + published["episodes"]  # a reset observation opens each episode
+    end = time.monotonic() + 30
+    while len(recorded_observations(bag, ns)) < expected and time.monotonic() < end:
+        time.sleep(0.5)
+    recorder.proc.send_signal(signal.SIGKILL)
+    assert recorder.wait(10) == -signal.SIGKILL
+    policy.stop()  # the sim and the recorder have ended
 
     assert len(list(bag.glob("*.mcap"))) >= 2  # split by duration
     messages = read_with_mcap(bag)
@@ -109,20 +104,19 @@ def test_sigkill_loses_nothing_older_than_a_flush(tmp_path):
         joinable_steps(messages, ns)), stats.summary()
 
 
-def test_bad_parameters_exit_2_without_touching_the_output(tmp_path, monkeypatch):
+def test_bad_parameters_exit_2_without_touching_the_output(tmp_path, monkeypatch, ros):
     """Also: `ros2 run ddpg_ros recorder` finds this recorder through the ament index."""
     from test_ros_install import ros2run_find
 
     monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
     found = ros2run_find("ddpg_ros", "recorder")
-    domain = new_domain()
     taken = tmp_path / "taken"
     taken.mkdir()
     (taken / "x").write_text("not a bag")
     cases = [({"output": str(tmp_path / "a"), "compression": "bzip9"}, "compression must be one of"),
              ({"output": str(taken)}, "exists and is not an empty directory"),
              ({"output": str(tmp_path / "b"), "record_loop": False}, "nothing to record")]
-    nodes = [NodeProcess("recorder", domain, tmp_path, params, executable_path=found if i == 0 else None)
+    nodes = [ros.node("recorder", params, executable_path=found if i == 0 else None)
              for i, (params, _) in enumerate(cases)]
     for node, (params, message) in zip(nodes, cases):
         assert node.wait(60) == 2, node.log()
@@ -131,39 +125,31 @@ def test_bad_parameters_exit_2_without_touching_the_output(tmp_path, monkeypatch
     assert [p.name for p in taken.iterdir()] == ["x"]
 
 
-def test_extra_topics_take_the_qos_their_publishers_offer(tmp_path):
+def test_extra_topics_take_the_qos_their_publishers_offer(tmp_path, ros):
     """A best-effort publisher (a reliable reader would never match it) and a latched,
     transient-local one that published before the recorder existed: both recorded, and the
     offered QoS written into metadata.yaml as the publishers offered it."""
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import String
 
-    from helpers.ros_testing import Probe
-
-    domain = new_domain()
-    probe = Probe(domain)
+    probe = ros.probe()
     bag = tmp_path / "bag"
-    try:
-        fast = probe.node.create_publisher(String, "chatter", QoSProfile(
-            depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST))
-        latched = probe.node.create_publisher(String, "/latched", QoSProfile(
-            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
-        latched.publish(String(data="published before the recorder started"))
-        recorder = NodeProcess("recorder", domain, tmp_path, {
-            "output": str(bag), "record_loop": False, "topics": ["chatter", "/latched"],
-            "stats_file": str(tmp_path / "recorder.json")})
-        try:
-            probe.spin_until(lambda: "/chatter: publisher matched" in recorder.log()
-                             and "/latched: publisher matched" in recorder.log(), 60, "the recorder's subscriptions")
-            probe.spin_for(0.5)
-            for i in range(100):
-                fast.publish(String(data=f"message {i}"))
-                probe.spin_for(0.005)
-            probe.spin_for(1.0)
-        finally:
-            assert recorder.stop() == 0, recorder.log()
-    finally:
-        probe.close()
+    fast = probe.node.create_publisher(String, "chatter", QoSProfile(
+        depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST))
+    latched = probe.node.create_publisher(String, "/latched", QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    latched.publish(String(data="published before the recorder started"))
+    recorder = ros.node("recorder", {
+        "output": str(bag), "record_loop": False, "topics": ["chatter", "/latched"],
+        "stats_file": str(tmp_path / "recorder.json")})
+    probe.spin_until(lambda: "/chatter: publisher matched" in recorder.log()
+                     and "/latched: publisher matched" in recorder.log(), 60, "the recorder's subscriptions")
+    probe.spin_for(0.5)
+    for i in range(100):
+        fast.publish(String(data=f"message {i}"))
+        probe.spin_for(0.005)
+    probe.spin_for(1.0)
+    assert recorder.stop() == 0, recorder.log()
     log = recorder.log()
     assert "subscribed to /chatter (std_msgs/msg/String, best_effort, volatile" in log
     assert "subscribed to /latched (std_msgs/msg/String, reliable, transient_local" in log

@@ -21,7 +21,7 @@ from std_srvs.srv import Trigger
 
 from ddpg_ros.atomic import atomic_write_bytes
 from ddpg_ros.ddpg.policy import Policy
-from helpers.ros_testing import NodeProcess, Probe, assert_replayed, make_checkpoint, new_domain, read_json
+from helpers.ros_testing import Probe, RosProcesses, assert_replayed, make_checkpoint, read_json
 
 HOLD = None  # ros_testing.replay_physics: the sim's hold fallback repeats the last applied action
 
@@ -40,59 +40,54 @@ def answer(obs: Observation, values, episode=None, step=None, stamp=None) -> Act
 
 
 GOOD_ACTION = 0.5
+BAD_ANSWERS = {
+    # step: (what the broken policy sends, the action the sim must apply; HOLD: the last one)
+    1: (lambda o: answer(o, [0.1] * (ACT_DIM - 1)), HOLD),                    # wrong length
+    2: (lambda o: answer(o, [math.nan] + [0.0] * (ACT_DIM - 1)), HOLD),       # NaN
+    3: (lambda o: answer(o, [0.0] * (ACT_DIM - 1) + [math.inf]), HOLD),       # inf
+    4: (lambda o: answer(o, [5.0] * ACT_DIM), [1.0] * ACT_DIM),               # clamped to the bounds
+    5: (lambda o: answer(o, [0.0] * ACT_DIM, step=o.step - 3), HOLD),         # stale
+    6: (lambda o: answer(o, [0.0] * ACT_DIM, step=o.step + 50), HOLD),        # unknown step
+}
 
 
-def test_sim_rejects_bad_actions_and_never_steps_with_them(tmp_path):
-    """Each bad answer after a good one: the sim holds the good action (fallback: hold), which
-    an in-test replay of the same physics sees. A NaN let through would not be invisible:
-    MuJoCo zeroes every control when one is NaN, and zero is not the held 0.5."""
-    domain = new_domain()
-    probe = Probe(domain)
+def test_sim_rejects_bad_actions_and_never_steps_with_them(tmp_path, ros):
+    """Each bad answer after a good one (BAD_ANSWERS): the sim holds the good action (fallback:
+    hold), which an in-test replay of the same physics sees. A NaN let through would not be
+    invisible: MuJoCo zeroes every control when one is NaN, and zero is not the held 0.5."""
+    probe = ros.probe()
     pub = probe.publisher(Action, "action")
     diags = probe.record(DiagnosticArray, "/diagnostics")
     observations: list[Observation] = []
-    script = {
-        # step: (what the broken policy sends, the action the sim must apply; HOLD: the last one)
-        1: (lambda o: answer(o, [0.1] * (ACT_DIM - 1)), HOLD),                    # wrong length
-        2: (lambda o: answer(o, [math.nan] + [0.0] * (ACT_DIM - 1)), HOLD),       # NaN
-        3: (lambda o: answer(o, [0.0] * (ACT_DIM - 1) + [math.inf]), HOLD),       # inf
-        4: (lambda o: answer(o, [5.0] * ACT_DIM), [1.0] * ACT_DIM),               # clamped to the bounds
-        5: (lambda o: answer(o, [0.0] * ACT_DIM, step=o.step - 3), HOLD),         # stale
-        6: (lambda o: answer(o, [0.0] * ACT_DIM, step=o.step + 50), HOLD),        # unknown step
-    }
     reset_at = 12
 
     def on_obs(o: Observation):
         observations.append(o)
-        if o.episode == 0 and o.step in script:
-            pub.publish(script[o.step][0](o))
+        if o.episode == 0 and o.step in BAD_ANSWERS:
+            pub.publish(BAD_ANSWERS[o.step][0](o))
         elif not (o.terminated or o.truncated):
             pub.publish(answer(o, [GOOD_ACTION] * ACT_DIM))
 
     probe.subscribe(Observation, "observation", on_obs)
-    sim = NodeProcess("sim_node", domain, tmp_path, {
+    sim = ros.node("sim_node", {
         "env_id": "HalfCheetah-v5", "mode": "lockstep", "action_timeout": 0.2, "fallback": "hold",
         "diagnostics_period": 0.5, "stats_file": str(tmp_path / "sim.json")})
-    try:
-        probe.spin_until(lambda: any(o.step >= reset_at for o in observations), 60, f"step {reset_at}")
-        response = probe.call(Trigger, "/sim_node/reset")
-        assert response.success
-        probe.spin_until(lambda: any(o.episode == 1 for o in observations), 10, "episode 1 after reset")
-        probe.spin_until(lambda: any(o.episode == 1 and o.step >= 3 for o in observations), 10, "steps")
-        probe.spin_for(1.2)  # one more diagnostics message
-    finally:
-        code = sim.stop()
-        probe.close()
-    assert code == 0, sim.log()
+    probe.spin_until(lambda: any(o.step >= reset_at for o in observations), 60, f"step {reset_at}")
+    response = probe.call(Trigger, "/sim_node/reset")
+    assert response.success
+    probe.spin_until(lambda: any(o.episode == 1 for o in observations), 10, "episode 1 after reset")
+    probe.spin_until(lambda: any(o.episode == 1 and o.step >= 3 for o in observations), 10, "steps")
+    probe.spin_for(1.2)  # one more diagnostics message
+    assert sim.stop() == 0, sim.log()
 
     episode0 = [o for o in observations if o.episode == 0][: reset_at + 1]
     assert [o.step for o in episode0] == list(range(reset_at + 1))
     # The steps the fallback made are flagged on the observation they led to: every scripted
     # hold, and any good answer a loaded machine delivered after the timeout.
     flagged = {o.step for o in episode0 if o.fallback_action}
-    must_hold = {t + 1 for t, a in script.items() if a[1] is HOLD}
-    applied = [HOLD if t + 1 in flagged | must_hold else script[t][1] if t in script else [GOOD_ACTION] * ACT_DIM
-               for t in range(reset_at)]
+    must_hold = {t + 1 for t, a in BAD_ANSWERS.items() if a[1] is HOLD}
+    applied = [HOLD if t + 1 in flagged | must_hold else BAD_ANSWERS[t][1] if t in BAD_ANSWERS
+               else [GOOD_ACTION] * ACT_DIM for t in range(reset_at)]
     expected_rewards = assert_replayed("HalfCheetah-v5", episode0, applied)
     assert np.allclose([o.reward for o in episode0], expected_rewards, atol=1e-4)
     assert must_hold <= flagged, flagged
@@ -114,13 +109,12 @@ def test_sim_rejects_bad_actions_and_never_steps_with_them(tmp_path):
     assert "latency_ms_p99" in values and "deadline_misses" in values
 
 
-def test_sim_counts_duplicate_late_and_foreign_answers_and_applies_only_the_first_valid(tmp_path):
+def test_sim_counts_duplicate_late_and_foreign_answers_and_applies_only_the_first_valid(tmp_path, ros):
     """Realtime at 5 Hz (a 200 ms period, so answers sent back to back share a tick): a second
     answer to a step (duplicate), one with the right step but another stamp (not this sim's
     observation), and one for the previous step after its tick (late). The replay shows which
     action each step had: the first valid answer, or the held one where the step was flagged."""
-    domain = new_domain()
-    probe = Probe(domain)
+    probe = ros.probe()
     pub = probe.publisher(Action, "action")
     observations: list[Observation] = []
     sent: dict[int, list[float]] = {}  # step: the first valid answer the probe sent
@@ -150,16 +144,12 @@ def test_sim_counts_duplicate_late_and_foreign_answers_and_applies_only_the_firs
             pub.publish(good(o))
 
     probe.subscribe(Observation, "observation", on_obs)
-    sim = NodeProcess("sim_node", domain, tmp_path, {
+    sim = ros.node("sim_node", {
         "env_id": "HalfCheetah-v5", "mode": "realtime", "rate_hz": 5.0, "fallback": "hold", "max_steps": 10,
         "stats_file": str(tmp_path / "sim.json")})
-    try:
-        probe.spin_until(lambda: sim.proc.poll() is not None, 90, "sim_node's 10 steps")
-        probe.spin_for(0.3)
-    finally:
-        code = sim.stop()
-        probe.close()
-    assert code == 0, sim.log()
+    probe.spin_until(lambda: sim.proc.poll() is not None, 90, "sim_node's 10 steps")
+    probe.spin_for(0.3)
+    assert sim.stop() == 0, sim.log()
     stats = read_json(tmp_path / "sim.json")
     assert stats["rejected"] == {"duplicate": 1, "stamp_mismatch": 1, "late": 1}, stats
     assert [o.step for o in observations] == list(range(11))
@@ -180,14 +170,15 @@ def obs_msg(probe: Probe, values, episode=0, step=0, age_s: float = 0.0, env_id=
 
 
 class PolicyHarness:
-    def __init__(self, tmp_path, params: dict | None = None):
-        self.domain = new_domain()
+    """policy_node (from the `ros` fixture, which stops it) and a probe that plays its sim."""
+
+    def __init__(self, ros: RosProcesses, tmp_path, params: dict | None = None):
         self.ckpt = make_checkpoint(tmp_path / "actor.safetensors", "HalfCheetah-v5", seed=1)
-        self.probe = Probe(self.domain)
+        self.probe = ros.probe()
         self.pub = self.probe.publisher(Observation, "observation")
         self.actions = self.probe.record(Action, "action")
         self.diagnostics = self.probe.record(DiagnosticArray, "/diagnostics")
-        self.node = NodeProcess("policy_node", self.domain, tmp_path, {
+        self.node = ros.node("policy_node", {
             "checkpoint": str(self.ckpt), "watch_period": 0.2, "diagnostics_period": 0.3,
             "stats_file": str(tmp_path / "policy.json"),
             **(params or {})})
@@ -219,11 +210,6 @@ class PolicyHarness:
         assert not self._answers(step), f"observation step {step} should not be answered"
         return None
 
-    def close(self) -> int:
-        code = self.node.stop()
-        self.probe.close()
-        return code
-
 
 GOOD = [0.1] * 17
 
@@ -242,46 +228,43 @@ def wait_for_log(h: "PolicyHarness", text: str, count: int = 1, timeout: float =
     h.probe.spin_until(lambda: h.node.log().count(text) >= count, timeout, f"{text!r} in the log")
 
 
-def test_policy_refuses_bad_observations_and_survives_bad_checkpoints(tmp_path):
-    h = PolicyHarness(tmp_path)
-    try:
-        first = h.ask(GOOD, True)
-        assert first.policy_version == 1 and not first.exploratory
-        assert np.all(np.abs(first.action) <= 1.0) and len(first.action) == 6
-        h.ask([0.1] * 11, False)                       # wrong size
-        h.ask([math.nan] + [0.0] * 16, False)          # NaN
-        h.ask(GOOD, False, age_s=5.0)                  # too old (max_observation_age 0.5 s)
-        assert h.ask(GOOD, True).policy_version == 1   # still running
+def test_policy_refuses_bad_observations_and_survives_bad_checkpoints(tmp_path, ros):
+    h = PolicyHarness(ros, tmp_path)
+    first = h.ask(GOOD, True)
+    assert first.policy_version == 1 and not first.exploratory
+    assert np.all(np.abs(first.action) <= 1.0) and len(first.action) == 6
+    h.ask([0.1] * 11, False)                       # wrong size
+    h.ask([math.nan] + [0.0] * 16, False)          # NaN
+    h.ask(GOOD, False, age_s=5.0)                  # too old (max_observation_age 0.5 s)
+    assert h.ask(GOOD, True).policy_version == 1   # still running
 
-        # Broken files replace the checkpoint: each is noticed and reported, the old actor stays.
-        good_bytes = h.ckpt.read_bytes()
-        atomic_write_bytes(h.ckpt, good_bytes[: len(good_bytes) // 2])  # a real checkpoint, cut
-        wait_for_log(h, "truncated or corrupt")
-        marker = tmp_path / "pwned"
-        atomic_write_bytes(h.ckpt, pickle.dumps(Exploit(marker)))       # a pickle that would run code
-        wait_for_log(h, "refuses to unpickle")
-        assert not marker.exists()
-        make_checkpoint(h.ckpt, "Pendulum-v1")                       # other sizes
-        wait_for_log(h, "the running one has obs_dim=17")
-        a = h.ask(GOOD, True)
-        assert a.policy_version == 1 and np.allclose(a.action, first.action)
+    # Broken files replace the checkpoint: each is noticed and reported, the old actor stays.
+    good_bytes = h.ckpt.read_bytes()
+    atomic_write_bytes(h.ckpt, good_bytes[: len(good_bytes) // 2])  # a real checkpoint, cut
+    wait_for_log(h, "truncated or corrupt")
+    marker = tmp_path / "pwned"
+    atomic_write_bytes(h.ckpt, pickle.dumps(Exploit(marker)))       # a pickle that would run code
+    wait_for_log(h, "refuses to unpickle")
+    assert not marker.exists()
+    make_checkpoint(h.ckpt, "Pendulum-v1")                       # other sizes
+    wait_for_log(h, "the running one has obs_dim=17")
+    a = h.ask(GOOD, True)
+    assert a.policy_version == 1 and np.allclose(a.action, first.action)
 
-        # A good new checkpoint is picked up by the file watch, between two answers.
-        make_checkpoint(h.ckpt, "HalfCheetah-v5", seed=2)
-        wait_for_log(h, "policy version 2")
-        second = h.ask(GOOD, True)
-        assert second.policy_version == 2 and not np.allclose(second.action, first.action)
-        # /diagnostics tells the same story.
-        h.probe.spin_for(0.8)
-        status = h.diagnostics[-1][1].status[0]
-        values = {kv.key: kv.value for kv in status.values}
-        assert status.name == "/policy_node: policy"
-        assert values["skipped_wrong_size"] == "1" and values["skipped_too_old"] == "1"
-        assert values["policy_version"] == "2" and values["reload_failures"] == "3"
-        assert float(values["compute_us_p99"]) > 0 and values["inference_backend"] == "numpy"
-    finally:
-        code = h.close()
-    assert code == 0, h.node.log()
+    # A good new checkpoint is picked up by the file watch, between two answers.
+    make_checkpoint(h.ckpt, "HalfCheetah-v5", seed=2)
+    wait_for_log(h, "policy version 2")
+    second = h.ask(GOOD, True)
+    assert second.policy_version == 2 and not np.allclose(second.action, first.action)
+    # /diagnostics tells the same story.
+    h.probe.spin_for(0.8)
+    status = h.diagnostics[-1][1].status[0]
+    values = {kv.key: kv.value for kv in status.values}
+    assert status.name == "/policy_node: policy"
+    assert values["skipped_wrong_size"] == "1" and values["skipped_too_old"] == "1"
+    assert values["policy_version"] == "2" and values["reload_failures"] == "3"
+    assert float(values["compute_us_p99"]) > 0 and values["inference_backend"] == "numpy"
+    assert h.node.stop() == 0, h.node.log()
     stats = read_json(tmp_path / "policy.json")
     assert stats["skipped"] == {"wrong_size": 1, "non_finite": 1, "too_old": 1}, stats
     assert stats["reload_failures"] == 3 and stats["reloads"] == 1, stats
@@ -293,33 +276,29 @@ def test_policy_refuses_bad_observations_and_survives_bad_checkpoints(tmp_path):
     assert too_old and 5.0 <= float(too_old.group(1)) < 6.0, log
 
 
-def test_policy_reload_service(tmp_path):
-    h = PolicyHarness(tmp_path, {"watch_checkpoint": False})
-    try:
-        first = h.ask(GOOD, True)
-        atomic_write_bytes(h.ckpt, b"\x00" * 100)
-        response = h.probe.call(Trigger, "/policy_node/reload")
-        assert not response.success and "keeping policy version 1" in response.message
-        assert "not a valid ddpg_ros checkpoint" in response.message
-        assert h.ask(GOOD, True).policy_version == 1
-        make_checkpoint(h.ckpt, "HalfCheetah-v5", seed=2)
-        h.probe.spin_for(0.5)
-        assert h.ask(GOOD, True).policy_version == 1  # no watch: only the service reloads
-        response = h.probe.call(Trigger, "/policy_node/reload")
-        assert response.success and "policy version 2" in response.message, response.message
-        second = h.ask(GOOD, True)
-        assert second.policy_version == 2 and not np.allclose(second.action, first.action)
-    finally:
-        assert h.close() == 0, h.node.log()
+def test_the_reload_service_keeps_the_old_actor_on_failure_and_loads_a_good_one(tmp_path, ros):
+    h = PolicyHarness(ros, tmp_path, {"watch_checkpoint": False})
+    first = h.ask(GOOD, True)
+    atomic_write_bytes(h.ckpt, b"\x00" * 100)
+    response = h.probe.call(Trigger, "/policy_node/reload")
+    assert not response.success and "keeping policy version 1" in response.message
+    assert "not a valid ddpg_ros checkpoint" in response.message
+    assert h.ask(GOOD, True).policy_version == 1
+    make_checkpoint(h.ckpt, "HalfCheetah-v5", seed=2)
+    h.probe.spin_for(0.5)
+    assert h.ask(GOOD, True).policy_version == 1  # no watch: only the service reloads
+    response = h.probe.call(Trigger, "/policy_node/reload")
+    assert response.success and "policy version 2" in response.message, response.message
+    second = h.ask(GOOD, True)
+    assert second.policy_version == 2 and not np.allclose(second.action, first.action)
+    assert h.node.stop() == 0, h.node.log()
 
 
 @pytest.mark.parametrize("kind", ["gaussian", "ou", "param"])
-def test_policy_exploration_stays_in_bounds_and_is_flagged(tmp_path, kind):
-    h = PolicyHarness(tmp_path, {"exploration": kind, "exploration_sigma": 0.3})
-    try:
-        answers = [h.ask(GOOD, True) for _ in range(8)]
-    finally:
-        assert h.close() == 0, h.node.log()
+def test_policy_exploration_stays_in_bounds_and_is_flagged(tmp_path, ros, kind):
+    h = PolicyHarness(ros, tmp_path, {"exploration": kind, "exploration_sigma": 0.3})
+    answers = [h.ask(GOOD, True) for _ in range(8)]
+    assert h.node.stop() == 0, h.node.log()
     assert all(a.exploratory for a in answers)
     acts = np.array([a.action for a in answers])
     assert np.all(np.abs(acts) <= 1.0)
@@ -332,8 +311,7 @@ def test_policy_exploration_stays_in_bounds_and_is_flagged(tmp_path, kind):
     assert spread > 1e-3 if kind != "param" else spread < 1e-6
 
 
-def test_bad_configuration_exits_with_a_clear_message(tmp_path):
-    domain = new_domain()
+def test_bad_configuration_exits_with_a_clear_message(tmp_path, ros):
     pickled = tmp_path / "actor.pt"
     pickled.write_bytes(b"PK\x03\x04" + b"\x00" * 64)
     cases = [
@@ -344,24 +322,20 @@ def test_bad_configuration_exits_with_a_clear_message(tmp_path):
         ("policy_node", {"checkpoint": str(pickled)}, "refuses to unpickle"),
         ("policy_node", {"checkpoint": str(tmp_path / "missing.safetensors")}, "cannot read checkpoint"),
     ]
-    procs = [NodeProcess(exe, domain, tmp_path, params) for exe, params, _ in cases]
+    procs = [ros.node(exe, params) for exe, params, _ in cases]
     for proc, (exe, params, text) in zip(procs, cases):
         code = proc.wait(60)
         assert code == 2, f"{exe} {params}: exit {code}\n{proc.log()}"
         assert text in proc.log(), proc.log()
         assert "Traceback" not in proc.log()
-        proc.stop()
 
 
-def test_policy_stops_cleanly_on_sigterm(tmp_path):
+def test_policy_stops_cleanly_on_sigterm(tmp_path, ros):
     # SIGTERM (what a supervisor sends after SIGINT) ends the loop like SIGINT: exit 0 and
     # the statistics written, not a kill mid-wait.
-    h = PolicyHarness(tmp_path)
-    try:
-        h.ask(GOOD, True)
-        h.node.proc.send_signal(signal.SIGTERM)
-        code = h.node.wait(15)
-    finally:
-        h.close()
+    h = PolicyHarness(ros, tmp_path)
+    h.ask(GOOD, True)
+    h.node.proc.send_signal(signal.SIGTERM)
+    code = h.node.wait(15)
     assert code == 0, h.node.log()
     assert read_json(tmp_path / "policy.json")["answered"] >= 2  # the warm-up and the question

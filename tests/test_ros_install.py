@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from helpers.ros_testing import ROOT, NodeProcess, make_checkpoint, new_domain, read_json
+from helpers.ros_testing import ROOT, make_checkpoint, read_json
 
 PREFIX = Path(sys.prefix)
 
@@ -72,19 +72,14 @@ def test_ament_index_knows_ddpg_ros(ament_prefix):
     assert {"sim_node", "policy_node", "launcher"} <= found
 
 
-def test_nodes_found_like_ros2run_run_the_loop(ament_prefix, tmp_path):
-    domain = new_domain()
+def test_nodes_found_like_ros2run_run_the_loop(ament_prefix, tmp_path, ros):
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
-    policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt)},
-                         executable_path=ros2run_find("ddpg_ros", "policy_node"))
-    sim = NodeProcess("sim_node", domain, tmp_path, {
+    policy = ros.node("policy_node", {"checkpoint": str(ckpt)}, executable_path=ros2run_find("ddpg_ros", "policy_node"))
+    sim = ros.node("sim_node", {
         "env_id": "Pendulum-v1", "mode": "lockstep", "max_steps": 100, "stats_file": str(tmp_path / "sim.json")},
         executable_path=ros2run_find("ddpg_ros", "sim_node"))
-    try:
-        assert sim.wait(90) == 0, sim.log()
-    finally:
-        sim.stop()
-        assert policy.stop() == 0, policy.log()
+    assert sim.wait(90) == 0, sim.log()
+    assert policy.stop() == 0, policy.log()
     stats = read_json(tmp_path / "sim.json")
     assert stats["steps"] == 100 and stats["latency_ms"]["count"] >= 95
 

@@ -7,7 +7,7 @@ import pytest
 from ddpg_ros_msgs.msg import Action, Observation
 from sensor_msgs.msg import JointState
 
-from helpers.ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
+from helpers.ros_testing import RosProcesses, make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -39,65 +39,51 @@ def check_pairs(observations: list, actions: list, env_id: str, unanswered_allow
     return len(acts)
 
 
-def run_loop(tmp_path, env_id: str, mode: str, steps: int, extra_sim: dict | None = None,
+def run_loop(ros: RosProcesses, tmp_path, env_id: str, mode: str, steps: int, extra_sim: dict | None = None,
              namespace: str = ""):
-    domain = new_domain()
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", env_id)
-    probe = Probe(domain, namespace)
+    probe = ros.probe(namespace)
     observations = probe.record(Observation, "observation")
     actions = probe.record(Action, "action")
     joints = probe.record(JointState, "joint_states")
-    policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt),
-                                                           "stats_file": str(tmp_path / "policy.json")},
-                         namespace=namespace or None)
+    policy = ros.node("policy_node", {"checkpoint": str(ckpt), "stats_file": str(tmp_path / "policy.json")},
+                      namespace=namespace or None)
     # The probe must be matched before the sim starts, or it misses the first observations.
     probe.spin_until(lambda: probe.node.count_publishers("action") > 0, 30, "policy_node")
     # min_subscribers 2: the sim starts once both the policy and the probe are matched.
     sim_params = {"env_id": env_id, "mode": mode, "max_steps": steps, "max_episode_steps": 200,
                   "min_subscribers": 2,
                   "stats_file": str(tmp_path / "sim.json"), **(extra_sim or {})}
-    sim = NodeProcess("sim_node", domain, tmp_path, sim_params, namespace=namespace or None)
-    try:
-        probe.spin_until(lambda: sim.proc.poll() is not None, 150, "sim_node to finish its steps")
-        probe.spin_for(0.3)  # the last answers in flight
-        assert sim.wait(5) == 0, sim.log()
-    finally:
-        sim.stop()
-        assert policy.stop() == 0, policy.log()
-        probe.close()
+    sim = ros.node("sim_node", sim_params, namespace=namespace or None)
+    probe.spin_until(lambda: sim.proc.poll() is not None, 150, "sim_node to finish its steps")
+    probe.spin_for(0.3)  # the last answers in flight
+    assert sim.wait(5) == 0, sim.log()
+    assert policy.stop() == 0, policy.log()
     return read_json(tmp_path / "sim.json"), read_json(tmp_path / "policy.json"), observations, actions, joints
 
 
-def test_sim_waits_for_a_node_that_reads_and_answers_not_for_the_counts(tmp_path):
+def test_sim_waits_for_a_node_that_reads_and_answers_not_for_the_counts(tmp_path, ros):
     """A recorder-like listener and a node that only publishes actions meet the subscriber and
     publisher counts, yet no policy reads and answers: the sim must not step. Once policy_node
     is there it starts, and the policy gets its observations from the first one on."""
-    domain = new_domain()
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
-    listener = Probe(domain, name="listener")
+    listener = ros.probe(name="listener")
     observations = listener.record(Observation, "observation")
-    talker = Probe(domain, name="talker")
+    talker = ros.probe(name="talker")
     talker.publisher(Action, "action")
     # A long action_timeout: a step misses only if its observation never reached the policy.
-    sim = NodeProcess("sim_node", domain, tmp_path, {"env_id": "Pendulum-v1", "mode": "lockstep", "max_steps": 50,
-                                                     "action_timeout": 5.0, "stats_file": str(tmp_path / "sim.json")})
-    policy = None
-    try:
-        listener.spin_until(lambda: listener.node.count_publishers("observation") > 0
-                            and talker.node.count_subscribers("action") > 0, 60, "sim_node")
-        listener.spin_for(3.0)
-        assert not observations, "the sim stepped without a policy"
-        assert sim.proc.poll() is None, sim.log()
-        policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt),
-                                                               "stats_file": str(tmp_path / "policy.json")})
-        listener.spin_until(lambda: sim.proc.poll() is not None, 120, "sim_node to finish its steps")
-        assert sim.wait(5) == 0, sim.log()
-    finally:
-        sim.stop()
-        if policy is not None:
-            assert policy.stop() == 0, policy.log()
-        talker.close()
-        listener.close()
+    sim = ros.node("sim_node", {"env_id": "Pendulum-v1", "mode": "lockstep", "max_steps": 50,
+                                "action_timeout": 5.0, "stats_file": str(tmp_path / "sim.json")})
+    listener.spin_until(lambda: listener.node.count_publishers("observation") > 0
+                        and talker.node.count_subscribers("action") > 0, 60, "sim_node")
+    listener.spin_for(3.0)
+    assert not observations, "the sim stepped without a policy"
+    assert sim.proc.poll() is None, sim.log()
+    policy = ros.node("policy_node", {"checkpoint": str(ckpt),
+                                      "stats_file": str(tmp_path / "policy.json")})
+    listener.spin_until(lambda: sim.proc.poll() is not None, 120, "sim_node to finish its steps")
+    assert sim.wait(5) == 0, sim.log()
+    assert policy.stop() == 0, policy.log()
     assert "waiting for a policy: a node that subscribes to '/observation' and publishes '/action'" in sim.log()
     stats = read_json(tmp_path / "sim.json")
     assert stats["steps"] == 50 and stats["deadline_misses"] == 0, stats
@@ -114,8 +100,8 @@ def check_every_step_accounted_for(sim: dict, observations: list) -> None:
     assert flagged == sim["deadline_misses"], (flagged, sim)
 
 
-def test_lockstep_runs_500_steps_with_matching_actions(tmp_path):
-    sim, policy, observations, actions, joints = run_loop(tmp_path, "HalfCheetah-v5", "lockstep", 520)
+def test_lockstep_runs_500_steps_with_matching_actions(tmp_path, ros):
+    sim, policy, observations, actions, joints = run_loop(ros, tmp_path, "HalfCheetah-v5", "lockstep", 520)
     assert sim["steps"] == 520
     assert sim["episodes"] >= 3  # 200-step episodes: resets are crossed
     check_every_step_accounted_for(sim, observations)
@@ -131,11 +117,11 @@ def test_lockstep_runs_500_steps_with_matching_actions(tmp_path):
     assert all(np.all(np.isfinite(m.observation)) for _, m in observations)
 
 
-def test_realtime_answers_or_counts_every_tick(tmp_path):
+def test_realtime_answers_or_counts_every_tick(tmp_path, ros):
     """Realtime at 100 Hz: the rate and the misses are the CI latency gate's figures
     (`latency --min-rate 0.95 --max-misses 20`); here, what holds at any load."""
     sim, policy, observations, actions, _ = run_loop(
-        tmp_path, "Hopper-v5", "realtime", 600, {"rate_hz": 100.0})
+        ros, tmp_path, "Hopper-v5", "realtime", 600, {"rate_hz": 100.0})
     assert sim["steps"] == 600 and sim["rate_hz"] == 100.0
     check_every_step_accounted_for(sim, observations)
     # A policy that falls behind skips to the newest observation (depth-1 queue): each one
@@ -144,40 +130,35 @@ def test_realtime_answers_or_counts_every_tick(tmp_path):
     assert sim["latency_ms"]["count"] > 0 and policy["answered"] > 0
 
 
-def test_two_namespaces_run_side_by_side_without_cross_talk(tmp_path):
-    domain = new_domain()
+def test_two_namespaces_run_side_by_side_without_cross_talk(tmp_path, ros):
     loops = {"/robot1": "Pendulum-v1", "/robot2": "MountainCarContinuous-v0"}
     procs, probes, records = [], [], {}
-    try:
-        for ns, env_id in loops.items():
-            d = tmp_path / ns.strip("/")
-            d.mkdir()
-            ckpt = make_checkpoint(d / "actor.safetensors", env_id)
-            probe = Probe(domain, ns)
-            records[ns] = (probe.record(Observation, "observation"), probe.record(Action, "action"))
-            probes.append(probe)
-            procs.append(NodeProcess("policy_node", domain, d, {"checkpoint": str(ckpt),
-                                     "stats_file": str(d / "policy.json")}, namespace=ns))
+    for ns, env_id in loops.items():
+        d = tmp_path / ns.strip("/")
+        d.mkdir()
+        ckpt = make_checkpoint(d / "actor.safetensors", env_id)
+        probe = ros.probe(ns)
+        records[ns] = (probe.record(Observation, "observation"), probe.record(Action, "action"))
+        probes.append(probe)
+        procs.append(ros.node("policy_node", {"checkpoint": str(ckpt), "stats_file": str(d / "policy.json")},
+                              namespace=ns, folder=d))
+    for probe in probes:
+        probe.spin_until(lambda: probe.node.count_publishers("action") > 0, 30, "policy_node")
+    sims = []
+    for ns, env_id in loops.items():
+        d = tmp_path / ns.strip("/")
+        sims.append(ros.node("sim_node", {
+            "env_id": env_id, "mode": "lockstep", "max_steps": 500, "min_subscribers": 2,
+            "stats_file": str(d / "sim.json")}, namespace=ns, folder=d))
+    procs += sims
+    while any(s.proc.poll() is None for s in sims):
         for probe in probes:
-            probe.spin_until(lambda: probe.node.count_publishers("action") > 0, 30, "policy_node")
-        sims = []
-        for ns, env_id in loops.items():
-            d = tmp_path / ns.strip("/")
-            sims.append(NodeProcess("sim_node", domain, d, {
-                "env_id": env_id, "mode": "lockstep", "max_steps": 500, "min_subscribers": 2,
-                "stats_file": str(d / "sim.json")}, namespace=ns))
-        procs += sims
-        while any(s.proc.poll() is None for s in sims):
-            for probe in probes:
-                probe.spin_for(0.05)
-        for probe in probes:
-            probe.spin_for(0.5)  # the last answers in flight
-        for s in sims:
-            assert s.wait(5) == 0, s.log()
-    finally:
-        codes = [p.stop() for p in procs]
-        for probe in probes:
-            probe.close()
+            probe.spin_for(0.05)
+    for probe in probes:
+        probe.spin_for(0.5)  # the last answers in flight
+    for s in sims:
+        assert s.wait(5) == 0, s.log()
+    codes = [p.stop() for p in procs]
     assert codes == [0] * len(codes)
     for ns, env_id in loops.items():
         d = tmp_path / ns.strip("/")
@@ -194,30 +175,25 @@ def test_two_namespaces_run_side_by_side_without_cross_talk(tmp_path):
         assert not policy["skipped"].get("wrong_size"), policy
 
 
-def test_simulated_time_on_clock_drives_the_stamps(tmp_path):
+def test_simulated_time_on_clock_drives_the_stamps(tmp_path, ros):
     from rosgraph_msgs.msg import Clock
 
-    domain = new_domain()
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
-    probe = Probe(domain)
+    probe = ros.probe()
     observations = probe.record(Observation, "observation")
     clock = probe.record(Clock, "/clock")
     # The policy follows /clock, so the age of an observation is measured in simulated time.
-    policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt), "use_sim_time": True,
-                                                           "stats_file": str(tmp_path / "policy.json")})
+    policy = ros.node("policy_node", {"checkpoint": str(ckpt), "use_sim_time": True,
+                                      "stats_file": str(tmp_path / "policy.json")})
     probe.spin_until(lambda: probe.node.count_publishers("action") > 0, 30, "policy_node")
-    sim = NodeProcess("sim_node", domain, tmp_path, {
+    sim = ros.node("sim_node", {
         "env_id": "Pendulum-v1", "mode": "lockstep", "publish_clock": True, "max_steps": 150,
         "min_subscribers": 2,
         "max_episode_steps": 100, "stats_file": str(tmp_path / "sim.json")})
-    try:
-        probe.spin_until(lambda: sim.proc.poll() is not None, 90, "sim_node to finish")
-        probe.spin_for(0.3)
-        assert sim.wait(5) == 0, sim.log()
-    finally:
-        sim.stop()
-        assert policy.stop() == 0, policy.log()
-        probe.close()
+    probe.spin_until(lambda: sim.proc.poll() is not None, 90, "sim_node to finish")
+    probe.spin_for(0.3)
+    assert sim.wait(5) == 0, sim.log()
+    assert policy.stop() == 0, policy.log()
     stats, pstats = read_json(tmp_path / "sim.json"), read_json(tmp_path / "policy.json")
     assert stats["deadline_misses"] <= 2 and not pstats["skipped"].get("too_old"), (stats, pstats)
     stamps = [stamp_ns(m) for _, m in observations]
@@ -229,7 +205,7 @@ def test_simulated_time_on_clock_drives_the_stamps(tmp_path):
     assert set(stamps) <= clocks
 
 
-def test_injected_delay_noise_and_drops_are_what_the_loop_ran(tmp_path):
+def test_injected_delay_noise_and_drops_are_what_the_loop_ran(tmp_path, ros):
     """sim_node's perturbation parameters: the published observations are the physics of the
     applied commands delayed by inject_delay_ms (replayed in-process by ddpg_ros.perturbation,
     itself checked against MuJoCo stepped by hand), plus noise of std obs_noise x
@@ -239,7 +215,7 @@ def test_injected_delay_noise_and_drops_are_what_the_loop_ran(tmp_path):
     from ddpg_ros.perturbation import Perturbation, PerturbedEnv
 
     scale = np.linspace(0.01, 0.17, 17)
-    sim, _, observations, actions, _ = run_loop(tmp_path, "HalfCheetah-v5", "lockstep", 0, {
+    sim, _, observations, actions, _ = run_loop(ros, tmp_path, "HalfCheetah-v5", "lockstep", 0, {
         "max_episodes": 1, "max_episode_steps": 150, "inject_delay_ms": 70.0, "obs_noise": 0.5,
         "obs_noise_scale": scale.tolist(), "drop_rate": 0.3, "action_timeout": 5.0})
     published = [m for _, m in observations]

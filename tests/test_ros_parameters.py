@@ -10,7 +10,7 @@ import time
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 
-from helpers.ros_testing import BIN, NodeProcess, Probe, make_checkpoint, new_domain, ros_env
+from helpers.ros_testing import BIN, Probe, make_checkpoint, new_domain, ros_env
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -59,54 +59,49 @@ def ticks_per_second(probe: Probe, seconds: float = 3.0) -> float:
     return (int(last["ticks"]) - int(first["ticks"])) / (time.monotonic() - start)
 
 
-def test_sim_node_applies_live_parameters_and_refuses_bad_ones(tmp_path):
-    domain = new_domain()
-    sim = NodeProcess("sim_node", domain, tmp_path, {"env_id": "Pendulum-v1", "rate_hz": 20.0,
-                                                     "wait_for_policy": False, "diagnostics_period": 0.5})
-    probe = Probe(domain)
-    try:
-        params = Parameters(probe, "/sim_node")
-        before = ticks_per_second(probe)
-        # An integer, as `ros2 param set /sim_node rate_hz 50` sends it: applied as 50.0.
-        (result,) = params.set(rate_hz=50)
-        assert result.successful, result.reason
-        assert params.get("rate_hz") == [50.0]
-        assert float(diagnostics_values(probe, "sim_node: loop")["rate_hz"]) == 50.0
-        # 2.5 times the ticks; a loaded machine may lose a few of either, not half.
-        assert ticks_per_second(probe) > 1.8 * before
+def test_sim_node_applies_live_parameters_and_refuses_bad_ones(tmp_path, ros):
+    sim = ros.node("sim_node", {"env_id": "Pendulum-v1", "rate_hz": 20.0,
+                                "wait_for_policy": False, "diagnostics_period": 0.5})
+    probe = ros.probe()
+    params = Parameters(probe, "/sim_node")
+    before = ticks_per_second(probe)
+    # An integer, as `ros2 param set /sim_node rate_hz 50` sends it: applied as 50.0.
+    (result,) = params.set(rate_hz=50)
+    assert result.successful, result.reason
+    assert params.get("rate_hz") == [50.0]
+    assert float(diagnostics_values(probe, "sim_node: loop")["rate_hz"]) == 50.0
+    # 2.5 times the ticks; a loaded machine may lose a few of either, not half.
+    assert ticks_per_second(probe) > 1.8 * before
 
-        refused = params.set(fallback="bogus", rate_hz=-5.0, action_timeout=0.0)
-        assert [r.successful for r in refused] == [False, False, False]
-        assert "fallback must be one of hold, zero" in refused[0].reason
-        assert "rate_hz must be >= 0" in refused[1].reason
-        assert "action_timeout must be > 0" in refused[2].reason
-        (read_only,) = params.set(env_id="HalfCheetah-v5")
-        assert not read_only.successful and "read-only" in read_only.reason
-        # What `ros2 param dump` shows is what runs.
-        assert params.get("fallback", "rate_hz", "env_id") == ["hold", 50.0, "Pendulum-v1"]
-        (zero,) = params.set(fallback="zero")
-        assert zero.successful and params.get("fallback") == ["zero"]
-        # The perturbations are live too (trainer robustness --live, a robustness test by hand).
-        assert all(r.successful for r in params.set(inject_delay_ms=100, obs_noise=0.2, drop_rate=0.1))
-        assert params.get("inject_delay_ms", "obs_noise", "drop_rate") == [100.0, 0.2, 0.1]
-        (drop,) = params.set(drop_rate=1.5)
-        assert not drop.successful and "drop_rate must be in [0, 1]" in drop.reason
-    finally:
-        probe.close()
-        assert sim.stop() == 0, sim.log()
+    refused = params.set(fallback="bogus", rate_hz=-5.0, action_timeout=0.0)
+    assert [r.successful for r in refused] == [False, False, False]
+    assert "fallback must be one of hold, zero" in refused[0].reason
+    assert "rate_hz must be >= 0" in refused[1].reason
+    assert "action_timeout must be > 0" in refused[2].reason
+    (read_only,) = params.set(env_id="HalfCheetah-v5")
+    assert not read_only.successful and "read-only" in read_only.reason
+    # What `ros2 param dump` shows is what runs.
+    assert params.get("fallback", "rate_hz", "env_id") == ["hold", 50.0, "Pendulum-v1"]
+    (zero,) = params.set(fallback="zero")
+    assert zero.successful and params.get("fallback") == ["zero"]
+    # The perturbations are live too (trainer robustness --live, a robustness test by hand).
+    assert all(r.successful for r in params.set(inject_delay_ms=100, obs_noise=0.2, drop_rate=0.1))
+    assert params.get("inject_delay_ms", "obs_noise", "drop_rate") == [100.0, 0.2, 0.1]
+    (drop,) = params.set(drop_rate=1.5)
+    assert not drop.successful and "drop_rate must be in [0, 1]" in drop.reason
+    assert sim.stop() == 0, sim.log()
     log = sim.log()
     assert "parameter rate_hz: 20.0 -> 50.0" in log and "parameter change refused: fallback" in log
 
 
-def test_policy_node_loads_a_new_checkpoint_live_and_keeps_the_old_one_on_failure(tmp_path):
+def test_policy_node_loads_a_new_checkpoint_live_and_keeps_the_old_one_on_failure(tmp_path, ros):
     from ddpg_ros_msgs.msg import Action, Observation
 
-    domain = new_domain()
     first = make_checkpoint(tmp_path / "first.safetensors", "Pendulum-v1", seed=0)
     second = make_checkpoint(tmp_path / "second.safetensors", "Pendulum-v1", seed=1)
     other_env = make_checkpoint(tmp_path / "cheetah.safetensors", "HalfCheetah-v5")
-    policy = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(first), "max_observation_age": 0.0})
-    probe = Probe(domain)
+    policy = ros.node("policy_node", {"checkpoint": str(first), "max_observation_age": 0.0})
+    probe = ros.probe()
     answers: list = []
     probe.subscribe(Action, "action", answers.append)
     pub = probe.publisher(Observation, "observation")
@@ -120,28 +115,25 @@ def test_policy_node_loads_a_new_checkpoint_live_and_keeps_the_old_one_on_failur
         probe.spin_until(lambda: answers, 10, "an answer")
         return answers[-1]
 
-    try:
-        params = Parameters(probe, "/policy_node")
-        before = answer()
-        assert before.policy_version == 1 and not before.exploratory
-        (missing,) = params.set(checkpoint=str(tmp_path / "missing.safetensors"))
-        assert not missing.successful and "cannot read checkpoint" in missing.reason
-        (mismatched,) = params.set(checkpoint=str(other_env))
-        assert not mismatched.successful and "obs_dim=17" in mismatched.reason
-        assert params.get("checkpoint") == [str(first)]
-        assert answer().action == before.action  # the running actor was kept
-        (loaded,) = params.set(checkpoint=str(second))
-        assert loaded.successful, loaded.reason
-        after = answer()
-        assert after.policy_version == 2 and after.action != before.action
-        sigma, explore = params.set(exploration_sigma=1, exploration="gaussian")  # an integer sigma, too
-        assert sigma.successful and explore.successful and params.get("exploration_sigma") == [1.0]
-        assert answer().exploratory
-        (bad,) = params.set(exploration="brownian")
-        assert not bad.successful and "exploration must be one of" in bad.reason
-    finally:
-        probe.close()
-        assert policy.stop() == 0, policy.log()
+    params = Parameters(probe, "/policy_node")
+    before = answer()
+    assert before.policy_version == 1 and not before.exploratory
+    (missing,) = params.set(checkpoint=str(tmp_path / "missing.safetensors"))
+    assert not missing.successful and "cannot read checkpoint" in missing.reason
+    (mismatched,) = params.set(checkpoint=str(other_env))
+    assert not mismatched.successful and "obs_dim=17" in mismatched.reason
+    assert params.get("checkpoint") == [str(first)]
+    assert answer().action == before.action  # the running actor was kept
+    (loaded,) = params.set(checkpoint=str(second))
+    assert loaded.successful, loaded.reason
+    after = answer()
+    assert after.policy_version == 2 and after.action != before.action
+    sigma, explore = params.set(exploration_sigma=1, exploration="gaussian")  # an integer sigma, too
+    assert sigma.successful and explore.successful and params.get("exploration_sigma") == [1.0]
+    assert answer().exploratory
+    (bad,) = params.set(exploration="brownian")
+    assert not bad.successful and "exploration must be one of" in bad.reason
+    assert policy.stop() == 0, policy.log()
 
 
 @pytest.mark.parametrize("how", ["-p", "params file"])

@@ -18,8 +18,8 @@ from trajectory_msgs.msg import JointTrajectory
 
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.ros.interface_file import dump_interface
-from helpers.ros_testing import NodeProcess, Probe, make_checkpoint, new_domain, read_json
 from ddpg_ros.ros.env_interface import interface_for_env
+from helpers.ros_testing import NodeProcess, Probe, RosProcesses, make_checkpoint, new_domain, read_json
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -43,59 +43,53 @@ def wait_for_new(probe: Probe, answers: list, count: int, what: str) -> None:
     probe.spin_until(lambda: len(answers) > count, 10, what)
 
 
-def test_a_robot_with_its_joints_in_its_own_order_gets_the_actions_ddpg_ros_msgs_gets(tmp_path):
-    domain = new_domain()
+def test_a_robot_with_its_joints_in_its_own_order_gets_the_actions_ddpg_ros_msgs_gets(tmp_path, ros):
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "HalfCheetah-v5", seed=3)
     interface = interface_for_env("HalfCheetah-v5")
-    standard = NodeProcess("policy_node", domain, tmp_path, {
+    standard = ros.node("policy_node", {
         "checkpoint": str(ckpt), "interface": write_yaml(tmp_path / "i.yaml", dump_interface(interface))},
         namespace="/robot")
-    ours = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt)}, namespace="/msgs")
-    probe = Probe(domain)
-    try:
-        js_pub = probe.node.create_publisher(JointState, "/robot/joint_states", 10)
-        obs_pub = probe.publisher(Observation, "/msgs/observation")
-        commands = probe.record(Float64MultiArray, "/robot/forward_command_controller/commands")
-        actions = probe.record(Action, "/msgs/action")
-        names = ["rootx", "rootz", "rooty", "bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot"]
-        rng = np.random.default_rng(0)
-        robot_order = list(rng.permutation(names))  # the robot's own joint order
+    ros.node("policy_node", {"checkpoint": str(ckpt)}, namespace="/msgs")
+    probe = ros.probe()
+    js_pub = probe.node.create_publisher(JointState, "/robot/joint_states", 10)
+    obs_pub = probe.publisher(Observation, "/msgs/observation")
+    commands = probe.record(Float64MultiArray, "/robot/forward_command_controller/commands")
+    actions = probe.record(Action, "/msgs/action")
+    names = ["rootx", "rootz", "rooty", "bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot"]
+    rng = np.random.default_rng(0)
+    robot_order = list(rng.permutation(names))  # the robot's own joint order
 
-        def joint_states(qpos, qvel) -> JointState:
-            by_name = dict(zip(names, zip(qpos, qvel)))
-            return JointState(name=robot_order, position=[float(by_name[n][0]) for n in robot_order],
-                              velocity=[float(by_name[n][1]) for n in robot_order])
+    def joint_states(qpos, qvel) -> JointState:
+        by_name = dict(zip(names, zip(qpos, qvel)))
+        return JointState(name=robot_order, position=[float(by_name[n][0]) for n in robot_order],
+                          velocity=[float(by_name[n][1]) for n in robot_order])
 
-        def observation(qpos, qvel) -> Observation:
-            msg = Observation()
-            msg.header.stamp = probe.node.get_clock().now().to_msg()
-            msg.header.frame_id = "HalfCheetah-v5"
-            msg.observation = [float(v) for v in np.concatenate([qpos[1:], qvel])]  # HalfCheetah's _get_obs
-            return msg
+    def observation(qpos, qvel) -> Observation:
+        msg = Observation()
+        msg.header.stamp = probe.node.get_clock().now().to_msg()
+        msg.header.frame_id = "HalfCheetah-v5"
+        msg.observation = [float(v) for v in np.concatenate([qpos[1:], qvel])]  # HalfCheetah's _get_obs
+        return msg
 
-        zero = np.zeros(9)
-        until_answered(probe, lambda: js_pub.publish(joint_states(zero, zero)), commands, "command")
-        until_answered(probe, lambda: obs_pub.publish(observation(zero, zero)), actions, "action")
-        for _ in range(10):
-            qpos, qvel = rng.normal(size=9), rng.normal(size=9)
-            n_commands, n_actions = len(commands), len(actions)
-            js_pub.publish(joint_states(qpos, qvel))
-            obs_pub.publish(observation(qpos, qvel))
-            wait_for_new(probe, commands, n_commands, "a command")
-            wait_for_new(probe, actions, n_actions, "an action")
-            np.testing.assert_allclose(commands[-1][1].data, actions[-1][1].action, atol=1e-5)
-        assert len({tuple(c.data) for _, c in commands[-10:]}) == 10  # ten states, ten different actions
-    finally:
-        probe.close()
-        standard.stop()
-        ours.stop()
+    zero = np.zeros(9)
+    until_answered(probe, lambda: js_pub.publish(joint_states(zero, zero)), commands, "command")
+    until_answered(probe, lambda: obs_pub.publish(observation(zero, zero)), actions, "action")
+    for _ in range(10):
+        qpos, qvel = rng.normal(size=9), rng.normal(size=9)
+        n_commands, n_actions = len(commands), len(actions)
+        js_pub.publish(joint_states(qpos, qvel))
+        obs_pub.publish(observation(qpos, qvel))
+        wait_for_new(probe, commands, n_commands, "a command")
+        wait_for_new(probe, actions, n_actions, "an action")
+        np.testing.assert_allclose(commands[-1][1].data, actions[-1][1].action, atol=1e-5)
+    assert len({tuple(c.data) for _, c in commands[-10:]}) == 10  # ten states, ten different actions
+    standard.stop()
     assert "interface" in standard.log() and "Traceback" not in standard.log()
 
 
-def test_bad_robot_messages_send_no_command_and_are_counted(tmp_path):
+def test_bad_robot_messages_send_no_command_and_are_counted(tmp_path, ros):
     """JointState positions (the trigger) and a Float64MultiArray of velocities in; a
     JointTrajectory of velocities out."""
-    domain = new_domain()
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "HalfCheetah-v5")
     joints = ["rootz", "rooty", "bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot"]
     actuated = joints[2:]
@@ -106,45 +100,41 @@ def test_bad_robot_messages_send_no_command_and_are_counted(tmp_path):
         "action": {"topic": "arm_controller/joint_trajectory", "type": "trajectory_msgs/msg/JointTrajectory",
                    "joints": actuated, "field": "velocities"},
         "max_age": 0.4})
-    node = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt), "interface": interface,
-                                                         "stats_file": str(tmp_path / "policy.json")})
-    probe = Probe(domain)
-    try:
-        js_pub = probe.node.create_publisher(JointState, "joint_states", 10)
-        vel_pub = probe.node.create_publisher(Float64MultiArray, "velocities", 10)
-        trajectories = probe.record(JointTrajectory, "arm_controller/joint_trajectory")
+    node = ros.node("policy_node", {"checkpoint": str(ckpt), "interface": interface,
+                                    "stats_file": str(tmp_path / "policy.json")})
+    probe = ros.probe()
+    js_pub = probe.node.create_publisher(JointState, "joint_states", 10)
+    vel_pub = probe.node.create_publisher(Float64MultiArray, "velocities", 10)
+    trajectories = probe.record(JointTrajectory, "arm_controller/joint_trajectory")
 
-        def send(positions, names=joints, velocities=[0.1] * 9):
-            vel_pub.publish(Float64MultiArray(data=[float(v) for v in velocities]))
-            probe.spin_for(0.05)
-            msg = JointState(name=list(names), position=[float(p) for p in positions])
-            msg.header.stamp = probe.node.get_clock().now().to_msg()
-            js_pub.publish(msg)
-            return msg
+    def send(positions, names=joints, velocities=[0.1] * 9):
+        vel_pub.publish(Float64MultiArray(data=[float(v) for v in velocities]))
+        probe.spin_for(0.05)
+        msg = JointState(name=list(names), position=[float(p) for p in positions])
+        msg.header.stamp = probe.node.get_clock().now().to_msg()
+        js_pub.publish(msg)
+        return msg
 
-        until_answered(probe, lambda: send([0.0] * 8), trajectories, "trajectory")
-        sent = send([0.2] * 8)
-        wait_for_new(probe, trajectories, 1, "a trajectory")
-        first = trajectories[-1][1]
-        assert first.joint_names == actuated and len(first.points) == 1
-        assert len(first.points[0].velocities) == 6 and not first.points[0].positions
-        assert first.header.stamp == sent.header.stamp  # the stamp of the input it answers
-        count = len(trajectories)
-        send([0.2] * 7, names=joints[1:])                 # a joint missing
-        send([math.nan] + [0.2] * 7)                      # NaN
-        send([0.2] * 8, velocities=[0.1] * 5)             # an array too short for index 8
-        vel_pub.publish(Float64MultiArray(data=[0.1] * 9))
-        probe.spin_for(0.8)                               # velocities older than max_age 0.4 s
-        js = JointState(name=joints, position=[0.2] * 8)
-        js_pub.publish(js)
-        probe.spin_for(1.0)
-        assert len(trajectories) == count, "a bad input was acted on"
-        send([0.3] * 8)
-        wait_for_new(probe, trajectories, count, "a trajectory after the bad inputs")
-    finally:
-        probe.close()
-        code = node.stop()
-    assert code == 0, node.log()
+    until_answered(probe, lambda: send([0.0] * 8), trajectories, "trajectory")
+    sent = send([0.2] * 8)
+    wait_for_new(probe, trajectories, 1, "a trajectory")
+    first = trajectories[-1][1]
+    assert first.joint_names == actuated and len(first.points) == 1
+    assert len(first.points[0].velocities) == 6 and not first.points[0].positions
+    assert first.header.stamp == sent.header.stamp  # the stamp of the input it answers
+    count = len(trajectories)
+    send([0.2] * 7, names=joints[1:])                 # a joint missing
+    send([math.nan] + [0.2] * 7)                      # NaN
+    send([0.2] * 8, velocities=[0.1] * 5)             # an array too short for index 8
+    vel_pub.publish(Float64MultiArray(data=[0.1] * 9))
+    probe.spin_for(0.8)                               # velocities older than max_age 0.4 s
+    js = JointState(name=joints, position=[0.2] * 8)
+    js_pub.publish(js)
+    probe.spin_for(1.0)
+    assert len(trajectories) == count, "a bad input was acted on"
+    send([0.3] * 8)
+    wait_for_new(probe, trajectories, count, "a trajectory after the bad inputs")
+    assert node.stop() == 0, node.log()
     stats = read_json(tmp_path / "policy.json")
     assert {k: v for k, v in stats["skipped"].items() if k != "no_input_yet"} == {  # (the warm-up's)
         "missing_joint": 1, "non_finite": 1, "wrong_size": 1, "too_old": 1}, stats["skipped"]
@@ -153,8 +143,7 @@ def test_bad_robot_messages_send_no_command_and_are_counted(tmp_path):
     assert "Traceback" not in log
 
 
-def test_imu_and_odometry_in_twist_out_on_a_timer(tmp_path):
-    domain = new_domain()
+def test_imu_and_odometry_in_twist_out_on_a_timer(tmp_path, ros):
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "InvertedPendulum-v5")  # 4 in, 1 out
     interface = write_yaml(tmp_path / "i.yaml", {
         "observation": [{"topic": "imu", "type": "sensor_msgs/msg/Imu", "field": "angular_velocity"},
@@ -162,31 +151,26 @@ def test_imu_and_odometry_in_twist_out_on_a_timer(tmp_path):
         "action": {"topic": "cmd_vel", "type": "geometry_msgs/msg/Twist", "fields": ["angular.z"],
                    "low": [-0.5], "high": [0.5]},
         "rate_hz": 20})
-    node = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt), "interface": interface})
-    probe = Probe(domain)
-    try:
-        imu_pub = probe.node.create_publisher(Imu, "imu", 10)
-        odom_pub = probe.node.create_publisher(Odometry, "odom", 10)
-        twists = probe.record(Twist, "cmd_vel")
-        imu, odom = Imu(), Odometry()
-        imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = 0.3, -0.2, 0.1
-        odom.twist.twist.linear.x = 0.7
-        until_answered(probe, lambda: (imu_pub.publish(imu), odom_pub.publish(odom)), twists, "twist")
-        probe.spin_for(1.0)  # inputs sent once: the timer acts on the newest, again and again
-        times = [t for t, _ in twists]
-        assert len(times) >= 10 and np.median(np.diff(times)) == pytest.approx(0.05, abs=0.02)
-        policy = Policy.load(ckpt)
-        normalised = policy.normalised_action(np.array([0.3, -0.2, 0.1, 0.7], dtype=np.float32))
-        expected = 0.5 * np.clip(normalised, -1, 1)  # scaled to the file's bounds, not the actor's +-3
-        assert twists[-1][1].angular.z == pytest.approx(float(expected[0]), abs=1e-6)
-        assert twists[-1][1].linear.x == 0.0
-    finally:
-        probe.close()
-        node.stop()
+    ros.node("policy_node", {"checkpoint": str(ckpt), "interface": interface})
+    probe = ros.probe()
+    imu_pub = probe.node.create_publisher(Imu, "imu", 10)
+    odom_pub = probe.node.create_publisher(Odometry, "odom", 10)
+    twists = probe.record(Twist, "cmd_vel")
+    imu, odom = Imu(), Odometry()
+    imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = 0.3, -0.2, 0.1
+    odom.twist.twist.linear.x = 0.7
+    until_answered(probe, lambda: (imu_pub.publish(imu), odom_pub.publish(odom)), twists, "twist")
+    probe.spin_for(1.0)  # inputs sent once: the timer acts on the newest, again and again
+    times = [t for t, _ in twists]
+    assert len(times) >= 10 and np.median(np.diff(times)) == pytest.approx(0.05, abs=0.02)
+    policy = Policy.load(ckpt)
+    normalised = policy.normalised_action(np.array([0.3, -0.2, 0.1, 0.7], dtype=np.float32))
+    expected = 0.5 * np.clip(normalised, -1, 1)  # scaled to the file's bounds, not the actor's +-3
+    assert twists[-1][1].angular.z == pytest.approx(float(expected[0]), abs=1e-6)
+    assert twists[-1][1].linear.x == 0.0
 
 
-def test_bad_interface_files_exit_with_one_line(tmp_path):
-    domain = new_domain()
+def test_bad_interface_files_exit_with_one_line(tmp_path, ros):
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "InvertedPendulum-v5")
     good_source = {"topic": "joint_states", "type": "sensor_msgs/msg/JointState", "joints": ["slider", "hinge"]}
     action = {"topic": "cmd", "type": "std_msgs/msg/Float64MultiArray"}
@@ -198,18 +182,18 @@ def test_bad_interface_files_exit_with_one_line(tmp_path):
          "Imu has no field 'spin'"),
         ({"observation": [good_source], "action": action}, "= 2 values; the actor expects 4"),
     ]
-    procs = [NodeProcess("policy_node", domain, tmp_path, {
+    procs = [ros.node("policy_node", {
         "checkpoint": str(ckpt), "interface": write_yaml(tmp_path / f"bad{i}.yaml", data)})
         for i, (data, _) in enumerate(cases)]
-    procs.append(NodeProcess("sim_node", domain, tmp_path, {"env_id": "Pendulum-v1", "interface": "ros2_control"}))
+    procs.append(ros.node("sim_node", {"env_id": "Pendulum-v1", "interface": "ros2_control"}))
     texts = [text for _, text in cases] + ["not a MuJoCo env: interface ros2_control needs joints"]
     for proc, text in zip(procs, texts):
         assert proc.wait(60) == 2, proc.log()
         assert text in proc.log() and "Traceback" not in proc.log(), proc.log()
-        proc.stop()
 
 
-def run_loop(tmp_path, domain: int, name: str, ckpt, ros2_control: bool) -> NodeProcess:
+def run_loop(ros: RosProcesses, tmp_path, domain: int, name: str, ckpt,
+             ros2_control: bool) -> tuple[NodeProcess, NodeProcess]:
     sim_params = {"env_id": "InvertedPendulum-v5", "mode": "lockstep", "max_steps": 150, "action_timeout": 2.0,
                   "seed": 4, "stats_file": str(tmp_path / f"{name}.json")}
     policy_params = {"checkpoint": str(ckpt)}
@@ -217,22 +201,17 @@ def run_loop(tmp_path, domain: int, name: str, ckpt, ros2_control: bool) -> Node
         sim_params["interface"] = "ros2_control"
         policy_params["interface"] = write_yaml(tmp_path / "ip.yaml", dump_interface(
             interface_for_env("InvertedPendulum-v5")))
-    sim = NodeProcess("sim_node", domain, tmp_path, sim_params)
-    return sim, NodeProcess("policy_node", domain, tmp_path, policy_params)
+    sim = ros.node("sim_node", sim_params, domain=domain)
+    return sim, ros.node("policy_node", policy_params, domain=domain)
 
 
-def test_the_ros2_control_loop_steps_as_the_ddpg_ros_msgs_loop_does(tmp_path):
+def test_the_ros2_control_loop_steps_as_the_ddpg_ros_msgs_loop_does(tmp_path, ros):
     # The same actor and seed through sim_node's two faces, lockstep: the same episodes.
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "InvertedPendulum-v5", seed=5)
-    loops = [run_loop(tmp_path, new_domain(), name, ckpt, ros2_control)
+    loops = [run_loop(ros, tmp_path, new_domain(), name, ckpt, ros2_control)
              for name, ros2_control in (("msgs", False), ("ros2_control", True))]
-    try:
-        for sim, _ in loops:
-            assert sim.wait(120) == 0, sim.log()
-    finally:
-        for sim, policy in loops:
-            policy.stop()
-            sim.stop()
+    for sim, _ in loops:
+        assert sim.wait(120) == 0, sim.log()
     msgs, ros2_control = read_json(tmp_path / "msgs.json"), read_json(tmp_path / "ros2_control.json")
     assert ros2_control["steps"] == msgs["steps"] == 150
     assert ros2_control["deadline_misses"] == 0 and msgs["deadline_misses"] == 0
@@ -250,20 +229,26 @@ def lifecycle_call(probe: Probe, srv_type, name: str, request):
     return future.result()
 
 
-def test_a_managed_policy_commands_only_while_active_and_leaves_a_safe_command(tmp_path):
-    from lifecycle_msgs.msg import Transition
-    from lifecycle_msgs.srv import ChangeState, GetState
+def set_string_parameter(probe: Probe, node: str, name: str, value: str) -> bool:
+    """Whether `node` took `value` for its string parameter `name`."""
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
     from rcl_interfaces.srv import SetParameters
 
-    domain = new_domain()
+    parameter = Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))
+    request = SetParameters.Request(parameters=[parameter])
+    return lifecycle_call(probe, SetParameters, f"{node}/set_parameters", request).results[0].successful
+
+
+def test_a_managed_policy_commands_only_while_active_and_leaves_a_safe_command(tmp_path, ros):
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState, GetState
+
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "InvertedPendulum-v5")
     interface = write_yaml(tmp_path / "i.yaml", dump_interface(interface_for_env("InvertedPendulum-v5")))
-    node = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt), "interface": interface,
-                                                         "managed": True, "safe_command": "zero"})
-    unmanaged = NodeProcess("policy_node", domain, tmp_path, {"checkpoint": str(ckpt), "interface": interface},
-                            namespace="/plain")
-    probe = Probe(domain)
+    node = ros.node("policy_node", {"checkpoint": str(ckpt), "interface": interface,
+                                    "managed": True, "safe_command": "zero"})
+    ros.node("policy_node", {"checkpoint": str(ckpt), "interface": interface}, namespace="/plain")
+    probe = ros.probe()
 
     def state() -> str:
         return lifecycle_call(probe, GetState, "/policy_node/get_state", GetState.Request()).current_state.label
@@ -272,48 +257,39 @@ def test_a_managed_policy_commands_only_while_active_and_leaves_a_safe_command(t
         request = ChangeState.Request(transition=Transition(id=transition_id))
         return lifecycle_call(probe, ChangeState, "/policy_node/change_state", request).success
 
-    try:
-        js_pub = probe.node.create_publisher(JointState, "joint_states", 10)
-        commands = probe.record(Float64MultiArray, "forward_command_controller/commands")
+    js_pub = probe.node.create_publisher(JointState, "joint_states", 10)
+    commands = probe.record(Float64MultiArray, "forward_command_controller/commands")
 
-        def states_for(seconds: float) -> None:  # joint_states at 20 Hz, as a robot sends them
-            for _ in range(int(seconds * 20)):
-                js_pub.publish(JointState(name=["slider", "hinge"], position=[0.1, 0.05], velocity=[0.0, 0.2]))
-                probe.spin_for(0.05)
+    def states_for(seconds: float) -> None:  # joint_states at 20 Hz, as a robot sends them
+        for _ in range(int(seconds * 20)):
+            js_pub.publish(JointState(name=["slider", "hinge"], position=[0.1, 0.05], velocity=[0.0, 0.2]))
+            probe.spin_for(0.05)
 
-        assert state() == "unconfigured"
-        states_for(0.5)
-        assert change(Transition.TRANSITION_CONFIGURE) and state() == "inactive"
-        states_for(0.5)
-        assert not commands, "commands before activate"
-        assert change(Transition.TRANSITION_ACTIVATE) and state() == "active"
-        probe.spin_until(lambda: (states_for(0.1), len(commands) >= 5)[1], 20, "commands while active")
-        assert all(c.data[0] != 0.0 for _, c in commands)
-        assert change(Transition.TRANSITION_DEACTIVATE) and state() == "inactive"
-        probe.spin_for(0.3)
-        n = len(commands)
-        assert commands[-1][1].data.tolist() == [0.0]  # the one safe command
-        states_for(0.5)
-        assert len(commands) == n, "commands after deactivate"
-        assert change(Transition.TRANSITION_CLEANUP) and state() == "unconfigured"
-        # Configure fails on a missing checkpoint: the node stays unconfigured and running.
-        missing = Parameter(name="checkpoint", value=ParameterValue(type=ParameterType.PARAMETER_STRING,
-                                                                    string_value=str(tmp_path / "missing.safetensors")))
-        result = lifecycle_call(probe, SetParameters, "/policy_node/set_parameters",
-                                SetParameters.Request(parameters=[missing]))
-        assert result.results[0].successful
-        assert not change(Transition.TRANSITION_CONFIGURE) and state() == "unconfigured"
-        # The unmanaged node has a plain node's services, no lifecycle ones (once discovered:
-        # on a loaded machine its services may show up later than the managed node's).
-        probe.spin_until(lambda: "/plain/policy_node/reload" in dict(probe.node.get_service_names_and_types()),
-                         30, "the unmanaged policy_node's services")
-        services = dict(probe.node.get_service_names_and_types())
-        assert "/policy_node/change_state" in services and "/plain/policy_node/change_state" not in services
-    finally:
-        probe.close()
-        unmanaged.stop()
-        code = node.stop()
-    assert code == 0, node.log()
+    assert state() == "unconfigured"
+    states_for(0.5)
+    assert change(Transition.TRANSITION_CONFIGURE) and state() == "inactive"
+    states_for(0.5)
+    assert not commands, "commands before activate"
+    assert change(Transition.TRANSITION_ACTIVATE) and state() == "active"
+    probe.spin_until(lambda: (states_for(0.1), len(commands) >= 5)[1], 20, "commands while active")
+    assert all(c.data[0] != 0.0 for _, c in commands)
+    assert change(Transition.TRANSITION_DEACTIVATE) and state() == "inactive"
+    probe.spin_for(0.3)
+    n = len(commands)
+    assert commands[-1][1].data.tolist() == [0.0]  # the one safe command
+    states_for(0.5)
+    assert len(commands) == n, "commands after deactivate"
+    assert change(Transition.TRANSITION_CLEANUP) and state() == "unconfigured"
+    # Configure fails on a missing checkpoint: the node stays unconfigured and running.
+    assert set_string_parameter(probe, "/policy_node", "checkpoint", str(tmp_path / "missing.safetensors"))
+    assert not change(Transition.TRANSITION_CONFIGURE) and state() == "unconfigured"
+    # The unmanaged node has a plain node's services, no lifecycle ones (once discovered:
+    # on a loaded machine its services may show up later than the managed node's).
+    probe.spin_until(lambda: "/plain/policy_node/reload" in dict(probe.node.get_service_names_and_types()),
+                     30, "the unmanaged policy_node's services")
+    services = dict(probe.node.get_service_names_and_types())
+    assert "/policy_node/change_state" in services and "/plain/policy_node/change_state" not in services
+    assert node.stop() == 0, node.log()
     log = node.log()
     assert "configure failed, staying unconfigured" in log and "cannot read checkpoint" in log
     assert "inactive: sent one zero command [0.0]" in log and "Traceback" not in log

@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 import os
 import re
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -21,7 +20,7 @@ from ddpg_ros.bags import BagWriter, load_transitions
 from ddpg_ros.ddpg.checkpoint import load_policy
 from ddpg_ros.ddpg.config import make_config
 from helpers.recording_support import record_loop, wait_for_log
-from helpers.ros_testing import ROOT, NodeProcess, new_domain, read_json
+from helpers.ros_testing import ROOT, read_json
 from trainer.evaluation import random_policy_return
 
 pytestmark = pytest.mark.timeout(300)
@@ -34,9 +33,9 @@ def _stats(out: Path) -> list[dict]:
         return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
 
 
-def test_learns_from_a_bag_the_real_loop_recorded(tmp_path, trainer):
+def test_learns_from_a_bag_the_real_loop_recorded(tmp_path, trainer, ros):
     (tmp_path / "rec").mkdir()
-    loop = record_loop(tmp_path / "rec", env_id="Pendulum-v1", steps=3000, max_episode_steps=200,
+    loop = record_loop(ros, tmp_path / "rec", env_id="Pendulum-v1", steps=3000, max_episode_steps=200,
                        exploration="gaussian", sigma=0.5)
     assert loop.recorder_exit == 0
     out = tmp_path / "run"
@@ -70,39 +69,29 @@ def test_learns_from_a_bag_the_real_loop_recorded(tmp_path, trainer):
     assert best >= random_return + 300, (best, random_return, [r["eval_return_mean"] for r in curve])
 
 
-def test_watch_closes_the_loop_policy_node_reloads_each_export(tmp_path):
+def test_watch_closes_the_loop_policy_node_reloads_each_export(tmp_path, ros):
     """trainer bags --watch beside a live loop: it reads the recorder's split files as they come,
     and policy_node reloads the actors it exports, which then act in the recorded data."""
-    domain = new_domain()
     bags, out = tmp_path / "bags", tmp_path / "run"
     bags.mkdir()
-    log = open(tmp_path / "trainer.log", "w")
-    trainer = subprocess.Popen(
+    trainer = ros.process(
         [sys.executable, "-m", "trainer.cli", "bags", "--watch", str(bags), "--env", "Pendulum-v1", "--out", str(out),
          "--updates", "1200", "--export-every", "200", "--log-every", "200", "--max-updates-per-transition", "0.5",
          "--learning-starts", "500", "--poll-every", "0.3", *SMALL],
-        cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "PYTHONPATH": str(ROOT)})
-    nodes = []
-    try:
-        end = time.monotonic() + 60
-        while not (out / "actor.safetensors").exists():
-            assert trainer.poll() is None and time.monotonic() < end, (tmp_path / "trainer.log").read_text()
-            time.sleep(0.1)
-        sim = NodeProcess("sim_node", domain, tmp_path, {"env_id": "Pendulum-v1", "mode": "lockstep"})
-        recorder = NodeProcess("recorder", domain, tmp_path, {"output": str(bags / "loop"), "max_file_duration": 1.0,
-                                                              "flush_period": 0.3})
-        policy = NodeProcess("policy_node", domain, tmp_path, {
-            "checkpoint": str(out / "actor.safetensors"), "exploration": "gaussian", "exploration_sigma": 0.3,
-            "watch_period": 0.2, "stats_file": str(tmp_path / "policy.json")})
-        nodes = [sim, recorder, policy]
-        wait_for_log(recorder, "/observation: publisher matched", 60)
-        assert trainer.wait(200) == 0, (tmp_path / "trainer.log").read_text()
-    finally:
-        if trainer.poll() is None:
-            trainer.kill()
-        log.close()
-        for node in nodes:
-            node.stop()
+        tmp_path / "trainer.log", cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    end = time.monotonic() + 60
+    while not (out / "actor.safetensors").exists():
+        assert trainer.poll() is None and time.monotonic() < end, (tmp_path / "trainer.log").read_text()
+        time.sleep(0.1)
+    sim = ros.node("sim_node", {"env_id": "Pendulum-v1", "mode": "lockstep"})
+    recorder = ros.node("recorder", {"output": str(bags / "loop"), "max_file_duration": 1.0, "flush_period": 0.3})
+    policy = ros.node("policy_node", {
+        "checkpoint": str(out / "actor.safetensors"), "exploration": "gaussian", "exploration_sigma": 0.3,
+        "watch_period": 0.2, "stats_file": str(tmp_path / "policy.json")})
+    wait_for_log(recorder, "/observation: publisher matched", 60)
+    assert trainer.wait(200) == 0, (tmp_path / "trainer.log").read_text()
+    for node in (sim, recorder, policy):
+        node.stop()
     text = (tmp_path / "trainer.log").read_text()
     assert "stopped (updates) after 1200 updates" in text, text
     policy_stats = read_json(tmp_path / "policy.json")

@@ -1,7 +1,7 @@
 """Helpers for the recorder and trainer-bags tests: a recorded real loop, and an independent
 bag reader (the mcap library's own reader with mcap_ros2's decoder, not ours).
 
-Each test takes its own ROS domain (ros_testing.new_domain), with localhost-only discovery.
+Each test takes its own ROS domain (the `ros` fixture's), with localhost-only discovery.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from helpers.ros_testing import NodeProcess, make_checkpoint, new_domain, read_json
+from helpers.ros_testing import NodeProcess, RosProcesses, make_checkpoint, read_json
 
 
 def wait_for_log(node: NodeProcess, text: str, timeout: float, count: int = 1) -> None:
@@ -34,11 +34,13 @@ class RecordedLoop:
     recorder_log: str
 
 
-def record_loop(tmp: Path, *, env_id: str = "Pendulum-v1", steps: int = 1000, max_episode_steps: int = 100,
-                exploration: str = "none", sigma: float = 0.1, extra_topics: list[str] | None = None,
-                recorder_params: dict | None = None, namespace: str | None = None,
-                stop_signal: str = "SIGINT", checkpoint: Path | None = None, seed: int = 0) -> RecordedLoop:
-    """sim_node (lockstep, `steps` steps), policy_node and the recorder as real processes.
+def record_loop(ros: RosProcesses, tmp: Path, *, env_id: str = "Pendulum-v1", steps: int = 1000,
+                max_episode_steps: int = 100, exploration: str = "none", sigma: float = 0.1,
+                extra_topics: list[str] | None = None, recorder_params: dict | None = None,
+                namespace: str | None = None, stop_signal: str = "SIGINT", checkpoint: Path | None = None,
+                seed: int = 0) -> RecordedLoop:
+    """sim_node (lockstep, `steps` steps), policy_node and the recorder as real processes
+    (from the `ros` fixture, which stops them), their logs and files in `tmp`.
 
     Start order makes the count exact: the sim first (it waits for a policy), then the
     recorder, which must have matched the sim's publishers before the policy starts and
@@ -46,34 +48,28 @@ def record_loop(tmp: Path, *, env_id: str = "Pendulum-v1", steps: int = 1000, ma
     """
     import signal
 
-    domain = new_domain()
     bag = tmp / "bag"
     ckpt = checkpoint or make_checkpoint(tmp / "actor.safetensors", env_id, seed=seed)
-    sim = NodeProcess("sim_node", domain, tmp, {
+    sim = ros.node("sim_node", {
         "env_id": env_id, "mode": "lockstep", "max_steps": steps, "max_episode_steps": max_episode_steps,
         "seed": seed, "action_timeout": 1.0, "stats_file": str(tmp / "sim.json"), "wait_for_recorder": True},
-        namespace=namespace)
-    recorder = NodeProcess("recorder", domain, tmp, {
+        namespace=namespace, folder=tmp)
+    recorder = ros.node("recorder", {
         "output": str(bag), "stats_file": str(tmp / "recorder.json"),
-        **({"topics": extra_topics} if extra_topics else {}), **(recorder_params or {})}, namespace=namespace)
-    policy = None
-    try:
-        wait_for_log(recorder, "observation: publisher matched", 60)
-        for topic in extra_topics or []:
-            wait_for_log(recorder, f"{topic}: publisher matched", 60)
-        policy = NodeProcess("policy_node", domain, tmp, {
-            "checkpoint": str(ckpt), "exploration": exploration, "exploration_sigma": sigma, "seed": seed,
-            "stats_file": str(tmp / "policy.json")}, namespace=namespace)
-        assert sim.wait(180) == 0, sim.log()
-        time.sleep(0.5)  # the last answers in flight
-        assert policy.stop() == 0, policy.log()
-        if recorder.proc.poll() is None:
-            recorder.proc.send_signal(getattr(signal, stop_signal))
-        recorder_exit = recorder.wait(30)
-    finally:
-        for node in (sim, policy, recorder):
-            if node is not None:
-                node.stop()
+        **({"topics": extra_topics} if extra_topics else {}), **(recorder_params or {})}, namespace=namespace,
+        folder=tmp)
+    wait_for_log(recorder, "observation: publisher matched", 60)
+    for topic in extra_topics or []:
+        wait_for_log(recorder, f"{topic}: publisher matched", 60)
+    policy = ros.node("policy_node", {
+        "checkpoint": str(ckpt), "exploration": exploration, "exploration_sigma": sigma, "seed": seed,
+        "stats_file": str(tmp / "policy.json")}, namespace=namespace, folder=tmp)
+    assert sim.wait(180) == 0, sim.log()
+    time.sleep(0.5)  # the last answers in flight
+    assert policy.stop() == 0, policy.log()
+    if recorder.proc.poll() is None:
+        recorder.proc.send_signal(getattr(signal, stop_signal))
+    recorder_exit = recorder.wait(30)
     return RecordedLoop(bag, read_json(tmp / "sim.json"), read_json(tmp / "policy.json"),
                         read_json(tmp / "recorder.json"), recorder_exit, recorder.log())
 

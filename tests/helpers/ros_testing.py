@@ -1,7 +1,9 @@
 """Helpers for the ROS tests: real node processes, and an rclpy probe in the test process.
 
 Every test that starts nodes takes its own ROS_DOMAIN_ID and localhost-only discovery, so
-tests running side by side (and other sessions on the machine) never see each other.
+tests running side by side (and other sessions on the machine) never see each other. Tests
+take their nodes, probes and other programs from the `ros` fixture (RosProcesses), which
+stops them at the test's end.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import IO
 
 import numpy as np
 
@@ -208,6 +211,80 @@ class Probe:
         return future.result()
 
     def close(self) -> None:
+        if not self.context.ok():  # closed already: by the test, before the fixture's teardown
+            return
         self.executor.shutdown()
         self.node.destroy_node()
         self.rclpy.shutdown(context=self.context)
+
+
+class RosProcesses:
+    """The node processes, probes and other programs one test starts, on the test's own domain
+    and in its tmp folder; the `ros` fixture (conftest.py) stops them all at the test's end.
+
+        sim = ros.node("sim_node", {"max_steps": 50, "stats_file": str(tmp_path / "sim.json")})
+        probe = ros.probe()
+        ...
+        assert sim.stop() == 0, sim.log()   # where the test checks what a stop leaves behind
+
+    A test that asserts on an exit code or on the files a node writes at close stops the node
+    itself, as above; the teardown then finds it stopped.
+    """
+
+    def __init__(self, tmp: Path):
+        self.tmp = tmp
+        self.domain = new_domain()
+        self._started: list[NodeProcess | Probe | tuple[subprocess.Popen, IO | None]] = []
+
+    def node(self, exe: str, params: dict | None = None, namespace: str | None = None,
+             executable_path: str | None = None, domain: int | None = None, folder: Path | None = None) -> NodeProcess:
+        """`exe` started as a user starts it (NodeProcess), on the test's domain unless given
+        another (new_domain(), for a second loop kept apart), run in and logging to the tmp
+        folder unless given another."""
+        node = NodeProcess(exe, self.domain if domain is None else domain, folder or self.tmp, params, namespace,
+                           executable_path)
+        self._started.append(node)
+        return node
+
+    def probe(self, namespace: str = "", name: str = "probe", domain: int | None = None) -> Probe:
+        probe = Probe(self.domain if domain is None else domain, namespace, name)
+        self._started.append(probe)
+        return probe
+
+    def process(self, cmd: list[str], log_path: Path | None, **popen_args) -> subprocess.Popen:
+        """A program started other than as NodeProcess starts a node (the trainer, a bag writer,
+        a node in another environment), its output in `log_path` (None: where `popen_args`
+        say); killed at the end if it still runs."""
+        log = open(log_path, "w") if log_path else None
+        if log:
+            popen_args = {"stdout": log, "stderr": subprocess.STDOUT, **popen_args}
+        proc = subprocess.Popen(cmd, **popen_args)
+        self._started.append((proc, log))
+        return proc
+
+    def close(self, show_logs: bool) -> None:
+        """Probes closed, nodes stopped (SIGINT, killed after 15 s) and other programs killed,
+        the last started first; with `show_logs` (the test failed), each node's log tail is
+        printed for the report."""
+        errors = []
+        for started in reversed(self._started):
+            try:
+                if isinstance(started, Probe):
+                    started.close()
+                elif isinstance(started, NodeProcess):
+                    started.stop()
+                else:
+                    proc, log = started
+                    if proc.poll() is None:
+                        proc.kill()
+                        proc.wait()
+                    if log:
+                        log.close()
+            except Exception as exc:  # stop the rest all the same
+                errors.append(exc)
+        if show_logs:
+            for node in self._started:
+                if isinstance(node, NodeProcess):
+                    print(f"----- {node.log_path.name} (exit code {node.proc.returncode}) -----\n{node.log()[-3000:]}")
+        if errors:
+            raise errors[0]
