@@ -1,0 +1,84 @@
+"""Algorithm 1 in-process on a gymnasium env
+
+`trainer gym` trains one agent on one env, evaluating it noise-free every --eval-every steps;
+the robust-training options perturb what it explores with, never what it is evaluated on.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ddpg_ros.ddpg.checkpoint import CheckpointError, load_training
+from ddpg_ros.envs import make_env
+from trainer.commands.options import (
+    add_algorithm_options, add_run_options, check_out_dir, config_from_args, resumed_perturbation, use_threads,
+)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--env", default="Pendulum-v1", help="gymnasium id with a Box action space")
+    parser.add_argument("--steps", type=int, default=20_000, help="total environment steps")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eval-every", type=int, default=5000, help="steps between noise-free evaluations")
+    parser.add_argument("--eval-episodes", type=int, default=10)
+    robust = parser.add_argument_group("robust training (the evaluations stay unperturbed; "
+                                       "see trainer robustness)")
+    robust.add_argument("--obs-noise", type=float, default=0.0, metavar="S",
+                        help="Gaussian noise on what the actor sees, S x each dimension's std so far")
+    robust.add_argument("--action-delay-ms", type=float, default=0.0, metavar="D",
+                        help="each episode the previous action holds for the first d ms of every step, "
+                             "d drawn uniformly from [0, D]")
+    robust.add_argument("--drop-rate", type=float, default=0.0, metavar="P",
+                        help="probability that a step holds the last applied action instead")
+    robust.add_argument("--last-action-in-observation", action="store_true",
+                        help="the actor sees the observation followed by its last action (the checkpoint says so: "
+                             "policy_node, trainer eval and trainer robustness compose the same)")
+    add_run_options(parser, Path("runs/gym"), "no progress bar")
+    add_algorithm_options(parser)
+
+
+def main(args: argparse.Namespace) -> int:
+    from trainer.gym_loop import train_gym  # lazy: matplotlib and mujoco (see trainer/commands/)
+
+    use_threads(args)
+    agent, config, start_step, perturbation = _start(args)
+    _check_env(args.env, perturbation)
+    check_out_dir(args.out, args.overwrite, resuming=args.resume is not None)
+    result = train_gym(
+        args.env, args.steps, config, args.out, seed=args.seed, eval_every=args.eval_every,
+        eval_episodes=args.eval_episodes, agent=agent, start_step=start_step, progress=not args.no_progress,
+        tensorboard=args.tensorboard, perturbation=perturbation,
+    )
+    print(f"final noise-free return {result.eval_return_mean:.2f} +- {result.eval_return_std:.2f} "
+          f"over {args.eval_episodes} episodes; {result.steps_per_s:.0f} steps/s; outputs in {args.out}")
+    return 0
+
+
+def _start(args: argparse.Namespace):
+    """(agent or None, config, first step, perturbation) of a new or a resumed run."""
+    from ddpg_ros.perturbation import TrainingPerturbation  # lazy: mujoco (see trainer/commands/)
+
+    asked = TrainingPerturbation(args.obs_noise, args.action_delay_ms, args.drop_rate)
+    if not args.resume:
+        return None, config_from_args(args), 0, asked
+    agent, meta, progress = load_training(args.resume)
+    if meta.env_id != args.env:
+        raise CheckpointError(f"{args.resume} was trained on {meta.env_id}, not --env {args.env}")
+    start_step = int(progress.get("step", 0))
+    if start_step >= args.steps:
+        raise ValueError(f"{args.resume} is already at step {start_step}; --steps {args.steps} adds nothing")
+    return agent, meta.config, start_step, resumed_perturbation(args, progress, asked)
+
+
+def _check_env(env_id: str, perturbation) -> None:
+    """Fail on a bad env id or perturbation before anything is written."""
+    from trainer.robustness import check_grid  # lazy: mujoco (see trainer/commands/)
+
+    env = make_env(env_id)
+    try:
+        check_grid(env, [perturbation.obs_noise], [perturbation.max_action_delay_ms], [perturbation.drop_rate])
+        if perturbation.drop_rate == 1:
+            raise ValueError("--drop-rate 1 never applies a command: nothing to learn from")
+    finally:
+        env.close()

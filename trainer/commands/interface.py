@@ -1,0 +1,31 @@
+"""the policy_node interface file that feeds an env's actor from joint_states and commands forward_command_controller
+
+`trainer interface --env HalfCheetah-v5` says, for a MuJoCo env, which joint positions and
+velocities make the actor's observation and which joints its action commands; policy_node reads
+the file with `-p interface:=FILE`.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from ddpg_ros.atomic import atomic_write_text
+from ddpg_ros.ros.env_interface import interface_for_env
+from ddpg_ros.ros.interface_file import dump_interface
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--env", required=True, help="a gymnasium MuJoCo id (HalfCheetah-v5, Hopper-v5, ...)")
+    parser.add_argument("--out", type=Path, metavar="FILE", help="write here (default: print)")
+
+
+def main(args: argparse.Namespace) -> int:
+    text = dump_interface(interface_for_env(args.env))
+    if args.out is None:
+        print(text, end="")
+        return 0
+    atomic_write_text(args.out, text)
+    print(f"wrote {args.out}: policy_node --ros-args -p interface:={args.out} -p checkpoint:=... "
+          f"reads joint_states and commands forward_command_controller/commands")
+    return 0

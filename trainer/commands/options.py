@@ -1,0 +1,102 @@
+"""What several commands share: the DDPG options and run folder of the two training commands,
+and the checks of what the options name, each made before anything is written."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import torch
+
+from ddpg_ros.ddpg.checkpoint import CheckpointError
+from ddpg_ros.ddpg.config import NOISE_KINDS, PRESETS, DDPGConfig, make_config
+from ddpg_ros.run_files import CURVE_CSV, POLICY_FILE, TRAINING_FILE
+
+
+def add_algorithm_options(parser: argparse.ArgumentParser) -> None:
+    """DDPG options shared by every training subcommand; unset ones take the preset's value."""
+    g = parser.add_argument_group("algorithm (defaults: the preset's)")
+    g.add_argument("--preset", choices=sorted(PRESETS), default="modern",
+                   help="paper: Lillicrap et al. 2015 (400-300, batch norm, OU); modern: 256-256 as in SB3/CleanRL")
+    g.add_argument("--noise", choices=NOISE_KINDS, help="exploration noise")
+    g.add_argument("--noise-sigma", type=float, help="action-noise sigma in the normalised action space")
+    g.add_argument("--param-noise-delta", type=float, help="target action distance of parameter noise")
+    g.add_argument("--hidden", type=int, nargs="+", help="hidden layer widths, e.g. --hidden 256 256")
+    g.add_argument("--batch-norm", action=argparse.BooleanOptionalAction, default=None)
+    g.add_argument("--actor-lr", type=float)
+    g.add_argument("--critic-lr", type=float)
+    g.add_argument("--critic-weight-decay", type=float)
+    g.add_argument("--gamma", type=float)
+    g.add_argument("--tau", type=float)
+    g.add_argument("--batch-size", type=int)
+    g.add_argument("--buffer-size", type=int)
+    g.add_argument("--learning-starts", type=int, help="uniform random actions before the first update")
+    g.add_argument("--algo", choices=("ddpg", "td3"), help="ddpg (default), or td3: twin critics, target policy "
+                                                            "smoothing 0.2 clipped at 0.5, the actor every 2 updates")
+    g.add_argument("--bc-alpha", type=float, help="behaviour regularisation of TD3+BC: actor loss "
+                                                  "-alpha/mean|Q| Q(s, pi(s)) + (pi(s) - a)^2 (2.5 in the paper; 0 = off)")
+    g.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
+
+
+def config_from_args(args: argparse.Namespace) -> DDPGConfig:
+    """The preset of --preset with every algorithm option the command line sets."""
+    network = {}
+    if args.hidden:
+        network["hidden"] = tuple(args.hidden)
+    if args.batch_norm is not None:
+        network["batch_norm"] = args.batch_norm
+    if getattr(args, "normalize_observations", False):
+        network["normalize_observations"] = True
+    last_action = True if getattr(args, "last_action_in_observation", False) else None
+    return make_config(
+        args.preset, network=network or None, noise=args.noise, noise_sigma=args.noise_sigma,
+        param_noise_delta=args.param_noise_delta, actor_lr=args.actor_lr, critic_lr=args.critic_lr,
+        critic_weight_decay=args.critic_weight_decay, gamma=args.gamma, tau=args.tau,
+        batch_size=args.batch_size, buffer_size=args.buffer_size, learning_starts=args.learning_starts,
+        algo=args.algo, bc_alpha=args.bc_alpha, last_action_in_observation=last_action,
+    )
+
+
+def use_threads(args: argparse.Namespace) -> None:
+    """--threads, when given, as torch's intra-op thread count."""
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
+
+def add_run_options(parser: argparse.ArgumentParser, default_out: Path, progress_help: str) -> None:
+    """The run folder and progress options every training subcommand has."""
+    parser.add_argument("--out", type=Path, default=default_out, help="run folder")
+    parser.add_argument("--overwrite", action="store_true", help="replace a run already in --out")
+    parser.add_argument("--resume", type=Path, help="training checkpoint to continue from")
+    parser.add_argument("--no-progress", action="store_true", help=progress_help)
+    parser.add_argument("--tensorboard", type=Path, metavar="DIR",
+                        help="TensorBoard scalars (eval/mean_reward, rollout/ep_rew_mean, train/critic_loss, ...) "
+                             "into DIR/<run folder name>_<n>")
+
+
+def check_out_dir(out: Path, overwrite: bool, resuming: bool) -> None:
+    """FileExistsError when --out already holds a run that neither --overwrite nor --resume claims."""
+    existing = [n for n in (CURVE_CSV, POLICY_FILE, TRAINING_FILE) if (out / n).exists()]
+    if existing and not (overwrite or resuming):
+        raise FileExistsError(
+            f"--out {out} already holds a run ({', '.join(existing)}); pass --overwrite, --resume, or another --out"
+        )
+
+
+def resumed_perturbation(args: argparse.Namespace, progress: dict, asked):
+    """The perturbation a resumed run trained under: the checkpoint's; options that say
+    otherwise are an error, not a silent change of what the run learns from."""
+    from ddpg_ros.perturbation import TrainingPerturbation  # lazy: it loads mujoco (see trainer/commands/)
+
+    saved = TrainingPerturbation.from_dict(progress.get("perturbation", {}))
+    if asked.active and asked != saved:
+        raise ValueError(f"{args.resume} trained under {saved.to_dict()}; --resume goes on with it, "
+                         f"so leave out the perturbation options (--obs-noise, ...)")
+    return saved
+
+
+def check_actor_fits(path: Path, meta, env) -> None:
+    """CheckpointError when the actor in `path` (its `meta`) has other sizes than `env`."""
+    if env.observation_space.shape != (meta.obs_dim,) or env.action_space.shape != (meta.act_dim,):
+        raise CheckpointError(f"{path} is for obs {meta.obs_dim} / act {meta.act_dim}, {env.spec.id} has "
+                              f"{env.observation_space.shape[0]} / {env.action_space.shape[0]}")

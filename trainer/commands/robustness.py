@@ -1,0 +1,82 @@
+"""noise-free return over a grid of observation noise, action delay and drops
+
+`trainer robustness ACTOR --obs-noise 0 0.1 --action-delay-ms 0 10 --drop-rate 0 0.2` runs the
+same episodes in every cell of the grid, writes the returns as JSON and a plot; `--live` runs
+each cell through sim_node and policy_node instead of in-process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+from pathlib import Path
+
+from ddpg_ros.atomic import atomic_write_text
+from ddpg_ros.ddpg.checkpoint import load_policy
+from ddpg_ros.ddpg.policy import Policy
+from ddpg_ros.envs import make_env
+from trainer.commands.options import check_actor_fits
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("actor", type=Path, help="a policy file (actor.safetensors)")
+    parser.add_argument("--env", help="default: the env id in the actor's metadata")
+    parser.add_argument("--obs-noise", type=float, nargs="+", default=[0.0], metavar="S",
+                        help="Gaussian observation noise, S x each dimension's std over the nominal episodes")
+    parser.add_argument("--obs-noise-absolute", action="store_true",
+                        help="--obs-noise in the observation's raw units")
+    parser.add_argument("--action-delay-ms", type=float, nargs="+", default=[0.0], metavar="D",
+                        help="the previous action holds for the first D ms of each step")
+    parser.add_argument("--drop-rate", type=float, nargs="+", default=[0.0], metavar="P",
+                        help="probability that a step holds the last applied action instead (a deadline miss)")
+    parser.add_argument("--episodes", type=int, default=10, help="episodes per cell (the same seeds in every cell)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", type=Path, default=Path("robustness.json"))
+    parser.add_argument("--plot", type=Path, default=Path("robustness.png"))
+    parser.add_argument("--live", type=Path, metavar="DIR",
+                        help="run every cell through sim_node + policy_node (lockstep, the cell as sim_node's "
+                             "obs_noise, inject_delay_ms, drop_rate), their logs in DIR")
+    parser.add_argument("--no-progress", action="store_true")
+
+
+def main(args: argparse.Namespace) -> int:
+    # lazy: the perturbed envs load mujoco (see trainer/commands/)
+    from ddpg_ros.perturbation import Perturbation
+    from trainer.robustness import check_grid, plot_grid, run_grid
+    from trainer.robustness_live import ACTION_TIMEOUT_S, LiveLoop
+
+    actor, meta = load_policy(args.actor)
+    env_id = args.env or meta.env_id
+    env = make_env(env_id)
+    try:
+        check_actor_fits(args.actor, meta, env)
+        check_grid(env, args.obs_noise, args.action_delay_ms, args.drop_rate)
+        episode_steps = env.spec.max_episode_steps or 1000
+    finally:
+        env.close()
+    cells = [Perturbation(n, d, p) for n, d, p in itertools.product(args.obs_noise, args.action_delay_ms, args.drop_rate)]
+    live = None
+    if args.live is not None:
+        live = LiveLoop(args.actor, env_id, args.episodes, args.seed, args.live, episode_steps)
+    result = run_grid(Policy(actor, meta), args.actor, env_id, cells, args.episodes, args.seed,
+                      args.obs_noise_absolute, progress=not args.no_progress, live=live)
+    atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
+    plot_grid(result, args.plot)
+    _print_grid(env_id, result, live is not None)
+    if live is not None and result["deadline_misses"]:
+        print(f"warning: {result['deadline_misses']} live steps missed the {ACTION_TIMEOUT_S:g} s action timeout "
+              f"and held the last action; see the logs in {args.live}")
+    print(f"wrote {args.json} and {args.plot}")
+    return 0
+
+
+def _print_grid(env_id: str, result: dict, live: bool) -> None:
+    """The nominal return (live and in-process with --live) and each cell's, one line each."""
+    nominal = result["nominal"]
+    print(f"{env_id}: nominal return {nominal['return_mean']:.1f} +- {nominal['return_std']:.1f}"
+          + (f" live, {result['nominal_in_process']['return_mean']:.1f} +- "
+             f"{result['nominal_in_process']['return_std']:.1f} in-process" if live else ""))
+    for c in result["cells"]:
+        print(f"  noise {c['obs_noise']:<6g} delay {c['action_delay_ms']:>6g} ms  drop {c['drop_rate']:<5g}  "
+              f"return {c['return_mean']:9.1f} +- {c['return_std']:.1f}")
