@@ -1,0 +1,189 @@
+"""sim_node's loop without ROS: episodes, the tick, answers, the schedule and statistics.
+
+As ros2/demos pendulum_control keeps its motor and controller in plain classes and wires them
+to ROS in pendulum_demo.cpp, `SimLoop` steps a gymnasium env and `sim_node/node.py` wires it to
+topics, services and parameters. What the loop hands out goes through a `LoopOutput`: the node
+turns each `ObservationRecord` into messages; a test keeps the records. Its clock is an
+argument (monotonic seconds), so a test can also drive the schedule by hand.
+
+A tick applies the valid answer to the current observation (or, with none, the fallback: hold
+the last applied action | zero; drop_rate drops a valid answer the same way), steps the env
+and publishes the next observation, flagged fallback_action where no answer applied, so
+recordings stay true. A non-finite observation ends the episode.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Protocol
+
+import numpy as np
+
+from ddpg_ros.errors import ConfigError
+from sim_node.action_gate import ActionGate
+from sim_node.answers import Answers
+from sim_node.schedule import LockstepSchedule, RealtimeSchedule, loop_timing
+from sim_node.sim_env import env_dt, perturbation_of
+from sim_node.statistics import LoopStatistics
+
+
+@dataclass(slots=True)
+class ObservationRecord:
+    episode: int
+    step: int
+    stamp_ns: int
+    observation: np.ndarray
+    reward: float
+    terminated: bool
+    truncated: bool
+    fallback_action: bool   # no answer applied in the step that led here
+
+
+class LoopOutput(Protocol):
+    """Where the loop's observations go (sim_node's publishers; a list in tests)."""
+
+    def stamp_ns(self, sim_time_ns: int) -> int:
+        """The stamp of the observation about to go out (its simulated time, or the wall clock)."""
+
+    def compose(self, record: ObservationRecord):
+        """`record` as it will be sent; composed before it counts as sent, so latency excludes it."""
+
+    def publish(self, composed) -> None:
+        """Send what `compose` returned."""
+
+    def before_step(self) -> None:
+        """The last moment to send anything that shows the physics as it is now."""
+
+
+class SimLoop:
+    def __init__(self, env, params, output: LoopOutput, log, clock: Callable[[], float] = time.monotonic):
+        """`env`: a PerturbedEnv (sim_env.make_sim_env); `params`: SimParameters; `log`: a logger
+        (.warning, .error); `clock`: monotonic seconds."""
+        self.env = env
+        self.params = params
+        self.output = output
+        self.log = log
+        self.clock = clock
+        self.dt = env_dt(env)
+        self.timing = loop_timing(params, self.dt)
+        self.gate = ActionGate(env.action_space.low, env.action_space.high)
+        self.stats = LoopStatistics(params.stats_window)
+        self.answers = Answers(self.gate, self.stats, log)
+        self.schedule = (LockstepSchedule(params, clock) if params.mode == "lockstep"
+                         else RealtimeSchedule(self.timing.period, clock, self.stats))
+        self.drop_rng = np.random.default_rng(params.seed)
+        self.episode = -1
+        self.step_in_episode = 0
+        self.total_steps = 0
+        self.sim_time_ns = 0
+        self.episode_return = 0.0
+        self.last_action = self.gate.zero()
+        self.reset_requested = False   # ~/reset: the next tick starts a new episode
+
+    def set_params(self, new) -> str | None:
+        """A live change the parameter checks passed: applied from the next tick, or the reason it is not."""
+        try:
+            timing = loop_timing(new, self.dt)
+            perturbation = perturbation_of(new, self.dt)
+        except ConfigError as exc:
+            return str(exc)
+        if perturbation != self.env.p:
+            self.env.set(perturbation)
+        self.params = new
+        self.timing = timing
+        self.schedule.retime(timing.period, new)
+        return None
+
+    # --- episodes and ticks ---------------------------------------------------------
+    def start(self) -> None:
+        """The first episode's observation, and the schedule's first tick from now."""
+        self.reset()
+        self.schedule.start(self.clock())
+
+    def reset(self) -> None:
+        if self.episode >= 0 and not self.answers.episode_over:  # a reset asked for mid-episode ends it
+            self.stats.episode_returns.append(self.episode_return)
+        self.episode += 1
+        self.step_in_episode = 0
+        self.episode_return = 0.0
+        self.reset_requested = False
+        seeded = self.params.seed_every_episode or self.episode == 0
+        obs, _ = self.env.reset(seed=self.params.seed + self.episode if seeded else None)
+        self._publish(obs, 0.0, False, False, False)
+
+    def tick(self) -> None:
+        """Apply the answer (or the fallback), step, publish; or start the next episode."""
+        self.stats.ticks += 1
+        self.output.before_step()
+        if self.reset_requested or self.answers.episode_over:
+            self.reset()
+            return
+        action = self.answers.answer
+        params = self.params
+        if action is not None and params.drop_rate > 0 and self.drop_rng.random() < params.drop_rate:
+            action = None
+            self.stats.dropped += 1
+        elif action is None:
+            self.stats.misses += 1
+        fallback_action = action is None
+        if fallback_action:
+            action = self.last_action if params.fallback == "hold" else self.gate.zero()
+        # The gate only lets finite actions through and the fallbacks are finite by
+        # construction; this is the last line that guarantees the physics never sees NaN.
+        assert np.all(np.isfinite(action)), action
+        obs, reward, terminated, truncated, _ = self.env.step(action)
+        self.last_action = action
+        self.total_steps += 1
+        self.step_in_episode += 1
+        self.sim_time_ns += self.timing.sim_dt_ns
+        self.episode_return += float(reward)
+        if not np.all(np.isfinite(obs)):
+            # Unstable physics: end the episode rather than publish NaN to the policy.
+            self.stats.non_finite_observations += 1
+            self.log.error(f"{params.env_id} produced a non-finite observation; resetting")
+            obs = np.nan_to_num(obs, nan=0.0, posinf=0.0, neginf=0.0)
+            truncated = True
+        if terminated or truncated:
+            self.stats.episode_returns.append(self.episode_return)
+        self._publish(obs, reward, terminated, truncated, fallback_action)
+
+    def _publish(self, obs, reward, terminated: bool, truncated: bool, fallback_action: bool) -> None:
+        stamp_ns = self.output.stamp_ns(self.sim_time_ns)
+        record = ObservationRecord(self.episode, self.step_in_episode, stamp_ns, obs, float(reward),
+                                   bool(terminated), bool(truncated), fallback_action)
+        composed = self.output.compose(record)
+        self.answers.expect((self.episode, self.step_in_episode, stamp_ns), bool(terminated or truncated),
+                            self.clock())
+        self.output.publish(composed)
+
+    # --- the schedule ----------------------------------------------------------------
+    def settled(self) -> bool:
+        """Nothing more to wait for before the next tick: answered, terminal, or a reset asked for."""
+        answers = self.answers
+        return answers.answer is not None or answers.episode_over or self.reset_requested
+
+    def advance(self, now: float) -> tuple[float, bool] | None:
+        """Tick if one is due at `now` (None: look at the new state at once), else (when to wake,
+        whether this is slack time)."""
+        settled = self.settled()
+        if self.schedule.due(now, settled):
+            self.tick()
+            self.schedule.ticked(now)
+            return None
+        return self.schedule.wake(now, settled, self.answers.published_at)
+
+    def done(self) -> bool:
+        params = self.params
+        return ((params.max_steps > 0 and self.total_steps >= params.max_steps)
+                or (params.max_episodes > 0 and len(self.stats.episode_returns) >= params.max_episodes))
+
+    def statistics(self) -> dict:
+        first, last = self.schedule.first_tick, self.schedule.last_tick
+        elapsed = (last - first) if last and first else 0.0
+        return {
+            "env_id": self.params.env_id, "mode": self.params.mode, "rate_hz": self.timing.rate_hz,
+            "steps": self.total_steps, "ticks": self.stats.ticks, "episodes": self.episode + 1,
+            "achieved_rate_hz": (self.stats.ticks / elapsed) if elapsed > 0 else 0.0,
+            **self.stats.counts(),
+        }

@@ -1,0 +1,279 @@
+"""sim_node's loop in-process (sim_node/loop.py): real gymnasium physics, no ROS, a clock
+the test moves by hand. Each step is compared with a twin env stepped directly."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from sim_node import action_gate as gate
+from sim_node.loop import SimLoop
+from sim_node.parameters import PARAMETERS, SimParameters
+from sim_node.sim_env import make_sim_env
+
+
+def sim_params(**changes) -> SimParameters:
+    return SimParameters(**{**{spec.name: spec.default for spec in PARAMETERS}, **changes})
+
+
+class HandClock:
+    """Monotonic seconds that move only when the test moves them."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+class KeptRecords:
+    """The loop's output, kept: stamped with simulated time; each publish may take `publish_s`."""
+
+    def __init__(self, clock: HandClock):
+        self.clock = clock
+        self.records = []
+        self.publish_s = 0.0
+
+    def stamp_ns(self, sim_time_ns: int) -> int:
+        return sim_time_ns
+
+    def compose(self, record):
+        return record
+
+    def publish(self, record) -> None:
+        self.records.append(record)
+        self.clock.now += self.publish_s
+
+    def before_step(self) -> None:
+        pass
+
+
+def make_loop(env=None, **changes) -> SimLoop:
+    params = sim_params(**changes)
+    clock = HandClock()
+    return SimLoop(env or make_sim_env(params), params, KeptRecords(clock), logging.getLogger(__name__), clock)
+
+
+def twin_of(loop: SimLoop):
+    """An env made as the loop's was, reset as its first episode was."""
+    twin = make_sim_env(loop.params)
+    obs, _ = twin.reset(seed=loop.params.seed)
+    return twin, obs
+
+
+def answer(loop: SimLoop, values) -> None:
+    """A policy's answer to the current observation, received now."""
+    loop.answers.on_action(loop.answers.current, values, loop.clock())
+
+
+def last(loop: SimLoop):
+    return loop.output.records[-1]
+
+
+@pytest.mark.parametrize("env_id", ["Pendulum-v1", "InvertedPendulum-v5"])
+def test_a_lockstep_tick_with_a_valid_answer_steps_the_env_as_env_step_does(env_id):
+    loop = make_loop(env_id=env_id, mode="lockstep", seed=3)
+    loop.start()
+    twin, obs = twin_of(loop)
+    np.testing.assert_array_equal(last(loop).observation, obs)
+    for step in range(1, 6):
+        action = np.array([0.4 * step - 1.0])
+        answer(loop, action)
+        assert loop.advance(loop.clock()) is None  # answered: it ticks at once
+        obs, reward, terminated, truncated, _ = twin.step(action)
+        record = last(loop)
+        assert (record.episode, record.step, record.fallback_action) == (0, step, False)
+        np.testing.assert_array_equal(record.observation, obs)
+        assert (record.reward, record.terminated, record.truncated) == (reward, terminated, truncated)
+    assert loop.stats.misses == 0 and loop.stats.latency.count == 5
+
+
+@pytest.mark.parametrize("fallback, applied", [("hold", 1.5), ("zero", 0.0)])
+def test_a_miss_applies_the_fallback_and_says_so(fallback, applied):
+    loop = make_loop(mode="lockstep", fallback=fallback, action_timeout=0.1)
+    loop.start()
+    twin, _ = twin_of(loop)
+    answer(loop, [1.5])
+    loop.advance(loop.clock())
+    twin.step(np.array([1.5]))
+    assert loop.advance(0.05) == (0.1, True)  # waiting for the answer until the timeout, in slack time
+    assert loop.advance(0.1) is None          # none came: the fallback
+    obs, *_ = twin.step(np.array([applied]))
+    assert last(loop).fallback_action and loop.stats.misses == 1
+    np.testing.assert_array_equal(last(loop).observation, obs)
+
+
+def test_drop_rate_drops_valid_answers_and_counts_them_as_dropped_not_missed():
+    loop = make_loop(mode="lockstep", fallback="zero", drop_rate=1.0)
+    loop.start()
+    twin, _ = twin_of(loop)
+    answer(loop, [1.0])
+    loop.advance(loop.clock())
+    obs, *_ = twin.step(np.array([0.0]))
+    assert last(loop).fallback_action
+    assert (loop.stats.dropped, loop.stats.misses) == (1, 0)
+    np.testing.assert_array_equal(last(loop).observation, obs)
+
+
+def test_answers_to_the_current_observation_that_cannot_be_applied_are_counted_by_reason():
+    loop = make_loop(mode="lockstep")
+    loop.start()
+    episode, step, stamp = loop.answers.current
+    loop.answers.on_action((episode, step, stamp + 1), [0.5], 0.0)
+    loop.answers.on_action((episode, step + 5, stamp), [0.5], 0.0)
+    answer(loop, [0.5, 0.5])
+    answer(loop, [float("nan")])
+    assert loop.answers.answer is None
+    answer(loop, [5.0])  # clamped into [-2, 2], and applied
+    answer(loop, [0.5])  # a second answer to the same step: the first one stands
+    np.testing.assert_array_equal(loop.answers.answer, [2.0])
+    assert loop.stats.rejected == {gate.STAMP_MISMATCH: 1, gate.UNKNOWN_STEP: 1, gate.WRONG_LENGTH: 1,
+                                   gate.NON_FINITE: 1, gate.CLAMPED: 1, gate.DUPLICATE: 1}
+
+
+def test_answers_to_earlier_observations_are_late_or_stale():
+    loop = make_loop(mode="lockstep")
+    loop.start()
+    first = loop.answers.current
+    loop.tick()
+    loop.answers.on_action(first, [0.5], 0.0)  # the previous step's answer, after its tick
+    assert loop.stats.rejected[gate.LATE] == 1 and loop.stats.latency.count == 1  # late answers are timed
+    loop.tick()
+    loop.answers.on_action(first, [0.5], 0.0)
+    assert loop.stats.rejected[gate.STALE] == 1 and loop.answers.answer is None
+
+
+def test_an_answer_to_a_terminal_observation_is_counted_and_the_next_tick_resets():
+    loop = make_loop(mode="lockstep", max_episode_steps=2)
+    loop.start()
+    loop.tick()
+    loop.tick()
+    assert last(loop).truncated
+    answer(loop, [0.5])
+    assert loop.stats.rejected[gate.TERMINAL] == 1 and loop.answers.answer is None
+    loop.tick()
+    assert (last(loop).episode, last(loop).step) == (1, 0)
+
+
+def test_commands_apply_the_newest_and_are_timed_from_the_first():
+    loop = make_loop(mode="lockstep")
+    loop.start()
+    twin, _ = twin_of(loop)
+    loop.answers.on_command([0.5], 0.001)
+    loop.answers.on_command([1.0], 0.002)
+    assert loop.advance(0.002) is None
+    obs, *_ = twin.step(np.array([1.0]))
+    np.testing.assert_array_equal(last(loop).observation, obs)
+    assert loop.stats.latency.count == 1 and loop.stats.latency.max == pytest.approx(0.001)
+
+
+def test_the_realtime_schedule_waits_for_the_answer_until_half_a_period_then_is_slack():
+    loop = make_loop(rate_hz=10.0)
+    loop.start()
+    assert loop.advance(0.01) == (0.05, False)  # only an answer (or the half-period mark) wakes it
+    answer(loop, [0.5])
+    assert loop.advance(0.02) == (pytest.approx(0.1), True)   # answered: slack until the tick
+    assert loop.advance(0.095) == (pytest.approx(0.1), False)  # too close to the tick for housekeeping
+    assert loop.advance(0.1) is None and loop.stats.misses == 0
+
+
+def test_the_realtime_schedule_skips_ahead_after_an_overrun():
+    loop = make_loop(rate_hz=100.0)
+    loop.start()
+    loop.output.publish_s = 0.035  # the tick at 10 ms ends at 45 ms: past the ticks at 20, 30, 40 ms
+    loop.clock.now = 0.01
+    assert loop.advance(0.01) is None
+    assert loop.stats.overruns == 1 and loop.schedule.next_tick == pytest.approx(0.05)
+    loop.output.publish_s = 0.0
+    assert loop.advance(loop.clock()) is not None  # no burst of the ticks it missed
+    assert loop.stats.ticks == 1 and loop.stats.misses == 1
+
+
+def test_episode_returns_are_recorded_on_termination_and_on_a_reset_asked_for_mid_episode():
+    loop = make_loop(mode="lockstep", max_episode_steps=3, max_episodes=2)
+    loop.start()
+    twin, _ = twin_of(loop)
+    returns = []
+    for steps in (3, 2):
+        total = 0.0
+        for _ in range(steps):
+            answer(loop, [1.0])
+            loop.tick()
+            total += twin.step(np.array([1.0]))[1]
+        returns.append(total)
+        if steps == 3:
+            assert last(loop).truncated and loop.stats.episode_returns == pytest.approx(returns[:1])
+            loop.tick()  # the reset
+            twin.reset()
+    assert not loop.done()
+    loop.reset_requested = True
+    loop.tick()
+    assert loop.stats.episode_returns == pytest.approx(returns) and last(loop).episode == 2
+    assert loop.done()
+
+
+def test_a_live_rate_change_puts_the_next_tick_on_the_new_period():
+    loop = make_loop(rate_hz=20.0)
+    loop.start()
+    loop.clock.now = 0.05
+    assert loop.advance(0.05) is None
+    assert loop.set_params(dataclasses.replace(loop.params, rate_hz=10.0)) is None
+    assert loop.schedule.next_tick == pytest.approx(0.15)  # the last tick plus the new period
+    assert loop.advance(0.1)[0] == pytest.approx(0.15)
+    assert loop.advance(0.151) is None
+    assert loop.statistics()["rate_hz"] == 10.0 and loop.params.rate_hz == 10.0
+
+
+def test_a_live_change_the_env_cannot_take_is_refused_and_changes_nothing():
+    loop = make_loop(env_id="MountainCarContinuous-v0", rate_hz=50.0)
+    before = loop.params
+    assert "has no env.dt to take the rate from" in loop.set_params(dataclasses.replace(before, rate_hz=0.0))
+    assert "inject_delay_ms has no step" in loop.set_params(dataclasses.replace(before, inject_delay_ms=5.0))
+    assert loop.params is before and loop.timing.rate_hz == 50.0
+
+
+@pytest.mark.parametrize("seed_every_episode", [True, False])
+def test_seed_every_episode_seeds_episode_k_with_seed_plus_k(seed_every_episode):
+    loop = make_loop(mode="lockstep", seed=7, seed_every_episode=seed_every_episode, max_episode_steps=1)
+    loop.start()
+    twin = make_sim_env(loop.params)
+    for episode in range(3):
+        seeded = seed_every_episode or episode == 0
+        obs, _ = twin.reset(seed=7 + episode if seeded else None)
+        assert (last(loop).episode, last(loop).step) == (episode, 0)
+        np.testing.assert_array_equal(last(loop).observation, obs)
+        loop.tick()  # the episode's one step
+        loop.tick()  # the next episode's reset
+
+
+class BlowsUp(gym.Wrapper):
+    """Physics that goes unstable at the first step."""
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return np.full_like(obs, np.nan), reward, terminated, truncated, info
+
+
+def test_a_non_finite_observation_ends_the_episode_and_is_never_published():
+    params = sim_params(mode="lockstep")
+    loop = make_loop(env=BlowsUp(make_sim_env(params)), mode="lockstep")
+    loop.start()
+    loop.tick()
+    record = last(loop)
+    assert record.truncated and not record.terminated and np.all(record.observation == 0.0)
+    assert loop.stats.non_finite_observations == 1 and len(loop.stats.episode_returns) == 1
+    loop.tick()
+    assert last(loop).episode == 1
+
+
+def test_done_after_max_steps():
+    loop = make_loop(mode="lockstep", max_steps=2)
+    loop.start()
+    loop.tick()
+    assert not loop.done()
+    loop.tick()
+    assert loop.done() and loop.statistics()["steps"] == 2
