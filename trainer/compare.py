@@ -62,7 +62,7 @@ def table(runs: list[Run]) -> str:
 
 
 def plot_curves(runs: list[Run], png: Path) -> None:
-    import matplotlib
+    import matplotlib  # lazy: only --plot draws, and `trainer --help` imports this module
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

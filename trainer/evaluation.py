@@ -6,6 +6,8 @@ from typing import Callable, Iterable
 
 import numpy as np
 
+from ddpg_ros.envs import make_env
+
 # Evaluation during training uses seeds disjoint from training's.
 EVAL_SEED_OFFSET = 1_000_000
 
@@ -34,8 +36,6 @@ def evaluate(agent, env, scaler, episodes: int, seed: int) -> np.ndarray:
 def random_policy_return(env_id: str, episodes: int = 10) -> float:
     """The mean return of uniform random actions on seeds 0.. (the action space seeded 0):
     what 'learned' must beat by a margin, and the floor robustness figures are measured from."""
-    from ddpg_ros.envs import make_env
-
     env = make_env(env_id)
     env.action_space.seed(0)
     try:

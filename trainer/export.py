@@ -60,7 +60,7 @@ class ExportResult:
 
 
 def onnx_bytes(policy: EnvUnitsPolicy, meta: PolicyMeta) -> bytes:
-    import onnx
+    import onnx  # lazy: `trainer --help` imports this module, and onnx is slow to load
 
     buffer = io.BytesIO()
     with warnings.catch_warnings():
@@ -81,7 +81,7 @@ def onnx_bytes(policy: EnvUnitsPolicy, meta: PolicyMeta) -> bytes:
 
 def largest_difference(graph: bytes, policy: EnvUnitsPolicy, obs_dim: int, samples: int, seed: int) -> float:
     """Largest |onnxruntime - torch| over `samples` random observations (3 sigma wide)."""
-    import onnxruntime
+    import onnxruntime  # lazy: as onnx above
 
     session = onnxruntime.InferenceSession(graph, providers=["CPUExecutionProvider"])
     observations = (np.random.default_rng(seed).standard_normal((samples, obs_dim)) * 3).astype(np.float32)

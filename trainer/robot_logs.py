@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from mcap.reader import make_reader
 
 from ddpg_ros.bags import Transitions
 from ddpg_ros.bags.ingest import bags_under
@@ -71,8 +72,6 @@ class _Step:
 
 def _log_messages(paths: list[Path], topics: set[str], stats: RobotLogStats):
     """(log time ns, topic, type name, CDR bytes) of `topics` from every file, in log-time order."""
-    from mcap.reader import make_reader
-
     def one_file(path: Path):
         try:
             with open(path, "rb") as stream:
@@ -124,7 +123,7 @@ class RobotLogIngestor:
 
     def _read(self) -> tuple[list[_Step | None], list[tuple[int, float]]]:
         """The commands in order (None marks an episode boundary), and (time, reward) messages."""
-        from rclpy.serialization import deserialize_message
+        from rclpy.serialization import deserialize_message  # lazy: only a robot's log needs ROS installed
 
         wanted = self._topics()
         classes: dict[str, type] = {}

@@ -9,10 +9,11 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from tqdm import tqdm
 
-from ddpg_ros.envs import env_for_actor
-from trainer.evaluation import episode_returns
+from ddpg_ros.envs import env_for_actor, make_env
 from ddpg_ros.perturbation import Perturbation, PerturbedEnv
+from trainer.evaluation import episode_returns
 
 
 def check_grid(env: gym.Env, noises: list[float], delays_ms: list[float], drops: list[float]) -> None:
@@ -65,10 +66,6 @@ def run_grid(policy, actor_path, env_id: str, cells: list[Perturbation], episode
     `actor_path`): the nominal returns and one entry per cell; with `live` (a
     trainer.robustness_live.LiveLoop) every cell and the nominal one run through the real loop,
     and the in-process nominal returns are kept beside them for comparison."""
-    from tqdm import tqdm
-
-    from ddpg_ros.envs import make_env
-
     env = make_env(env_id)
     returns, obs_std = nominal(env_for_actor(env, policy.meta.config), policy, episodes, seed)
     obs_std = obs_std[:policy.meta.obs_dim]  # the observation's own dimensions, not the last action's
@@ -102,7 +99,7 @@ def run_grid(policy, actor_path, env_id: str, cells: list[Perturbation], episode
 def plot_grid(result: dict, png) -> None:
     """Return against delay and noise: a heatmap at the first drop rate, and one curve per noise
     level (per drop rate, dashed, where there are several)."""
-    import matplotlib
+    import matplotlib  # lazy: trainer gym imports this module for check_grid and draws nothing
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt

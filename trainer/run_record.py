@@ -42,7 +42,7 @@ class Scalars:
         self.writer, self.path = None, None
         if log_dir is None:
             return
-        from torch.utils.tensorboard import SummaryWriter
+        from torch.utils.tensorboard import SummaryWriter  # lazy: only --tensorboard needs tensorboard
 
         n = 1
         while (Path(log_dir) / f"{run_name}_{n}").exists():
