@@ -153,7 +153,7 @@ def test_an_exploration_change_builds_a_new_exploration_seeded_per_policy_versio
     assert "exploration_sigma must be > 0" in reason and answering.actor is running
 
 
-def test_a_reload_that_fails_keeps_the_running_version(actor_file, caplog):
+def test_a_reload_that_fails_keeps_the_running_version(actor_file):
     answering = _answering(actor_file)
     running = answering.actor
     actor_file.write_bytes(b"truncated")
