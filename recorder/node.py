@@ -44,48 +44,27 @@ from datetime import datetime
 from pathlib import Path
 
 from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import Parameter
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import QoSProfile
 
 from ddpg_ros.atomic import atomic_write_text
 from ddpg_ros.bags import ACTION_TYPE, OBSERVATION_TYPE, BagWriter, BagWriterError, QosProfile
 from ddpg_ros.errors import ConfigError
 from ddpg_ros.ros import diagnostics, loop_qos, names
-from ddpg_ros.ros.node_main import run_node
-from ddpg_ros.ros.parameters import NodeParameters, ParameterSpec, at_least, one_of, parameters_class, positive
 from ddpg_ros.ros.message_types import import_message
+from ddpg_ros.ros.node_main import run_node
+from ddpg_ros.ros.parameters import NodeParameters
+from recorder.parameters import PARAMETERS, RecorderParameters
 from recorder.subscriptions import subscription_qos
 
-COMPRESSIONS = ("zstd", "lz4", "none")
 LOOP_TOPICS = {names.OBSERVATION: OBSERVATION_TYPE, names.ACTION: ACTION_TYPE}
 
 
 def default_bag_name() -> str:
     """rosbag2's default: rosbag2_YYYY_MM_DD-HH_MM_SS."""
     return datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
-
-
-PARAMETERS = (
-    ParameterSpec("output", "", "bag directory to create (must not exist or be empty); '' = rosbag2_<date>-<time>"),
-    ParameterSpec("topics", Parameter.Type.STRING_ARRAY, "extra topics, recorded once a publisher appears"),
-    ParameterSpec("compression", "zstd", "chunk compression: zstd | lz4 | none", check=one_of(*COMPRESSIONS)),
-    ParameterSpec("chunk_size", 1 << 20, "bytes (uncompressed) at which a chunk is closed", check=at_least(1)),
-    ParameterSpec("max_file_size", 0, "split into a new .mcap at this many bytes; 0 = never", check=at_least(0)),
-    ParameterSpec("max_file_duration", 0.0, "split into a new .mcap after this many seconds; 0 = never",
-                  check=at_least(0.0)),
-    ParameterSpec("flush_period", 0.5, "seconds between chunk flushes (what a SIGKILL can lose at most)",
-                  check=positive),
-    ParameterSpec("discovery_period", 0.5, "seconds between looks for publishers of the extra topics",
-                  check=positive),
-    ParameterSpec("qos_depth", 10000, "queue depth of every subscription", check=at_least(1)),
-    ParameterSpec("stats_file", "", "write message counts as JSON here at exit"),
-    ParameterSpec("record_loop", True, "record observation and action (false: only 'topics')"),
-    ParameterSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages", check=positive),
-)
-RecorderParameters = parameters_class("RecorderParameters", PARAMETERS)
 
 
 class Recorder(Node):
