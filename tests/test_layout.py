@@ -83,18 +83,16 @@ def _module_name(path: Path) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _module_level_imports(path: Path, modules: set[str]) -> set[str]:
-    """The first-party modules `path` imports while it loads: statements in its body, in class
-    bodies and in `if`/`try` blocks, not inside functions nor under `if TYPE_CHECKING:`. A name
-    resolves to the deepest module it names (`from ddpg_ros.ddpg import agent` -> ddpg_ros.ddpg.agent)."""
+def _imports(path: Path, modules: set[str]) -> set[str]:
+    """The first-party modules `path` imports, at its top or inside a function; not under
+    `if TYPE_CHECKING:` (never run). A name resolves to the deepest module it names
+    (`from ddpg_ros.ddpg import agent` -> ddpg_ros.ddpg.agent)."""
     name = _module_name(path)
     package = name if path.name == "__init__.py" else name.rpartition(".")[0]
     targets = []
     pending = list(ast.parse(path.read_text()).body)
     while pending:
         node = pending.pop()
-        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
-            continue
         if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
             continue
         if isinstance(node, ast.Import):
@@ -116,15 +114,13 @@ def _module_level_imports(path: Path, modules: set[str]) -> set[str]:
 
 
 def test_no_first_party_modules_import_each_other_in_a_circle():
-    """The graph of module-level imports among the library and the programs has no circle.
+    """The graph of imports among the library and the programs has no circle.
 
-    Imports inside functions do not count: they run when the function is called, when both
-    modules have loaded whole, so they cannot meet a half-initialised module (what a circle
-    breaks at import time); and the house puts the heavy ones (torch, rclpy) there on purpose,
-    which test_layers_import_only_what_they_may checks.
-    """
+    Imports inside functions count too: one there cannot meet a half-initialised module, but
+    it is the usual way round a circle rather than out of it (node_main imported parameters
+    inside print_usage while parameters imported ConfigError from node_main)."""
     paths = {_module_name(path): path for path in _python_files("ddpg_ros", *PROGRAMS)}
-    graph = {name: _module_level_imports(path, set(paths)) for name, path in paths.items()}
+    graph = {name: _imports(path, set(paths)) for name, path in paths.items()}
     circles, state = [], {}  # state: 1 while on the depth-first path, 2 when done
 
     def visit(name: str, path: list[str]) -> None:
