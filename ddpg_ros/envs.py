@@ -6,6 +6,7 @@ import gymnasium as gym
 import numpy as np
 
 from ddpg_ros.errors import UserInputError
+from ddpg_ros.task.task_file import is_task_path
 
 
 class EnvError(UserInputError):
@@ -13,10 +14,13 @@ class EnvError(UserInputError):
 
 
 def make_env(env_id: str, seed: int | None = None, max_episode_steps: int | None = None) -> gym.Env:
-    try:
-        env = gym.make(env_id, max_episode_steps=max_episode_steps) if max_episode_steps else gym.make(env_id)
-    except gym.error.Error as exc:  # NameNotFound, VersionNotFound, DependencyNotInstalled, ...
-        raise EnvError(f"cannot make gymnasium env {env_id!r}: {exc}") from exc
+    """The gymnasium env `env_id`, or the task of a task file (a path ending in .yaml; ddpg_ros.task)."""
+    if is_task_path(env_id):
+        from ddpg_ros.task.env import make_task_env  # lazy: mujoco takes 0.3 s to import, which ids need not pay
+
+        env = make_task_env(env_id, max_episode_steps)
+    else:
+        env = _make_gym_env(env_id, max_episode_steps)
     try:
         check_spaces(env)
     except EnvError:
@@ -25,6 +29,13 @@ def make_env(env_id: str, seed: int | None = None, max_episode_steps: int | None
     if seed is not None:
         env.action_space.seed(seed)
     return env
+
+
+def _make_gym_env(env_id: str, max_episode_steps: int | None) -> gym.Env:
+    try:
+        return gym.make(env_id, max_episode_steps=max_episode_steps) if max_episode_steps else gym.make(env_id)
+    except gym.error.Error as exc:  # NameNotFound, VersionNotFound, DependencyNotInstalled, ...
+        raise EnvError(f"cannot make gymnasium env {env_id!r}: {exc}") from exc
 
 
 def check_spaces(env: gym.Env) -> None:

@@ -163,8 +163,10 @@ class PerturbedEnv(gym.Wrapper):
         """MujocoEnv._step_mujoco_simulation with the delay: each substep applies the command in
         effect at (its time - delay)."""
         unwrapped, delay = self.env.unwrapped, self.p.action_delay_ms / 1e3
+        ctrl_of = getattr(unwrapped, "ctrl_of", None)  # a task's action drives some of the actuators
         for i in range(n_frames):
             lag = delay - i * self.substep  # how far before this step's start the command came
-            unwrapped.data.ctrl[:] = self._command_at(lag) if lag > 1e-12 else ctrl
+            command = self._command_at(lag)
+            unwrapped.data.ctrl[:] = ctrl if lag <= 1e-12 else ctrl_of(command) if ctrl_of else command
             mujoco.mj_step(unwrapped.model, unwrapped.data)
         mujoco.mj_rnePostConstraint(unwrapped.model, unwrapped.data)

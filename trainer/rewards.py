@@ -1,12 +1,6 @@
-"""Rewards for `trainer bags --interface`: the user's function, and ready-made ones that give a
-gymnasium MuJoCo env's own reward from the observation `trainer interface` composes.
-
-    --reward mypkg.rewards:reach        (an importable module)
-    --reward path/to/file.py:reach      (a file)
-    --reward trainer.rewards:half_cheetah
-
-A reward function is called as f(obs, action, next_obs) (numpy arrays: the composed
-observations, the action in env units) and returns a reward, or (reward, terminated).
+"""Ready-made rewards for `trainer bags --interface --reward trainer.rewards:half_cheetah`: a
+gymnasium MuJoCo env's own reward from the observation `trainer interface` composes. (The
+user's own function is loaded and checked by ddpg_ros.reward_function, which says how it is called.)
 
 The ready-made functions read the env's observation layout (`qpos[1:]` then `qvel`, as the
 interface file of `trainer interface` composes it). The env computes its forward velocity as
@@ -17,69 +11,9 @@ up to that difference (tests/test_robot_logs.py measures it).
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import math
-from pathlib import Path
-from typing import Callable
 
 import numpy as np
-
-from ddpg_ros.errors import UserInputError
-
-RewardFunction = Callable[[np.ndarray, np.ndarray, np.ndarray], "float | tuple[float, bool]"]
-
-
-class RewardError(UserInputError):
-    pass
-
-
-def load_reward(spec: str) -> RewardFunction:
-    """The function named by MODULE:FUNCTION or path/file.py:FUNCTION (RewardError if it cannot be had)."""
-    module_name, sep, function_name = spec.rpartition(":")
-    if not sep or not module_name or not function_name:
-        raise RewardError(f"--reward {spec!r}: give MODULE:FUNCTION or path/file.py:FUNCTION")
-    try:
-        if module_name.endswith(".py"):
-            path = Path(module_name).expanduser()
-            if not path.is_file():
-                raise RewardError(f"--reward {spec!r}: no such file {path}")
-            loader_spec = importlib.util.spec_from_file_location(path.stem, path)
-            module = importlib.util.module_from_spec(loader_spec)
-            loader_spec.loader.exec_module(module)
-        else:
-            module = importlib.import_module(module_name)
-    except RewardError:
-        raise
-    except Exception as exc:  # the user's module: whatever it raises at import is the user's to fix
-        raise RewardError(f"--reward {spec!r}: importing {module_name} failed: {type(exc).__name__}: {exc}") from exc
-    function = getattr(module, function_name, None)
-    if not callable(function):
-        raise RewardError(f"--reward {spec!r}: {module_name} has no function {function_name!r}")
-    return function
-
-
-def checked_reward(function: RewardFunction, spec: str):
-    """`function` wrapped: (reward, terminated) always, RewardError naming the transition otherwise."""
-    def call(index: int, obs: np.ndarray, action: np.ndarray, next_obs: np.ndarray) -> tuple[float, bool]:
-        try:
-            result = function(obs, action, next_obs)
-        except Exception as exc:  # the user's code
-            raise RewardError(f"--reward {spec}: raised {type(exc).__name__}: {exc} (transition {index})") from exc
-        reward, terminated = result if isinstance(result, tuple) and len(result) == 2 else (result, False)
-        value = np.asarray(reward, dtype=np.float64) if _is_number(reward) else None
-        if value is None or value.shape != () or not math.isfinite(float(value)):
-            raise RewardError(f"--reward {spec}: returned {result!r} for transition {index}; "
-                              "a finite number, or (number, terminated), is needed")
-        return float(value), bool(terminated)
-    return call
-
-
-def _is_number(value) -> bool:
-    try:
-        return np.asarray(value, dtype=np.float64).shape == ()
-    except (TypeError, ValueError):
-        return False
 
 
 def _forward_velocity(obs: np.ndarray, next_obs: np.ndarray, index: int) -> float:

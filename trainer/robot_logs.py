@@ -28,10 +28,10 @@ from ddpg_ros.bags import Transitions
 from ddpg_ros.bags.ingest import bags_under
 from ddpg_ros.bags.reader import discover_files
 from ddpg_ros.errors import UserInputError
+from ddpg_ros.reward_function import RewardError, checked_reward, load_reward
 from ddpg_ros.ros.interface_file import Interface
 from ddpg_ros.ros.message_types import import_message
 from ddpg_ros.ros.standard_messages import CommandReader, Composer, Rejected
-from trainer.rewards import RewardError, checked_reward, load_reward
 
 logger = logging.getLogger("ddpg_ros.bags")
 REWARD_TYPES = ("std_msgs/msg/Float64", "std_msgs/msg/Float32")
@@ -101,7 +101,7 @@ class RobotLogIngestor:
         self.obs_dim, self.act_dim = self.interface.obs_dim, act_dim
         self.commands = CommandReader(self.interface.action, act_dim)
         self._done = False
-        self._reward = checked_reward(load_reward(options.reward), options.reward) if options.reward else None
+        self._reward = checked_reward(load_reward(options.reward), f"--reward {options.reward}") if options.reward else None
 
     def poll(self, final: bool = True) -> Transitions:
         """Everything, at the first poll (`final` is the BagIngestor's: a log is read once)."""
