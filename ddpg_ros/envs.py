@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 
@@ -36,6 +38,31 @@ def _make_gym_env(env_id: str, max_episode_steps: int | None) -> gym.Env:
         return gym.make(env_id, max_episode_steps=max_episode_steps) if max_episode_steps else gym.make(env_id)
     except gym.error.Error as exc:  # NameNotFound, VersionNotFound, DependencyNotInstalled, ...
         raise EnvError(f"cannot make gymnasium env {env_id!r}: {exc}") from exc
+
+
+def env_identity(env: gym.Env, env_id: str) -> tuple[str, str]:
+    """(env id, task digest) a checkpoint records for `env`, made from `env_id`: a task file's
+    absolute path (an actor evaluated from another folder finds it) and digest, or the gymnasium id and ""."""
+    task_env = env.unwrapped
+    if hasattr(task_env, "digest") and hasattr(task_env, "task"):
+        return str(task_env.task.path), task_env.digest
+    return env_id, ""
+
+
+def same_env(a: str, b: str) -> bool:
+    """Whether two env ids name one env (task files by their resolved path)."""
+    if is_task_path(a) and is_task_path(b):
+        return Path(a).expanduser().resolve() == Path(b).expanduser().resolve()
+    return a == b
+
+
+def task_change(env: gym.Env, trained_digest: str) -> str:
+    """The warning for an actor trained on a task that has changed since ("" when it has not, or no task)."""
+    now = getattr(env.unwrapped, "digest", "")
+    if not (now and trained_digest) or now == trained_digest:
+        return ""
+    return (f"warning: {env.unwrapped.task.path} has changed since the actor was trained (task digest then "
+            f"{trained_digest[:16]}, now {now[:16]}): the model, task file or reward is not what it learnt")
 
 
 def check_spaces(env: gym.Env) -> None:

@@ -21,7 +21,7 @@ from tqdm import tqdm
 from ddpg_ros.ddpg.agent import DDPGAgent
 from ddpg_ros.ddpg.checkpoint import PolicyMeta, save_policy, save_training
 from ddpg_ros.ddpg.config import DDPGConfig
-from ddpg_ros.envs import ActionScaler, env_for_actor, make_env
+from ddpg_ros.envs import ActionScaler, env_for_actor, env_identity, make_env
 from ddpg_ros.perturbation import PerturbedEnv, TrainingPerturbation
 from ddpg_ros.ddpg.replay import ReplayBuffer
 from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
@@ -63,10 +63,11 @@ class EpisodeTally:
 def policy_meta(env, env_id: str, config: DDPGConfig, step: int, version: int) -> PolicyMeta:
     """The policy file's description of an actor for `env` (its own observation: the base
     env's, whatever the wrappers the training saw it through)."""
+    env_id, task_digest = env_identity(env, env_id)
     return PolicyMeta(
         env_id=env_id, obs_dim=env.unwrapped.observation_space.shape[0], act_dim=env.action_space.shape[0],
         action_low=env.action_space.low.tolist(), action_high=env.action_space.high.tolist(),
-        config=config, step=step, policy_version=version,
+        config=config, step=step, policy_version=version, task_digest=task_digest,
     )
 
 

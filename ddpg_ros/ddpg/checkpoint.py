@@ -2,7 +2,8 @@
 
 Two kinds share one format:
 - a *policy* file (`actor.safetensors`): the actor weights and everything policy_node
-  needs to run it (architecture, dimensions, action bounds, env id);
+  needs to run it (architecture, dimensions, action bounds, env id: a gymnasium id, or a task
+  file's absolute path and the digest of the task it was trained on);
 - a *training* file (`checkpoint.safetensors`): all networks, target networks and
   optimiser states, for `--resume`.
 
@@ -46,6 +47,7 @@ class PolicyMeta:
     step: int = 0
     policy_version: int = 0
     eval_return: float | None = None  # the noise-free evaluation mean it was kept for (best_actor)
+    task_digest: str = ""  # a task file's (ddpg_ros.task): sha256 of the task, model and reward as trained
 
     @property
     def input_dim(self) -> int:
@@ -58,6 +60,7 @@ class PolicyMeta:
             "action_low": list(self.action_low), "action_high": list(self.action_high),
             "config": self.config.to_dict(), "step": self.step, "policy_version": self.policy_version,
             **({"eval_return": self.eval_return} if self.eval_return is not None else {}),
+            **({"task_digest": self.task_digest} if self.task_digest else {}),
         }
 
     @classmethod
@@ -70,6 +73,7 @@ class PolicyMeta:
                 config=DDPGConfig.from_dict(d["config"]),
                 step=int(d.get("step", 0)), policy_version=int(d.get("policy_version", 0)),
                 eval_return=float(d["eval_return"]) if d.get("eval_return") is not None else None,
+                task_digest=str(d.get("task_digest", "")),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(f"checkpoint metadata is incomplete or malformed: {exc!r}") from exc

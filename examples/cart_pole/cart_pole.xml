@@ -1,6 +1,6 @@
 <mujoco model="ddpg_ros cart and pole">
   <!-- ddpg_ros's own example robot: a cart pushed along a rail by one motor, with a pole free to
-       swing on a hinge at its top, and an accelerometer on the cart. 5 ms physics timestep; the
+       swing on a hinge at its top, an accelerometer on the cart and a gyro at the pole's tip. 5 ms physics timestep; the
        task file acts every 4 of them. -->
   <option timestep="0.005" integrator="implicitfast"/>
 
@@ -18,6 +18,7 @@
       <body name="pole" pos="0 0 0.05">
         <joint name="hinge" type="hinge" axis="0 1 0" damping="0.005"/>
         <geom name="pole_rod" type="capsule" fromto="0 0 0 0 0 0.5" size="0.02" mass="0.15" rgba="0.9 0.5 0.2 1"/>
+        <site name="pole_tip" pos="0 0 0.5"/>
       </body>
     </body>
   </worldbody>
@@ -28,5 +29,6 @@
 
   <sensor>
     <accelerometer name="cart_accel" site="cart_centre"/>
+    <gyro name="pole_gyro" site="pole_tip"/>
   </sensor>
 </mujoco>

@@ -2,7 +2,7 @@
 `trainer bags --interface ... --reward reward.py:balance` on the robot's own logs.
 
 obs and next_obs are the task's observation: cart position, pole angle, their velocities,
-then the cart's accelerometer (3 values); action is the motor command in [-1, 1].
+then the gyro at the pole's tip (3 values); action is the motor command in [-1, 1].
 """
 
 import math

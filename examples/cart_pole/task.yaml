@@ -4,7 +4,7 @@ control_period: 0.02                 # 4 of the model's 5 ms timesteps per actio
 observation:
   - {joints: [slider, hinge], field: position}
   - {joints: [slider, hinge], field: velocity}
-  - {sensors: [cart_accel]}
+  - {sensors: [pole_gyro]}
 action: {actuators: [push]}
 reward: reward.py:balance
 episode_steps: 500                   # 10 s

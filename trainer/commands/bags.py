@@ -13,7 +13,7 @@ import logging
 from pathlib import Path
 
 from ddpg_ros.ddpg.checkpoint import CheckpointError, load_training
-from ddpg_ros.envs import make_env
+from ddpg_ros.envs import make_env, same_env
 from ddpg_ros.ros.interface_file import check_against_actor, load_interface
 from trainer.commands.options import (
     add_algorithm_options, add_run_options, check_out_dir, config_from_args, resumed_perturbation, use_threads,
@@ -74,7 +74,7 @@ def main(args: argparse.Namespace) -> int:
     agent, config, meta, progress, perturbation = _start(args)
     paths = list(args.paths) + ([args.watch] if args.watch is not None else [])
     ingestor, data, env_id = _read_logs_first(args) if args.interface else _read_bags_first(args, paths)
-    if meta is not None and meta.env_id != env_id:
+    if meta is not None and not same_env(meta.env_id, env_id):
         raise CheckpointError(f"{args.resume} was trained on {meta.env_id}, the bags / --env are {env_id}")
     env = make_env(env_id)  # fail on a bad env id before anything is written
     dims = (env.observation_space.shape[0], env.action_space.shape[0])

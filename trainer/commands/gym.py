@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 
 from ddpg_ros.ddpg.checkpoint import CheckpointError, load_training
-from ddpg_ros.envs import make_env
+from ddpg_ros.envs import make_env, same_env
 from trainer.commands.options import (
     add_algorithm_options, add_run_options, check_out_dir, config_from_args, resumed_perturbation, use_threads,
 )
@@ -63,7 +63,7 @@ def _start(args: argparse.Namespace):
     if not args.resume:
         return None, config_from_args(args), 0, asked
     agent, meta, progress = load_training(args.resume)
-    if meta.env_id != args.env:
+    if not same_env(meta.env_id, args.env):
         raise CheckpointError(f"{args.resume} was trained on {meta.env_id}, not --env {args.env}")
     start_step = int(progress.get("step", 0))
     if start_step >= args.steps:

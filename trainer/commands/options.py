@@ -4,12 +4,14 @@ and the checks of what the options name, each made before anything is written.""
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 import torch
 
 from ddpg_ros.ddpg.checkpoint import CheckpointError
 from ddpg_ros.ddpg.config import NOISE_KINDS, PRESETS, DDPGConfig, make_config
+from ddpg_ros.envs import task_change
 from ddpg_ros.run_files import CURVE_CSV, POLICY_FILE, TRAINING_FILE
 
 
@@ -96,7 +98,11 @@ def resumed_perturbation(args: argparse.Namespace, progress: dict, asked):
 
 
 def check_actor_fits(path: Path, meta, env) -> None:
-    """CheckpointError when the actor in `path` (its `meta`) has other sizes than `env`."""
+    """CheckpointError when the actor in `path` (its `meta`) has other sizes than `env`; a warning
+    when `env` is a task that changed since the actor was trained on it."""
     if env.observation_space.shape != (meta.obs_dim,) or env.action_space.shape != (meta.act_dim,):
         raise CheckpointError(f"{path} is for obs {meta.obs_dim} / act {meta.act_dim}, {env.spec.id} has "
                               f"{env.observation_space.shape[0]} / {env.action_space.shape[0]}")
+    changed = task_change(env, meta.task_digest)
+    if changed:
+        print(f"trainer: {changed}", file=sys.stderr)
