@@ -5,7 +5,8 @@ set the state to marker values (every qpos and qvel entry distinct), read `_get_
 look each entry up among the markers. Large velocity markers show where the env clips
 (Hopper-v5 and Walker2d-v5 clip velocities to +-10). An entry that is no joint position or
 velocity (Pendulum's cos/sin, Ant's contact forces) means the env cannot be fed from
-joint_states alone: an EnvError names it.
+joint_states alone: an EnvError names it. A task file's interface is read from its layout
+instead (ddpg_ros.task.interface), which names its sensors too.
 """
 
 from __future__ import annotations
@@ -15,9 +16,10 @@ import numpy as np
 from ddpg_ros.envs import EnvError, make_env
 from ddpg_ros.joints import MujocoJoints
 from ddpg_ros.ros.interface_file import FLOAT64_ARRAY, JOINT_STATE, Interface, Sink, Source
-
-JOINT_STATES_TOPIC = "joint_states"
-COMMANDS_TOPIC = "forward_command_controller/commands"
+from ddpg_ros.ros.names import COMMANDS as COMMANDS_TOPIC
+from ddpg_ros.ros.names import JOINT_STATES as JOINT_STATES_TOPIC
+from ddpg_ros.task.interface import interface_for_task
+from ddpg_ros.task.task_file import is_task_path
 POSITION_BASE, VELOCITY_BASE, LARGE_VELOCITY_BASE = 0.1, 0.5, 1000.0
 STEP = 1e-3  # markers are BASE + STEP * index: distinct, and exact in float32 to 1e-7
 
@@ -64,6 +66,8 @@ def interface_for_env(env_id: str) -> Interface:
     """joint_states in, forward_command_controller/commands out, acting once per joint_states."""
     env = make_env(env_id)
     try:
+        if is_task_path(env_id):
+            return interface_for_task(env)
         base = env.unwrapped
         joints = MujocoJoints.of_env(env)
         if joints is None or not hasattr(base, "_get_obs") or not hasattr(base, "set_state"):
