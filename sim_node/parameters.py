@@ -18,7 +18,8 @@ MODES = ("realtime", "lockstep")
 FALLBACKS = ("hold", "zero")
 
 PARAMETERS = (
-    ParameterSpec("env_id", "Pendulum-v1", "gymnasium id of an env with a Box action space"),
+    ParameterSpec("env_id", "Pendulum-v1", "gymnasium id of an env with a Box action space, or the path of a task "
+                  "file (.yaml: docs/tasks.md)"),
     ParameterSpec("seed", 0, "seed of the first reset and of the action space"),
     ParameterSpec("seed_every_episode", False, "reset episode k with seed + k, as trainer eval and trainer "
                   "robustness do (false: only the first reset is seeded)"),

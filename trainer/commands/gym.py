@@ -17,7 +17,8 @@ from trainer.commands.options import (
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--env", default="Pendulum-v1", help="gymnasium id with a Box action space")
+    parser.add_argument("--env", default="Pendulum-v1",
+                        help="gymnasium id with a Box action space, or a task file (.yaml: docs/tasks.md)")
     parser.add_argument("--steps", type=int, default=20_000, help="total environment steps")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-every", type=int, default=5000, help="steps between noise-free evaluations")
