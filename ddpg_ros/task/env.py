@@ -70,7 +70,7 @@ class TaskEnv(MujocoEnv):
             qpos[address] = self.np_random.uniform(low, high)
         self.set_state(qpos, qvel)  # ends with mj_forward: the sensors read the reset state
         self._last_obs, self._step_index = self._get_obs(), 0
-        return self._last_obs
+        return self._last_obs.copy()  # the caller's array: _last_obs is what the next reward gets as obs
 
     def step(self, action):
         action = np.clip(np.asarray(action, dtype=np.float64), self.layout.low, self.layout.high)
@@ -82,10 +82,10 @@ class TaskEnv(MujocoEnv):
         if diverged:
             log.warning("%s: %s at t=%.3f s (step %d); the episode ends there", self.task.path.name, diverged,
                         self.data.time, self._step_index)
-            return self._last_obs, 0.0, False, True, {"diverged": diverged}
+            return self._last_obs.copy(), 0.0, False, True, {"diverged": diverged}
         reward, terminated = self.reward(self._step_index, self._last_obs, action, next_obs)
         self._last_obs, self._step_index = next_obs, self._step_index + 1
-        return next_obs, reward, terminated, False, {}
+        return next_obs.copy(), reward, terminated, False, {}
 
     def _unstable_count(self) -> int:
         return int(self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number)
