@@ -47,7 +47,8 @@ def load_reward(spec: str, where: str = "--reward") -> RewardFunction:
     except RewardError:
         raise
     except Exception as exc:  # the user's module: whatever it raises at import is the user's to fix
-        raise RewardError(f"{where} {spec!r}: importing {module_name} failed: {type(exc).__name__}: {exc}") from exc
+        raise RewardError(f"{where} {spec!r}: importing {module_name} failed: {type(exc).__name__}: "
+                          f"{_one_line(exc)}") from exc
     function = getattr(module, function_name, None)
     if not callable(function):
         raise RewardError(f"{where} {spec!r}: {module_name} has no function {function_name!r}")
@@ -62,14 +63,20 @@ def checked_reward(function: RewardFunction, label: str) -> CheckedReward:
         try:
             result = function(obs, action, next_obs)
         except Exception as exc:  # the user's code
-            raise RewardError(f"{label}: raised {type(exc).__name__}: {exc} ({at})") from exc
+            raise RewardError(f"{label}: raised {type(exc).__name__}: {_one_line(exc)} ({at})") from exc
         reward, terminated = result if isinstance(result, tuple) and len(result) == 2 else (result, False)
         value = np.asarray(reward, dtype=np.float64) if _is_number(reward) else None
         if value is None or value.shape != () or not math.isfinite(float(value)):
-            raise RewardError(f"{label}: returned {result!r} ({at}); "
+            raise RewardError(f"{label}: returned {_one_line(repr(result))} ({at}); "
                               "a finite number, or (number, terminated), is needed")
         return float(value), bool(terminated)
     return call
+
+
+def _one_line(value) -> str:
+    """`value` as text on one line: the programs print a user's error as one line, and an exception's
+    message or a numpy array's repr (past 75 characters) can hold several."""
+    return " ".join(str(value).split())
 
 
 def _is_number(value) -> bool:

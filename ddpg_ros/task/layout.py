@@ -54,10 +54,19 @@ def compile_model(task: TaskFile) -> mujoco.MjModel:
     try:
         return mujoco.MjModel.from_xml_path(str(task.model))
     except ValueError as exc:  # MuJoCo's compiler and XML parser raise ValueError with the reason
-        raise TaskError(f"model {task.model}: {' / '.join(str(exc).split(chr(10))).strip(' /')}") from exc
+        reason = " / ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+        raise TaskError(f"task {task.path}: model {task.model}: {reason}") from exc
 
 
 def resolve(task: TaskFile, model: mujoco.MjModel) -> TaskLayout:
+    """The task's layout in `model`; a TaskError naming the task file and the key otherwise."""
+    try:
+        return _resolve(task, model)
+    except TaskError as exc:
+        raise TaskError(f"task {task.path}: {exc}") from exc
+
+
+def _resolve(task: TaskFile, model: mujoco.MjModel) -> TaskLayout:
     actuator_ids = _actuators(task, model)
     low, high = _bounds(model, actuator_ids)
     return TaskLayout(
