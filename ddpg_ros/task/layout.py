@@ -14,7 +14,7 @@ from ddpg_ros.task.task_file import TaskError, TaskFile
 
 SCALAR_JOINTS = {int(mujoco.mjtJoint.mjJNT_HINGE): "hinge", int(mujoco.mjtJoint.mjJNT_SLIDE): "slide"}
 JOINT_TYPES = {int(mujoco.mjtJoint.mjJNT_FREE): "free", int(mujoco.mjtJoint.mjJNT_BALL): "ball", **SCALAR_JOINTS}
-FRAME_SKIP_TOLERANCE = 1e-6  # of a timestep: 0.02 / 0.002 is 9.999999999999998 in floating point
+FRAME_SKIP_TOLERANCE = 1e-6  # of a timestep: 0.086 / 0.002 is 42.99999999999999 in floating point
 
 
 @dataclass(frozen=True)
