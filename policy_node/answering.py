@@ -23,7 +23,7 @@ import numpy as np
 
 from ddpg_ros.ddpg.checkpoint import CheckpointError
 from ddpg_ros.ddpg.policy import Policy
-from ddpg_ros.envs import ActionScaler
+from ddpg_ros.envs import ActionScaler, same_env
 from ddpg_ros.errors import ConfigError
 from ddpg_ros.ros.reason_log import ReasonLog
 from ddpg_ros.ros.stamps import stamp_ns
@@ -81,7 +81,7 @@ class Answering:
         (ConfigError, CheckpointError)."""
         if not self.params.checkpoint:
             raise ConfigError("parameter 'checkpoint' is required (-p checkpoint:=/path/actor.safetensors)")
-        reloader = Reloader(Path(self.params.checkpoint).expanduser())
+        reloader = Reloader(Path(self.params.checkpoint).expanduser(), self.logger.warning)
         policy = reloader.load()
         try:
             return self._actor(reloader, policy, self.policy_version + 1, self.params)
@@ -142,7 +142,7 @@ class Answering:
         if params.checkpoint != self.params.checkpoint:
             if not params.checkpoint:
                 return "checkpoint must name an actor file"
-            reloader = Reloader(Path(params.checkpoint).expanduser())
+            reloader = Reloader(Path(params.checkpoint).expanduser(), self.logger.warning)
             try:
                 policy = reloader.load(current=actor.policy)
             except CheckpointError as exc:
@@ -186,9 +186,10 @@ class Answering:
             self.skip(NON_FINITE, f"observation episode {msg.episode} step {msg.step} has NaN/inf: not answered")
             return None
         if msg.header.frame_id != meta.env_id and msg.header.frame_id not in self.warned_env:
-            self.warned_env.add(msg.header.frame_id)
-            self.logger.warning(f"observations come from {msg.header.frame_id!r}, the actor was trained "
-                                f"on {meta.env_id!r}; answering since the sizes match")
+            self.warned_env.add(msg.header.frame_id)  # resolved once: a task file given relative is no other env
+            if not same_env(msg.header.frame_id, meta.env_id):
+                self.logger.warning(f"observations come from {msg.header.frame_id!r}, the actor was trained "
+                                    f"on {meta.env_id!r}; answering since the sizes match")
         return obs
 
     def act(self, obs: np.ndarray, scaler: ActionScaler | None = None, episode: int = 0) -> np.ndarray:

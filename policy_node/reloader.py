@@ -4,6 +4,12 @@
 atomically (a rename), so a changed inode means a complete new file. A file that fails
 to load is remembered by its signature, so a broken file is reported once, not every
 poll, and is retried as soon as it changes again.
+
+An actor trained on a task file (its meta.env_id) is checked against the task as it is now:
+a task, model or reward changed since training, or a task that no longer loads, is one
+warning, and the actor is used all the same. The check compiles the model (7 ms for the
+cart-pole example, more for a model with meshes) between two answers, so it runs once per task
+and digest, not on every reload of the file trainer bags --watch exports every few seconds.
 """
 
 from __future__ import annotations
@@ -11,9 +17,11 @@ from __future__ import annotations
 import os
 import time
 from pathlib import Path
+from typing import Callable
 
-from ddpg_ros.ddpg.checkpoint import CheckpointError
+from ddpg_ros.ddpg.checkpoint import CheckpointError, PolicyMeta
 from ddpg_ros.ddpg.policy import Policy
+from ddpg_ros.task.task_file import TaskError, is_task_path
 
 
 def _signature(path: Path):
@@ -24,9 +32,30 @@ def _signature(path: Path):
     return (st.st_ino, st.st_size, st.st_mtime_ns)
 
 
+def task_warning(meta: PolicyMeta) -> str:
+    """The warning for an actor whose task changed since it was trained on it, naming both
+    digests, or whose task no longer loads ("" when unchanged, or not trained on a task file)."""
+    if not (is_task_path(meta.env_id) and meta.task_digest):
+        return ""
+    from ddpg_ros.task.env import current_digest  # lazy: mujoco (0.3 s), which a gymnasium id's actor never needs
+
+    try:
+        now = current_digest(meta.env_id)
+    except (TaskError, OSError) as exc:
+        return (f"could not check whether the task changed since the actor was trained (task digest then "
+                f"{meta.task_digest[:16]}): {exc}")
+    if now == meta.task_digest:
+        return ""
+    return (f"{meta.env_id} has changed since the actor was trained (task digest then {meta.task_digest[:16]}, "
+            f"now {now[:16]}): the model, task file or reward is not what it learnt")
+
+
 class Reloader:
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, warn: Callable[[str], None] | None = None):
+        """`warn` hears the task check of each actor loaded (task_warning)."""
         self.path = Path(path)
+        self.warn = warn
+        self.tasks_checked: set[tuple[str, str]] = set()  # (env_id, task digest)
         self.loaded_signature = None
         self.failed_signature = None
         self.last_error = ""
@@ -57,7 +86,17 @@ class Reloader:
         self.loaded_signature = signature
         self.failed_signature = None
         self.last_error = ""
+        self._check_task(policy.meta)
         return policy
+
+    def _check_task(self, meta: PolicyMeta) -> None:
+        key = (meta.env_id, meta.task_digest)
+        if self.warn is None or key in self.tasks_checked:
+            return
+        self.tasks_checked.add(key)
+        changed = task_warning(meta)
+        if changed:
+            self.warn(changed)
 
     def changed(self) -> bool:
         """True when the file differs from what was last loaded or last failed."""

@@ -6,18 +6,21 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import shutil
 
 import numpy as np
 import pytest
 from ddpg_ros_msgs.msg import Observation
 
+from ddpg_ros.ddpg.checkpoint import load_policy, save_policy
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.errors import ConfigError
 from ddpg_ros.ros.standard_messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
+from ddpg_ros.task.env import current_digest
 from policy_node.answering import Answering
 from policy_node.exploration import Exploration
 from policy_node.parameters import PARAMETERS, PolicyParameters
-from tests.helpers.ros_testing import make_checkpoint
+from tests.helpers.ros_testing import ROOT, make_checkpoint
 
 ENV = "Pendulum-v1"  # obs_dim 3, act_dim 1, actions in [-2, 2]
 NOW_NS = 1_700_000_000 * 1_000_000_000  # the clock the stamps are compared with
@@ -188,3 +191,34 @@ def test_stale_input_goes_stale_and_back(actor_file, caplog):
     messages = [r.getMessage() for r in caplog.records]
     assert any(m.startswith("stale input: no observation for 2.0 s") for m in messages)
     assert "observations again: input no longer stale" in messages
+
+
+def _as_trained_on(actor_file, tmp_path, env_id: str, task_digest: str = ""):
+    """`actor_file` saved again as if trained on `env_id` (a task file's path) with `task_digest`."""
+    actor, meta = load_policy(actor_file)
+    path = tmp_path / "task_actor.safetensors"
+    save_policy(path, actor, dataclasses.replace(meta, env_id=env_id, task_digest=task_digest))
+    return path
+
+
+def test_a_task_file_named_relative_is_the_env_the_actor_was_trained_on(actor_file, tmp_path, monkeypatch, caplog):
+    monkeypatch.chdir(tmp_path)
+    answering = _answering(_as_trained_on(actor_file, tmp_path, str(tmp_path / "task.yaml")))
+    caplog.set_level(logging.WARNING)
+    answering.answer(_observation([0.1, 0.2, 0.3], env_id="task.yaml"))
+    assert not caplog.records
+    answering.answer(_observation([0.1, 0.2, 0.3], env_id="elsewhere/task.yaml"))
+    assert [r.getMessage() for r in caplog.records] == [
+        f"observations come from 'elsewhere/task.yaml', the actor was trained on '{tmp_path / 'task.yaml'}'; "
+        f"answering since the sizes match"]
+
+
+def test_a_changed_task_is_one_warning_per_actor_however_often_it_reloads(actor_file, tmp_path, caplog):
+    task = shutil.copytree(ROOT / "examples" / "cart_pole", tmp_path / "cart_pole") / "task.yaml"
+    trained_on = "0" * 64  # a digest the task does not have: it changed since
+    caplog.set_level(logging.WARNING)
+    answering = _answering(_as_trained_on(actor_file, tmp_path, str(task), trained_on))
+    assert answering.reload()[0] and answering.reload()[0] and answering.policy_version == 3
+    assert [r.getMessage() for r in caplog.records] == [
+        f"{task} has changed since the actor was trained (task digest then {trained_on[:16]}, now "
+        f"{current_digest(task)[:16]}): the model, task file or reward is not what it learnt"]
