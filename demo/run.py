@@ -40,6 +40,7 @@ import yaml
 
 from ddpg_ros.processes import stop_processes
 from ddpg_ros.run_files import POLICY_FILE
+from ddpg_ros.task.task_file import is_task_path
 from demo.report import report
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,6 +48,12 @@ ROOT = Path(__file__).resolve().parents[1]
 # Stop targets per env: a run counts as learned well past the untrained return.
 TARGETS = {"Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0, "HalfCheetah-v5": 3000.0,
            "Hopper-v5": 1500.0}
+
+
+def run_env_id(env_id: str) -> str:
+    """`env_id` as every process of the run reads it: a task file by its absolute path, since the
+    trainer runs in the repository and the loop's nodes in the run folder, neither in the caller's."""
+    return str(Path(env_id).expanduser().resolve()) if is_task_path(env_id) else env_id
 
 
 def sim_mode(args) -> dict:
@@ -86,7 +93,7 @@ def trainer_command(args, run: Path) -> list[str]:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="demo", description=__doc__.split("\n\n")[0],
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--env", default="Pendulum-v1")
+    parser.add_argument("--env", default="Pendulum-v1", help="gymnasium id, or a task file (.yaml)")
     parser.add_argument("--out", type=Path, default=ROOT / "runs", help="the run folder goes in here")
     parser.add_argument("--time-limit", type=float, default=300.0, help="seconds of training at most")
     parser.add_argument("--updates", type=int, default=1_000_000)
@@ -223,14 +230,16 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.rate is not None and not args.rate > 0:
         parser.error(f"--rate must be a positive number of steps/s, not {args.rate}")
+    args.env = run_env_id(args.env)
     if args.target_return is None:
         args.target_return = TARGETS.get(args.env)
     run = prepare_run_folder(args)
     mode = f"realtime {args.rate:g} Hz" if args.rate else "lockstep"
     print(f"[demo] {args.env}: sim_node ({mode}) -> policy_node ({args.exploration} exploration, "
           f"sigma {args.exploration_sigma}) -> recorder -> trainer bags --watch; run folder {run}", flush=True)
-    print(f"[demo] stops at eval return >= {args.target_return}, {args.updates} updates or {args.time_limit:.0f} s; "
-          f"node logs in {run / 'logs'}", flush=True)
+    target = f"eval return >= {args.target_return}, " if args.target_return is not None else ""
+    print(f"[demo] stops at {target}{args.updates} updates or {args.time_limit:.0f} s; node logs in {run / 'logs'}",
+          flush=True)
     started = time.monotonic()
     demo = Demo(args, run)
     ran, trainer_code, launcher_code = demo.run_all()

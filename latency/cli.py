@@ -51,7 +51,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--rate", type=float, default=100.0, help="loop rate in Hz (default 100)")
     parser.add_argument("--steps", type=int, default=10000, help="steps of the loop (default 10000)")
     parser.add_argument("--floor-steps", type=int, default=None, help="pings of the floor (default: --steps)")
-    parser.add_argument("--env", default="HalfCheetah-v5", help="gymnasium env id (default HalfCheetah-v5)")
+    parser.add_argument("--env", default="HalfCheetah-v5",
+                        help="gymnasium env id or a task file (.yaml; default HalfCheetah-v5)")
     parser.add_argument("--interface", choices=("ddpg_ros", "ros2_control"), default="ddpg_ros",
                         help="ros2_control: the loop speaks joint_states and forward_command_controller/commands "
                              "(policy_node with the env's `trainer interface` file); latency is from joint_states "

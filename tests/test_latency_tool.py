@@ -5,12 +5,13 @@ are checked here, never latency figures: those belong to the tool's own runs and
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 
 import pytest
 
 from helpers.ros_testing import new_domain
-from helpers.ros_testing import ros_env
+from helpers.ros_testing import ROOT, ros_env
 from test_ros_install import ros2run_find
 
 pytestmark = pytest.mark.timeout(240)
@@ -79,3 +80,19 @@ def test_the_ros2_control_loop_is_measured_with_the_same_json(tmp_path, monkeypa
     assert "forward_command_controller/commands" in (tmp_path / "interface.yaml").read_text()
     bad = run_latency(tmp_path / "bad", "--interface", "ros2_control")  # Pendulum-v1: no joints
     assert bad.returncode == 2 and "not a MuJoCo env" in bad.stderr, bad.stderr
+
+
+def test_a_task_file_is_measured_through_its_ros2_control_topics(tmp_path, monkeypatch):
+    """--env names a task file relative to where latency runs; the loop speaks the task's
+    joint_states and sensors/<name>, which policy_node reads through the task's interface file."""
+    monkeypatch.setenv("AMENT_PREFIX_PATH", __import__("sys").prefix)
+    shutil.copytree(ROOT / "examples" / "cart_pole", tmp_path / "cart_pole")
+    out = run_latency(tmp_path, "--env", "cart_pole/task.yaml", "--interface", "ros2_control", "--rate", "100",
+                      "--steps", "200", "--no-floor", "--max-misses", "200")
+    assert out.returncode == 0, out.stdout + out.stderr
+    result = json.loads((tmp_path / "latency.json").read_text())
+    assert result["config"]["env"] == "cart_pole/task.yaml" and result["loop"]["p50_ms"] > 0
+    # Each step but the resets (the untrained actor lets the pole fall within a second) timed.
+    assert result["loop"]["count"] + result["loop"]["misses"] >= 200 - result["episodes"], result
+    assert result["policy_answered"] >= result["loop"]["count"]
+    assert "sensors/pole_gyro" in (tmp_path / "interface.yaml").read_text()

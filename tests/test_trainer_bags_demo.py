@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import csv
+import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 
@@ -54,7 +56,7 @@ def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
     assert (run / "trainer" / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
 
     # The loop ran on the trainer's actors: policy_node reloaded them, the recorder kept all.
-    policy = __import__("json").loads((run / "logs" / "policy.json").read_text())
+    policy = json.loads((run / "logs" / "policy.json").read_text())
     assert policy["reloads"] >= 2 and policy["reload_failures"] == 0
     assert "the recorder has" in out
     published, recorded = map(int, re.search(r"published (\d+) observations .* the recorder has (\d+)", out).groups())
@@ -63,3 +65,21 @@ def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
     actor, meta = load_policy(run / "trainer" / "actor.safetensors")
     assert meta.env_id == "Pendulum-v1" and meta.step > 0
     assert (run / "trainer" / "checkpoint.safetensors").exists()
+
+
+def test_demo_runs_a_task_file_named_relative_to_where_it_starts(tmp_path):
+    """--env cart_pole/task.yaml from the folder that holds it: the trainer (run in the repository)
+    and the loop's nodes (run in the run folder) both find the task, and everything stops cleanly."""
+    task = shutil.copytree(ROOT / "examples" / "cart_pole", tmp_path / "cart_pole") / "task.yaml"
+    result = subprocess.run(
+        [sys.executable, "-m", "demo", "--env", "cart_pole/task.yaml", "--out", str(tmp_path / "runs"),
+         "--time-limit", "20", "--eval-every", "500", "--eval-episodes", "1", "--export-every", "100"],
+        cwd=tmp_path, env={**ros_env(new_domain()), "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+        timeout=200)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "[demo] all processes stopped cleanly" in result.stdout
+    (run,) = (tmp_path / "runs").glob("demo-*")
+    sim = json.loads((run / "logs" / "sim.json").read_text())
+    assert sim["env_id"] == str(task) and sim["steps"] > 0, sim
+    _, meta = load_policy(run / "trainer" / "actor.safetensors")
+    assert meta.env_id == str(task) and meta.task_digest

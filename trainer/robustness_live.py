@@ -34,6 +34,21 @@ class LiveRunError(UserInputError):
     """A node of a live cell failed; the message holds its log's tail."""
 
 
+def loop_specs(actor: Path, env_id: str, seed: int, episodes: int, cell: Perturbation, obs_scale: np.ndarray,
+               stats: Path) -> list[NodeSpec]:
+    """policy_node (the actor, noise-free) and sim_node (lockstep, episode k reset with seed + k
+    as trainer eval resets it, `cell`'s perturbation), which stops after `episodes` episodes and
+    writes its statistics, the episode returns among them, to `stats`."""
+    return [
+        NodeSpec("policy_node", "policy_node", parameters={"checkpoint": str(actor), "exploration": "none"}),
+        NodeSpec("sim_node", "sim_node", parameters={
+            "env_id": env_id, "seed": seed, "seed_every_episode": True, "mode": "lockstep",
+            "action_timeout": ACTION_TIMEOUT_S, "max_episodes": episodes, "obs_noise": float(cell.obs_noise),
+            "obs_noise_scale": [float(s) for s in obs_scale], "inject_delay_ms": float(cell.action_delay_ms),
+            "drop_rate": float(cell.drop_rate), "publish_joint_states": False, "stats_file": str(stats)}),
+    ]
+
+
 class LiveLoop:
     """Runs cells of the grid through sim_node + policy_node, logging into `work`/cell_N."""
 
@@ -47,16 +62,6 @@ class LiveLoop:
         localhost_by_default(self.environ)
         self.misses = 0
 
-    def specs(self, cell: Perturbation, obs_scale: np.ndarray, stats: Path) -> list[NodeSpec]:
-        return [
-            NodeSpec("policy_node", "policy_node", parameters={"checkpoint": str(self.actor), "exploration": "none"}),
-            NodeSpec("sim_node", "sim_node", parameters={
-                "env_id": self.env_id, "seed": self.seed, "seed_every_episode": True, "mode": "lockstep", "action_timeout": ACTION_TIMEOUT_S,
-                "max_episodes": self.episodes, "obs_noise": float(cell.obs_noise),
-                "obs_noise_scale": [float(s) for s in obs_scale], "inject_delay_ms": float(cell.action_delay_ms),
-                "drop_rate": float(cell.drop_rate), "publish_joint_states": False, "stats_file": str(stats)}),
-        ]
-
     def returns(self, cell: Perturbation, obs_scale: np.ndarray) -> np.ndarray:
         """The episode returns of one cell in the live loop."""
         self.cells_run += 1
@@ -67,7 +72,8 @@ class LiveLoop:
         with tempfile.TemporaryDirectory(prefix="ddpg_ros_robustness_") as params_dir:
             try:
                 procs = {s.name: kids.start(s.name, command(s, Path(params_dir)))
-                         for s in self.specs(cell, obs_scale, stats)}
+                         for s in loop_specs(self.actor, self.env_id, self.seed, self.episodes, cell,
+                                             obs_scale, stats)}
                 self._wait_for_sim(kids, procs)
             finally:
                 codes = kids.stop()

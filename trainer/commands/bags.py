@@ -25,7 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="bag directories, .mcap files, or folders of bag directories")
     parser.add_argument("--watch", type=Path, metavar="DIR",
                         help="keep reading new data from DIR (a bag or a folder of bags) while training")
-    parser.add_argument("--env", help="gymnasium id (default: the env id recorded in the bags)")
+    parser.add_argument("--env", help="gymnasium id or task file (default: the env id recorded in the bags)")
     _add_interface_options(parser)
     parser.add_argument("--normalize-observations", action="store_true",
                         help="standardise states by the dataset's mean and std (saved with the networks: "
