@@ -59,10 +59,16 @@ def same_env(a: str, b: str) -> bool:
 def task_change(env: gym.Env, trained_digest: str) -> str:
     """The warning for an actor trained on a task that has changed since ("" when it has not, or no task)."""
     now = getattr(env.unwrapped, "digest", "")
-    if not (now and trained_digest) or now == trained_digest:
+    return task_change_message(env.unwrapped.task.path, trained_digest, now) if now else ""
+
+
+def task_change_message(task_path, trained_digest: str, now_digest: str) -> str:
+    """What trainer and policy_node warn of when the task at `task_path` no longer has the digest an
+    actor was trained with ("" while it does, or when the actor has none)."""
+    if not trained_digest or now_digest == trained_digest:
         return ""
-    return (f"warning: {env.unwrapped.task.path} has changed since the actor was trained (task digest then "
-            f"{trained_digest[:16]}, now {now[:16]}): the model, task file or reward is not what it learnt")
+    return (f"{task_path} has changed since the actor was trained (task digest then {trained_digest[:16]}, "
+            f"now {now_digest[:16]}): the model, task file or reward is not what it learnt")
 
 
 def check_spaces(env: gym.Env) -> None:

@@ -21,6 +21,7 @@ from typing import Callable
 
 from ddpg_ros.ddpg.checkpoint import CheckpointError, PolicyMeta
 from ddpg_ros.ddpg.policy import Policy
+from ddpg_ros.envs import task_change_message
 from ddpg_ros.task.task_file import TaskError, is_task_path
 
 
@@ -44,10 +45,7 @@ def task_warning(meta: PolicyMeta) -> str:
     except (TaskError, OSError) as exc:
         return (f"could not check whether the task changed since the actor was trained (task digest then "
                 f"{meta.task_digest[:16]}): {exc}")
-    if now == meta.task_digest:
-        return ""
-    return (f"{meta.env_id} has changed since the actor was trained (task digest then {meta.task_digest[:16]}, "
-            f"now {now[:16]}): the model, task file or reward is not what it learnt")
+    return task_change_message(meta.env_id, meta.task_digest, now)
 
 
 class Reloader:

@@ -213,5 +213,5 @@ def test_check_task_meets_a_reward_that_fails_away_from_the_initial_state(tmp_pa
         trainer_main(["check-task", str(task)])
     stderr = capsys.readouterr().err
     assert exit_.value.code == 2 and stderr.count("\n") == 1
-    assert re.fullmatch(r"trainer: error: reward .*reward\.py:balance: raised KeyError: 'far' \(transition \d+\)\n",
-                        stderr), stderr
+    assert re.fullmatch(r"trainer: error: task \S+task\.yaml: reward .*reward\.py:balance: raised KeyError: 'far' "
+                        r"\(transition \d+\)\n", stderr), stderr

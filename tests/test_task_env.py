@@ -453,7 +453,7 @@ def test_task_change_warns_with_both_digests_only_when_the_task_changed(tmp_path
     env = make_env(str(path))
     now = env.unwrapped.digest
     warning = task_change(env, trained)
-    assert warning.startswith("warning: ") and str(path) in warning
+    assert warning.startswith(f"{path} has changed since the actor was trained")
     assert trained[:16] in warning and now[:16] in warning and trained[:16] != now[:16]
     assert task_change(env, now) == "" and task_change(env, "") == ""
     assert task_change(make_env("Pendulum-v1"), trained) == ""  # a gymnasium id has no task to change

@@ -104,12 +104,14 @@ def _checked_task_reward(task: TaskFile, layout: TaskLayout, data, model):
     """The task's reward, loaded and called once at the model's initial state, so that a reward
     that fails to import, raises or returns no number is an error before anything runs."""
     try:
-        reward = checked_reward(load_reward(task.reward, where="reward"), f"reward {task.reward}")
-        mujoco.mj_forward(model, data)
-        obs = layout.observe(data)
-        reward(PROBE, obs, np.clip(np.zeros(len(layout.low)), layout.low, layout.high), obs)
+        function = load_reward(task.reward, where="reward")
     except RewardError as exc:
         raise TaskError(f"task {task.path}: {exc}") from exc
+    # Named with its file: a reward that fails later, in episode 300, says which task it belongs to.
+    reward = checked_reward(function, f"task {task.path}: reward {task.reward}")
+    mujoco.mj_forward(model, data)
+    obs = layout.observe(data)
+    reward(PROBE, obs, np.clip(np.zeros(len(layout.low)), layout.low, layout.high), obs)
     return reward
 
 

@@ -105,4 +105,4 @@ def check_actor_fits(path: Path, meta, env) -> None:
                               f"{env.observation_space.shape[0]} / {env.action_space.shape[0]}")
     changed = task_change(env, meta.task_digest)
     if changed:
-        print(f"trainer: {changed}", file=sys.stderr)
+        print(f"trainer: warning: {changed}", file=sys.stderr)
