@@ -33,6 +33,9 @@ setup(
         ("share/" + PACKAGE, ["package.xml"]),
         ("share/" + PACKAGE + "/launch",
          sorted(f"../launch/{p.name}" for p in (ROOT / "launch").iterdir() if p.suffix in (".py", ".yaml"))),
+        *((f"share/{PACKAGE}/examples/{example.name}", sorted(f"../examples/{example.name}/{p.name}"
+                                                             for p in example.iterdir() if p.is_file()))
+          for example in sorted((ROOT / "examples").iterdir()) if example.is_dir()),
     ],
     install_requires=["setuptools"],
     zip_safe=True,

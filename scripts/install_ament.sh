@@ -3,6 +3,7 @@
 #   share/ament_index/resource_index/packages/ddpg_ros   (ament index marker)
 #   share/ddpg_ros/package.xml
 #   share/ddpg_ros/launch/FILE -> launch/FILE             (`ros2 launch ddpg_ros loop.launch.py`)
+#   share/ddpg_ros/examples/NAME/FILE -> examples/NAME/FILE (the example robots' task files)
 #   lib/ddpg_ros/EXE                                      (links to the console scripts)
 # and write setup.bash at the repository root, which activates the venv and puts the
 # prefix on AMENT_PREFIX_PATH, as a colcon install/setup.bash does. Idempotent and fast.
@@ -20,6 +21,14 @@ rm -rf "$PREFIX/share/ddpg_ros/launch"
 mkdir -p "$PREFIX/share/ddpg_ros/launch"
 for f in launch/*.launch.py launch/*.yaml; do
     ln -s "$ROOT/$f" "$PREFIX/share/ddpg_ros/launch/$(basename "$f")"
+done
+
+# The example robots (examples/NAME/: model, task file, reward), file by file as the launch files.
+rm -rf "$PREFIX/share/ddpg_ros/examples"
+for f in examples/*/*; do
+    [ -f "$f" ] || continue  # not __pycache__/ of a reward that was imported
+    mkdir -p "$PREFIX/share/ddpg_ros/$(dirname "$f")"
+    ln -s "$ROOT/$f" "$PREFIX/share/ddpg_ros/$f"
 done
 
 # Every console script of the distribution that exists; later ones (recorder, latency)

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from ddpg_ros.envs import make_env
 from helpers.ros_testing import ROOT, make_checkpoint, read_json
 
 PREFIX = Path(sys.prefix)
@@ -70,6 +71,8 @@ def test_ament_index_knows_ddpg_ros(ament_prefix):
     assert (Path(get_package_share_directory("ddpg_ros")) / "package.xml").read_text().count("<name>ddpg_ros</name>") == 1
     found = {os.path.basename(p) for p in ros2run_executable_paths("ddpg_ros")}
     assert {"sim_node", "policy_node", "launcher"} <= found
+    example = Path(get_package_share_directory("ddpg_ros")) / "examples" / "cart_pole" / "task.yaml"
+    assert make_env(str(example)).observation_space.shape == (7,)  # the installed task finds its model and reward
 
 
 def test_nodes_found_like_ros2run_run_the_loop(ament_prefix, tmp_path, ros):
@@ -138,8 +141,9 @@ def test_colcon_builds_the_package_with_its_launch_files(tmp_path):
                            capture_output=True, text=True, timeout=300)
     assert built.returncode == 0, built.stdout + built.stderr
     prefix = tmp_path / "ws" / "install" / "ddpg_ros"
-    for name in ("loop.launch.py", "loop.yaml"):
-        assert (prefix / "share" / "ddpg_ros" / "launch" / name).read_text() == (ROOT / "launch" / name).read_text()
+    for name in ("launch/loop.launch.py", "launch/loop.yaml", "examples/cart_pole/task.yaml",
+                 "examples/cart_pole/cart_pole.xml", "examples/cart_pole/reward.py"):
+        assert (prefix / "share" / "ddpg_ros" / name).read_text() == (ROOT / name).read_text()
     assert (prefix / "share" / "ddpg_ros" / "package.xml").is_file()
     assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / "ddpg_ros").is_file()
     usage = subprocess.run([str(prefix / "lib" / "ddpg_ros" / "sim_node"), "--help"], capture_output=True, text=True,
