@@ -19,6 +19,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from ddpg_ros.envs import ActionScaler
 from ddpg_ros.ros.message_types import import_message
 from ddpg_ros.ros.interface_file import Interface
+from ddpg_ros.ros.lean import LeanWait
 from ddpg_ros.ros.standard_messages import CommandBuilder, Composer, Rejected
 from policy_node.answering import Answering
 
@@ -42,18 +43,33 @@ class StandardTopics:
         self.period_s = 1.0 / interface.rate_hz if interface.rate_hz > 0 else 0.0
         self.last_trigger_at: float | None = None
         self.last_action: np.ndarray | None = None
+        self.before_trigger: list = []  # the other inputs' subscriptions, taken from before each trigger
 
     def subscribe(self) -> list:
-        """One subscription per input topic (made last, right before the node spins)."""
-        return [self.node.create_subscription(import_message(type_name), topic,
-                                              lambda msg, t=topic: self._on_input(t, msg), INPUT_QOS)
-                for topic, type_name in self.interface.topics]
+        """One subscription per input topic (made last, right before the node spins), the trigger's
+        last: rclpy's executor serves the subscriptions one wait found ready in the order they were
+        made, and LeanWait in this list's order, so when sim_node's sensors/<name> and the joint_states
+        that follows them (the trigger) wait together, the sensors are taken first."""
+        trigger = self.interface.trigger
+        inputs = sorted(self.interface.topics, key=lambda topic_and_type: topic_and_type[0] == trigger)  # stable
+        subscriptions = [self.node.create_subscription(import_message(type_name), topic,
+                                                       lambda msg, t=topic: self._on_input(t, msg), INPUT_QOS)
+                         for topic, type_name in inputs]
+        self.before_trigger = subscriptions[:-1] if trigger else []
+        return subscriptions
 
     def _on_input(self, topic: str, msg) -> None:
         now = time.monotonic()
         self.answering.last_input_at = now
         self.composer.receive(topic, msg, now)
         if topic == self.interface.trigger:
+            # Order alone is not enough: the executor's slack spin_once(0) goes on serving the ready
+            # set of an earlier wait, so it can take a joint_states that came after a sensor it does
+            # not know is waiting (cart_pole, lockstep: 30 of 3001 ticks, and 552 of 2699 on a loaded
+            # machine, acted on the step before's gyro; 0 of 9003 with this). What was published
+            # before the trigger is in its queue by now: take it.
+            for subscription in self.before_trigger:
+                LeanWait.take(subscription)
             if self.last_trigger_at is not None:  # the control period, for JointTrajectory's time_from_start
                 interval = now - self.last_trigger_at
                 self.period_s = interval if not self.period_s else 0.9 * self.period_s + 0.1 * interval
