@@ -52,7 +52,7 @@ from ddpg_ros.ros.stamps import stamp_ns
 from sim_node import peers
 from sim_node.loop import SimLoop
 from sim_node.parameters import PARAMETERS, SimParameters
-from sim_node.publishers import LoopPublishers
+from sim_node.publishers import LoopPublishers, SensorPublishers
 from sim_node.sim_env import make_sim_env
 
 
@@ -70,7 +70,8 @@ class SimNode(Node):
         env = make_sim_env(params)
         ros2_control = params.interface == "ros2_control"
         joints = MujocoJoints.of_env(env) if params.publish_joint_states or ros2_control else None
-        self.loop_publishers = LoopPublishers(self, params, joints)
+        sensors = SensorPublishers.of_env(self, env) if joints else None  # a task's, out with each joint_states
+        self.loop_publishers = LoopPublishers(self, params, joints, sensors)
         self.loop = SimLoop(env, params, self.loop_publishers, self.get_logger())
         if ros2_control and joints is None:
             raise ConfigError(f"{params.env_id} is not a MuJoCo env: interface ros2_control needs joints to publish")
@@ -80,7 +81,8 @@ class SimNode(Node):
         self.get_logger().info(
             f"{params.env_id}: mode={params.mode} rate={self.loop.timing.rate_hz:.1f} Hz fallback={params.fallback} "
             f"obs_dim={env.observation_space.shape[0]} act_dim={self.loop.gate.act_dim}"
-            + (f" joints={len(joints.names)}" if joints else "") + f"; {discovery.describe()}")
+            + (f" joints={len(joints.names)}" if joints else "")
+            + (f" sensors={len(sensors.outputs)}" if sensors else "") + f"; {discovery.describe()}")
 
     @property
     def params(self) -> SimParameters:
@@ -92,7 +94,8 @@ class SimNode(Node):
 
     def _create_endpoints(self) -> None:
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, loop_qos.DIAGNOSTICS_QOS)
-        # ros2_control: joint_states out (at each step), forward_command_controller's commands in
+        # ros2_control: joint_states (a task's sensors/<name> just before it) out at each step,
+        # forward_command_controller's commands in
         if self.loop_publishers.ros2_control:
             self.action_sub = self.create_subscription(Float64MultiArray, names.COMMANDS, self._on_command,
                                                        loop_qos.ACTION_GATE_SUBSCRIBER)

@@ -1,5 +1,6 @@
 """sim_node's loop topics: the LoopOutput (sim_node/loop.py) that turns each observation record
-into an Observation, joint_states and /clock, and publishes them."""
+into an Observation, joint_states (with a task's sensors/<name> just before it) and /clock, and
+publishes them."""
 
 from __future__ import annotations
 
@@ -7,20 +8,63 @@ import array
 
 import numpy as np
 from ddpg_ros_msgs.msg import Observation
+from rclpy.exceptions import InvalidTopicNameException
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
+from ddpg_ros.errors import ConfigError
 from ddpg_ros.ros import loop_qos, names
 from ddpg_ros.ros.stamps import time_msg
+from ddpg_ros.task.interface import interface_for_task, sensor_topic
 from sim_node.loop import ObservationRecord
 
 
+class SensorPublishers:
+    """sensors/<name>: one std_msgs/Float64MultiArray per MJCF sensor a task's observation reads,
+    with all of its values, as the task's interface file (ddpg_ros.task.interface) reads them."""
+
+    def __init__(self, node, data, addresses: dict[str, np.ndarray], trigger: str):
+        """`addresses`: the sensordata addresses to publish on each topic; `trigger`: the topic the
+        policy acts on, published after the others (joint_states, or a sensors-only task's first sensor)."""
+        self.data = data  # the env's MjData: after a step or reset, its sensordata is the new state's
+        self.outputs = []
+        self.trigger = None  # the trigger's publisher, where it is a sensor's
+        for topic in sorted(addresses, key=lambda each: each == trigger):  # stable: the trigger last
+            try:
+                publisher = node.create_publisher(Float64MultiArray, topic, loop_qos.STREAM_PUBLISHER)
+            except InvalidTopicNameException as exc:
+                raise ConfigError(f"{topic!r} is not a ROS topic name (letters, digits and _ only, not starting "
+                                  "with a digit): rename the sensor in the MJCF") from exc
+            self.outputs.append((publisher, addresses[topic]))
+            self.trigger = publisher if topic == trigger else self.trigger
+
+    @classmethod
+    def of_env(cls, node, env) -> "SensorPublishers | None":
+        """The sensors of a task file's env (ddpg_ros.task.env.TaskEnv); None for any other env."""
+        base = env.unwrapped
+        if not hasattr(base, "layout"):
+            return None
+        addresses = {}
+        for part in base.layout.observation:
+            if part.source == "sensordata":  # the part's addresses, split at each sensor's end
+                ends = np.cumsum([base.model.sensor(name).dim[0] for name in part.names])[:-1]
+                addresses.update(zip(map(sensor_topic, part.names), np.split(part.addresses, ends)))
+        return cls(node, base.data, addresses, interface_for_task(env).trigger)
+
+    def publish(self) -> None:
+        for publisher, addresses in self.outputs:
+            publisher.publish(Float64MultiArray(data=self.data.sensordata[addresses].tolist()))
+
+
 class LoopPublishers:
-    def __init__(self, node, params, joints):
-        """`joints`: the env's MujocoJoints, or None where no joint_states are published."""
+    def __init__(self, node, params, joints, sensors: SensorPublishers | None = None):
+        """`joints`: the env's MujocoJoints, or None where no joint_states are published;
+        `sensors`: a task's, published with each joint_states."""
         self.node = node
         self.params = params  # SimParameters; only start-up ones are read here
         self.joints = joints
+        self.sensors = sensors
         self.ros2_control = params.interface == "ros2_control"
         self.observation = node.create_publisher(Observation, names.OBSERVATION, loop_qos.STREAM_PUBLISHER)
         self.joint_states = (node.create_publisher(JointState, names.JOINT_STATES, loop_qos.STREAM_PUBLISHER)
@@ -30,8 +74,10 @@ class LoopPublishers:
 
     @property
     def state(self):
-        """The publisher of what the policy acts on."""
-        return self.joint_states if self.ros2_control else self.observation
+        """The publisher of what the policy acts on (the interface file's trigger)."""
+        if not self.ros2_control:
+            return self.observation
+        return self.sensors.trigger if self.sensors and self.sensors.trigger else self.joint_states
 
     def stamp_ns(self, sim_time_ns: int) -> int:
         if self.clock is not None:
@@ -75,6 +121,10 @@ class LoopPublishers:
         return True
 
     def _publish_joints(self, stamp) -> None:
+        if self.sensors is not None:
+            # Before joint_states, a sensors-only task's trigger last among them: the policy acts on its
+            # trigger with the newest message of each other input.
+            self.sensors.publish()
         js = JointState(name=self.joints.names, position=self.joints.positions(),
                         velocity=self.joints.velocities())
         js.header.stamp = stamp
