@@ -113,6 +113,10 @@ def test_bad_robot_messages_send_no_command_and_are_counted(tmp_path, ros):
         msg = JointState(name=list(names), position=[float(p) for p in positions])
         msg.header.stamp = probe.node.get_clock().now().to_msg()
         js_pub.publish(msg)
+        # The tick takes the newest message of every input, waiting ones too: the next state's
+        # velocities go out only once this state has been acted on (or counted), as a robot's
+        # next cycle comes after this one.
+        probe.spin_for(0.1)
         return msg
 
     until_answered(probe, lambda: send([0.0] * 8), trajectories, "trajectory")
