@@ -4,8 +4,9 @@ Each input topic is subscribed to once (best effort, newest only: it matches rel
 best-effort publishers alike, and an old state is worse than none). A message on the
 trigger topic, or the timer at rate_hz, composes the observation from the newest input of
 each topic (on a trigger, messages still waiting in another input's queue are taken first),
-runs the actor and publishes one command. A tick that cannot be acted on (a missing joint, NaN, a wrong size, an input older than max_age) sends nothing; the
-reason is counted and logged once a second. What is acted on, counted and timed is the node's
+runs the actor and publishes one command. A tick that cannot be acted on (a missing joint,
+NaN, a wrong size, an input older than max_age) sends nothing; the reason is counted and
+logged once a second. What is acted on, counted and timed is the node's
 policy_node.answering.Answering, as for Observation messages.
 """
 
