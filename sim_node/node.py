@@ -42,6 +42,7 @@ from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Trigger
 
 from ddpg_ros.atomic import atomic_write_bytes, atomic_write_text
+from ddpg_ros.envs import env_identity
 from ddpg_ros.errors import ConfigError
 from ddpg_ros.joints import MujocoJoints
 from ddpg_ros.ros import diagnostics, discovery, loop_qos, names
@@ -71,7 +72,7 @@ class SimNode(Node):
         ros2_control = params.interface == "ros2_control"
         joints = MujocoJoints.of_env(env) if params.publish_joint_states or ros2_control else None
         sensors = SensorPublishers.of_env(self, env) if joints else None  # a task's, out with each joint_states
-        self.loop_publishers = LoopPublishers(self, params, joints, sensors)
+        self.loop_publishers = LoopPublishers(self, params, env_identity(env, params.env_id)[0], joints, sensors)
         self.loop = SimLoop(env, params, self.loop_publishers, self.get_logger())
         if ros2_control and joints is None:
             raise ConfigError(f"{params.env_id} is not a MuJoCo env: interface ros2_control needs joints to publish")

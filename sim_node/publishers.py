@@ -8,12 +8,10 @@ import array
 
 import numpy as np
 from ddpg_ros_msgs.msg import Observation
-from rclpy.exceptions import InvalidTopicNameException
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from ddpg_ros.errors import ConfigError
 from ddpg_ros.ros import loop_qos, names
 from ddpg_ros.ros.stamps import time_msg
 from ddpg_ros.task.interface import interface_for_task, sensor_topic
@@ -31,11 +29,7 @@ class SensorPublishers:
         self.outputs = []
         self.trigger = None  # the trigger's publisher, where it is a sensor's
         for topic in sorted(addresses, key=lambda each: each == trigger):  # stable: the trigger last
-            try:
-                publisher = node.create_publisher(Float64MultiArray, topic, loop_qos.STREAM_PUBLISHER)
-            except InvalidTopicNameException as exc:
-                raise ConfigError(f"{topic!r} is not a ROS topic name (letters, digits and _ only, not starting "
-                                  "with a digit): rename the sensor in the MJCF") from exc
+            publisher = node.create_publisher(Float64MultiArray, topic, loop_qos.STREAM_PUBLISHER)
             self.outputs.append((publisher, addresses[topic]))
             self.trigger = publisher if topic == trigger else self.trigger
 
@@ -45,11 +39,8 @@ class SensorPublishers:
         base = env.unwrapped
         if not hasattr(base, "layout"):
             return None
-        addresses = {}
-        for part in base.layout.observation:
-            if part.source == "sensordata":  # the part's addresses, split at each sensor's end
-                ends = np.cumsum([base.model.sensor(name).dim[0] for name in part.names])[:-1]
-                addresses.update(zip(map(sensor_topic, part.names), np.split(part.addresses, ends)))
+        addresses = {sensor_topic(name): at for part in base.layout.observation if part.source == "sensordata"
+                     for name, at in part.by_name().items()}
         return cls(node, base.data, addresses, interface_for_task(env).trigger)
 
     def publish(self) -> None:
@@ -58,10 +49,12 @@ class SensorPublishers:
 
 
 class LoopPublishers:
-    def __init__(self, node, params, joints, sensors: SensorPublishers | None = None):
-        """`joints`: the env's MujocoJoints, or None where no joint_states are published;
-        `sensors`: a task's, published with each joint_states."""
+    def __init__(self, node, params, env_id: str, joints, sensors: SensorPublishers | None = None):
+        """`env_id`: what each Observation's frame_id says (a task file's absolute path, so that a
+        bag recorded from it trains from any folder); `joints`: the env's MujocoJoints, or None where
+        no joint_states are published; `sensors`: a task's, published with each joint_states."""
         self.node = node
+        self.env_id = env_id
         self.params = params  # SimParameters; only start-up ones are read here
         self.joints = joints
         self.sensors = sensors
@@ -88,7 +81,7 @@ class LoopPublishers:
     def compose(self, record: ObservationRecord) -> Observation:
         msg = Observation()
         msg.header.stamp = time_msg(record.stamp_ns)
-        msg.header.frame_id = self.params.env_id
+        msg.header.frame_id = self.env_id
         msg.episode = record.episode
         msg.step = record.step
         msg.observation = array.array("f", np.asarray(record.observation, dtype=np.float32).tobytes())

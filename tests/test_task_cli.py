@@ -37,7 +37,7 @@ def test_check_task_prints_the_layouts_and_the_reward_range(trainer):
                        r"max (\S+); episodes ended: (\d+) terminated, (\d+) truncated$", result.stdout, re.M)
     assert reward, result.stdout
     low, mean, high = (float(reward[i]) for i in (1, 2, 3))
-    assert -1.1 <= low <= mean <= high <= 1.0  # cos(angle) - 0.1 x^2 - 0.01 a^2 with |x| < 1.9 before the end
+    assert -0.1 <= low <= mean <= high <= 1.0  # cos(angle) (1 - (x/2)^2) - 0.01 a^2, |angle| < 0.6, |x| < 1.9
     assert result.stderr == ""
 
 
@@ -67,6 +67,23 @@ def test_interface_file_for_the_task(tmp_path, capsys):
                                                          ("slider",))
     assert interface.trigger == "joint_states" and interface.rate_hz == 0
     assert f"wrote {out}" in capsys.readouterr().out
+
+
+def test_a_sensor_name_that_is_no_ros_topic_name_is_refused_where_topics_are_made(tmp_path, capsys):
+    """trainer gym trains on it (no ROS); trainer interface, which would name sensors/pole.gyro, refuses it."""
+    folder = tmp_path / "task"
+    shutil.copytree(EXAMPLE, folder, ignore=shutil.ignore_patterns("__pycache__"))
+    model = folder / "cart_pole.xml"
+    model.write_text(model.read_text().replace('name="pole_gyro"', 'name="pole.gyro"'))
+    task = folder / "task.yaml"
+    task.write_text(task.read_text().replace("{sensors: [pole_gyro]}", "{sensors: [pole.gyro]}"))
+    assert trainer_main(["check-task", str(task)]) == 0
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        trainer_main(["interface", "--env", str(task), "--out", str(tmp_path / "i.yaml")])
+    stderr = capsys.readouterr().err
+    assert exit_.value.code == 2 and stderr.count("\n") == 1 and "sensor 'pole.gyro' cannot be published" in stderr
+    assert not (tmp_path / "i.yaml").exists()
 
 
 TWO_MOTORS = """<mujoco>

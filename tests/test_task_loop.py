@@ -34,7 +34,7 @@ TRAIN = ["gym", "--env", "examples/cart_pole/task.yaml", "--steps", "3000", "--e
          "--threads", "1", "--no-progress"]
 SMALL_BAGS = ["--hidden", "32", "32", "--batch-size", "32", "--eval-every", "100", "--eval-episodes", "1",
               "--threads", "1", "--no-progress"]
-WIDER_CART = ("0.1 * position ** 2", "0.5 * position ** 2")  # an edit of the example's reward
+WIDER_CART = ("RAIL_HALF_LENGTH = 2.0", "RAIL_HALF_LENGTH = 1.5")  # an edit of the example's reward
 
 
 @pytest.fixture(scope="module")

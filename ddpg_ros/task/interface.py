@@ -10,6 +10,7 @@ Topic names are relative, so a namespace moves the whole loop.
 
 from __future__ import annotations
 
+import re
 from typing import TYPE_CHECKING
 
 import gymnasium as gym
@@ -17,17 +18,21 @@ import gymnasium as gym
 from ddpg_ros.joints import MujocoJoints
 from ddpg_ros.ros.interface_file import FLOAT64_ARRAY, JOINT_STATE, Interface, Sink, Source
 from ddpg_ros.ros.names import COMMANDS, JOINT_STATES
+from ddpg_ros.task.task_file import TaskError
 
-if TYPE_CHECKING:  # mujoco takes 0.3 s to import: trainer --help, which imports this, need not pay it
-    import mujoco
-
+if TYPE_CHECKING:  # layout imports mujoco (0.3 s): trainer --help, which imports this, need not pay it
     from ddpg_ros.task.layout import ObservationPart
 
 SENSORS_NAMESPACE = "sensors"
+TOPIC_TOKEN = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")  # rcl's rule for one token of a topic name
 JOINT_FIELDS = {"qpos": "position", "qvel": "velocity"}  # ObservationPart.source -> JointState field
 
 
 def sensor_topic(name: str) -> str:
+    """sensors/<name>; a TaskError if <name> cannot be part of a ROS topic name."""
+    if not TOPIC_TOKEN.fullmatch(name):
+        raise TaskError(f"sensor {name!r} cannot be published on {SENSORS_NAMESPACE}/{name}: a ROS topic name "
+                        "takes letters, digits and _ only, not a digit first; rename the sensor in the MJCF")
     return f"{SENSORS_NAMESPACE}/{name}"
 
 
@@ -35,7 +40,7 @@ def interface_for_task(env: gym.Env) -> Interface:
     """The interface file of a task env (ddpg_ros.task.env.TaskEnv, wrapped or not): act once per
     joint_states, or per message of the first sensor when the task observes no joints."""
     base = env.unwrapped
-    sources = tuple(source for part in base.layout.observation for source in _sources(part, base.model))
+    sources = tuple(source for part in base.layout.observation for source in _sources(part))
     actuated = MujocoJoints.of_env(env).actuated_joint_names()
     sink = Sink(COMMANDS, FLOAT64_ARRAY, joints=tuple(actuated[a] for a in base.layout.actuator_ids))
     # policy_node refuses a trigger that is none of its inputs: a sensors-only task has no joint_states source
@@ -43,8 +48,8 @@ def interface_for_task(env: gym.Env) -> Interface:
     return Interface(sources, sink, trigger=trigger, rate_hz=0.0, max_age=0.0)
 
 
-def _sources(part: ObservationPart, model: mujoco.MjModel) -> list[Source]:
+def _sources(part: ObservationPart) -> list[Source]:
     if part.source in JOINT_FIELDS:
         return [Source(JOINT_STATES, JOINT_STATE, joints=part.names, field=JOINT_FIELDS[part.source])]
-    return [Source(sensor_topic(name), FLOAT64_ARRAY, indices=tuple(range(int(model.sensor(name).dim[0]))))
-            for name in part.names]
+    return [Source(sensor_topic(name), FLOAT64_ARRAY, indices=tuple(range(len(addresses))))
+            for name, addresses in part.by_name().items()]

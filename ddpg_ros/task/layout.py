@@ -24,10 +24,15 @@ class ObservationPart:
     names: tuple[str, ...]
     source: str                  # qpos | qvel | sensordata
     addresses: np.ndarray
+    sizes: tuple[int, ...]       # values per name: 1 for a joint, its dim for a sensor
 
     @property
     def size(self) -> int:
         return len(self.addresses)
+
+    def by_name(self) -> dict[str, np.ndarray]:
+        """Each name's addresses (a sensor's values, which sim_node publishes on sensors/<name>)."""
+        return dict(zip(self.names, np.split(self.addresses, np.cumsum(self.sizes)[:-1])))
 
 
 @dataclass(frozen=True)
@@ -84,10 +89,12 @@ def _part(where: str, entry, model: mujoco.MjModel) -> ObservationPart:
         ids = [_id(model, mujoco.mjtObj.mjOBJ_SENSOR, f"{where}.sensors", n) for n in entry.sensors]
         addresses = np.concatenate([np.arange(model.sensor_adr[s], model.sensor_adr[s] + model.sensor_dim[s])
                                     for s in ids])
-        return ObservationPart("sensors", entry.sensors, "sensordata", addresses.astype(np.intp))
+        return ObservationPart("sensors", entry.sensors, "sensordata", addresses.astype(np.intp),
+                               tuple(int(model.sensor_dim[s]) for s in ids))
     ids = [_scalar_joint(f"{where}.joints", n, model) for n in entry.joints]
     table, source = (model.jnt_qposadr, "qpos") if entry.field == "position" else (model.jnt_dofadr, "qvel")
-    return ObservationPart(f"joints {entry.field}", entry.joints, source, np.array([table[j] for j in ids], np.intp))
+    return ObservationPart(f"joints {entry.field}", entry.joints, source, np.array([table[j] for j in ids], np.intp),
+                           (1,) * len(ids))
 
 
 def _scalar_joint(where: str, name: str, model: mujoco.MjModel) -> int:
