@@ -24,8 +24,8 @@ from trainer.evaluation import episode_returns, random_policy_return
 from trainer.gym_loop import train_gym
 
 TASK = Path(__file__).resolve().parents[1] / "examples" / "cart_pole" / "task.yaml"
-# Gains on (cart position, pole angle, their velocities) found by hand on 2026-12-17: 500 of 500
-# on seeds 0-4; what a learnt actor is measured against.
+# Gains on (cart position, pole angle, their velocities) found by hand on 2026-12-17: 499.5 of at
+# most 500 over seeds 0-9; what a learnt actor is measured against.
 LINEAR_GAINS = np.array([0.3, 3.0, 0.3, 0.5, 0.0, 0.0, 0.0])
 
 
