@@ -26,15 +26,18 @@ from ddpg_ros.ddpg.replay import ReplaySample
 
 
 class DDPGAgent:
-    def __init__(self, obs_dim: int, act_dim: int, config: DDPGConfig, seed: int = 0):
+    def __init__(self, obs_dim: int, act_dim: int, config: DDPGConfig, seed: int = 0,
+                 device: torch.device = torch.device("cpu")):
+        """`device`: where the networks and optimisers live (ddpg_ros.ddpg.device); they are made
+        on the CPU first, so that one seed gives the same initial weights on every device."""
         torch.manual_seed(seed)
-        self.obs_dim, self.act_dim, self.config = obs_dim, act_dim, config
-        self.actor = Actor(obs_dim, act_dim, config.network)
-        self.critic = Critic(obs_dim, act_dim, config.network)
+        self.obs_dim, self.act_dim, self.config, self.device = obs_dim, act_dim, config, device
+        self.actor = Actor(obs_dim, act_dim, config.network).to(device)
+        self.critic = Critic(obs_dim, act_dim, config.network).to(device)
         self.actor_target = copy.deepcopy(self.actor).eval()
         self.critic_target = copy.deepcopy(self.critic).eval()
         self.twin = config.algo == "td3"
-        self.critic2 = Critic(obs_dim, act_dim, config.network) if self.twin else None
+        self.critic2 = Critic(obs_dim, act_dim, config.network).to(device) if self.twin else None
         self.critic2_target = copy.deepcopy(self.critic2).eval() if self.twin else None
         critics = [m for m in (self.critic, self.critic2) if m is not None]
         targets = [m for m in (self.actor_target, self.critic_target, self.critic2_target) if m is not None]
@@ -54,8 +57,8 @@ class DDPGAgent:
         self.actor.eval()
         self.critic.train()
         self.updates = 0
-        self.last_critic_loss = torch.zeros(())
-        self.last_actor_loss = torch.zeros(())
+        self.last_critic_loss = torch.zeros((), device=device)
+        self.last_actor_loss = torch.zeros((), device=device)
 
         self.rng = np.random.default_rng(seed)
         self.noise_generator = torch.Generator().manual_seed(seed + 1)
@@ -107,7 +110,9 @@ class DDPGAgent:
         with torch.no_grad():
             next_action = self.actor_target(batch.next_obs)
             if self.twin:  # target policy smoothing, and the smaller of the two target critics
-                noise = torch.randn(next_action.shape, generator=self.noise_generator) * c.policy_noise
+                # Drawn on the CPU generator, so that a seed gives the same run on every device.
+                noise = torch.randn(next_action.shape, generator=self.noise_generator)
+                noise = noise.to(self.device) * c.policy_noise
                 next_action = (next_action + noise.clamp(-c.noise_clip, c.noise_clip)).clamp(-1.0, 1.0)
                 next_q = torch.minimum(self.critic_target(batch.next_obs, next_action),
                                        self.critic2_target(batch.next_obs, next_action))

@@ -193,14 +193,14 @@ def save_training(path: Path, agent, meta: PolicyMeta, progress: dict) -> None:
     _write(path, tensors, TRAINING_KIND, {**meta.to_dict(), **extra})
 
 
-def load_training(path: Path):
-    """(agent restored from the file, PolicyMeta, progress dict), or CheckpointError."""
+def load_training(path: Path, device: torch.device = torch.device("cpu")):
+    """(agent restored from the file onto `device`, PolicyMeta, progress dict), or CheckpointError."""
     from ddpg_ros.ddpg.agent import DDPGAgent
 
     path = Path(path)
     tensors, raw = _read(path, TRAINING_KIND)
     meta = PolicyMeta.from_dict(raw)
-    agent = DDPGAgent(meta.input_dim, meta.act_dim, meta.config)
+    agent = DDPGAgent(meta.input_dim, meta.act_dim, meta.config, device=device)
     for name, module in agent.modules().items():
         _load_module(module, tensors, f"{name}.", path)
     for name, opt in agent.optimizers().items():

@@ -64,19 +64,21 @@ class NumpyActor:
 
 
 class TorchActor:
-    """The fallback: the module itself, in its current mode, on a reused input tensor."""
+    """The fallback: the module itself, in its current mode, on a reused input tensor (copied to
+    the module's device where that is not the CPU: a learner on a GPU acts through it)."""
 
     backend = "torch"
 
     def __init__(self, actor: nn.Module, obs_dim: int):
         self.actor = actor
+        self.device = next(actor.parameters()).device
         self._obs = torch.zeros((1, obs_dim), dtype=torch.float32)
         self._obs_view = self._obs.numpy()[0]
 
     @torch.inference_mode()
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         self._obs_view[:] = obs
-        return self.actor(self._obs)[0].numpy().astype(np.float64)
+        return self.actor(self._obs.to(self.device))[0].cpu().numpy().astype(np.float64)
 
 
 def numpy_forward(actor: nn.Module, obs_dim: int) -> NumpyActor | TorchActor:

@@ -114,7 +114,7 @@ class ParameterNoise(ExplorationNoise):
         with torch.no_grad():
             target.load_state_dict(self.actor.state_dict())
             for p in perturbable_parameters(target):
-                p.add_(torch.randn(p.shape, generator=self.generator) * self.sigma)
+                p.add_(torch.randn(p.shape, generator=self.generator).to(p.device) * self.sigma)
 
     def reset(self) -> None:
         """New episode: draw a fresh perturbation of the current actor."""

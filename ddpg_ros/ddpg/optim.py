@@ -23,7 +23,7 @@ class FusedAdam:
         self.optimizer = torch.optim.Adam(self.params, lr=lr, weight_decay=weight_decay, fused=True)
         for p in self.params:  # the state torch would create lazily at its first step
             self.optimizer.state[p] = {
-                "step": torch.tensor(0.0, dtype=torch.float32),
+                "step": torch.tensor(0.0, dtype=torch.float32, device=p.device),  # the fused kernel's device
                 "exp_avg": torch.zeros_like(p, memory_format=torch.preserve_format),
                 "exp_avg_sq": torch.zeros_like(p, memory_format=torch.preserve_format),
             }

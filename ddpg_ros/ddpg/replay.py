@@ -25,7 +25,10 @@ class ReplaySample(NamedTuple):
 
 
 class ReplayBuffer:
-    def __init__(self, obs_dim: int, act_dim: int, capacity: int, batch_size: int, seed: int = 0):
+    def __init__(self, obs_dim: int, act_dim: int, capacity: int, batch_size: int, seed: int = 0,
+                 device: torch.device = torch.device("cpu")):
+        """`device`: where each sample goes (the learner's); the storage stays in host memory, where
+        the env's transitions are written without a copy."""
         if capacity < 1 or batch_size < 1:
             raise ValueError("capacity and batch_size must be positive")
         self.capacity = capacity
@@ -36,7 +39,14 @@ class ReplayBuffer:
         self.next_obs = torch.zeros((capacity, obs_dim), dtype=torch.float32)
         self.terminated = torch.zeros(capacity, dtype=torch.float32)
         self._views = [t.numpy() for t in (self.obs, self.actions, self.rewards, self.next_obs, self.terminated)]
-        self._batch = ReplaySample(*(torch.empty((batch_size, *t.shape[1:]), dtype=t.dtype) for t in self._storage))
+        on_host = device.type == "cpu"
+        # A GPU's sample is gathered into pinned host memory, then copied over. The copy waits for
+        # itself: the next sample() overwrites the same host tensors, which an asynchronous copy
+        # still in flight would read.
+        self._gathered = ReplaySample(*(torch.empty((batch_size, *t.shape[1:]), dtype=t.dtype, pin_memory=not on_host)
+                                        for t in self._storage))
+        self._batch = self._gathered if on_host else ReplaySample(*(torch.empty_like(t, device=device)
+                                                                    for t in self._gathered))
         self._index = torch.empty(batch_size, dtype=torch.int64)
         self._generator = torch.Generator().manual_seed(seed)
         self.position = 0
@@ -84,6 +94,9 @@ class ReplayBuffer:
         if self.size == 0:
             raise RuntimeError("cannot sample from an empty replay buffer")
         torch.randint(0, self.size, (self.batch_size,), generator=self._generator, out=self._index)
-        for source, out in zip(self._storage, self._batch):
+        for source, out in zip(self._storage, self._gathered):
             torch.index_select(source, 0, self._index, out=out)
+        if self._batch is not self._gathered:
+            for gathered, on_device in zip(self._gathered, self._batch):
+                on_device.copy_(gathered)
         return self._batch

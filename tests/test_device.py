@@ -1,0 +1,65 @@
+"""--device: the learner's torch device, checked before anything runs; on the CPU a run is the
+run it always was. (This machine has no GPU: the CUDA path runs where torch sees one.)"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from ddpg_ros.ddpg.agent import DDPGAgent
+from ddpg_ros.ddpg.config import make_config
+from ddpg_ros.ddpg.device import resolve_device
+from ddpg_ros.ddpg.replay import ReplayBuffer
+from ddpg_ros.errors import UserInputError
+
+HAS_CUDA = torch.cuda.is_available()
+
+
+def test_auto_is_cuda_where_torch_sees_one_and_the_cpu_otherwise():
+    assert resolve_device("auto") == torch.device("cuda" if HAS_CUDA else "cpu")
+    assert resolve_device("cpu") == torch.device("cpu")
+
+
+@pytest.mark.skipif(HAS_CUDA, reason="a CUDA device is there")
+def test_cuda_without_a_gpu_is_one_line_naming_the_torch_build():
+    with pytest.raises(UserInputError) as refused:
+        resolve_device("cuda")
+    message = str(refused.value)
+    assert "\n" not in message and message.startswith("--device cuda:") and torch.__version__ in message
+
+
+def test_an_unknown_device_is_refused():
+    with pytest.raises(UserInputError, match="give one of auto, cpu, cuda"):
+        resolve_device("tpu")
+
+
+def _updates(device: torch.device | None, steps: int = 20) -> dict[str, torch.Tensor]:
+    """The actor's weights after `steps` TD3 updates on `device` (None: the classes' default)."""
+    config = make_config("modern", algo="td3", batch_size=32)
+    on = {} if device is None else {"device": device}
+    agent = DDPGAgent(3, 1, config, seed=4, **on)
+    replay = ReplayBuffer(3, 1, 500, config.batch_size, seed=4, **on)
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        replay.add(rng.normal(size=3), rng.uniform(-1, 1, 1), float(rng.normal()), rng.normal(size=3), False)
+    for _ in range(steps):
+        agent.update(replay.sample())
+    return {k: v.detach().cpu() for k, v in agent.actor.state_dict().items()}
+
+
+def test_a_cpu_learner_given_the_device_is_the_default_learner():
+    """TD3 (its smoothing noise is drawn on the generator the device must not change) on the CPU."""
+    default = DDPGAgent(3, 1, make_config("modern"), seed=4)
+    assert default.device == torch.device("cpu") and next(default.actor.parameters()).device.type == "cpu"
+    explicit, default_weights = _updates(torch.device("cpu")), _updates(None)
+    assert all(torch.equal(explicit[k], default_weights[k]) for k in explicit)
+    assert not all(torch.equal(explicit[k], _updates(None, steps=0)[k]) for k in explicit)  # 20 updates moved it
+
+
+@pytest.mark.skipif(not HAS_CUDA, reason="no CUDA device on this machine")
+def test_a_cuda_learner_starts_from_the_cpu_weights_and_learns_alike():
+    on_gpu, on_cpu = _updates(torch.device("cuda"), steps=0), _updates(torch.device("cpu"), steps=0)
+    assert all(torch.equal(on_gpu[k], on_cpu[k]) for k in on_cpu)  # one seed, one initial actor
+    trained_gpu, trained_cpu = _updates(torch.device("cuda")), _updates(torch.device("cpu"))
+    assert all(torch.allclose(trained_gpu[k], trained_cpu[k], atol=1e-4) for k in trained_cpu)
