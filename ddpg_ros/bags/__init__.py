@@ -19,7 +19,7 @@ Incrementally, as a recorder splits files (for `trainer bags --watch`)::
     rest = ingestor.close()        # settle what waited; ingestor.stats has the totals
 """
 
-from .ingest import BagIngestor, IngestStats, StreamInfo, has_bag_data, load_transitions
+from .ingest import BagIngestor, IngestStats, StreamInfo, has_bag_data, load_transitions, loop_summaries
 from .msgdef import ACTION_TYPE, OBSERVATION_TYPE, full_definition_text, rosbags_typestore
 from .offered_qos import QosProfile
 from .transitions import JoinStats, Transitions
@@ -39,5 +39,6 @@ __all__ = [
     "full_definition_text",
     "has_bag_data",
     "load_transitions",
+    "loop_summaries",
     "rosbags_typestore",
 ]

@@ -7,6 +7,11 @@ returns only the new transitions. Episode tails whose next observation has not b
 recorded yet are held back and joined by a later poll. `poll(final=True)` (or `close()`)
 settles everything and counts what never got joined.
 
+Each loop is joined on its own: the observations on `<ns>/observation` with the actions on
+`<ns>/action` of the same bag only (a recorder with namespaces:=['/robot1', '/robot2'] writes
+two loops whose (episode, step) keys are the same numbers); `loop_summaries` gives each
+loop's transitions and losses.
+
 Nothing here raises on bad input: unreadable, truncated or foreign files and chunks are
 skipped with a logged warning and a line in `IngestStats.problems`, and everything valid
 around them is kept.
@@ -16,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -47,6 +53,7 @@ class StreamInfo:
     actions: int = 0
     transitions: int = 0
     skipped: str = ""  # why its transitions were not returned, if so
+    join: JoinStats = field(default_factory=JoinStats)  # its own share of IngestStats.join
 
 
 @dataclass
@@ -73,12 +80,8 @@ class IngestStats:
             f"{len(self.files_read)} files read, {len(self.files_skipped)} skipped; "
             f"{self.chunks_read} chunks read, {self.chunks_skipped} skipped",
             f"{self.observations} observations, {self.actions} actions, {self.malformed_messages} malformed messages",
-            f"{j.transitions} transitions; episodes: {j.episodes_terminated} terminated, {j.episodes_truncated} truncated, "
-            f"{j.open_episode_tails} open at the end",
-            f"losses: {j.dropped_observations} dropped observations, {j.observations_without_action} observations "
-            f"without action, {j.fallback_steps} steps the sim's fallback drove, "
-            f"{j.actions_without_observation} actions without observation, "
-            f"{j.duplicate_observations + j.duplicate_actions} duplicates",
+            j.outcome(),
+            j.losses(),
         ]
         for info in self.streams.values():
             lines.append(
@@ -241,6 +244,7 @@ class BagIngestor:
             stream.pending_observations = result.pending_observations
             stream.pending_actions = result.pending_actions
             self.stats.join.add(result.stats)
+            info.join.add(result.stats)
             if not len(result.transitions):
                 continue
             obs_dim, act_dim = result.transitions.obs.shape[1], result.transitions.actions.shape[1]
@@ -250,12 +254,23 @@ class BagIngestor:
                 info.skipped = f"dims ({obs_dim}, {act_dim}) differ from the first stream's ({self.obs_dim}, {self.act_dim})"
                 self._problem(f"{info.bag} {info.namespace or '/'}: {info.skipped}; its transitions are skipped")
                 self.stats.join.transitions -= len(result.transitions)
+                info.join.transitions -= len(result.transitions)
                 continue
             info.transitions += len(result.transitions)
             parts.append(result.transitions)
         if not parts:
             return Transitions.empty(self.obs_dim or 0, self.act_dim or 0)
         return Transitions.concatenate(parts)
+
+
+def loop_summaries(streams: dict[str, StreamInfo]) -> list[str]:
+    """One line per loop (a namespace: its observations joined with its own actions only), over
+    every bag it was recorded into: its transitions, episodes and losses."""
+    loops: dict[str, JoinStats] = {}
+    for info in streams.values():
+        loops.setdefault(info.namespace or "/", JoinStats()).add(info.join)
+    order = sorted(loops, key=lambda ns: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", ns)])
+    return [f"loop {ns}: {loops[ns].outcome()}; {loops[ns].losses()}" for ns in order]  # /robot2 before /robot10
 
 
 def has_bag_data(path: str | os.PathLike[str]) -> bool:

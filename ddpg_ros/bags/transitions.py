@@ -124,6 +124,16 @@ class JoinStats:
         for f in fields(self):
             setattr(self, f.name, getattr(self, f.name) + getattr(other, f.name))
 
+    def outcome(self) -> str:
+        return (f"{self.transitions} transitions; episodes: {self.episodes_terminated} terminated, "
+                f"{self.episodes_truncated} truncated, {self.open_episode_tails} open at the end")
+
+    def losses(self) -> str:
+        return (f"losses: {self.dropped_observations} dropped observations, {self.observations_without_action} "
+                f"observations without action, {self.fallback_steps} steps the sim's fallback drove, "
+                f"{self.actions_without_observation} actions without observation, "
+                f"{self.duplicate_observations + self.duplicate_actions} duplicates")
+
 
 @dataclass
 class JoinResult:
@@ -164,6 +174,7 @@ class _Links:
     action_index: np.ndarray  # row of the answering action (valid where has_action)
     has_action: np.ndarray
     next_by_fallback: np.ndarray  # the next observation came from the sim's fallback action
+    later_in_episode: np.ndarray  # a later step of its episode is here (without a next, it sits before a gap)
 
     @property
     def makes_transition(self) -> np.ndarray:
@@ -219,6 +230,8 @@ def _link(obs: ObservationTable, obs_keys: np.ndarray, act_keys: np.ndarray) -> 
     next_index, has_next = _lookup(obs_keys, obs_keys + np.uint64(1))
     has_next &= obs.step != np.uint32(0xFFFFFFFF)  # the key + 1 would be step 0 of the next episode
     action_index, has_action = _lookup(act_keys, obs_keys)
+    later_in_episode = np.zeros(len(obs), dtype=bool)
+    later_in_episode[:-1] = obs.episode[1:] == obs.episode[:-1]  # rows are sorted by (episode, step)
     return _Links(
         ends=obs.terminated | obs.truncated,
         next_index=next_index,
@@ -226,6 +239,7 @@ def _link(obs: ObservationTable, obs_keys: np.ndarray, act_keys: np.ndarray) -> 
         action_index=action_index,
         has_action=has_action,
         next_by_fallback=has_next & obs.fallback_action[next_index],
+        later_in_episode=later_in_episode,
     )
 
 
@@ -241,11 +255,14 @@ def _pending_observations(obs: ObservationTable, links: _Links, still_open_above
 
     Only episode tails wait: a row whose successor is here but whose action is not is settled
     as unanswered (the recorder writes an action before the observation it causes, so a
-    later chunk would hardly bring it), which keeps every row joined at most once.
+    later chunk would hardly bring it), and a row before a gap (a later step is here) as
+    dropped, which keeps every row joined at most once. Held, the row before a gap was
+    counted an open tail at the end (its later steps settled without it).
     """
     if still_open_above is None:
         return np.zeros(len(obs), dtype=bool)
-    return ~links.ends & ~links.has_next & (obs.episode.astype(np.int64) > still_open_above)
+    tail = ~links.ends & ~links.has_next & ~links.later_in_episode
+    return tail & (obs.episode.astype(np.int64) > still_open_above)
 
 
 def _count_observation_outcomes(obs: ObservationTable, links: _Links, settled: np.ndarray, stats: JoinStats) -> None:
@@ -258,12 +275,10 @@ def _count_observation_outcomes(obs: ObservationTable, links: _Links, settled: n
     stats.observations_without_action = int(unanswered.sum())
     stats.fallback_steps = int((~ends & links.next_by_fallback & settled).sum())
     # A row with no successor but a later step in its episode sits before a gap of dropped steps.
-    same_episode_later = np.zeros(len(obs), dtype=bool)
-    same_episode_later[:-1] = obs.episode[1:] == obs.episode[:-1]
-    before_gap = ~ends & ~has_next & same_episode_later & settled
+    before_gap = ~ends & ~has_next & links.later_in_episode & settled
     gap_sizes = obs.step[1:][before_gap[:-1]].astype(np.int64) - obs.step[:-1][before_gap[:-1]] - 1
     stats.dropped_observations = int(gap_sizes.sum())
-    stats.open_episode_tails = int((~ends & ~has_next & ~same_episode_later & settled).sum())
+    stats.open_episode_tails = int((~ends & ~has_next & ~links.later_in_episode & settled).sum())
 
 
 def _transitions_made(obs: ObservationTable, act: ActionTable, links: _Links) -> Transitions:

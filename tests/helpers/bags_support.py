@@ -3,7 +3,8 @@ and a synthetic control loop to record.
 
 The loop is deterministic so expected transitions can be computed independently: in
 episode e, observation t has values obs_value(e, t), reward reward_value(e, t) (0 at t = 0),
-and the action answering it act_value(e, t).
+and the action answering it act_value(e, t). Loops of one fleet (`loop` k) have the same keys
+and other values: each value says which loop it belongs to (loop_of).
 """
 
 from __future__ import annotations
@@ -26,39 +27,48 @@ ACT_DIM = 2
 typestore = functools.lru_cache(maxsize=1)(rosbags_typestore)  # one per test session
 
 
-def obs_value(e: int, t: int, dim: int = OBS_DIM) -> np.ndarray:
-    return (np.arange(dim, dtype=np.float32) + 1000.0 * e + t).astype(np.float32)
+LOOP_STRIDE = 100_000.0  # observation values of loop k are k * this + ...: episodes < 100, steps < 1000
+ACTION_LOOP_STRIDE = 100.0  # and its actions k * this + ... (> the actions' own spread for e < 50)
 
 
-def act_value(e: int, t: int, dim: int = ACT_DIM) -> np.ndarray:
-    return (np.arange(dim, dtype=np.float32) * 0.5 - e - 0.01 * t).astype(np.float32)
+def obs_value(e: int, t: int, dim: int = OBS_DIM, loop: int = 0) -> np.ndarray:
+    return (np.arange(dim, dtype=np.float32) + LOOP_STRIDE * loop + 1000.0 * e + t).astype(np.float32)
 
 
-def reward_value(e: int, t: int) -> float:
-    return 0.0 if t == 0 else float(np.float32(-0.25 * t - e))
+def act_value(e: int, t: int, dim: int = ACT_DIM, loop: int = 0) -> np.ndarray:
+    return (np.arange(dim, dtype=np.float32) * 0.5 + ACTION_LOOP_STRIDE * loop - e - 0.01 * t).astype(np.float32)
+
+
+def reward_value(e: int, t: int, loop: int = 0) -> float:
+    return 0.0 if t == 0 else float(np.float32(-0.25 * t - e - 1000.0 * loop))
+
+
+def loop_of(observation: np.ndarray) -> int:
+    """The loop an observation of obs_value belongs to."""
+    return int(observation[0] // LOOP_STRIDE)
 
 
 def obs_cdr(e: int, t: int, *, terminated=False, truncated=False, fallback_action=False, dim: int = OBS_DIM,
-            frame_id="Synthetic-v0", values: np.ndarray | None = None) -> bytes:
+            frame_id="Synthetic-v0", values: np.ndarray | None = None, loop: int = 0) -> bytes:
     store = typestore()
     header = store.types["std_msgs/msg/Header"](
         stamp=store.types["builtin_interfaces/msg/Time"](sec=e, nanosec=t), frame_id=frame_id
     )
     msg = store.types[OBS](
-        header=header, episode=e, step=t, observation=obs_value(e, t, dim) if values is None else values,
-        reward=np.float32(reward_value(e, t)),
+        header=header, episode=e, step=t, observation=obs_value(e, t, dim, loop) if values is None else values,
+        reward=np.float32(reward_value(e, t, loop)),
         terminated=terminated, truncated=truncated, fallback_action=fallback_action,
     )
     return bytes(store.serialize_cdr(msg, OBS))
 
 
-def act_cdr(e: int, t: int, *, dim: int = ACT_DIM, version: int = 7) -> bytes:
+def act_cdr(e: int, t: int, *, dim: int = ACT_DIM, version: int = 7, loop: int = 0) -> bytes:
     store = typestore()
     header = store.types["std_msgs/msg/Header"](
         stamp=store.types["builtin_interfaces/msg/Time"](sec=e, nanosec=t), frame_id=""
     )
     msg = store.types[ACT](
-        header=header, episode=e, step=t, action=act_value(e, t, dim), policy_version=version, exploratory=True
+        header=header, episode=e, step=t, action=act_value(e, t, dim, loop), policy_version=version, exploratory=True
     )
     return bytes(store.serialize_cdr(msg, ACT))
 
@@ -88,7 +98,10 @@ def make_loop(
     period_ns: int = 1_000_000,
     dim: int = OBS_DIM,
     act_dim: int = ACT_DIM,
+    loop_index: int = 0,
 ) -> Loop:
+    """`loop_index`: which loop of a fleet this is (its values, not its keys: every loop counts
+    episodes and steps from 0)."""
     loop = Loop()
     now = start_ns
     for e, ep in enumerate(episodes):
@@ -97,12 +110,13 @@ def make_loop(
             terminated = last and ep.end == "terminated"
             truncated = last and ep.end == "truncated"
             if (e, t) not in drop_obs:
-                data = obs_cdr(e, t, terminated=terminated, truncated=truncated, fallback_action=(e, t) in fallback, dim=dim)
+                data = obs_cdr(e, t, terminated=terminated, truncated=truncated, fallback_action=(e, t) in fallback, dim=dim,
+                               loop=loop_index)
                 loop.messages.append((f"{namespace}/observation", OBS, data, now))
             now += period_ns // 2
             if not last:
                 if (e, t) not in drop_act:
-                    loop.messages.append((f"{namespace}/action", ACT, act_cdr(e, t, dim=act_dim), now))
+                    loop.messages.append((f"{namespace}/action", ACT, act_cdr(e, t, dim=act_dim, loop=loop_index), now))
                 if not {(e, t), (e, t + 1)} & drop_obs and (e, t) not in drop_act and (e, t + 1) not in fallback:
                     loop.expected.append((e, t))
             now += period_ns - period_ns // 2
