@@ -6,7 +6,13 @@
 It subscribes with raw=True (the CDR bytes as they arrived; nothing is decoded) to
 `observation` and `action` (relative names, so a namespace or a remap moves them with the
 loop) and to every topic named in the `topics` parameter, and hands each message to
-ddpg_ros.bags.BagWriter (rclpy-free) with its receive time.
+ddpg_ros.bags.BagWriter (rclpy-free) with its receive time (MCAP log_time) and, where the
+SingleThreadedExecutor runs, the time its publisher sent it (the middleware's source
+timestamp, MCAP publish_time, as rosbag2 records it). The receive times of different topics
+are taken in the order the executor serves them, not the order they were sent: in the lockstep
+cart-pole loop of tests/test_task_robot_logs.py, 135 of 401 commands had another joint_states
+or gyro logged before them than the one sent before them; `trainer bags --interface` orders a
+robot's topics by the send times.
 
 Losing nothing: every subscription is reliable with a deep keep-last queue (qos_depth,
 default 10000: ten seconds of a 1 kHz topic), which the loop's reliable publishers (depth
@@ -26,9 +32,10 @@ the queues, and the bag is closed (.mcap summary and final metadata.yaml). A tim
 the chunk in progress every `flush_period` seconds, so a SIGKILL loses at most that much.
 One thread runs everything (the writer is not thread-safe): rclpy's C++ EventsExecutor
 (rclpy.experimental; it takes far less CPU than the Python executor at the loop's rates:
-benchmarks/recorder_stress.py, figures in docs/benchmarks.md), or the SingleThreadedExecutor
-when extra topics are to be discovered (the EventsExecutor does not see subscriptions made
-after it started) or with DDPG_ROS_RECORDER_EXECUTOR=single.
+benchmarks/recorder_stress.py, figures in docs/benchmarks.md) for the loop's topics, or the
+SingleThreadedExecutor when extra topics are named (the EventsExecutor does not see
+subscriptions made after it started, nor passes a callback the message info) or with
+DDPG_ROS_RECORDER_EXECUTOR=single.
 
 Exit codes: 0 after a stop by signal, 2 for a parameter or output path it cannot use.
 """
@@ -82,6 +89,7 @@ class Recorder(Node):
         except Exception as exc:  # rclpy raises its own InvalidTopicNameException types
             raise ConfigError(f"bad topic name in {wanted}: {exc}") from exc
         self.path = Path(self.params.output or default_bag_name()).expanduser()
+        self.events = uses_events_executor(loop_only=all(given in LOOP_TOPICS for given in self.topics.values()))
         self.writer = self._open_writer()
 
         self.use_sim_time = self.get_parameter("use_sim_time").value
@@ -207,13 +215,15 @@ class Recorder(Node):
         counts = self.counts
         now = self._now
 
-        def on_message(data: bytes) -> None:
+        def record(data: bytes, sent_ns: int | None) -> None:
             if topic not in self.declared:
                 self._declare(topic, type_name)
-            write(topic, type_name, data, now())
+            write(topic, type_name, data, now(), sent_ns)
             counts[topic] += 1
 
-        return on_message
+        if self.events:  # it calls back with the message only
+            return lambda data: record(data, None)
+        return lambda data, info: record(data, info["source_timestamp"] or None)  # 0: the middleware has none
 
     # --- running -------------------------------------------------------------------
     def statistics(self) -> dict:
@@ -224,9 +234,7 @@ class Recorder(Node):
     def run(self, stop) -> None:
         """Record until `stop` (a StopSignal), then take what the queues still hold: a signal
         only ends the spin."""
-        # The EventsExecutor takes a node's entities when the node is added and does not see
-        # later ones, so extra topics (subscribed to once their publishers appear) need the other.
-        executor = make_executor(self.context, events=len(self.subscriptions_) == len(self.topics))
+        executor = make_executor(self.context, events=self.events)
         executor.add_node(self)
         while not stop:
             executor.spin_once(timeout_sec=0.1)
@@ -240,16 +248,26 @@ class Recorder(Node):
             atomic_write_text(self.params.stats_file, json.dumps(s, indent=2))
 
 
-def make_executor(context, events: bool = True):
-    """rclpy's C++ EventsExecutor where this rclpy has it (a fraction of the Python executor's
-    overhead per message; still one thread), else the SingleThreadedExecutor."""
-    if events and os.environ.get("DDPG_ROS_RECORDER_EXECUTOR", "events") == "events":
-        try:
-            from rclpy.experimental import EventsExecutor
+def uses_events_executor(loop_only: bool) -> bool:
+    """Whether the recorder runs rclpy's C++ EventsExecutor (a fraction of the Python executor's
+    overhead per message; still one thread): for the loop's topics alone, where this rclpy has it.
+    It takes a node's entities when the node is added and does not see later ones (extra topics
+    are subscribed to once their publishers appear), and it fails on a callback that takes the
+    message info (SystemError: null argument to internal routine, rclpy 7.1)."""
+    if not loop_only or os.environ.get("DDPG_ROS_RECORDER_EXECUTOR", "events") != "events":
+        return False
+    try:
+        from rclpy.experimental import EventsExecutor  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
-            return EventsExecutor(context=context)
-        except ImportError:
-            pass
+
+def make_executor(context, events: bool):
+    if events:
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor(context=context)
     return SingleThreadedExecutor(context=context)
 
 

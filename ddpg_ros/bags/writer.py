@@ -174,8 +174,10 @@ class BagWriter:
 
     # -- writing ----------------------------------------------------------------------------
 
-    def write(self, topic: str, type_name: str, data: bytes | memoryview, timestamp_ns: int) -> None:
-        """Appends one serialized (CDR) message received at `timestamp_ns`."""
+    def write(self, topic: str, type_name: str, data: bytes | memoryview, timestamp_ns: int,
+              sent_ns: int | None = None) -> None:
+        """Appends one serialized (CDR) message received at `timestamp_ns` (MCAP log_time), sent by its
+        publisher at `sent_ns` (publish_time, rosbag2's send_timestamp; the receive time where None)."""
         if self._closed:
             raise BagWriterError("bag writer is closed")
         entry = self._topics.get(topic)
@@ -187,7 +189,8 @@ class BagWriter:
             file = self._start_next_file()
         stream_before = file.stream.tell()
         file.mcap.add_message(
-            channel_id=file.channel_ids[topic], log_time=timestamp_ns, data=data, publish_time=timestamp_ns
+            channel_id=file.channel_ids[topic], log_time=timestamp_ns, data=data,
+            publish_time=timestamp_ns if sent_ns is None else sent_ns,
         )
         entry.info.message_count += 1
         file.message_count += 1
