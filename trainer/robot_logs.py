@@ -8,6 +8,10 @@ pause longer than `episode_gap_s`, and at each message of `episode_topic`; nothi
 end. The reward comes from the user's function (trainer.rewards) or is the newest
 std_msgs/Float64 or Float32 on `reward_topic` logged between the two commands.
 
+A topic name without a leading slash (as `trainer interface` writes them: joint_states) is
+the bag's /joint_states: a bag holds names resolved, and a relative name resolves so for a
+node in the root namespace, as policy_node runs with that interface file unless remapped.
+
 Bad messages inside good data (a missing joint, NaN, a wrong size, one that does not
 deserialize) are skipped and counted by reason; a bag without a topic the interface needs, or
 a reward that fails, is a UserInputError before anything is written.
@@ -70,6 +74,11 @@ class _Step:
     action: np.ndarray
 
 
+def _bag_topic(name: str) -> str:
+    """The name a bag records `name` under: resolved as in the root namespace."""
+    return name if name.startswith("/") else "/" + name
+
+
 def _log_messages(paths: list[Path], topics: set[str], stats: RobotLogStats):
     """(log time ns, topic, type name, CDR bytes) of `topics` from every file, in log-time order."""
     def one_file(path: Path):
@@ -126,11 +135,13 @@ class RobotLogIngestor:
         from rclpy.serialization import deserialize_message  # lazy: only a robot's log needs ROS installed
 
         wanted = self._topics()
+        as_given = {_bag_topic(t): t for t in wanted}  # the bag's names -> the interface's and options'
         classes: dict[str, type] = {}
         composer = Composer(self.interface)
         steps: list[_Step | None] = []
         rewards_at: list[tuple[int, float]] = []
-        for time_ns, topic, type_name, data in _log_messages(self.paths, set(wanted), self.stats):
+        for time_ns, recorded, type_name, data in _log_messages(self.paths, set(as_given), self.stats):
+            topic = as_given[recorded]
             self.stats.messages[topic] += 1
             if topic == self.options.episode_topic:
                 steps.append(None)
