@@ -1,12 +1,17 @@
 """`trainer bags BAG... --interface FILE.yaml`: transitions from a robot's log of standard topics.
 
 At each recorded command (the interface's action topic) the observation is composed from the
-newest message of each input topic logged before it (ddpg_ros.ros.standard_messages, as
+newest message of each input topic sent before it (ddpg_ros.ros.standard_messages, as
 policy_node composes it live, max_age included), the action is read from the command, and the
-next observation is the one composed at the next command. An episode ends where the commands
-pause longer than `episode_gap_s`, and at each message of `episode_topic`; nothing crosses the
-end. The reward comes from the user's function (trainer.rewards) or is the newest
-std_msgs/Float64 or Float32 on `reward_topic` logged between the two commands.
+next observation is the one composed at the next command. A message's send time is its MCAP
+publish_time (rosbag2's send_timestamp; the project's recorder writes the middleware's source
+timestamp), or its log time where the writer recorded none: the log times of different topics
+are when the recorder's executor served each (in tests/test_task_robot_logs.py's lockstep loop,
+186 of 399 transitions composed in log-time order joined states the sim never had or steps
+apart). An episode ends where the commands pause longer than `episode_gap_s`, and at each
+message of `episode_topic`; nothing crosses the end. The reward comes from the user's function
+(trainer.rewards) or is the newest std_msgs/Float64 or Float32 on `reward_topic` sent between
+the two commands.
 
 A topic name without a leading slash (as `trainer interface` writes them: joint_states) is
 the bag's /joint_states: a bag holds names resolved, and a relative name resolves so for a
@@ -41,6 +46,9 @@ logger = logging.getLogger("ddpg_ros.bags")
 REWARD_TYPES = ("std_msgs/msg/Float64", "std_msgs/msg/Float32")
 NO_REWARD = "no_reward"          # no reward message between two commands
 UNDECODABLE = "undecodable"      # the bytes did not deserialize as the channel's type
+# Only a message logged after one sent this long after it comes out of place: the recorder's queues
+# hold 10 s of a 1 kHz topic (qos_depth 10000), and a message that waited longer would be dropped.
+REORDER_WINDOW_NS = 10 * 10**9
 
 
 @dataclass
@@ -79,14 +87,30 @@ def _bag_topic(name: str) -> str:
     return name if name.startswith("/") else "/" + name
 
 
+def _in_send_order(messages, window_ns: int = REORDER_WINDOW_NS):
+    """`messages` (send time first) read in log-time order, in send-time order: each is let out once
+    a message sent `window_ns` after it has been read (ties keep their log order)."""
+    waiting: list = []
+    newest_sent = 0
+    for n, message in enumerate(messages):
+        heapq.heappush(waiting, (message[0], n, message))
+        newest_sent = max(newest_sent, message[0])
+        while waiting[0][0] < newest_sent - window_ns:
+            yield heapq.heappop(waiting)[2]
+    while waiting:
+        yield heapq.heappop(waiting)[2]
+
+
 def _log_messages(paths: list[Path], topics: set[str], stats: RobotLogStats):
-    """(log time ns, topic, type name, CDR bytes) of `topics` from every file, in log-time order."""
+    """(send time ns, log time ns, topic, type name, CDR bytes) of `topics` from every file, in
+    send-time order."""
     def one_file(path: Path):
         try:
             with open(path, "rb") as stream:
                 reader = make_reader(stream)
                 for schema, channel, message in reader.iter_messages(topics=sorted(topics), log_time_order=True):
-                    yield message.log_time, channel.topic, schema.name if schema else "", message.data
+                    yield (message.publish_time or message.log_time, message.log_time, channel.topic,
+                           schema.name if schema else "", message.data)
         except Exception as exc:  # mcap raises its own types for truncated or corrupt files
             stats.problems.append(f"{path}: unreadable after this point ({type(exc).__name__}: {exc}); "
                                   "what came before is kept")
@@ -97,7 +121,7 @@ def _log_messages(paths: list[Path], topics: set[str], stats: RobotLogStats):
         stats.problems.extend(notes)
         files.extend(found)
     stats.files_read.extend(map(str, files))
-    return heapq.merge(*(one_file(f) for f in files), key=lambda item: item[0])
+    return _in_send_order(heapq.merge(*(one_file(f) for f in files), key=lambda item: item[1]))
 
 
 class RobotLogIngestor:
@@ -140,7 +164,7 @@ class RobotLogIngestor:
         composer = Composer(self.interface)
         steps: list[_Step | None] = []
         rewards_at: list[tuple[int, float]] = []
-        for time_ns, recorded, type_name, data in _log_messages(self.paths, set(as_given), self.stats):
+        for time_ns, _, recorded, type_name, data in _log_messages(self.paths, set(as_given), self.stats):
             topic = as_given[recorded]
             self.stats.messages[topic] += 1
             if topic == self.options.episode_topic:
