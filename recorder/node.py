@@ -14,6 +14,10 @@ cart-pole loop of tests/test_task_robot_logs.py, 135 of 401 commands had another
 or gyro logged before them than the one sent before them; `trainer bags --interface` orders a
 robot's topics by the send times.
 
+Several loops into one bag (a fleet): `-p namespaces:="['/robot1', '/robot2']"` records
+`<ns>/observation` and `<ns>/action` of each namespace in place of the node's own; the
+bag's readers (ddpg_ros.bags) join each loop's observations with its own actions only.
+
 Losing nothing: every subscription is reliable with a deep keep-last queue (qos_depth,
 default 10000: ten seconds of a 1 kHz topic), which the loop's reliable publishers (depth
 10000) back up. Where publishers already exist their offered QoS decides (best effort if any
@@ -22,8 +26,8 @@ all offer it); the extra topics are subscribed to once a publisher appears, as r
 The loop's topics are subscribed to at once with the loop's publisher QoS (volatile: a
 late joiner gets current data, not a replay). To have the first message, start the sim with
 wait_for_recorder: the recorder reports on /diagnostics (`<node>: recording`, loop_matched)
-once every loop topic has a matched publisher, and the sim waits for that (nodes that start
-together can take seconds to match: docs/benchmarks.md).
+once every loop topic, of every loop it records, has a matched publisher, and the sim waits
+for that (nodes that start together can take seconds to match: docs/benchmarks.md).
 What the publishers offered is written into the bag (metadata.yaml and the MCAP channel),
 taken from the graph when a topic's first message arrives.
 
@@ -69,6 +73,14 @@ from recorder.subscriptions import subscription_qos
 LOOP_TOPICS = {names.OBSERVATION: OBSERVATION_TYPE, names.ACTION: ACTION_TYPE}
 
 
+def loop_topics(namespaces: list[str]) -> dict[str, str]:
+    """The loop topics of these namespaces (none: the node's own, relative) -> their message types."""
+    if not namespaces:
+        return dict(LOOP_TOPICS)
+    return {f"{namespace.rstrip('/')}/{topic}": type_name
+            for namespace in namespaces for topic, type_name in LOOP_TOPICS.items()}
+
+
 def default_bag_name() -> str:
     """rosbag2's default: rosbag2_YYYY_MM_DD-HH_MM_SS."""
     return datetime.now().strftime("rosbag2_%Y_%m_%d-%H_%M_%S")
@@ -80,16 +92,9 @@ class Recorder(Node):
     def __init__(self):
         super().__init__("recorder")
         self.params = NodeParameters(self, RecorderParameters).current  # all read-only: a bag is set up once
-        wanted = ([names.OBSERVATION, names.ACTION] if self.params.record_loop else []) + \
-            [t for t in self.params.topics or [] if t]
-        if not wanted:
-            raise ConfigError("nothing to record: record_loop is false and 'topics' is empty")
-        try:
-            self.topics = {self.resolve_topic_name(t): t for t in wanted}  # resolved -> as given
-        except Exception as exc:  # rclpy raises its own InvalidTopicNameException types
-            raise ConfigError(f"bad topic name in {wanted}: {exc}") from exc
+        self.topics, self.loop_types = self._topics_to_record()
         self.path = Path(self.params.output or default_bag_name()).expanduser()
-        self.events = uses_events_executor(loop_only=all(given in LOOP_TOPICS for given in self.topics.values()))
+        self.events = uses_events_executor(loop_only=len(self.loop_types) == len(self.topics))
         self.writer = self._open_writer()
 
         self.use_sim_time = self.get_parameter("use_sim_time").value
@@ -101,10 +106,9 @@ class Recorder(Node):
         self.lost: Counter[str] = Counter()
         self.matched: Counter[str] = Counter()  # publishers matched per topic, as last reported
 
-        for resolved, given in self.topics.items():
-            if given in LOOP_TOPICS:
-                # The loop's topics are known: subscribe now, so the first message is not missed.
-                self._subscribe(resolved, LOOP_TOPICS[given], expected=loop_qos.STREAM_PUBLISHER)
+        for topic, type_name in self.loop_types.items():
+            # The loop's topics are known: subscribe now, so the first message is not missed.
+            self._subscribe(topic, type_name, expected=loop_qos.STREAM_PUBLISHER)
         self.create_timer(self.params.flush_period, self.writer.flush)
         # The matched event alone is not enough: under load a match was seen to raise no event
         # (the sim listed this recorder as a subscriber, the recorder never logged the match).
@@ -118,6 +122,22 @@ class Recorder(Node):
             f"recording {sorted(self.topics)} into {self.path} (compression {self.params.compression}, split at "
             f"{self.params.max_file_size or '-'} bytes / {self.params.max_file_duration or '-'} s, "
             f"flush every {self.params.flush_period} s)")
+
+    def _topics_to_record(self) -> tuple[list[str], dict[str, str]]:
+        """(every topic to record, resolved; the loop topics among them -> their message types)."""
+        namespaces = self.params.namespaces or []
+        if namespaces and not self.params.record_loop:
+            raise ConfigError(f"namespaces {namespaces} are loops to record, and record_loop is false")
+        loop = loop_topics(namespaces)
+        wanted = (list(loop) if self.params.record_loop else []) + [t for t in self.params.topics or [] if t]
+        if not wanted:
+            raise ConfigError("nothing to record: record_loop is false and 'topics' is empty")
+        try:
+            resolved = {self.resolve_topic_name(t): t for t in wanted}  # resolved -> as given
+        except Exception as exc:  # rclpy raises its own InvalidTopicNameException types
+            raise ConfigError(f"bad topic name in {wanted}: {exc}") from exc
+        known = {**LOOP_TOPICS, **loop}  # 'observation' among the extra topics is a loop topic too
+        return list(resolved), {topic: known[given] for topic, given in resolved.items() if given in known}
 
     def _open_writer(self) -> BagWriter:
         try:
@@ -162,9 +182,9 @@ class Recorder(Node):
         self._publish_diagnostics()  # at once: a sim may be waiting for loop_matched
 
     def _publish_diagnostics(self) -> None:
-        loop_topics = [t for t, given in self.topics.items() if given in LOOP_TOPICS]
-        unmatched = [t for t in loop_topics if self.matched[t] == 0]
-        values = {diagnostics.LOOP_MATCHED: str(bool(loop_topics) and not unmatched).lower(), "bag": str(self.path)}
+        unmatched = [t for t in self.loop_types if self.matched[t] == 0]
+        values = {diagnostics.LOOP_MATCHED: str(bool(self.loop_types) and not unmatched).lower(),
+                  "bag": str(self.path)}
         for topic in self.topics:
             values[f"{topic} publishers"] = self.matched[topic]
             values[f"{topic} messages"] = self.counts[topic]

@@ -6,6 +6,7 @@ Each test takes its own ROS domain (the `ros` fixture's), with localhost-only di
 
 from __future__ import annotations
 
+import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,44 +35,111 @@ class RecordedLoop:
     recorder_log: str
 
 
+@dataclass
+class LoopProcesses:
+    """One loop's sim_node and policy_node, their logs and stats files in `folder`."""
+
+    namespace: str | None
+    folder: Path
+    sim: NodeProcess
+    policy: NodeProcess | None = None
+    killed: bool = False
+
+    def stats(self, node: str) -> dict:
+        return read_json(self.folder / f"{node}{file_suffix(self.namespace)}.json")
+
+    def kill(self) -> None:
+        """SIGKILL both, as a robot that loses power: nothing is closed or flushed."""
+        self.killed = True
+        for node in (self.sim, self.policy):
+            node.proc.send_signal(signal.SIGKILL)
+            assert node.wait(10) == -signal.SIGKILL, node.log()
+
+
+def file_suffix(namespace: str | None) -> str:
+    """A loop's own file names: sim.json, or sim_robot1.json in /robot1."""
+    return (namespace or "").replace("/", "_")
+
+
+@dataclass
+class Recording:
+    """Loops and one recorder, running (start_recording) until stop_recording."""
+
+    bag: Path
+    folder: Path
+    loops: list[LoopProcesses]
+    recorder: NodeProcess
+
+
+def start_recording(ros: RosProcesses, tmp: Path, namespaces: list[str | None], seeds: list[int], steps: list[int], *,
+                    env_id: str = "Pendulum-v1", max_episode_steps: int = 100, exploration: str = "none",
+                    sigma: float = 0.1, extra_topics: list[str] | None = None, recorder_params: dict | None = None,
+                    checkpoint: Path | None = None) -> Recording:
+    """Per namespace a sim_node (lockstep, its `steps` steps, its seed) and a policy_node (its
+    seed), and one recorder, as real processes (from the `ros` fixture, which stops them), their
+    logs and files in `tmp`. With namespaces:=[...] in `recorder_params` the recorder runs in
+    the root namespace and records those loops; without, it runs in the first loop's namespace
+    and records that loop by its relative names, as a lone loop's recorder does.
+
+    Start order makes the count exact: the sims first (each waits for a policy), then the
+    recorder, which must have matched every sim's publishers before the policies start and
+    the sims with them.
+    """
+    bag = tmp / "bag"
+    loops = []
+    for namespace, seed, loop_steps in zip(namespaces, seeds, steps, strict=True):
+        loops.append(LoopProcesses(namespace, tmp, ros.node("sim_node", {
+            "env_id": env_id, "mode": "lockstep", "max_steps": loop_steps, "max_episode_steps": max_episode_steps,
+            "seed": seed, "action_timeout": 1.0, "stats_file": str(tmp / f"sim{file_suffix(namespace)}.json"),
+            "wait_for_recorder": True}, namespace=namespace, folder=tmp)))
+    params = recorder_params or {}
+    recorder_namespace = None if "namespaces" in params else namespaces[0]
+    recorder = ros.node("recorder", {
+        "output": str(bag), "stats_file": str(tmp / "recorder.json"),
+        **({"topics": extra_topics} if extra_topics else {}), **params}, namespace=recorder_namespace, folder=tmp)
+    for loop in loops:
+        wait_for_log(recorder, f"{loop.namespace or ''}/observation: publisher matched", 60)
+    for topic in extra_topics or []:
+        wait_for_log(recorder, f"{topic}: publisher matched", 60)
+    for loop, seed in zip(loops, seeds):
+        suffix = file_suffix(loop.namespace)
+        ckpt = checkpoint or make_checkpoint(tmp / f"actor{suffix}.safetensors", env_id, seed=seed)
+        loop.policy = ros.node("policy_node", {
+            "checkpoint": str(ckpt), "exploration": exploration, "exploration_sigma": sigma, "seed": seed,
+            "stats_file": str(tmp / f"policy{suffix}.json")}, namespace=loop.namespace, folder=tmp)
+    return Recording(bag, tmp, loops, recorder)
+
+
+def stop_recording(recording: Recording, stop_signal: str = "SIGINT") -> tuple[int, str]:
+    """Once each loop's sim (but a killed one's) has run its steps: its policy stopped, then
+    the recorder by `stop_signal`; (the recorder's exit status, its log)."""
+    alive = [loop for loop in recording.loops if not loop.killed]
+    for loop in alive:
+        assert loop.sim.wait(180) == 0, loop.sim.log()
+    time.sleep(0.5)  # the last answers in flight
+    for loop in alive:
+        assert loop.policy.stop() == 0, loop.policy.log()
+    recorder = recording.recorder
+    if recorder.proc.poll() is None:
+        recorder.proc.send_signal(getattr(signal, stop_signal))
+    return recorder.wait(30), recorder.log()
+
+
 def record_loop(ros: RosProcesses, tmp: Path, *, env_id: str = "Pendulum-v1", steps: int = 1000,
                 max_episode_steps: int = 100, exploration: str = "none", sigma: float = 0.1,
                 extra_topics: list[str] | None = None, recorder_params: dict | None = None,
                 namespace: str | None = None, stop_signal: str = "SIGINT", checkpoint: Path | None = None,
                 seed: int = 0) -> RecordedLoop:
-    """sim_node (lockstep, `steps` steps), policy_node and the recorder as real processes
-    (from the `ros` fixture, which stops them), their logs and files in `tmp`.
-
-    Start order makes the count exact: the sim first (it waits for a policy), then the
-    recorder, which must have matched the sim's publishers before the policy starts and
-    the sim with it.
-    """
-    import signal
-
-    bag = tmp / "bag"
-    ckpt = checkpoint or make_checkpoint(tmp / "actor.safetensors", env_id, seed=seed)
-    sim = ros.node("sim_node", {
-        "env_id": env_id, "mode": "lockstep", "max_steps": steps, "max_episode_steps": max_episode_steps,
-        "seed": seed, "action_timeout": 1.0, "stats_file": str(tmp / "sim.json"), "wait_for_recorder": True},
-        namespace=namespace, folder=tmp)
-    recorder = ros.node("recorder", {
-        "output": str(bag), "stats_file": str(tmp / "recorder.json"),
-        **({"topics": extra_topics} if extra_topics else {}), **(recorder_params or {})}, namespace=namespace,
-        folder=tmp)
-    wait_for_log(recorder, "observation: publisher matched", 60)
-    for topic in extra_topics or []:
-        wait_for_log(recorder, f"{topic}: publisher matched", 60)
-    policy = ros.node("policy_node", {
-        "checkpoint": str(ckpt), "exploration": exploration, "exploration_sigma": sigma, "seed": seed,
-        "stats_file": str(tmp / "policy.json")}, namespace=namespace, folder=tmp)
-    assert sim.wait(180) == 0, sim.log()
-    time.sleep(0.5)  # the last answers in flight
-    assert policy.stop() == 0, policy.log()
-    if recorder.proc.poll() is None:
-        recorder.proc.send_signal(getattr(signal, stop_signal))
-    recorder_exit = recorder.wait(30)
-    return RecordedLoop(bag, read_json(tmp / "sim.json"), read_json(tmp / "policy.json"),
-                        read_json(tmp / "recorder.json"), recorder_exit, recorder.log())
+    """One loop (start_recording) recorded from its first message to its last, by a recorder in
+    the loop's namespace."""
+    recording = start_recording(
+        ros, tmp, [namespace], [seed], [steps], env_id=env_id, max_episode_steps=max_episode_steps,
+        exploration=exploration, sigma=sigma, extra_topics=extra_topics, recorder_params=recorder_params,
+        checkpoint=checkpoint)
+    recorder_exit, recorder_log = stop_recording(recording, stop_signal)
+    loop = recording.loops[0]
+    return RecordedLoop(recording.bag, loop.stats("sim"), loop.stats("policy"), read_json(tmp / "recorder.json"),
+                        recorder_exit, recorder_log)
 
 
 def read_with_mcap(bag: Path) -> dict[str, list]:
