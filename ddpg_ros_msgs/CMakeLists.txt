@@ -33,6 +33,7 @@ ddpg_ros_msgs_drop_missing_include_dirs()
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/Observation.msg"
   "msg/Action.msg"
+  "msg/Policy.msg"
   DEPENDENCIES std_msgs
 )
 

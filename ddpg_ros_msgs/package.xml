@@ -3,7 +3,7 @@
 <package format="3">
   <name>ddpg_ros_msgs</name>
   <version>0.1.0</version>
-  <description>Messages of the ddpg_ros control loop: Observation (sim to policy) and Action (policy to sim).</description>
+  <description>Messages of the ddpg_ros control loop: Observation (sim to policy), Action (policy to sim) and Policy (an actor, trainer to policy).</description>
   <!-- ament/catkin_pkg refuse a package.xml without a syntactically valid e-mail. -->
   <maintainer email="maintainers@ddpg-ros.example.org">ddpg_ros maintainers</maintainer>
   <license>Apache-2.0</license>

@@ -7,8 +7,10 @@ the one sent last in its episode, zero at its start, as envs.LastActionInObserva
 it in training), and keeps what /diagnostics and the stats file show: the counts, the compute
 and inference times, and whether the input went stale. A reload or a live change of
 checkpoint or exploration builds the new actor whole before it replaces the running one,
-which stays when anything fails. The node (policy_node.node) and the standard topics
-(policy_node.standard_topics) wire it to ROS.
+which stays when anything fails; so does an actor that comes on actor_topic
+(policy_node.actor_messages), and with actor_topic and no checkpoint nothing is answered
+(counted as no_actor) until the first valid one has come. The node (policy_node.node) and
+the standard topics (policy_node.standard_topics) wire it to ROS.
 """
 
 from __future__ import annotations
@@ -29,22 +31,28 @@ from ddpg_ros.ros.reason_log import ReasonLog
 from ddpg_ros.ros.stamps import stamp_ns
 from ddpg_ros.ros.standard_messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
 from ddpg_ros.ros.stats import Samples
+from policy_node.actor_messages import ActorMessages
 from policy_node.exploration import Exploration
 from policy_node.reloader import Reloader
 
 if TYPE_CHECKING:  # built by ddpg_ros.ros.parameters, which imports rclpy
+    from ddpg_ros.ros.interface_file import Interface
     from policy_node.parameters import PolicyParameters
+
+NO_ACTOR = "no_actor"  # actor_topic set and no actor came yet: not answered, counted, not a fault
 
 
 @dataclass(frozen=True)
 class Actor:
-    """The actor that answers: the file it came from, its Policy, the exploration around it
-    (seeded `seed + version`) and its version."""
+    """The actor that answers: the checkpoint file's reloader (None without a checkpoint), its
+    Policy, the exploration around it (seeded `seed + version`), its version and where it came
+    from in words (the file, or actor_topic and the message's version)."""
 
-    reloader: Reloader
+    reloader: Reloader | None
     policy: Policy
     exploration: Exploration
     version: int
+    source: str
 
     @property
     def takes_last_action(self) -> bool:
@@ -62,7 +70,8 @@ class Answering:
 
     def __init__(self, params: PolicyParameters, logger, clock_ns: Callable[[], int]):
         self.params, self.logger, self.clock_ns = params, logger, clock_ns
-        self.actor: Actor | None = None  # while configured
+        self.actor: Actor | None = None  # while configured (and, with actor_topic, once one came)
+        self.delivered = ActorMessages(params.actor_topic, logger.warning)
         self.policy_version = 0  # of the last actor used; a new one is the next
         self.last_sent, self.last_sent_episode = None, None  # the last action, for actors that take it
         self.warned_env: set[str] = set()
@@ -76,11 +85,14 @@ class Answering:
         self.stale_episodes = 0  # times the input went stale
 
     # --- the actor in use ----------------------------------------------------------
-    def load(self) -> Actor:
-        """The parameters' checkpoint with its exploration, as the next version, not yet in use
-        (ConfigError, CheckpointError)."""
+    def load(self) -> Actor | None:
+        """The parameters' checkpoint with its exploration, as the next version, not yet in use;
+        None without a checkpoint when actors come on actor_topic (ConfigError, CheckpointError)."""
         if not self.params.checkpoint:
-            raise ConfigError("parameter 'checkpoint' is required (-p checkpoint:=/path/actor.safetensors)")
+            if self.params.actor_topic:
+                return None
+            raise ConfigError("parameter 'checkpoint' is required (-p checkpoint:=/path/actor.safetensors), "
+                              "unless actors come on a topic (-p actor_topic:=TOPIC)")
         reloader = Reloader(Path(self.params.checkpoint).expanduser(), self.logger.warning)
         policy = reloader.load()
         try:
@@ -94,17 +106,20 @@ class Answering:
         if actor is not None:
             self.policy_version = actor.version
 
-    def _actor(self, reloader: Reloader, policy: Policy, version: int, params: PolicyParameters) -> Actor:
-        """`policy` with a new exploration of `params` (ValueError for a bad noise)."""
+    def _actor(self, reloader: Reloader | None, policy: Policy, version: int, params: PolicyParameters,
+               source: str | None = None) -> Actor:
+        """`policy` (from `source`, else the reloader's file) with a new exploration of `params`
+        (ValueError for a bad noise)."""
         kind, sigma, ou_theta = _noise(params)
         exploration = Exploration(kind, sigma, policy, seed=params.seed + version, ou_theta=ou_theta)
-        return Actor(reloader, policy, exploration, version)
+        return Actor(reloader, policy, exploration, version, source or str(reloader.path))
 
     def reload(self) -> tuple[bool, str]:
         """The actor's file loaded again (a change noticed, or ~/reload): whether it is in use, in words."""
         actor = self.actor
-        if actor is None:
-            return False, "not configured: the checkpoint is loaded at configure"
+        if actor is None or actor.reloader is None:
+            return False, ("no checkpoint file: actors come on " + self.delivered.topic if self.delivered.topic
+                           else "not configured: the checkpoint is loaded at configure")
         try:
             policy = actor.reloader.load(current=actor.policy)
         except CheckpointError as exc:
@@ -118,8 +133,27 @@ class Answering:
         return True, text
 
     def poll_checkpoint(self) -> None:
-        if self.actor is not None and self.actor.reloader.changed():
+        if self.actor is not None and self.actor.reloader is not None and self.actor.reloader.changed():
             self.reload()
+
+    def take(self, msg, interface: Interface | None = None) -> bool:
+        """An actor that came on actor_topic (a ddpg_ros_msgs/Policy), in use from the next answer
+        once checked, with the message's version; refused in one logged line, the running actor
+        kept, otherwise. Whether it is in use."""
+        actor, delivered = self.actor, self.delivered
+        try:
+            policy = delivered.check(msg, actor.policy if actor else None, interface)
+            new = self._actor(actor.reloader if actor else None, policy, msg.version, self.params,
+                              delivered.source(msg))
+        except (CheckpointError, ValueError) as exc:
+            keeping = f"keeping policy version {actor.version}" if actor else "still no actor: answering nothing"
+            self.logger.error(f"actor refused, {keeping}: {delivered.refuse(exc)}")
+            return False
+        delivered.took(policy)
+        self.use(new)
+        self.logger.info(f"policy version {new.version} from {delivered.topic} (env {policy.meta.env_id}, "
+                         f"trained {policy.meta.step} steps, checked and loaded in {delivered.last_load_ms:.1f} ms)")
+        return True
 
     def change(self, params: PolicyParameters) -> str | None:
         """A live parameter change that passed its checks: the reason it is refused, or None once
@@ -130,7 +164,7 @@ class Answering:
             if isinstance(new, str):
                 return new
             if new.policy is not actor.policy:
-                self.logger.info(f"policy version {new.version} from {new.reloader.path}")
+                self.logger.info(f"policy version {new.version} from {new.source}")
             self.use(new)
         self.params = params
         return None
@@ -146,11 +180,12 @@ class Answering:
             try:
                 policy = reloader.load(current=actor.policy)
             except CheckpointError as exc:
-                return f"checkpoint not loaded, keeping {actor.reloader.path}: {exc}"
+                return f"checkpoint not loaded, keeping {actor.source}: {exc}"
         if policy is actor.policy and _noise(params) == _noise(self.params):
             return actor
         try:
-            return self._actor(reloader, policy, actor.version + (policy is not actor.policy), params)
+            return self._actor(reloader, policy, actor.version + (policy is not actor.policy), params,
+                               actor.source if policy is actor.policy else None)
         except ValueError as exc:
             return str(exc)
 
@@ -163,6 +198,8 @@ class Answering:
 
     def _checked(self, msg) -> np.ndarray | None:
         self.last_input_at = time.monotonic()
+        if self.waiting():
+            return None
         if msg.terminated or msg.truncated:
             self.skipped[TERMINAL] += 1
             return None
@@ -180,7 +217,7 @@ class Answering:
         meta = self.actor.policy.meta
         if obs.shape[0] != meta.obs_dim:
             self.skip(WRONG_SIZE, f"observation from {msg.header.frame_id!r} has {obs.shape[0]} values, the actor "
-                      f"({meta.env_id}, {self.actor.reloader.path}) expects {meta.obs_dim}: not answered")
+                      f"({meta.env_id}, {self.actor.source}) expects {meta.obs_dim}: not answered")
             return None
         if not np.all(np.isfinite(obs)):
             self.skip(NON_FINITE, f"observation episode {msg.episode} step {msg.step} has NaN/inf: not answered")
@@ -206,6 +243,14 @@ class Answering:
         self.inference.add(time.perf_counter() - t0)
         return action
 
+    def waiting(self) -> bool:
+        """True while no actor came on actor_topic (policy_node started without a checkpoint):
+        the input is not acted on, and counted as no_actor."""
+        if self.actor is not None:
+            return False
+        self.skipped[NO_ACTOR] += 1
+        return True
+
     def skip(self, reason: str, text: str) -> None:
         """Count an input not acted on; log `text` at most once a second per reason (not for episode ends)."""
         self.skipped[reason] += 1
@@ -218,8 +263,8 @@ class Answering:
     # --- what is shown ---------------------------------------------------------------
     @property
     def not_answered(self) -> int:
-        """Inputs not acted on for a fault (episode ends are none)."""
-        return sum(n for reason, n in self.skipped.items() if reason != TERMINAL)
+        """Inputs not acted on for a fault (episode ends and waiting for an actor are none)."""
+        return sum(n for reason, n in self.skipped.items() if reason not in (TERMINAL, NO_ACTOR))
 
     def check_stale(self, now: float) -> float | None:
         """Seconds since the last input at monotonic `now` (None before the first); logs going stale and back."""
@@ -248,5 +293,6 @@ class Answering:
             "last_reload_error": reloader.last_error if reloader else "",
             "exploration": self.params.exploration,
             "inference_backend": actor.exploration.backend if actor else "",
+            **self.delivered.statistics(),
             "compute_us": self.compute.summary(1e6), "inference_us": self.inference.summary(1e6),
         }

@@ -11,6 +11,13 @@ With an interface file (`-p interface:=FILE.yaml`) it reads standard topics inst
 publishes a standard command (policy_node.standard_topics). With `managed:=true` it is a
 lifecycle node: configure loads, activate subscribes, deactivate unsubscribes.
 
+With `actor_topic:=TOPIC` it also takes the actors a trainer publishes there (trainer
+--publish-actor TOPIC: ddpg_ros_msgs/Policy, reliable and transient local, so a node that
+starts late gets the newest), each checked as a reload is (policy_node.actor_messages); the
+subscription lives from configure to cleanup and is served in slack time, so an actor is
+swapped between two answers. `checkpoint` may then be empty: the node answers nothing until
+the first valid actor comes.
+
 The hot path waits on a lean wait set (ddpg_ros.ros.lean: the observation subscription
 only, its handler called directly); checkpoint polls, diagnostics, services, parameters
 and garbage collection run in slack time, right after an answer went out or when no
@@ -26,6 +33,7 @@ import time
 import numpy as np
 import torch
 from ddpg_ros_msgs.msg import Action, Observation
+from ddpg_ros_msgs.msg import Policy as PolicyMessage
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNodeMixin, TransitionCallbackReturn
@@ -33,7 +41,7 @@ from rclpy.node import Node
 from std_srvs.srv import Trigger
 
 from ddpg_ros.atomic import atomic_write_text
-from ddpg_ros.errors import UserInputError
+from ddpg_ros.errors import ConfigError, UserInputError
 from ddpg_ros.ros import diagnostics, loop_qos, names
 from ddpg_ros.ros.interface_file import check_against_actor, load_interface
 from ddpg_ros.ros.lean import GcControl, LeanWait
@@ -66,6 +74,9 @@ class PolicyNode(LifecycleNodeMixin, Node):
         self.lean: LeanWait | None = None  # while active, with lean_wait
         self.rate_timer = None
         self.tick_period, self.next_tick = 0.0, math.inf  # the interface's rate_hz, while active
+        self.actor_topic = _resolved(self, self.params.actor_topic)  # "" when off
+        self.actor_subscription = None  # while configured, with actor_topic
+        self.configured = False
         self.gc_control = GcControl(self.params.gc_in_slack)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, loop_qos.DIAGNOSTICS_QOS)
         self.create_service(Trigger, names.RELOAD, self._on_reload)
@@ -90,25 +101,37 @@ class PolicyNode(LifecycleNodeMixin, Node):
 
     # --- the lifecycle ---------------------------------------------------------------
     def _configure(self) -> None:
-        """Load the checkpoint, build the exploration and the standard topics (a UserInputError if any fails)."""
+        """Load the checkpoint, build the exploration and the standard topics (a UserInputError if
+        any fails); subscribe to actor_topic."""
         actor = self.answering.load()
         interface = self.params.interface
-        topics = self._make_standard_topics(actor.policy) if interface else None
+        topics = self._make_standard_topics(actor.policy if actor else None) if interface else None
         self.answering.use(actor)
         self.standard_topics = topics
         if not topics:
             self.action_pub = self.create_publisher(Action, names.ACTION, loop_qos.STREAM_PUBLISHER)
+        if self.actor_topic:
+            self.actor_subscription = self.create_subscription(PolicyMessage, self.actor_topic, self._on_actor,
+                                                               loop_qos.ACTOR_QOS)
+        self.configured = True
+        described = f"; interface {interface}: {self._describe_interface()}" if topics else ""
+        if actor is None:
+            self.get_logger().info(f"no checkpoint: waiting for an actor on {self.actor_topic}, answering nothing "
+                                   f"until the first valid one comes{described}")
+            return
         meta = actor.policy.meta
         self.get_logger().info(
-            f"loaded {actor.reloader.path} (env {meta.env_id}, obs_dim {meta.obs_dim}, act_dim {meta.act_dim},"
+            f"loaded {actor.source} (env {meta.env_id}, obs_dim {meta.obs_dim}, act_dim {meta.act_dim},"
             f" trained {meta.step} steps), exploration={self.params.exploration},"
-            f" inference={actor.exploration.backend}"
-            + (f"; interface {interface}: {self._describe_interface()}" if topics else ""))
+            f" inference={actor.exploration.backend}" + described
+            + (f"; taking actors on {self.actor_topic}" if self.actor_topic else ""))
 
     def _make_standard_topics(self, policy) -> StandardTopics:
-        """The standard topics of the interface file, checked against the actor (InterfaceError)."""
+        """The standard topics of the interface file, checked against the actor where there is one
+        (InterfaceError; an actor that comes on actor_topic is checked against it as it comes)."""
         interface = load_interface(self.params.interface)
-        check_against_actor(interface, policy.meta.obs_dim, policy.meta.act_dim)
+        if policy is not None:
+            check_against_actor(interface, policy.meta.obs_dim, policy.meta.act_dim)
         return StandardTopics(self, interface, self.answering)
 
     def _describe_interface(self) -> str:
@@ -141,6 +164,8 @@ class PolicyNode(LifecycleNodeMixin, Node):
         topics = self.standard_topics
         if not topics:
             return "no longer answering observations (the sim's fallback applies)"
+        if self.answering.actor is None:
+            return "no actor came, so no command was ever sent; none is sent now"
         safe_command = self.params.safe_command
         action = topics.send_safe(safe_command, self.answering.actor.policy.scaler)
         return f"sent one {safe_command} command {np.round(action, 4).tolist()} on {topics.interface.action.topic}"
@@ -150,8 +175,11 @@ class PolicyNode(LifecycleNodeMixin, Node):
             self.destroy_publisher(self.standard_topics.publisher)
         if self.action_pub:
             self.destroy_publisher(self.action_pub)
+        if self.actor_subscription:
+            self.destroy_subscription(self.actor_subscription)
         self.answering.use(None)
-        self.standard_topics = self.action_pub = None
+        self.standard_topics = self.action_pub = self.actor_subscription = None
+        self.configured = False
 
     def on_configure(self, state) -> TransitionCallbackReturn:
         try:
@@ -180,7 +208,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
         return TransitionCallbackReturn.SUCCESS
 
     def _state(self) -> str:
-        return "active" if self.subscriptions_ else ("inactive" if self.answering.actor else "unconfigured")
+        return "active" if self.subscriptions_ else ("inactive" if self.configured else "unconfigured")
 
     # --- the hot path --------------------------------------------------------------
     def _on_observation(self, msg: Observation) -> None:
@@ -200,6 +228,10 @@ class PolicyNode(LifecycleNodeMixin, Node):
         self.action_pub.publish(out)
         answering.answered += 1
 
+    def _on_actor(self, msg: PolicyMessage) -> None:
+        """An actor on actor_topic, served in slack time: in use from the next answer once checked."""
+        self.answering.take(msg, self.standard_topics.interface if self.standard_topics else None)
+
     def _on_reload(self, request, response):
         response.success, response.message = self.answering.reload()
         return response
@@ -218,15 +250,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
         values.update(diagnostics.flatten("inference_us", s["inference_us"]))
         values.update(diagnostics.flatten("skipped", s["skipped"]))
         values["seconds_since_observation"] = -1.0 if silent is None else silent
-        level, message = diagnostics.OK, "ok"
-        if s["state"] != "active":
-            message = s["state"]
-        elif answering.stale:
-            level, message = diagnostics.WARN, f"stale input: no observation for {silent:.1f} s"
-        elif s["last_reload_error"]:
-            level, message = diagnostics.WARN, "last reload failed: " + s["last_reload_error"]
-        elif answering.not_answered:
-            level, message = diagnostics.WARN, f"{answering.not_answered} observations not answered"
+        level, message = _condition(s, answering, silent)
         status = diagnostics.status(f"{self.get_fully_qualified_name()}: policy", s["env_id"], values, level, message)
         self.diag_pub.publish(diagnostics.array(self, [status]))
 
@@ -277,6 +301,32 @@ class PolicyNode(LifecycleNodeMixin, Node):
         self.gc_control.stop()
         if self.params.stats_file:
             atomic_write_text(self.params.stats_file, json.dumps(self.statistics(), indent=2))
+
+
+def _resolved(node: Node, topic: str) -> str:
+    """`topic` fully qualified in `node`'s namespace ("" stays ""), or ConfigError."""
+    try:
+        return node.resolve_topic_name(topic) if topic else ""
+    except Exception as exc:  # rclpy raises its own InvalidTopicNameException types
+        raise ConfigError(f"actor_topic {topic!r} is not a topic name: {str(exc).splitlines()[0]}") from None
+
+
+def _condition(s: dict, answering: Answering, silent: float | None) -> tuple[int, str]:
+    """The /diagnostics level and message of statistics `s`, `silent` seconds after the last input."""
+    if s["state"] != "active":
+        return diagnostics.OK, s["state"] + (f", waiting for an actor on {s['actor_topic']}"
+                                             if s["state"] == "inactive" and answering.actor is None else "")
+    if answering.actor is None:
+        return diagnostics.WARN, f"waiting for an actor on {s['actor_topic']}: answering nothing"
+    if answering.stale:
+        return diagnostics.WARN, f"stale input: no observation for {silent:.1f} s"
+    if s["last_reload_error"]:
+        return diagnostics.WARN, "last reload failed: " + s["last_reload_error"]
+    if s["last_actor_error"]:
+        return diagnostics.WARN, "last actor refused: " + s["last_actor_error"]
+    if answering.not_answered:
+        return diagnostics.WARN, f"{answering.not_answered} observations not answered"
+    return diagnostics.OK, "ok"
 
 
 def main(args: list[str] | None = None) -> int:

@@ -1,14 +1,19 @@
 """policy_node's parameters: one list, declared and checked by ddpg_ros.ros.parameters.
 
 Live ones apply between two answers: a new `checkpoint` is loaded first and the running
-actor kept if it fails; a new exploration is built before it replaces the old one.
+actor kept if it fails; a new exploration is built before it replaces the old one. An actor
+on `actor_topic` is taken between two answers too (policy_node.actor_messages).
 """
 
 from ddpg_ros.ddpg.config import NOISE_KINDS
 from ddpg_ros.ros.parameters import ParameterSpec, at_least, one_of, parameters_class, positive
 
 PARAMETERS = (
-    ParameterSpec("checkpoint", "", "path of the actor checkpoint (actor.safetensors); required", live=True),
+    ParameterSpec("checkpoint", "", "path of the actor checkpoint (actor.safetensors); required unless "
+                  "actor_topic is set", live=True),
+    ParameterSpec("actor_topic", "", "take actors from ddpg_ros_msgs/Policy messages on this topic (trainer "
+                  "--publish-actor TOPIC), each checked as a reload is; without a checkpoint nothing is answered "
+                  "until the first valid one comes; '' = off"),
     ParameterSpec("interface", "", "interface file (YAML): standard topics in, a ros2_control/Twist command out; "
                   "'' = ddpg_ros_msgs Observation/Action"),
     ParameterSpec("managed", False, "a lifecycle node: configure loads checkpoint and interface, activate starts "

@@ -48,12 +48,37 @@ def task_warning(meta: PolicyMeta) -> str:
     return task_change_message(meta.env_id, meta.task_digest, now)
 
 
+def check_fits(source: str, running: PolicyMeta, new: PolicyMeta) -> None:
+    """CheckpointError unless the new actor (from `source`) takes and gives what the running one
+    does: obs_dim, act_dim and input width (the observation, and the last action where it takes it)."""
+    if (running.obs_dim, running.act_dim, running.input_dim) != (new.obs_dim, new.act_dim, new.input_dim):
+        raise CheckpointError(
+            f"{source}: new actor has obs_dim={new.obs_dim}, act_dim={new.act_dim}, input {new.input_dim}; "
+            f"the running one has obs_dim={running.obs_dim}, act_dim={running.act_dim}, input {running.input_dim}")
+
+
+class TaskCheck:
+    """task_warning of each actor loaded, told to `warn`, once per task and digest."""
+
+    def __init__(self, warn: Callable[[str], None] | None):
+        self.warn = warn
+        self.checked: set[tuple[str, str]] = set()  # (env_id, task digest)
+
+    def __call__(self, meta: PolicyMeta) -> None:
+        key = (meta.env_id, meta.task_digest)
+        if self.warn is None or key in self.checked:
+            return
+        self.checked.add(key)
+        changed = task_warning(meta)
+        if changed:
+            self.warn(changed)
+
+
 class Reloader:
     def __init__(self, path: Path, warn: Callable[[str], None] | None = None):
         """`warn` hears the task check of each actor loaded (task_warning)."""
         self.path = Path(path)
-        self.warn = warn
-        self.tasks_checked: set[tuple[str, str]] = set()  # (env_id, task digest)
+        self.task_check = TaskCheck(warn)
         self.loaded_signature = None
         self.failed_signature = None
         self.last_error = ""
@@ -68,12 +93,7 @@ class Reloader:
         try:
             policy = Policy.load(self.path)
             if current is not None:
-                old, new = current.meta, policy.meta
-                if (old.obs_dim, old.act_dim, old.input_dim) != (new.obs_dim, new.act_dim, new.input_dim):
-                    raise CheckpointError(
-                        f"{self.path}: new actor has obs_dim={new.obs_dim}, act_dim={new.act_dim}, "
-                        f"input {new.input_dim}; the running one has obs_dim={old.obs_dim}, "
-                        f"act_dim={old.act_dim}, input {old.input_dim}")
+                check_fits(str(self.path), current.meta, policy.meta)
         except CheckpointError as exc:
             self.failures += 1
             self.failed_signature = signature
@@ -84,17 +104,8 @@ class Reloader:
         self.loaded_signature = signature
         self.failed_signature = None
         self.last_error = ""
-        self._check_task(policy.meta)
+        self.task_check(policy.meta)
         return policy
-
-    def _check_task(self, meta: PolicyMeta) -> None:
-        key = (meta.env_id, meta.task_digest)
-        if self.warn is None or key in self.tasks_checked:
-            return
-        self.tasks_checked.add(key)
-        changed = task_warning(meta)
-        if changed:
-            self.warn(changed)
 
     def changed(self) -> bool:
         """True when the file differs from what was last loaded or last failed."""

@@ -81,6 +81,8 @@ class StandardTopics:
         """Compose, act, publish (or count why not)."""
         t0 = time.perf_counter()
         answering = self.answering
+        if answering.waiting():  # for a first actor on actor_topic
+            return
         try:
             obs = self.composer.compose(time.monotonic())
         except Rejected as exc:

@@ -22,6 +22,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -29,7 +30,7 @@ from tqdm import tqdm
 
 from ddpg_ros.ddpg.agent import DDPGAgent
 from ddpg_ros.bags import BagIngestor, Transitions, has_bag_data
-from ddpg_ros.ddpg.checkpoint import save_policy, save_training
+from ddpg_ros.ddpg.checkpoint import save_training
 from ddpg_ros.ddpg.config import DDPGConfig
 from ddpg_ros.envs import ActionScaler, make_env
 from ddpg_ros.errors import UserInputError
@@ -38,8 +39,11 @@ from ddpg_ros.ddpg.replay import ReplayBuffer, ReplaySample
 from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, STATS_CSV, TRAINING_FILE
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate
-from trainer.gym_loop import policy_meta
+from trainer.gym_loop import policy_meta, write_actor
 from trainer.run_record import RunRecord
+
+if TYPE_CHECKING:  # rclpy: imported only with --publish-actor
+    from trainer.actor_publisher import ActorPublisher
 
 STATS_FIELDS = ("update", "transitions", "critic_loss", "actor_loss", "q_mean", "updates_per_s", "wall_s")
 
@@ -176,14 +180,16 @@ class BagsTrainer:
     def __init__(self, paths: list[Path], out: Path, config: DDPGConfig, env_id: str,
                  options: BagsRunOptions, agent: DDPGAgent | None = None, start_update: int = 0,
                  start_exports: int = 0, ingestor: BagIngestor | None = None,
-                 preloaded: Transitions | None = None, log=tqdm.write):
-        """`ingestor`/`preloaded`: bags already read (by the CLI, to check them before writing)."""
+                 preloaded: Transitions | None = None, log=tqdm.write, actor_publisher: ActorPublisher | None = None):
+        """`ingestor`/`preloaded`: bags already read (by the CLI, to check them before writing);
+        `actor_publisher`: --publish-actor's, which each export is also published with."""
         self.paths = [Path(p) for p in paths]
         self.out = Path(out)
         self.config = config
         self.env_id = env_id
         self.opt = options
         self.log = log
+        self.actor_publisher = actor_publisher
         self.env = make_env(env_id, seed=options.seed)
         self.obs_dim = self.env.observation_space.shape[0]
         self.act_dim = self.env.action_space.shape[0]
@@ -266,7 +272,7 @@ class BagsTrainer:
         save_training(self.out / TRAINING_FILE, self.agent, meta,
                       {"update": self.update, "exports": self.exports, "transitions": self.transitions,
                        "perturbation": self.opt.perturbation.to_dict()})
-        save_policy(self.out / POLICY_FILE, self.agent.actor, meta)
+        write_actor(self.out, self.agent.actor, meta, self.actor_publisher)
 
     # --- the loop --------------------------------------------------------------------
     def _starved(self) -> bool:

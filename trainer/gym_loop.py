@@ -14,6 +14,7 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from tqdm import tqdm
@@ -28,6 +29,9 @@ from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
 from trainer.curve import LearningCurve
 from trainer.evaluation import evaluate
 from trainer.run_record import RunRecord
+
+if TYPE_CHECKING:  # rclpy: imported only with --publish-actor
+    from trainer.actor_publisher import ActorPublisher
 
 TRAIN_SCALARS_EVERY = 1000  # steps; reading the losses back costs a few microseconds
 
@@ -71,13 +75,21 @@ def policy_meta(env, env_id: str, config: DDPGConfig, step: int, version: int) -
     )
 
 
+def write_actor(out: Path, actor, meta: PolicyMeta, publisher: ActorPublisher | None) -> None:
+    """actor.safetensors for policy_node (atomically) and, with --publish-actor, the same bytes on its topic."""
+    save_policy(out / POLICY_FILE, actor, meta)
+    if publisher is not None:
+        publisher.publish_file(out / POLICY_FILE, meta)
+
+
 class GymRun:
     """One training run's state: envs, agent, replay, curve, and the outputs in `out`."""
 
     def __init__(self, env_id: str, steps: int, config: DDPGConfig, out: Path, seed: int,
-                 agent: DDPGAgent | None, start_step: int, record: RunRecord, perturbation: TrainingPerturbation):
+                 agent: DDPGAgent | None, start_step: int, record: RunRecord, perturbation: TrainingPerturbation,
+                 actor_publisher: ActorPublisher | None = None):
         self.env_id, self.steps, self.config, self.out, self.seed = env_id, steps, config, Path(out), seed
-        self.record, self.perturbation = record, perturbation
+        self.record, self.perturbation, self.actor_publisher = record, perturbation, actor_publisher
         self.out.mkdir(parents=True, exist_ok=True)
         self.env = make_env(env_id, seed=seed)
         if perturbation.active:  # noise in units of the running std of what the env shows
@@ -134,7 +146,7 @@ class GymRun:
         # The checkpoint first: a kill between the two never leaves the actor ahead of --resume.
         save_training(self.out / TRAINING_FILE, self.agent, meta, {
             "step": step, "episodes": self.tally.episodes, "perturbation": self.perturbation.to_dict()})
-        save_policy(self.out / POLICY_FILE, self.agent.actor, meta)
+        write_actor(self.out, self.agent.actor, meta, self.actor_publisher)
         self.record.scalars.add(step, {"rollout/ep_rew_mean": row["train_return_recent"], "time/fps": row["steps_per_s"]})
         self.record.write_summary(steps=step, episodes=self.tally.episodes, train_wall_s=row["wall_s"],
                                   steps_per_s=row["steps_per_s"])
@@ -148,11 +160,12 @@ class GymRun:
 def train_gym(env_id: str, steps: int, config: DDPGConfig, out: Path, seed: int = 0, eval_every: int = 5000,
               eval_episodes: int = 10, agent: DDPGAgent | None = None, start_step: int = 0,
               progress: bool = True, tensorboard: Path | None = None,
-              perturbation: TrainingPerturbation = TrainingPerturbation()) -> RunResult:
+              perturbation: TrainingPerturbation = TrainingPerturbation(),
+              actor_publisher: ActorPublisher | None = None) -> RunResult:
     record = RunRecord(out, "gym", env_id, seed, config, tensorboard,
                        resumed_at=start_step if agent is not None else None, steps_asked=steps,
                        training_perturbation=perturbation.to_dict())
-    run = GymRun(env_id, steps, config, out, seed, agent, start_step, record, perturbation)
+    run = GymRun(env_id, steps, config, out, seed, agent, start_step, record, perturbation, actor_publisher)
     obs, _ = run.env.reset(seed=seed)
     run.agent.reset_noise()
     train_wall, row = 0.0, None

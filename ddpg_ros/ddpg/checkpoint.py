@@ -105,9 +105,14 @@ def _read(path: Path, kind: str) -> tuple[dict[str, torch.Tensor], dict]:
         data = path.read_bytes()
     except OSError as exc:
         raise CheckpointError(f"cannot read checkpoint {path}: {exc.strerror}") from exc
+    return _parse(data, str(path), kind)
+
+
+def _parse(data: bytes, source: str, kind: str) -> tuple[dict[str, torch.Tensor], dict]:
+    """The tensors and metadata of a checkpoint's bytes; `source` names them in errors (a file, a topic)."""
     if _is_pickle(data):
         raise CheckpointError(
-            f"{path} is a pickle/torch.save file; ddpg_ros refuses to unpickle checkpoints "
+            f"{source} is a pickle/torch.save file; ddpg_ros refuses to unpickle checkpoints "
             "(code in a pickle runs on load). Export it as safetensors."
         )
     try:
@@ -117,18 +122,18 @@ def _read(path: Path, kind: str) -> tuple[dict[str, torch.Tensor], dict]:
         meta = json.loads(header["__metadata__"][_META_KEY])
     except (SafetensorError, ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
         raise CheckpointError(
-            f"{path} is not a valid ddpg_ros checkpoint (truncated or corrupt safetensors: {exc})"
+            f"{source} is not a valid ddpg_ros checkpoint (truncated or corrupt safetensors: {exc})"
         ) from exc
     if meta.get("kind") != kind:
-        raise CheckpointError(f"{path} holds a {meta.get('kind')!r} checkpoint, expected {kind!r}")
+        raise CheckpointError(f"{source} holds a {meta.get('kind')!r} checkpoint, expected {kind!r}")
     if meta.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(
-            f"{path} has format version {meta.get('format_version')}, this ddpg_ros reads {FORMAT_VERSION}"
+            f"{source} has format version {meta.get('format_version')}, this ddpg_ros reads {FORMAT_VERSION}"
         )
     return tensors, meta
 
 
-def _load_module(module: torch.nn.Module, tensors: dict[str, torch.Tensor], prefix: str, path: Path) -> None:
+def _load_module(module: torch.nn.Module, tensors: dict[str, torch.Tensor], prefix: str, path: Path | str) -> None:
     state = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
     expected = module.state_dict()
     missing = sorted(set(expected) - set(state))
@@ -171,12 +176,21 @@ def save_policy(path: Path, actor: torch.nn.Module, meta: PolicyMeta) -> None:
 
 def load_policy(path: Path):
     """(actor in eval mode, PolicyMeta) from a policy file, or CheckpointError."""
+    return _policy(*_read(path, POLICY_KIND), str(path))
+
+
+def load_policy_bytes(data: bytes, source: str):
+    """(actor in eval mode, PolicyMeta) from a policy file's bytes, checked as load_policy checks a
+    file (pickles refused by name), with no file written; `source` names them in errors."""
+    return _policy(*_parse(data, source, POLICY_KIND), source)
+
+
+def _policy(tensors: dict[str, torch.Tensor], raw: dict, source: str):
     from ddpg_ros.ddpg.networks import Actor
 
-    tensors, raw = _read(path, POLICY_KIND)
     meta = PolicyMeta.from_dict(raw)
     actor = Actor(meta.input_dim, meta.act_dim, meta.config.network)
-    _load_module(actor, tensors, "actor.", Path(path))
+    _load_module(actor, tensors, "actor.", source)
     return actor.eval(), meta
 
 

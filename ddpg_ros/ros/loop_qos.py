@@ -49,3 +49,15 @@ ACTION_GATE_SUBSCRIBER = QoSProfile(
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )
+
+# ddpg_ros_msgs/Policy on the actor topic (trainer --publish-actor TOPIC, policy_node actor_topic),
+# publisher and subscribers alike: reliable and transient local with depth 1, so a policy_node that
+# starts or restarts after an export gets the newest actor, and only that one, from the trainer's
+# writer (DDS serves that history from its own threads: a subscriber started 3 s after the publish
+# got the newest of two 300 kB actors intact with the publishing process never spinning).
+ACTOR_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)

@@ -16,7 +16,8 @@ from ddpg_ros.ddpg.checkpoint import CheckpointError, load_training
 from ddpg_ros.envs import make_env, same_env
 from ddpg_ros.ros.interface_file import check_against_actor, load_interface
 from trainer.commands.options import (
-    add_algorithm_options, add_run_options, check_out_dir, config_from_args, resumed_perturbation, use_threads,
+    actor_publisher, add_algorithm_options, add_run_options, check_out_dir, config_from_args, resumed_perturbation,
+    use_threads,
 )
 
 
@@ -91,10 +92,12 @@ def main(args: argparse.Namespace) -> int:
         target_return=args.target_return, time_limit_s=args.time_limit, progress=not args.no_progress,
         tensorboard=args.tensorboard, perturbation=perturbation,
     )
-    trainer = BagsTrainer(paths, args.out, config, env_id, options, agent=agent,
-                          start_update=int(progress.get("update", 0)), start_exports=int(progress.get("exports", 0)),
-                          ingestor=ingestor, preloaded=data)
-    result = trainer.run()
+    with actor_publisher(args) as publisher:
+        trainer = BagsTrainer(paths, args.out, config, env_id, options, agent=agent,
+                              start_update=int(progress.get("update", 0)),
+                              start_exports=int(progress.get("exports", 0)), ingestor=ingestor, preloaded=data,
+                              actor_publisher=publisher)
+        result = trainer.run()
     final = (f"; final noise-free return {result.eval_return_mean:.2f} +- {result.eval_return_std:.2f}"
              if result.eval_return_mean is not None else "")
     print(f"stopped ({result.stopped_by}) after {result.updates} updates on {result.transitions} transitions "

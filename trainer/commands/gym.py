@@ -12,7 +12,8 @@ from pathlib import Path
 from ddpg_ros.ddpg.checkpoint import CheckpointError, load_training
 from ddpg_ros.envs import make_env, same_env
 from trainer.commands.options import (
-    add_algorithm_options, add_run_options, check_out_dir, config_from_args, resumed_perturbation, use_threads,
+    actor_publisher, add_algorithm_options, add_run_options, check_out_dir, config_from_args, resumed_perturbation,
+    use_threads,
 )
 
 
@@ -46,11 +47,12 @@ def main(args: argparse.Namespace) -> int:
     agent, config, start_step, perturbation = _start(args)
     _check_env(args.env, perturbation)
     check_out_dir(args.out, args.overwrite, resuming=args.resume is not None)
-    result = train_gym(
-        args.env, args.steps, config, args.out, seed=args.seed, eval_every=args.eval_every,
-        eval_episodes=args.eval_episodes, agent=agent, start_step=start_step, progress=not args.no_progress,
-        tensorboard=args.tensorboard, perturbation=perturbation,
-    )
+    with actor_publisher(args) as publisher:
+        result = train_gym(
+            args.env, args.steps, config, args.out, seed=args.seed, eval_every=args.eval_every,
+            eval_episodes=args.eval_episodes, agent=agent, start_step=start_step, progress=not args.no_progress,
+            tensorboard=args.tensorboard, perturbation=perturbation, actor_publisher=publisher,
+        )
     print(f"final noise-free return {result.eval_return_mean:.2f} +- {result.eval_return_std:.2f} "
           f"over {args.eval_episodes} episodes; {result.steps_per_s:.0f} steps/s; outputs in {args.out}")
     return 0

@@ -4,6 +4,7 @@ and the checks of what the options name, each made before anything is written.""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 
@@ -74,6 +75,24 @@ def add_run_options(parser: argparse.ArgumentParser, default_out: Path, progress
     parser.add_argument("--tensorboard", type=Path, metavar="DIR",
                         help="TensorBoard scalars (eval/mean_reward, rollout/ep_rew_mean, train/critic_loss, ...) "
                              "into DIR/<run folder name>_<n>")
+    parser.add_argument("--publish-actor", metavar="TOPIC",
+                        help="also publish each actor exported as a ddpg_ros_msgs/Policy on TOPIC (reliable, transient "
+                             "local: a policy_node with -p actor_topic:=TOPIC takes it, started late too); needs ROS 2")
+
+
+def actor_publisher(args: argparse.Namespace) -> contextlib.AbstractContextManager:
+    """The run's trainer.actor_publisher.ActorPublisher with --publish-actor (closed as the `with`
+    ends), else None; rclpy is imported only here, only then."""
+    if not args.publish_actor:
+        return contextlib.nullcontext()
+    try:
+        from trainer.actor_publisher import ActorPublisher
+    except ImportError as exc:
+        raise ValueError(f"--publish-actor needs ROS 2 (rclpy and ddpg_ros_msgs), which this Python lacks: {exc}") \
+            from None
+    publisher = ActorPublisher(args.publish_actor)
+    print(f"trainer: publishing each exported actor on {publisher.resolved_topic} (ddpg_ros_msgs/Policy)", flush=True)
+    return publisher
 
 
 def check_out_dir(out: Path, overwrite: bool, resuming: bool) -> None:

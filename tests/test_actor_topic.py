@@ -1,0 +1,264 @@
+"""Actors over a topic (issue 23): `trainer bags|gym --publish-actor TOPIC` publishes each export
+as a ddpg_ros_msgs/Policy, and policy_node `-p actor_topic:=TOPIC` takes them, between real
+processes: a node started without a checkpoint starts answering with the first one, every loop
+of a fleet takes each new version, a late joiner gets the newest (transient local), bad messages
+are refused and counted while the loop keeps its actor, and a killed trainer leaves the loops
+their actors until a resumed one publishes again."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import signal
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from ddpg_ros_msgs.msg import Action, Observation
+from ddpg_ros_msgs.msg import Policy as PolicyMessage
+from diagnostic_msgs.msg import DiagnosticArray
+
+from ddpg_ros.ddpg.checkpoint import load_policy, load_policy_bytes
+from ddpg_ros.ddpg.policy import Policy
+from ddpg_ros.ros import loop_qos
+from helpers.recording_support import wait_for_log
+from helpers.ros_testing import ROOT, NodeProcess, Probe, make_checkpoint, ros_env
+
+pytestmark = pytest.mark.timeout(400)
+
+ACTOR_TOPIC = "/ddpg_ros/actor"  # global: one learner's actors for every loop of the fleet
+ENV = "Pendulum-v1"  # obs_dim 3, act_dim 1
+TAKEN = f"from {ACTOR_TOPIC} (env"  # policy_node's line for an actor taken from the topic
+REFUSED = "actor refused"
+
+
+def _message(data: bytes, version: int, env_id: str = ENV, sha256: str | None = None) -> PolicyMessage:
+    msg = PolicyMessage(version=version, env_id=env_id, sha256=sha256 or hashlib.sha256(data).hexdigest())
+    msg.data = data
+    return msg
+
+
+def _versions_taken(node: NodeProcess) -> list[int]:
+    """The versions `node` logged taking from the actor topic, in order."""
+    return [int(line.split("policy version ")[1].split()[0]) for line in node.log().splitlines() if TAKEN in line]
+
+
+def _file_version(path: Path) -> int:
+    return load_policy(path)[1].policy_version
+
+
+def _diagnostics_values(diagnostics: list, node_name: str) -> dict[str, str]:
+    """The newest /diagnostics values of policy_node `node_name`'s status."""
+    for _, array in reversed(diagnostics):
+        for status in array.status:
+            if status.name == f"{node_name}: policy":
+                return {kv.key: kv.value for kv in status.values} | {"message": status.message}
+    return {}
+
+
+def _trainer(ros, tmp: Path, log_name: str, *args: str):
+    """`trainer ...` on the test's ROS domain, its output in tmp/log_name."""
+    env = {**ros_env(ros.domain), "PYTHONPATH": str(ROOT)}
+    return ros.process([sys.executable, "-m", "trainer.cli", *args], tmp / log_name, cwd=ROOT, env=env)
+
+
+def test_bad_actor_messages_are_refused_counted_and_the_loop_keeps_its_actor(tmp_path, ros):
+    running = make_checkpoint(tmp_path / "actor.safetensors", ENV, seed=1)
+    good = make_checkpoint(tmp_path / "good.safetensors", ENV, seed=2).read_bytes()
+    other_env = make_checkpoint(tmp_path / "car.safetensors", "MountainCarContinuous-v0").read_bytes()
+    wider = make_checkpoint(tmp_path / "wider.safetensors", ENV, last_action_in_observation=True).read_bytes()
+    pickled = io.BytesIO()
+    torch.save(Policy.load(running).actor.state_dict(), pickled)
+    bad = [  # (message, what its one log line says)
+        (_message(good, 2, sha256=hashlib.sha256(b"another file").hexdigest()), "has sha256"),
+        (_message(good[:len(good) // 2], 3), "truncated or corrupt safetensors"),
+        (_message(other_env, 4, env_id="MountainCarContinuous-v0"),
+         "an actor for 'MountainCarContinuous-v0'; the running one is for 'Pendulum-v1'"),
+        (_message(wider, 5), "new actor has obs_dim=3, act_dim=1, input 4"),
+        (_message(pickled.getvalue(), 6), "is a pickle/torch.save file; ddpg_ros refuses to unpickle"),
+        (_message(good, 7, env_id="MountainCarContinuous-v0"),
+         "the message says env 'MountainCarContinuous-v0', its actor is for 'Pendulum-v1'"),
+    ]
+    probe = ros.probe()
+    actions = probe.record(Action, "action")
+    observations = probe.record(Observation, "observation")
+    diagnostics = probe.record(DiagnosticArray, "/diagnostics")
+    actor_pub = probe.node.create_publisher(PolicyMessage, ACTOR_TOPIC, loop_qos.ACTOR_QOS)
+    policy = ros.node("policy_node", {"checkpoint": str(running), "actor_topic": ACTOR_TOPIC,
+                                      "diagnostics_period": 0.2})
+    ros.node("sim_node", {"env_id": ENV, "mode": "lockstep"})
+    probe.spin_until(lambda: len(actions) > 20, 60, "answers of the checkpoint's actor")
+    probe.spin_until(lambda: actor_pub.get_subscription_count() > 0, 30, "policy_node on the actor topic")
+    for n, (msg, reason) in enumerate(bad, start=1):
+        answered = len(actions)
+        actor_pub.publish(msg)
+        probe.spin_until(lambda: policy.log().count(REFUSED) == n, 30, f"refusal {n} ({reason})")
+        probe.spin_until(lambda: _diagnostics_values(diagnostics, "/policy_node").get("actors_refused") == str(n),
+                         30, f"actors_refused {n} on /diagnostics")
+        probe.spin_until(lambda: len(actions) > answered + 20, 30, "answers after the refusal")
+        assert {a.policy_version for _, a in actions[answered:]} == {1}, "the running actor stays"
+    refusals = [line for line in policy.log().splitlines() if REFUSED in line]
+    assert len(refusals) == len(bad) and all(r in line for (_, r), line in zip(bad, refusals)), refusals
+    assert "last actor refused" in _diagnostics_values(diagnostics, "/policy_node")["message"]
+    # A good actor after them is taken, with the message's version, and answers from the next observation.
+    actor_pub.publish(_message(good, 9))
+    probe.spin_until(lambda: any(a.policy_version == 9 for _, a in actions[-5:]), 30, "answers of version 9")
+    probe.spin_until(lambda: _diagnostics_values(diagnostics, "/policy_node").get("actors_taken") == "1", 30,
+                     "actors_taken on /diagnostics")
+    values = _diagnostics_values(diagnostics, "/policy_node")
+    assert values["actors_refused"] == str(len(bad)) and values["last_actor_error"] == "", values
+    # Each answer is its version's actor's action on the observation it answers.
+    actors = {1: Policy.load(running), 9: Policy(*load_policy_bytes(good, "test"))}
+    sent = {(o.episode, o.step): np.array(o.observation, dtype=np.float32) for _, o in observations}
+    checked = 0
+    for _, a in actions:
+        if (a.episode, a.step) in sent:
+            assert np.allclose(a.action, actors[a.policy_version](sent[(a.episode, a.step)]), atol=1e-5)
+            checked += a.policy_version == 9
+    assert checked > 0
+    assert "Traceback" not in policy.log()
+
+
+def test_trainer_gym_publishes_each_export_to_policy_nodes_started_without_a_checkpoint(tmp_path, ros):
+    """Unmanaged and managed (configure succeeds without a checkpoint) policy_nodes answer nothing
+    until the first actor, then answer with its version; each message is the file's bytes."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    probe = ros.probe()
+    published = probe.record(PolicyMessage, ACTOR_TOPIC)
+    plain = ros.node("policy_node", {"actor_topic": ACTOR_TOPIC, "max_observation_age": 0.0})
+    managed = ros.node("policy_node", {"actor_topic": ACTOR_TOPIC, "managed": True, "max_observation_age": 0.0},
+                       namespace="/managed")
+    answers = {ns: probe.record(Action, f"{ns}/action") for ns in ("", "/managed")}
+    observation_pubs = {ns: probe.publisher(Observation, f"{ns}/observation") for ns in ("", "/managed")}
+    for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+        client = probe.node.create_client(ChangeState, "/managed/policy_node/change_state")
+        probe.spin_until(client.service_is_ready, 30, "the managed node's change_state")
+        future = client.call_async(ChangeState.Request(transition=Transition(id=transition)))
+        probe.spin_until(future.done, 10, "the transition")
+        assert future.result().success, managed.log()
+    for node in (plain, managed):
+        wait_for_log(node, f"waiting for an actor on {ACTOR_TOPIC}", 30)
+
+    def observe(seconds: float) -> None:
+        for step in range(int(seconds * 20)):
+            for pub in observation_pubs.values():
+                msg = Observation(observation=[1.0, 0.0, 0.0], step=step, episode=0)
+                msg.header.frame_id = ENV
+                pub.publish(msg)
+            probe.spin_for(0.05)
+
+    observe(1.0)
+    assert not answers[""] and not answers["/managed"], "answers before any actor came"
+    out = tmp_path / "run"
+    trainer = _trainer(ros, tmp_path, "trainer.log", "gym", "--env", ENV, "--steps", "1500", "--eval-every", "500",
+                       "--eval-episodes", "1", "--threads", "1", "--no-progress", "--out", str(out),
+                       "--publish-actor", ACTOR_TOPIC)
+    probe.spin_until(lambda: (observe(0.2), trainer.poll() is not None)[1], 200, "the trainer's end")
+    assert trainer.returncode == 0, (tmp_path / "trainer.log").read_text()
+    observe(1.0)
+    assert [m.version for _, m in published] == [1, 2, 3]
+    last = published[-1][1]
+    assert bytes(last.data) == (out / "actor.safetensors").read_bytes()  # exactly the file written
+    assert last.sha256 == hashlib.sha256(bytes(last.data)).hexdigest() and last.env_id == ENV
+    for ns, node in (("", plain), ("/managed", managed)):
+        assert _versions_taken(node)[-1] == 3, node.log()
+        assert answers[ns] and answers[ns][-1][1].policy_version == 3
+        assert "Traceback" not in node.log()
+    assert "publishing each exported actor on /ddpg_ros/actor" in (tmp_path / "trainer.log").read_text()
+
+
+def test_bad_actor_topic_names_are_one_line_and_exit_2(tmp_path, ros, trainer):
+    result = trainer("gym", "--env", ENV, "--steps", "10", "--out", str(tmp_path / "run"),
+                     "--publish-actor", "bad name")
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert result.stderr.strip().splitlines() == [
+        "trainer: error: --publish-actor 'bad name' is not a topic name: topic name must not contain characters "
+        "other than alphanumerics, '_', '~', '{', or '}'"]
+    assert not (tmp_path / "run").exists()
+    node = ros.node("policy_node", {"actor_topic": "/a//b"})
+    assert node.wait(60) == 2, node.log()
+    assert "actor_topic '/a//b' is not a topic name" in node.log() and "Traceback" not in node.log()
+
+
+class Fleet:
+    """Loops /robot1 (recorded into bags/, which the trainer watches) and /robot2, each a realtime
+    sim_node and a policy_node started without a checkpoint, taking actors on ACTOR_TOPIC."""
+
+    def __init__(self, ros, tmp: Path):
+        self.ros, self.tmp = ros, tmp
+        self.bags, self.out = tmp / "bags", tmp / "run"
+        self.bags.mkdir()
+        self.probe: Probe = ros.probe()
+        self.actions = {ns: self.probe.record(Action, f"{ns}/action") for ns in ("/robot1", "/robot2")}
+        self.policies = {ns: self.policy(ns) for ns in ("/robot1", "/robot2")}
+        self.sims = {ns: ros.node("sim_node", {"env_id": ENV, "rate_hz": 100.0}, namespace=ns)
+                     for ns in ("/robot1", "/robot2")}
+        ros.node("recorder", {"output": str(self.bags / "robot1"), "max_file_duration": 1.0, "flush_period": 0.3},
+                 namespace="/robot1")
+        for node in self.policies.values():
+            wait_for_log(node, f"waiting for an actor on {ACTOR_TOPIC}", 60)
+
+    def policy(self, namespace: str) -> NodeProcess:
+        return self.ros.node("policy_node", {"actor_topic": ACTOR_TOPIC, "exploration": "gaussian",
+                                             "exploration_sigma": 0.3}, namespace=namespace)
+
+    def trainer(self, log_name: str, *extra: str):
+        return _trainer(self.ros, self.tmp, log_name, "bags", "--watch", str(self.bags), "--env", ENV,
+                        "--out", str(self.out), "--updates", "100000", "--export-every", "50", "--log-every", "50",
+                        "--max-updates-per-transition", "0.5", "--batch-size", "64", "--learning-starts", "64",
+                        "--poll-every", "0.3", "--threads", "1", "--no-progress", "--publish-actor", ACTOR_TOPIC,
+                        *extra)
+
+    def versions(self, namespace: str, since: int = 0) -> list[int]:
+        return [a.policy_version for _, a in self.actions[namespace][since:]]
+
+    def wait_for_exports_to_stop(self, quiet_s: float = 3.0, timeout: float = 60) -> int:
+        """The exported version once the trainer made none for `quiet_s` (it starves without data)."""
+        end, version, since = time.monotonic() + timeout, _file_version(self.out / "actor.safetensors"), time.monotonic()
+        while time.monotonic() - since < quiet_s:
+            assert time.monotonic() < end, "the trainer kept exporting"
+            self.probe.spin_for(0.5)
+            now = _file_version(self.out / "actor.safetensors")
+            if now != version:
+                version, since = now, time.monotonic()
+        return version
+
+
+def test_a_fleet_takes_each_version_late_joiners_the_newest_and_outlives_a_killed_trainer(tmp_path, ros):
+    fleet = Fleet(ros, tmp_path)
+    first = fleet.trainer("trainer.log")
+    # Every loop answers with each new version: both reach version 4 through at least three versions.
+    for ns in fleet.actions:
+        fleet.probe.spin_until(lambda: max(fleet.versions(ns), default=0) >= 4, 150, f"version 4 at {ns}")
+    for ns, node in fleet.policies.items():
+        taken = _versions_taken(node)
+        assert taken[0] == 1 and taken == sorted(taken) and len(taken) >= 3, (ns, taken)
+        assert fleet.versions(ns) == sorted(fleet.versions(ns)), ns
+    # No data (robot1's sim stopped) and the trainer makes no more exports; a policy_node started
+    # now gets the newest actor from the trainer's transient-local writer, and only that one.
+    assert fleet.sims["/robot1"].stop() == 0
+    newest = fleet.wait_for_exports_to_stop()
+    late = fleet.policy("/robot3")
+    wait_for_log(late, TAKEN, 60)
+    fleet.probe.spin_for(1.0)
+    assert _versions_taken(late) == [newest] and newest >= 4, late.log()
+    assert _file_version(fleet.out / "actor.safetensors") == newest
+    # The trainer killed: every policy_node keeps its last actor, and robot2 goes on answering with it.
+    first.send_signal(signal.SIGKILL)
+    first.wait()
+    killed_at = len(fleet.actions["/robot2"])
+    fleet.probe.spin_until(lambda: len(fleet.actions["/robot2"]) > killed_at + 100, 30, "answers after the kill")
+    assert set(fleet.versions("/robot2", killed_at)) == {newest}
+    assert all(node.proc.poll() is None for node in (*fleet.policies.values(), late))
+    # A trainer resumed from the checkpoint exports (and publishes) at once, a version after the
+    # last, and every policy_node takes it.
+    fleet.trainer("resumed.log", "--resume", str(fleet.out / "checkpoint.safetensors"))
+    fleet.probe.spin_until(lambda: max(fleet.versions("/robot2")) > newest, 120, "robot2 on the resumed version")
+    for node in (*fleet.policies.values(), late):
+        fleet.probe.spin_until(lambda: _versions_taken(node)[-1] > newest, 30, f"{node.name} on the resumed version")
+        assert REFUSED not in node.log() and "Traceback" not in node.log()
