@@ -29,7 +29,7 @@ import torch
 from tqdm import tqdm
 
 from ddpg_ros.ddpg.agent import DDPGAgent
-from ddpg_ros.bags import BagIngestor, Transitions, has_bag_data
+from ddpg_ros.bags import BagIngestor, Transitions, has_bag_data, loop_summaries
 from ddpg_ros.ddpg.checkpoint import save_training
 from ddpg_ros.ddpg.config import DDPGConfig
 from ddpg_ros.envs import ActionScaler, make_env
@@ -360,6 +360,8 @@ class BagsTrainer:
                 self.ingest()
             except NoDataError:
                 pass
+        for line in loop_summaries(self.ingestor.stats.streams):  # each robot's share of the data
+            self.log(f"trainer: {line}")
         if self.update != self._exported_at:
             self.export()
         if curve is not None and self.update > 0 and stopped_by != "interrupted":
