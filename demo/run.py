@@ -6,10 +6,12 @@ Four processes, the mission's data path end to end:
   trainer bags --watch   exports a freshly initialised actor, then learns from the bags as
                          they grow, exports a new actor every --export-every updates and
                          evaluates it noise-free every --eval-every updates (the printed
-                         learning curve);
+                         learning curve); each export is also published on ACTOR_TOPIC
+                         (--publish-actor);
   recorder               records observation and action into RUN/bags/loop (split by time);
   policy_node            answers each observation with the current actor plus exploration
-                         noise, and hot-reloads every new actor the trainer exports;
+                         noise, and takes every actor the trainer publishes (actor_topic):
+                         trainer and loop share no file, only the ROS domain;
   sim_node               steps the env as soon as each answer arrives (lockstep), or at a
                          fixed --rate (realtime), so that the data comes no faster than the
                          learner's updates: lockstep HalfCheetah makes ~1000 steps/s, the
@@ -45,6 +47,9 @@ from demo.report import report
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# The actors' topic: global, as a fleet's loops share one learner's actors.
+ACTOR_TOPIC = "/ddpg_ros/actor"
+
 # Stop targets per env: a run counts as learned well past the untrained return.
 TARGETS = {"Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0, "HalfCheetah-v5": 3000.0,
            "Hopper-v5": 1500.0}
@@ -71,9 +76,9 @@ def launch_description(args, run: Path) -> dict:
             "output": str(run / "bags" / "loop"), "max_file_duration": float(args.split_s),
             "flush_period": 0.5, "stats_file": str(run / "logs" / "recorder.json")}},
         {"executable": "policy_node", "namespace": args.namespace, "parameters": {
-            "checkpoint": str(run / "trainer" / POLICY_FILE), "exploration": args.exploration,
-            "exploration_sigma": float(args.exploration_sigma), "seed": args.seed, "watch_checkpoint": True,
-            "watch_period": 0.25, "stats_file": str(run / "logs" / "policy.json")}},
+            "actor_topic": ACTOR_TOPIC, "exploration": args.exploration,
+            "exploration_sigma": float(args.exploration_sigma), "seed": args.seed,
+            "stats_file": str(run / "logs" / "policy.json")}},
     ]}
 
 
@@ -82,7 +87,8 @@ def trainer_command(args, run: Path) -> list[str]:
            "--out", str(run / "trainer"), "--updates", str(args.updates), "--export-every", str(args.export_every),
            "--eval-every", str(args.eval_every), "--eval-episodes", str(args.eval_episodes),
            "--log-every", str(args.eval_every), "--seed", str(args.seed), "--threads", "1",
-           "--time-limit", str(args.time_limit), "--no-progress", "--poll-every", "0.5"]
+           "--time-limit", str(args.time_limit), "--no-progress", "--poll-every", "0.5",
+           "--publish-actor", ACTOR_TOPIC]
     if args.target_return is not None:
         cmd += ["--target-return", str(args.target_return)]
     if args.max_updates_per_transition:
@@ -150,7 +156,8 @@ class Demo:
         self.pump.start()
 
     def start_loop_once_exported(self) -> bool:
-        """Wait for the trainer's first actor, then start the loop; False if no actor came."""
+        """Wait for the trainer's first actor, then start the loop (its policy_node gets that actor
+        from the topic's transient-local history); False if no actor came."""
         actor = self.run / "trainer" / POLICY_FILE
         while not actor.exists() and self.trainer.poll() is None and not self.stop:
             time.sleep(0.1)

@@ -55,9 +55,11 @@ def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
     assert best >= random_return + 500, (best, random_return, [r["eval_return_mean"] for r in rows])
     assert (run / "trainer" / "learning_curve.png").read_bytes()[:4] == b"\x89PNG"
 
-    # The loop ran on the trainer's actors: policy_node reloaded them, the recorder kept all.
+    # The loop ran on the trainer's actors, delivered over the actor topic with no file shared:
+    # policy_node took them, the recorder kept all.
     policy = json.loads((run / "logs" / "policy.json").read_text())
-    assert policy["reloads"] >= 2 and policy["reload_failures"] == 0
+    assert policy["checkpoint"] == "" and policy["actor_topic"] == "/ddpg_ros/actor"
+    assert policy["actors_taken"] >= 3 and policy["actors_refused"] == 0, policy
     assert "the recorder has" in out
     published, recorded = map(int, re.search(r"published (\d+) observations .* the recorder has (\d+)", out).groups())
     assert published > 1000 and recorded >= published - 1
