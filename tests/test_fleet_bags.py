@@ -1,0 +1,179 @@
+"""Many loops into one bag and one learner (issue 23): one recorder of two loops (namespaces:=
+['/robot1', '/robot2']), each loop's observations joined with its own actions only although
+both count episodes and steps from (0, 0), `trainer bags` on what they recorded, one line per
+loop, and a robot killed mid-run while the other loop and the recorder go on."""
+
+from __future__ import annotations
+
+import re
+import time
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from ddpg_ros.bags import BagIngestor, BagWriter, Transitions, load_transitions, loop_summaries
+from helpers.bags_support import ACT_DIM, OBS_DIM, Episode, act_value, loop_of, make_loop, obs_value, reward_value
+from helpers.recording_support import joinable_steps, read_with_mcap, start_recording, stop_recording
+
+pytestmark = pytest.mark.timeout(300)
+
+FLEET = ["/robot1", "/robot2"]
+SMALL = ["--threads", "1", "--no-progress"]
+
+
+def _made_by(transitions: Transitions, i: int, observations: dict, actions: dict) -> bool:
+    """Whether transition i is observation (e, t), its answer and observation (e, t + 1) of the
+    loop whose messages (by (episode, step)) these are."""
+    e, t = int(transitions.episode[i]), int(transitions.step[i])
+    obs, nxt, act = observations.get((e, t)), observations.get((e, t + 1)), actions.get((e, t))
+    return (obs is not None and nxt is not None and act is not None
+            and np.array_equal(np.float32(obs.observation), transitions.obs[i])
+            and np.array_equal(np.float32(nxt.observation), transitions.next_obs[i])
+            and np.float32(nxt.reward) == transitions.rewards[i]
+            and np.array_equal(np.float32(act.action), transitions.actions[i]))
+
+
+def own_transitions(transitions: Transitions, messages: dict) -> Counter:
+    """Transitions per loop, each checked to be one loop's own: its state, action, reward and
+    next state are that loop's consecutive observations and its answer, as the independent
+    reader read them. A transition that mixes the loops is no loop's, and fails."""
+    observations = {ns: {(m.episode, m.step): m for _, m in messages[f"{ns}/observation"]} for ns in FLEET}
+    actions = {ns: {(m.episode, m.step): m for _, m in messages[f"{ns}/action"]} for ns in FLEET}
+    assert (0, 0) in observations[FLEET[0]] and (0, 0) in observations[FLEET[1]]  # the keys collide
+    # ... and the values do not (other seeds), so a transition tells whose it is.
+    assert not np.array_equal(observations[FLEET[0]][0, 0].observation, observations[FLEET[1]][0, 0].observation)
+    counts: Counter = Counter()
+    for i in range(len(transitions)):
+        owners = [ns for ns in FLEET if _made_by(transitions, i, observations[ns], actions[ns])]
+        assert len(owners) == 1, (f"transition {i} (episode {transitions.episode[i]}, step {transitions.step[i]}) "
+                                  f"is the own of {owners or 'no loop'}")
+        counts[owners[0]] += 1
+    return counts
+
+
+def loop_lines(stdout: str) -> dict[str, int]:
+    """`trainer bags`'s per-loop lines: namespace -> transitions."""
+    return {ns: int(n) for ns, n in re.findall(r"^trainer: loop (\S+): (\d+) transitions;", stdout, re.M)}
+
+
+def test_two_recorded_loops_are_joined_each_alone_and_trained_on(tmp_path, ros, trainer):
+    """Two sim_node + policy_node pairs (seeds 1 and 2, 500 and 400 steps), one recorder of both."""
+    recording = start_recording(ros, tmp_path, FLEET, [1, 2], [500, 400], max_episode_steps=100,
+                                exploration="gaussian", sigma=0.3, recorder_params={"namespaces": FLEET})
+    recorder_exit, recorder_log = stop_recording(recording)
+    assert recorder_exit == 0, recorder_log
+    messages = read_with_mcap(recording.bag)
+    assert "__errors__" not in messages, messages["__errors__"]
+    assert set(messages) == {f"{ns}/{topic}" for ns in FLEET for topic in ("observation", "action")}
+    for loop in recording.loops:
+        sim = loop.stats("sim")
+        assert len(messages[f"{loop.namespace}/observation"]) == sim["steps"] + sim["episodes"]
+
+    transitions, stats = load_transitions([recording.bag])
+    joinable = {ns: len(joinable_steps(messages, ns)) for ns in FLEET}
+    assert own_transitions(transitions, messages) == joinable
+    assert joinable["/robot1"] > joinable["/robot2"] > 300  # 500 and 400 steps, less any deadline miss
+    assert {info.namespace: info.transitions for info in stats.streams.values()} == joinable
+    assert stats.join.duplicate_observations == stats.join.duplicate_actions == 0
+
+    out = tmp_path / "run"
+    result = trainer("bags", str(recording.bag), "--updates", "300", "--out", str(out), *SMALL)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert loop_lines(result.stdout) == joinable, result.stdout
+    assert f"after 300 updates on {sum(joinable.values())} transitions" in result.stdout
+    assert (out / "actor.safetensors").exists()
+
+
+def test_a_made_to_order_fleet_bag_read_while_written_gives_each_loop_its_own(tmp_path):
+    """Two loops with the same (episode, step) keys and the same receive times, one losing an
+    action, the other an observation and a step to the fallback, written in chunks of 1 KiB
+    and polled as they come: every transition is its own loop's, exactly the ones each loop
+    makes by itself, and loop_summaries counts each loop's losses."""
+    robot1 = make_loop([Episode(6, "truncated"), Episode(4, "terminated")], namespace="/robot1",
+                       drop_act={(0, 3)}, loop_index=1)
+    robot2 = make_loop([Episode(3, "terminated"), Episode(8, "truncated"), Episode(5, "open")], namespace="/robot2",
+                       drop_obs={(1, 2)}, fallback={(2, 4)}, loop_index=2)
+    messages = sorted(robot1.messages + robot2.messages, key=lambda m: m[3])  # stable: robot1 first at a tie
+    bag = tmp_path / "fleet"
+    writer = BagWriter(bag, chunk_size=1024, chunk_interval_s=None)
+    ingestor = BagIngestor([bag])
+    parts = []
+    for i, (topic, type_name, data, stamp) in enumerate(messages):
+        writer.write(topic, type_name, data, stamp)
+        if i % 9 == 0:
+            parts.append(ingestor.poll())
+    writer.close()
+    parts.append(ingestor.close())
+    got = Transitions.concatenate(parts)
+
+    made = []
+    for i in range(len(got)):
+        loop, e, t = loop_of(got.obs[i]), int(got.episode[i]), int(got.step[i])
+        assert np.array_equal(got.obs[i], obs_value(e, t, OBS_DIM, loop))
+        assert np.array_equal(got.actions[i], act_value(e, t, ACT_DIM, loop))
+        assert got.rewards[i] == np.float32(reward_value(e, t + 1, loop))
+        assert np.array_equal(got.next_obs[i], obs_value(e, t + 1, OBS_DIM, loop))
+        made.append((loop, e, t))
+    expected = [(1, e, t) for e, t in robot1.expected] + [(2, e, t) for e, t in robot2.expected]
+    assert sorted(made) == sorted(expected)  # each once, none across the loops
+
+    lines = loop_summaries(ingestor.stats.streams)
+    assert [line.split(":")[0] for line in lines] == ["loop /robot1", "loop /robot2"]
+    assert lines[0].startswith(f"loop /robot1: {len(robot1.expected)} transitions; episodes: 1 terminated, "
+                               "1 truncated, 0 open at the end; losses: 0 dropped observations, "
+                               "1 observations without action, 0 steps the sim's fallback drove"), lines[0]
+    assert lines[1].startswith(f"loop /robot2: {len(robot2.expected)} transitions; episodes: 1 terminated, "
+                               "1 truncated, 1 open at the end; losses: 1 dropped observations, "
+                               "0 observations without action, 1 steps the sim's fallback drove"), lines[1]
+    assert ingestor.stats.join.duplicate_observations == 0 and not ingestor.stats.problems
+
+
+def test_a_robot_killed_mid_run_the_other_loop_and_the_recorder_go_on(tmp_path, ros, trainer):
+    """SIGKILL /robot2's sim_node and policy_node once the bag holds 300 of its observations:
+    /robot1 runs its 3000 steps to the end, the recorder records it after the kill and closes
+    the bag cleanly, and trainer bags uses both loops' data, /robot2's up to the kill."""
+    recording = start_recording(ros, tmp_path, FLEET, [1, 2], [3000, 1_000_000], max_episode_steps=100,
+                                exploration="gaussian", sigma=0.3,
+                                recorder_params={"namespaces": FLEET, "flush_period": 0.2})
+    robot1, robot2 = recording.loops
+    end = time.monotonic() + 120
+    while len(read_with_mcap(recording.bag).get("/robot2/observation", [])) < 300:
+        assert time.monotonic() < end, "/robot2 did not record 300 observations in 120 s"
+        time.sleep(0.3)
+    assert robot1.sim.proc.poll() is None, "robot1 ended before the kill: the test shows nothing"
+    killed_at = time.time_ns()  # the recorder's clock: log times are its receive times
+    robot2.kill()
+    assert recording.recorder.proc.poll() is None, recording.recorder.log()
+    recorder_exit, recorder_log = stop_recording(recording)  # robot1's sim must end by itself, exit 0
+    assert recorder_exit == 0, recorder_log
+
+    messages = read_with_mcap(recording.bag)
+    assert "__errors__" not in messages, messages["__errors__"]
+    sim1 = robot1.stats("sim")
+    assert sim1["steps"] == 3000 and len(messages["/robot1/observation"]) == 3000 + sim1["episodes"]
+    assert max(log_time for log_time, _ in messages["/robot1/observation"]) > killed_at
+
+    joinable = {ns: len(joinable_steps(messages, ns)) for ns in FLEET}
+    assert joinable["/robot2"] >= 250  # 300 observations, less an open tail and any deadline miss
+    out = tmp_path / "run"
+    result = trainer("bags", str(recording.bag), "--updates", "200", "--out", str(out), *SMALL)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert loop_lines(result.stdout) == joinable, result.stdout
+    assert f"after 200 updates on {sum(joinable.values())} transitions" in result.stdout
+
+
+@pytest.mark.parametrize("params, message", [
+    ({"namespaces": ["robot1"]}, "namespaces must be absolute ROS namespaces ('/robot1'): 'robot1': namespace must "
+                                 "be absolute, it must lead with a '/'"),
+    ({"namespaces": ["/robot1", "/robot2", "/robot1"]}, "namespaces must name each loop once: /robot1 given twice"),
+    ({"namespaces": ["/robot1/"]}, "'/robot1/': namespace must not end with a '/'"),
+    ({"namespaces": ["/robot1"], "record_loop": False}, "are loops to record, and record_loop is false"),
+])
+def test_bad_namespaces_are_one_line_and_exit_2(tmp_path, ros, params, message):
+    recorder = ros.node("recorder", {"output": str(tmp_path / "bag"), **params})
+    assert recorder.wait(60) == 2, recorder.log()
+    log = recorder.log()
+    assert message in log and "Traceback" not in log, log
+    assert len([line for line in log.splitlines() if "error" in line.lower() or "FATAL" in line]) == 1, log
+    assert not (tmp_path / "bag").exists()
