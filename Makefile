@@ -22,11 +22,13 @@ test: setup
 
 # The closed loop: sim_node (lockstep) -> policy_node (exploring, hot-reloading) -> recorder
 # -> trainer bags --watch -> a new actor every few hundred updates. ENV picks the env,
+# ROBOTS=N makes it a fleet (N loops in /robot1 .. /robotN, one recorder, one trainer),
 # DEMO_ARGS passes more options to demo/run.py (e.g. DEMO_ARGS="--time-limit 600").
 ENV ?= Pendulum-v1
+ROBOTS ?=
 DEMO_ARGS ?=
 demo: setup
-	$(VENV)/bin/python -m demo --env $(ENV) $(DEMO_ARGS)
+	$(VENV)/bin/python -m demo --env $(ENV) $(if $(ROBOTS),--robots $(ROBOTS)) $(DEMO_ARGS)
 
 clean:
 	rm -rf $(VENV) build runs

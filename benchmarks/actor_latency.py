@@ -7,10 +7,12 @@ module (an untrained actor, HalfCheetah-v5's sizes by default), in two regimes:
   hot     back-to-back calls: the cost of the arithmetic and the dispatch;
   idle    one call after each --idle-ms of sleep, as in a control loop between observations:
           the caches and the core have cooled down, which is what policy_node's
-          `inference_us` on /diagnostics shows in a live loop.
+          `inference_us` on /diagnostics shows in a live loop;
+  warmed  the idle regime with an untimed call --warm-lead-ms before each timed one (a
+          warm-up on the last observation shortly before the next is due).
 
     .venv/bin/python benchmarks/actor_latency.py [--presets modern paper] [--calls 20000]
-        [--idle-ms 10] [--idle-calls 500] [--obs-dim 17] [--act-dim 6]
+        [--idle-ms 10] [--idle-calls 500] [--warm-lead-ms 1] [--obs-dim 17] [--act-dim 6]
 
 Exit status 1 when the numpy backend's hot p99 of the modern preset exceeds --goal-us (50).
 """
@@ -45,12 +47,18 @@ def onnxruntime_forward(actor: Actor, obs_dim: int, act_dim: int):
     return lambda obs: session.run(None, {"observation": obs.reshape(1, -1)})[0]
 
 
-def time_calls(forward, obs: np.ndarray, calls: int, idle_s: float) -> dict[str, float]:
+def time_calls(forward, obs: np.ndarray, calls: int, idle_s: float, warm_lead_s: float = 0.0) -> dict[str, float]:
+    """Latency summary (us) of `calls` timed calls, each after `idle_s` of sleep; with
+    `warm_lead_s`, an untimed call that long before each timed one."""
     for _ in range(min(calls, 1000)):  # warm-up: first-call allocations, branch predictors
         forward(obs)
     samples = Samples(calls)  # policy_node's own statistics, so the figures compare
     for _ in range(calls):
-        if idle_s:
+        if warm_lead_s:
+            time.sleep(idle_s - warm_lead_s)
+            forward(obs)
+            time.sleep(warm_lead_s)
+        elif idle_s:
             time.sleep(idle_s)
         t0 = time.perf_counter_ns()
         forward(obs)
@@ -64,6 +72,8 @@ def main() -> int:
     parser.add_argument("--calls", type=int, default=20000, help="back-to-back calls per backend")
     parser.add_argument("--idle-ms", type=float, default=10.0, help="sleep before each call of the idle regime")
     parser.add_argument("--idle-calls", type=int, default=500)
+    parser.add_argument("--warm-lead-ms", type=float, default=1.0,
+                        help="warmed regime: an untimed call this long before each timed one after idle")
     parser.add_argument("--obs-dim", type=int, default=17)
     parser.add_argument("--act-dim", type=int, default=6)
     parser.add_argument("--goal-us", type=float, default=50.0)
@@ -87,9 +97,11 @@ def main() -> int:
         for name, forward in backends.items():
             hot = time_calls(forward, obs, args.calls, 0.0)
             idle = time_calls(forward, obs, args.idle_calls, args.idle_ms / 1e3)
+            warmed = time_calls(forward, obs, args.idle_calls, args.idle_ms / 1e3, args.warm_lead_ms / 1e3)
             results[name] = hot
             print(f"  {name:>11}  hot p50 {hot['p50']:6.1f} us  p99 {hot['p99']:6.1f} us  max {hot['max']:7.1f} us"
-                  f"   after {args.idle_ms:g} ms idle: p50 {idle['p50']:6.1f} us  p99 {idle['p99']:6.1f} us")
+                  f"   after {args.idle_ms:g} ms idle: p50 {idle['p50']:6.1f} us  p99 {idle['p99']:6.1f} us"
+                  f"   warmed {args.warm_lead_ms:g} ms before: p50 {warmed['p50']:6.1f} us  p99 {warmed['p99']:6.1f} us")
         if "numpy" in results:
             numpy_hot_p99[preset] = results["numpy"]["p99"]
             for other in ("torch", "onnxruntime"):

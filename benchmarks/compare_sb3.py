@@ -21,16 +21,20 @@ import tempfile
 import time
 from pathlib import Path
 
+import sys
+
 import numpy as np
 import torch
 
-from ddpg_ros.ddpg.agent import DDPGAgent
-from ddpg_ros.ddpg.config import make_config
-from ddpg_ros.envs import make_env
-from ddpg_ros.malloc_tuning import keep_freed_memory
-from ddpg_ros.ddpg.replay import ReplayBuffer
-from trainer.evaluation import EVAL_SEED_OFFSET, episode_returns
-from trainer.gym_loop import train_gym
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.learner_speed import bare_update  # noqa: E402
+from ddpg_ros.ddpg.config import make_config  # noqa: E402
+from ddpg_ros.envs import make_env  # noqa: E402
+from ddpg_ros.malloc_tuning import keep_freed_memory  # noqa: E402
+from trainer.evaluation import EVAL_SEED_OFFSET, episode_returns  # noqa: E402
+from trainer.gym_loop import train_gym  # noqa: E402
 
 
 def run_ours(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> dict:
@@ -67,18 +71,12 @@ def run_sb3(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> d
 
 def update_floor(env_id: str, config, updates: int) -> float:
     """Update steps per second of our update step alone, on a full buffer of random data."""
-    env = make_env(env_id)
-    obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
-    agent = DDPGAgent(obs_dim, act_dim, config, seed=0)
-    replay = ReplayBuffer(obs_dim, act_dim, 10_000, config.batch_size)
-    rng = np.random.default_rng(0)
-    replay.add_batch(rng.standard_normal((10_000, obs_dim)), rng.uniform(-1, 1, (10_000, act_dim)),
-                     rng.standard_normal(10_000), rng.standard_normal((10_000, obs_dim)), np.zeros(10_000))
+    step = bare_update(env_id, config)
     for _ in range(50):
-        agent.update(replay.sample())
+        step()
     start = time.perf_counter()
     for _ in range(updates):
-        agent.update(replay.sample())
+        step()
     return updates / (time.perf_counter() - start)
 
 

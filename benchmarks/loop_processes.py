@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import os
 import signal
 import subprocess
 import sys
 from pathlib import Path
+
+from ddpg_ros.ros.launch_description import parameter_arguments
 
 BIN = Path(sys.executable).parent
 
@@ -18,8 +19,7 @@ def ros_env(domain: int) -> dict:
 
 
 def start_node(exe: str, params: dict, env: dict, log: Path) -> subprocess.Popen:
-    args = [f"{k}:={json.dumps(v) if isinstance(v, bool) else v}" for k, v in params.items()]
-    cmd = [str(BIN / exe), "--ros-args", *[x for a in args for x in ("-p", a)]]
+    cmd = [str(BIN / exe), "--ros-args", *parameter_arguments(params)]
     return subprocess.Popen(cmd, env=env, stdout=open(log, "w"), stderr=subprocess.STDOUT)
 
 

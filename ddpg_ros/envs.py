@@ -2,13 +2,18 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import gymnasium as gym
 import numpy as np
 
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.task.task_file import is_task_path
+
+if TYPE_CHECKING:  # mujoco: imported by make_env only for a task file
+    from ddpg_ros.task.env import TaskEnv
 
 
 class EnvError(UserInputError):
@@ -40,11 +45,20 @@ def _make_gym_env(env_id: str, max_episode_steps: int | None) -> gym.Env:
         raise EnvError(f"cannot make gymnasium env {env_id!r}: {exc}") from exc
 
 
+def task_env_of(env: gym.Env) -> TaskEnv | None:
+    """The task file's env (ddpg_ros.task.env.TaskEnv) under `env`'s gymnasium wrappers, or None
+    for any other env. A TaskEnv exists only once its module is imported, so a gymnasium id's env
+    is told apart without importing it (mujoco: 0.3 s)."""
+    task_module = sys.modules.get("ddpg_ros.task.env")
+    base = env.unwrapped
+    return base if task_module is not None and isinstance(base, task_module.TaskEnv) else None
+
+
 def env_identity(env: gym.Env, env_id: str) -> tuple[str, str]:
     """(env id, task digest) a checkpoint records for `env`, made from `env_id`: a task file's
     absolute path (an actor evaluated from another folder finds it) and digest, or the gymnasium id and ""."""
-    task_env = env.unwrapped
-    if hasattr(task_env, "digest") and hasattr(task_env, "task"):
+    task_env = task_env_of(env)
+    if task_env is not None:
         return str(task_env.task.path), task_env.digest
     return env_id, ""
 
@@ -58,8 +72,8 @@ def same_env(a: str, b: str) -> bool:
 
 def task_change(env: gym.Env, trained_digest: str) -> str:
     """The warning for an actor trained on a task that has changed since ("" when it has not, or no task)."""
-    now = getattr(env.unwrapped, "digest", "")
-    return task_change_message(env.unwrapped.task.path, trained_digest, now) if now else ""
+    task_env = task_env_of(env)
+    return task_change_message(task_env.task.path, trained_digest, task_env.digest) if task_env is not None else ""
 
 
 def task_change_message(task_path, trained_digest: str, now_digest: str) -> str:

@@ -11,4 +11,9 @@ class UserInputError(ValueError):
 
 
 class ConfigError(UserInputError):
-    """A parameter value a node cannot run with; the message says which and why."""
+    """A parameter value a node, or a hyper-parameter an agent, cannot run with; the message
+    says which and why."""
+
+
+class OptionError(UserInputError):
+    """A command-line option (or a combination of them) a command cannot run with."""

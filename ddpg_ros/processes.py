@@ -4,15 +4,33 @@ them that log to files.
 The launcher, the latency tool, the demo and `trainer robustness --live` own child processes. Each child gets
 `first_signal` (SIGINT: a node drains its queues and closes its bag) and `grace_s` to
 exit, then SIGTERM, then SIGKILL, so nothing outlives the program that started it.
+Each child runs in a session of its own, and `carry_nice_into_session` keeps its nice value
+meaningful there.
 """
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import time
 from pathlib import Path
 from typing import Callable
+
+
+def carry_nice_into_session() -> None:
+    """A child's `preexec_fn` after it has made a session of its own: give the session's
+    autogroup the nice value the process inherited. Where the kernel groups by session
+    (autogroup, on by default), it shares the CPU between sessions before nice applies, so the
+    demo's loops at nice 10, each node in its own session, still left the trainer 0.25 of 2
+    cores against 4 lockstep Pendulum loops (benchmarks/fleet.py, 11 updates/s)."""
+    nice = os.nice(0)
+    if nice <= 0:
+        return
+    try:
+        Path("/proc/self/autogroup").write_text(str(nice))
+    except OSError:  # no autogroup (disabled, or not Linux): nice alone is what applies
+        pass
 
 
 def stop_processes(procs: list[subprocess.Popen], first_signal: int = signal.SIGINT, grace_s: float = 10.0,

@@ -1,9 +1,12 @@
-"""What the demo prints at the end: the learning curve, the bag, and what was recorded of it."""
+"""What the demo prints at the end: the learning curve, the bag, and each loop's share: its
+steps, deadline misses and actor version, what was recorded of it and learned from."""
 
 from __future__ import annotations
 
 import csv
 import json
+import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import yaml
@@ -35,26 +38,66 @@ def print_bag(bag: Path, elapsed_s: float) -> None:
           f"{count} messages)", flush=True)
 
 
-def print_recorded(logs: Path, namespace: str) -> None:
-    """How many of the observations the sim published the recorder has (from their stats files)."""
+@dataclass(frozen=True)
+class LoopFiles:
+    """One control loop of the run: its namespace, seed, and the folder of its nodes' stats files."""
+
+    namespace: str
+    seed: int
+    logs: Path
+
+    @property
+    def sim_stats(self) -> Path:
+        return self.logs / "sim.json"
+
+    @property
+    def policy_stats(self) -> Path:
+        return self.logs / "policy.json"
+
+
+def trainer_transitions(trainer_log: Path) -> dict[str, int]:
+    """The transitions the trainer learned from per loop, from its closing 'trainer: loop NS: N
+    transitions' lines (ddpg_ros.bags.loop_summaries)."""
+    text = trainer_log.read_text() if trainer_log.exists() else ""
+    return {ns: int(n) for ns, n in re.findall(r"^trainer: loop (\S+): (\d+) transitions", text, re.MULTILINE)}
+
+
+def print_loop(loop: LoopFiles, recorded: dict[str, int], learned: dict[str, int]) -> None:
+    """One line: the loop's steps, misses and last actor version (its nodes' stats files), how many
+    of the observations its sim published the recorder has, and how many transitions were learned."""
     try:
-        sim = json.loads((logs / "sim.json").read_text())
-        rec = json.loads((logs / "recorder.json").read_text())
-        published = sim["steps"] + sim["episodes"]
-        recorded = rec["messages"].get(f"{namespace.rstrip('/')}/observation", 0)
-    except (OSError, KeyError, TypeError, ValueError):
+        sim = json.loads(loop.sim_stats.read_text())
+        policy = json.loads(loop.policy_stats.read_text())
+        published, steps = sim["steps"] + sim["episodes"], sim["steps"]
+        line = (f"{steps} steps ({sim['achieved_rate_hz']:.0f} steps/s), {sim['deadline_misses']} deadline misses, "
+                f"actor version {policy['policy_version']} ({policy.get('actors_taken', 0)} taken, "
+                f"{policy.get('actors_refused', 0)} refused)")
+    except (OSError, KeyError, TypeError, ValueError) as exc:
+        print(f"[demo] loop {loop.namespace}: no statistics ({exc})", flush=True)
         return
-    print(f"[demo] the sim published {published} observations in {sim['steps']} steps "
-          f"({sim['achieved_rate_hz']:.0f} steps/s); the recorder has {recorded} of them"
-          + ("" if recorded >= published else " (the nodes stop together: one in flight at the stop can miss it)"),
-          flush=True)
+    observations = recorded.get(f"{loop.namespace.rstrip('/')}/observation", 0)
+    line += f"; the sim published {published} observations and the recorder has {observations} of them"
+    if observations < published:
+        line += " (the nodes stop together: one in flight at the stop can miss it)"
+    if loop.namespace in learned:
+        line += f"; the trainer learned from {learned[loop.namespace]} transitions"
+    print(f"[demo] loop {loop.namespace}: {line}", flush=True)
 
 
-def report(run: Path, namespace: str, elapsed_s: float) -> None:
+def recorded_counts(recorder_stats: Path) -> dict[str, int]:
+    try:
+        return dict(json.loads(recorder_stats.read_text())["messages"])
+    except (OSError, KeyError, TypeError, ValueError):
+        return {}
+
+
+def report(run: Path, loops: list[LoopFiles], elapsed_s: float) -> None:
     trainer = run / "trainer"
     rows = print_curve(trainer / CURVE_CSV)
     print_bag(run / "bags" / "loop", elapsed_s)
-    print_recorded(run / "logs", namespace)
+    recorded, learned = recorded_counts(run / "logs" / "recorder.json"), trainer_transitions(run / "logs" / "trainer.log")
+    for loop in loops:
+        print_loop(loop, recorded, learned)
     print(f"[demo] final actor {trainer / POLICY_FILE}, best actor {trainer / BEST_FILE}, "
           f"training checkpoint {trainer / TRAINING_FILE}, curve {trainer / CURVE_PNG}", flush=True)
     if rows:

@@ -1,6 +1,6 @@
 """`make demo`: the closed loop, learning while it runs.
 
-    python -m demo [--env Pendulum-v1] [--time-limit 300] [--out runs]
+    python -m demo [--env Pendulum-v1] [--time-limit 300] [--out runs] [--robots N]
 
 Four processes, the mission's data path end to end:
   trainer bags --watch   exports a freshly initialised actor, then learns from the bags as
@@ -16,8 +16,12 @@ Four processes, the mission's data path end to end:
                          fixed --rate (realtime), so that the data comes no faster than the
                          learner's updates: lockstep HalfCheetah makes ~1000 steps/s, the
                          learner ~150 updates/s on one thread.
-The three nodes are started by the pip launcher (launcher/) from a launch
-description written to RUN/loop.yaml; their logs go to RUN/logs/. The run ends when the
+With --robots N, a fleet: N sim_node + policy_node pairs in /robot1 .. /robotN (seeds
+--seed + k), one recorder in the root namespace recording them all into the one bag
+(namespaces:=[...]), and the one trainer, whose actors every policy_node takes.
+The nodes are started by the pip launcher (launcher/) from a launch description written to
+RUN/loop.yaml; the logs go to RUN/logs/ (a fleet's loops' stats files to RUN/logs/robot<k>/),
+and the report at the end gives each loop's steps, deadline misses and actor version. The run ends when the
 evaluation reaches --target-return, after --updates, or at --time-limit; then the nodes are
 stopped (SIGINT, through the launcher) and the run folder keeps the bags, the final actor
 and training checkpoint, and the learning curve (CSV and PNG).
@@ -40,15 +44,13 @@ from pathlib import Path
 
 import yaml
 
-from ddpg_ros.processes import stop_processes
+from ddpg_ros.processes import carry_nice_into_session, stop_processes
+from ddpg_ros.ros.names import ACTOR_TOPIC
 from ddpg_ros.run_files import POLICY_FILE
 from ddpg_ros.task.task_file import is_task_path
-from demo.report import report
+from demo.report import LoopFiles, report
 
 ROOT = Path(__file__).resolve().parents[1]
-
-# The actors' topic: global, as a fleet's loops share one learner's actors.
-ACTOR_TOPIC = "/ddpg_ros/actor"
 
 # Stop targets per env: a run counts as learned well past the untrained return.
 TARGETS = {"Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0, "HalfCheetah-v5": 3000.0,
@@ -67,18 +69,32 @@ def sim_mode(args) -> dict:
     return {"mode": "lockstep", "action_timeout": 0.5}
 
 
+def loops(args, run: Path) -> list[LoopFiles]:
+    """The run's control loops: --robots N's /robot1 .. /robotN, each with its own seed and stats
+    folder, or the one loop in --namespace, its stats files in RUN/logs as before fleets."""
+    if args.robots is None:
+        return [LoopFiles(args.namespace, args.seed, run / "logs")]
+    return [LoopFiles(f"/robot{k}", args.seed + k, run / "logs" / f"robot{k}") for k in range(1, args.robots + 1)]
+
+
 def launch_description(args, run: Path) -> dict:
+    """Every loop's sim_node, the recorder (a fleet's in the root namespace, recording each loop's
+    namespace), every loop's policy_node."""
+    fleet = loops(args, run)
+    recorder = {"output": str(run / "bags" / "loop"), "max_file_duration": float(args.split_s),
+                "flush_period": 0.5, "stats_file": str(run / "logs" / "recorder.json")}
+    if args.robots is not None:
+        recorder["namespaces"] = [loop.namespace for loop in fleet]
     return {"nodes": [
-        {"executable": "sim_node", "namespace": args.namespace, "parameters": {
-            "env_id": args.env, **sim_mode(args), "seed": args.seed, "wait_for_recorder": True,
-            "publish_joint_states": False, "stats_file": str(run / "logs" / "sim.json")}},
-        {"executable": "recorder", "namespace": args.namespace, "parameters": {
-            "output": str(run / "bags" / "loop"), "max_file_duration": float(args.split_s),
-            "flush_period": 0.5, "stats_file": str(run / "logs" / "recorder.json")}},
-        {"executable": "policy_node", "namespace": args.namespace, "parameters": {
+        *({"executable": "sim_node", "namespace": loop.namespace, "parameters": {
+            "env_id": args.env, **sim_mode(args), "seed": loop.seed, "wait_for_recorder": True,
+            "publish_joint_states": False, "stats_file": str(loop.sim_stats)}} for loop in fleet),
+        {"executable": "recorder", "namespace": args.namespace if args.robots is None else "",
+         "parameters": recorder},
+        *({"executable": "policy_node", "namespace": loop.namespace, "parameters": {
             "actor_topic": ACTOR_TOPIC, "exploration": args.exploration,
-            "exploration_sigma": float(args.exploration_sigma), "seed": args.seed,
-            "stats_file": str(run / "logs" / "policy.json")}},
+            "exploration_sigma": float(args.exploration_sigma), "seed": loop.seed,
+            "stats_file": str(loop.policy_stats)}} for loop in fleet),
     ]}
 
 
@@ -113,10 +129,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--exploration", default="gaussian", choices=("none", "gaussian", "ou", "param"))
     parser.add_argument("--exploration-sigma", type=float, default=0.2)
     parser.add_argument("--split-s", type=float, default=30.0, help="the recorder starts a new .mcap this often")
-    parser.add_argument("--loop-nice", type=int, default=10,
-                        help="nice value of the three nodes: in lockstep they would take every cycle the "
-                             "trainer leaves, and the trainer is what the demo waits for (0: same priority)")
-    parser.add_argument("--namespace", default="/demo")
+    parser.add_argument("--loop-nice", type=int,
+                        help="nice value of the nodes (default: 10 in lockstep, where they would take every "
+                             "cycle the trainer leaves and the trainer is what the demo waits for; 0 with "
+                             "--rate, where a tick is due on time: 4 HalfCheetah loops at 100 Hz and nice 10 "
+                             "ran at 74 steps/s with 26 %% of ticks missed)")
+    parser.add_argument("--robots", type=int, metavar="N",
+                        help="a fleet: N loops in /robot1 .. /robotN, one recorder, one trainer (default: one loop "
+                             "in --namespace)")
+    parser.add_argument("--namespace", help="the one loop's namespace (default /demo; not with --robots)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("trainer_args", nargs="*", help="after --: more `trainer bags` options (e.g. --preset paper)")
     return parser
@@ -164,11 +185,11 @@ class Demo:
         if not actor.exists():
             print("[demo] the trainer exited before exporting an actor; see above", flush=True)
             return False
-        nice = self.args.loop_nice
+        nice = self.args.loop_nice if self.args.loop_nice is not None else (0 if self.args.rate else 10)
         self.launcher = subprocess.Popen(
             [sys.executable, "-m", "launcher", str(self.run / "loop.yaml")], env=self.env, cwd=self.run,
             stdout=self.logs[1], stderr=subprocess.STDOUT, start_new_session=True,
-            preexec_fn=(lambda: os.nice(nice)) if nice else None)
+            preexec_fn=(lambda: (os.nice(nice), carry_nice_into_session())) if nice else None)
         return True
 
     def wait(self) -> bool:
@@ -215,6 +236,8 @@ def prepare_run_folder(args) -> Path:
     run = args.out / datetime.now().strftime("demo-%Y%m%d-%H%M%S")
     (run / "bags").mkdir(parents=True)
     (run / "logs").mkdir()
+    for loop in loops(args, run):
+        loop.logs.mkdir(exist_ok=True)
     (run / "loop.yaml").write_text(yaml.safe_dump(launch_description(args, run), sort_keys=False))
     return run
 
@@ -232,17 +255,30 @@ def exit_checks(args, demo: Demo, ran: bool, trainer_code: int, launcher_code: i
     return ok
 
 
-def main(argv: list[str] | None = None) -> int:
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    """The options, checked: a bad one is argparse's one error line and exit status 2."""
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.rate is not None and not args.rate > 0:
         parser.error(f"--rate must be a positive number of steps/s, not {args.rate}")
+    if args.robots is not None and args.robots < 1:
+        parser.error(f"--robots must be at least 1, not {args.robots}")
+    if args.robots is not None and args.namespace is not None:
+        parser.error("--namespace names the one loop; --robots N's loops are /robot1 .. /robotN")
+    if args.namespace is None:
+        args.namespace = "/demo"
     args.env = run_env_id(args.env)
     if args.target_return is None:
         args.target_return = TARGETS.get(args.env)
+    return args
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
     run = prepare_run_folder(args)
     mode = f"realtime {args.rate:g} Hz" if args.rate else "lockstep"
-    print(f"[demo] {args.env}: sim_node ({mode}) -> policy_node ({args.exploration} exploration, "
+    fleet = "" if args.robots is None else f"{args.robots} loops (/robot1 .. /robot{args.robots}): "
+    print(f"[demo] {args.env}: {fleet}sim_node ({mode}) -> policy_node ({args.exploration} exploration, "
           f"sigma {args.exploration_sigma}) -> recorder -> trainer bags --watch; run folder {run}", flush=True)
     target = f"eval return >= {args.target_return}, " if args.target_return is not None else ""
     print(f"[demo] stops at {target}{args.updates} updates or {args.time_limit:.0f} s; node logs in {run / 'logs'}",
@@ -253,7 +289,7 @@ def main(argv: list[str] | None = None) -> int:
     if demo.launcher is None and not ran:
         return 1  # no actor was ever exported: nothing to report
     ok = exit_checks(args, demo, ran, trainer_code, launcher_code)
-    report(run, args.namespace, time.monotonic() - started)
+    report(run, loops(args, run), time.monotonic() - started)
     print("[demo] all processes stopped cleanly" if ok else "[demo] FAILED", flush=True)
     if not ok:
         return 1

@@ -3,30 +3,33 @@ record:=true the recorder.
 
     ros2 launch ddpg_ros loop.launch.py checkpoint:=/path/actor.safetensors env_id:=HalfCheetah-v5 \
         namespace:=/robot1 rate_hz:=100 record:=true bag:=runs/robot1/bag params_file:=my.yaml
+    ros2 launch ddpg_ros loop.launch.py checkpoint:=actor.safetensors publish_clock:=true use_sim_time:=true
     ros2 launch ddpg_ros loop.launch.py checkpoint:=actor.safetensors interface:=cheetah.yaml managed:=true
     ros2 launch ddpg_ros loop.launch.py checkpoint:=actor.safetensors interface:=robot.yaml sim:=false
 
 `make setup` installs this file into share/ddpg_ros/launch/. Pip installs have no ros2launch;
 `launcher launch/loop.yaml` does the same there. When any node of the loop exits, the launch
 stops the others; when one exits with an error (a missing checkpoint: exit 2), the launch
-ends with a non-zero status too.
+ends with a non-zero status too. The arguments' defaults are the nodes' own (sim_node's
+Pendulum-v1 at its real time, 1/env.dt), so that a value means the same here as in `ros2 run`.
 """
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler, Shutdown
+from launch.actions import EmitEvent, OpaqueFunction, RegisterEventHandler
 from launch.event_handlers import OnProcessExit
 from launch.events import matches_action
-from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
 from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 from lifecycle_msgs.msg import Transition
 
+from ddpg_ros.ros.launch_actions import declare, is_true, number, performed, stop_the_launch
+
 ARGUMENTS = {
     "checkpoint": ("", "actor checkpoint (actor.safetensors) for policy_node; required"),
-    "env_id": ("HalfCheetah-v5", "gymnasium env id"),
+    "env_id": ("Pendulum-v1", "gymnasium env id, or a task file (.yaml)"),
     "mode": ("realtime", "realtime | lockstep"),
-    "rate_hz": ("100.0", "loop rate in realtime mode; 0 = 1/env.dt"),
+    "rate_hz": ("0.0", "loop rate in realtime mode; 0 = 1/env.dt, the env's real time (HalfCheetah-v5: 20 Hz)"),
     "fallback": ("hold", "hold | zero"),
     "exploration": ("none", "none | gaussian | ou | param"),
     "exploration_sigma": ("0.1", "exploration noise scale"),
@@ -39,36 +42,26 @@ ARGUMENTS = {
     "sim": ("true", "false: no sim_node (a robot, or another simulator, publishes and takes the topics)"),
     "managed": ("false", "true: policy_node is a lifecycle node (ros2 lifecycle set /policy_node ...)"),
     "autostart": ("true", "with managed:=true: configure and activate policy_node as soon as it is up"),
+    "publish_clock": ("false", "true: sim_node publishes its simulated time on /clock and stamps with it"),
+    "use_sim_time": ("false", "true: every node of the launch takes its time from /clock (publish_clock:=true, or "
+                              "with sim:=false another simulator's); a node that finds no /clock publisher says so"),
     "params_file": ("", "a ROS parameters YAML for the loop's nodes (/**: or per node), applied after the "
                         "arguments above: its values win"),
 }
-
-
-def _stop_the_loop(event, context):
-    """Any node's exit ends the loop; an error exit also makes `ros2 launch` exit non-zero
-    (launch returns 1 when an event handler raises)."""
-    name = event.action.name
-    if event.returncode not in (0, None):
-        raise RuntimeError(f"{name} exited with code {event.returncode}; the loop is stopped")
-    return [Shutdown(reason=f"{name} exited")]
-
-
-def _is_true(text: str) -> bool:
-    return text.lower() in ("true", "1", "yes")
 
 
 def _policy(arg: dict, common: dict, files: list) -> tuple:
     """(policy_node, what starts it): a plain node, or a lifecycle node that autostart
     configures and then activates (once configuring ends in inactive, so not after a deactivate)."""
     parameters = [{"checkpoint": arg["checkpoint"], "exploration": arg["exploration"],
-                   "exploration_sigma": float(arg["exploration_sigma"]), "interface": arg["interface"],
-                   "managed": _is_true(arg["managed"])}, *files]
-    if not _is_true(arg["managed"]):
+                   "exploration_sigma": number(arg, "exploration_sigma"), "interface": arg["interface"],
+                   "managed": is_true(arg["managed"]), "use_sim_time": is_true(arg["use_sim_time"])}, *files]
+    if not is_true(arg["managed"]):
         return Node(package="ddpg_ros", executable="policy_node", name="policy_node", **common,
                     parameters=parameters), []
     node = LifecycleNode(package="ddpg_ros", executable="policy_node", name="policy_node", **common,
                          parameters=parameters)
-    if not _is_true(arg["autostart"]):
+    if not is_true(arg["autostart"]):
         return node, []
 
     def transition(transition_id: int) -> EmitEvent:
@@ -80,25 +73,24 @@ def _policy(arg: dict, common: dict, files: list) -> tuple:
 
 
 def _nodes(context):
-    arg = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
-    record = _is_true(arg["record"])
+    arg = performed(context, ARGUMENTS)
+    record = is_true(arg["record"])
     files = [arg["params_file"]] if arg["params_file"] else []
     common = {"namespace": arg["namespace"], "output": "screen"}
     policy, start_policy = _policy(arg, common, files)
     nodes = [policy]
-    if _is_true(arg["sim"]):
+    if is_true(arg["sim"]):
         nodes.append(Node(package="ddpg_ros", executable="sim_node", name="sim_node", **common, parameters=[
-            {"env_id": arg["env_id"], "mode": arg["mode"], "rate_hz": float(arg["rate_hz"]),
-             "fallback": arg["fallback"], "wait_for_recorder": record,
-             "interface": "ros2_control" if arg["interface"] else "ddpg_ros"}, *files]))
+            {"env_id": arg["env_id"], "mode": arg["mode"], "rate_hz": number(arg, "rate_hz"),
+             "fallback": arg["fallback"], "wait_for_recorder": record, "publish_clock": is_true(arg["publish_clock"]),
+             "use_sim_time": is_true(arg["use_sim_time"]), "interface": "ros2_control" if arg["interface"] else "ddpg_ros"},
+            *files]))
     if record:  # first, so that it is subscribed before the loop's first message
         nodes.insert(0, Node(package="ddpg_ros", executable="recorder", name="recorder", **common,
-                             parameters=[{"output": arg["bag"]}, *files]))
-    handlers = [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=_stop_the_loop)) for node in nodes]
+                             parameters=[{"output": arg["bag"], "use_sim_time": is_true(arg["use_sim_time"])}, *files]))
+    handlers = [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=stop_the_launch)) for node in nodes]
     return [*nodes, *handlers, *start_policy]
 
 
 def generate_launch_description():
-    declared = [DeclareLaunchArgument(name, default_value=default, description=text)
-                for name, (default, text) in ARGUMENTS.items()]
-    return LaunchDescription([*declared, OpaqueFunction(function=_nodes)])
+    return LaunchDescription([*declare(ARGUMENTS), OpaqueFunction(function=_nodes)])

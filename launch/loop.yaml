@@ -11,9 +11,9 @@ nodes:
       max_observation_age: 0.5
   - executable: sim_node
     parameters:
-      env_id: HalfCheetah-v5
+      env_id: Pendulum-v1       # sim_node's own defaults, as loop.launch.py's
       mode: realtime            # realtime | lockstep
-      rate_hz: 100.0            # 0 = 1/env.dt
+      rate_hz: 0.0              # 0 = 1/env.dt (Pendulum-v1: 20 Hz, its real time)
       fallback: hold            # hold | zero
       action_timeout: 0.1       # lockstep only
       max_episode_steps: 0      # 0 = the env's own time limit

@@ -1,5 +1,14 @@
+"""`policy_node` (the console script) and `python -m policy_node`: ddpg_ros.ros.node_start runs
+policy_node.node, a stop during its imports a quiet exit 0."""
+
 import sys
 
-from policy_node.node import main
+from ddpg_ros.ros.node_start import run_program
 
-sys.exit(main())
+
+def main() -> int:
+    return run_program("policy_node")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -8,8 +8,9 @@ it in training), and keeps what /diagnostics and the stats file show: the counts
 and inference times, and whether the input went stale. A reload or a live change of
 checkpoint or exploration builds the new actor whole before it replaces the running one,
 which stays when anything fails; so does an actor that comes on actor_topic
-(policy_node.actor_messages), and with actor_topic and no checkpoint nothing is answered
-(counted as no_actor) until the first valid one has come. The node (policy_node.node) and
+(policy_node.actor_messages). With actor_topic and no checkpoint the node subscribes to its
+inputs only once the first valid actor has come (so a lockstep sim waits for it); an input
+that reaches Answering before then is not answered (counted as no_actor). The node (policy_node.node) and
 the standard topics (policy_node.standard_topics) wire it to ROS.
 """
 

@@ -16,7 +16,10 @@ With `actor_topic:=TOPIC` it also takes the actors a trainer publishes there (tr
 starts late gets the newest), each checked as a reload is (policy_node.actor_messages); the
 subscription lives from configure to cleanup and is served in slack time, so an actor is
 swapped between two answers. `checkpoint` may then be empty: the node answers nothing until
-the first valid actor comes.
+the first valid actor comes, and subscribes to its inputs (observation, or the interface's
+topics) only then, active or not: a sim waits for a policy, a node that subscribes to its
+observations, and one that started stepping before the actor came counted each unanswered
+observation as a deadline miss.
 
 The hot path waits on a lean wait set (ddpg_ros.ros.lean: the observation subscription
 only, its handler called directly); checkpoint polls, diagnostics, services, parameters
@@ -63,20 +66,19 @@ class PolicyNode(LifecycleNodeMixin, Node):
     def __init__(self):
         Node.__init__(self, "policy_node")
         self.parameters = NodeParameters(self, PolicyParameters, apply=self._apply_live)
-        LifecycleNodeMixin.__init__(self, enable_communication_interface=self.params.managed)
-        # One thread: a 256-256 actor gains nothing from intra-op threads, and they would
-        # compete with the sim for the cores and make the latency tail worse.
-        torch.set_num_threads(1)
+        if self.params.managed:  # unmanaged, no state machine at all: rcl would advertise its transition_event
+            LifecycleNodeMixin.__init__(self, enable_communication_interface=True)
+        torch.set_num_threads(1)  # a 256-256 actor gains nothing from more; they would compete with the sim
         self.answering = Answering(self.params, self.get_logger(), lambda: self.get_clock().now().nanoseconds)
         self.standard_topics: StandardTopics | None = None  # while configured with an interface
         self.action_pub = None  # while configured without one
-        self.subscriptions_: list = []
+        self.subscriptions_: list = []  # the inputs, while active with an actor
         self.lean: LeanWait | None = None  # while active, with lean_wait
         self.rate_timer = None
         self.tick_period, self.next_tick = 0.0, math.inf  # the interface's rate_hz, while active
         self.actor_topic = _resolved(self, self.params.actor_topic)  # "" when off
         self.actor_subscription = None  # while configured, with actor_topic
-        self.configured = False
+        self.configured = self.active = False
         self.gc_control = GcControl(self.params.gc_in_slack)
         self.diag_pub = self.create_publisher(DiagnosticArray, names.DIAGNOSTICS, loop_qos.DIAGNOSTICS_QOS)
         self.create_service(Trigger, names.RELOAD, self._on_reload)
@@ -114,7 +116,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
             self.actor_subscription = self.create_subscription(PolicyMessage, self.actor_topic, self._on_actor,
                                                                loop_qos.ACTOR_QOS)
         self.configured = True
-        described = f"; interface {interface}: {self._describe_interface()}" if topics else ""
+        described = f"; interface {interface}: {_described(topics.interface)}" if topics else ""
         if actor is None:
             self.get_logger().info(f"no checkpoint: waiting for an actor on {self.actor_topic}, answering nothing "
                                    f"until the first valid one comes{described}")
@@ -134,13 +136,13 @@ class PolicyNode(LifecycleNodeMixin, Node):
             check_against_actor(interface, policy.meta.obs_dim, policy.meta.act_dim)
         return StandardTopics(self, interface, self.answering)
 
-    def _describe_interface(self) -> str:
-        interface = self.standard_topics.interface
-        inputs = ", ".join(f"{s.topic} ({s.size})" for s in interface.observation)
-        when = f"on each {interface.trigger}" if interface.trigger else f"at {interface.rate_hz:g} Hz"
-        return f"{inputs} -> {interface.action.topic} ({interface.action.type_name}) {when}"
-
     def _activate(self) -> None:
+        """Answer from now on: subscribe to the inputs now, or, with no actor yet, as the first comes."""
+        self.active = True
+        if self.answering.actor is not None:
+            self._subscribe_inputs()
+
+    def _subscribe_inputs(self) -> None:
         """Subscribe (last, right before answering: with a depth-1 queue, what arrives before
         would be dropped unanswered)."""
         topics = self.standard_topics
@@ -157,7 +159,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
         """Stop answering; with an interface, send one safe command. What was done, in words."""
         for subscription in self.subscriptions_:
             self.destroy_subscription(subscription)
-        self.subscriptions_, self.lean, self.next_tick = [], None, math.inf
+        self.subscriptions_, self.lean, self.next_tick, self.active = [], None, math.inf, False
         if self.rate_timer is not None:
             self.destroy_timer(self.rate_timer)
             self.rate_timer = None
@@ -191,7 +193,8 @@ class PolicyNode(LifecycleNodeMixin, Node):
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         self._activate()
-        self.get_logger().info("active: " + ("commanding" if self.standard_topics else "answering observations"))
+        self.get_logger().info("active: " + ("commanding" if self.standard_topics else "answering observations")
+                               + ("" if self.subscriptions_ else f" once an actor comes on {self.actor_topic}"))
         return TransitionCallbackReturn.SUCCESS
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
@@ -203,12 +206,12 @@ class PolicyNode(LifecycleNodeMixin, Node):
         return TransitionCallbackReturn.SUCCESS
 
     def on_shutdown(self, state) -> TransitionCallbackReturn:
-        if self.subscriptions_:
+        if self.active:
             self.get_logger().info("shutting down: " + self._deactivate())
         return TransitionCallbackReturn.SUCCESS
 
     def _state(self) -> str:
-        return "active" if self.subscriptions_ else ("inactive" if self.configured else "unconfigured")
+        return "active" if self.active else ("inactive" if self.configured else "unconfigured")
 
     # --- the hot path --------------------------------------------------------------
     def _on_observation(self, msg: Observation) -> None:
@@ -230,7 +233,11 @@ class PolicyNode(LifecycleNodeMixin, Node):
 
     def _on_actor(self, msg: PolicyMessage) -> None:
         """An actor on actor_topic, served in slack time: in use from the next answer once checked."""
-        self.answering.take(msg, self.standard_topics.interface if self.standard_topics else None)
+        taken = self.answering.take(msg, self.standard_topics.interface if self.standard_topics else None)
+        if taken and self.active and not self.subscriptions_:  # the first: the inputs can be answered now
+            self._subscribe_inputs()
+            self.get_logger().info("answering from now on: subscribed to "
+                                   + ", ".join(s.topic_name for s in self.subscriptions_))
 
     def _on_reload(self, request, response):
         response.success, response.message = self.answering.reload()
@@ -245,13 +252,9 @@ class PolicyNode(LifecycleNodeMixin, Node):
         answering = self.answering
         silent = answering.check_stale(time.monotonic()) if self.subscriptions_ else None
         s = self.statistics()
-        values = {k: v for k, v in s.items() if not isinstance(v, dict)}
-        values.update(diagnostics.flatten("compute_us", s["compute_us"]))
-        values.update(diagnostics.flatten("inference_us", s["inference_us"]))
-        values.update(diagnostics.flatten("skipped", s["skipped"]))
-        values["seconds_since_observation"] = -1.0 if silent is None else silent
         level, message = _condition(s, answering, silent)
-        status = diagnostics.status(f"{self.get_fully_qualified_name()}: policy", s["env_id"], values, level, message)
+        status = diagnostics.status(f"{self.get_fully_qualified_name()}: policy", s["env_id"],
+                                    _status_values(s, silent), level, message)
         self.diag_pub.publish(diagnostics.array(self, [status]))
 
     # --- running -------------------------------------------------------------------
@@ -271,7 +274,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
         due = {"housekeeping": now, "watch": now + self.params.watch_period,
                "diagnostics": now + self.params.diagnostics_period}
         while not stop:
-            if self.lean is None:  # not active: only services, parameters and lifecycle transitions
+            if self.lean is None:  # not answering: services, parameters, lifecycle transitions, actor_topic
                 executor.spin_once(timeout_sec=housekeeping_period)
             else:
                 # Wake at least every housekeeping period, so slack work runs while nothing comes.
@@ -309,6 +312,22 @@ def _resolved(node: Node, topic: str) -> str:
         return node.resolve_topic_name(topic) if topic else ""
     except Exception as exc:  # rclpy raises its own InvalidTopicNameException types
         raise ConfigError(f"actor_topic {topic!r} is not a topic name: {str(exc).splitlines()[0]}") from None
+
+
+def _described(interface) -> str:
+    """An interface file's topics in words, for the configure line."""
+    inputs = ", ".join(f"{s.topic} ({s.size})" for s in interface.observation)
+    when = f"on each {interface.trigger}" if interface.trigger else f"at {interface.rate_hz:g} Hz"
+    return f"{inputs} -> {interface.action.topic} ({interface.action.type_name}) {when}"
+
+
+def _status_values(s: dict, silent: float | None) -> dict:
+    """The /diagnostics values of statistics `s`, `silent` seconds after the last input (None: not listening)."""
+    values = {k: v for k, v in s.items() if not isinstance(v, dict)}
+    for summary in ("compute_us", "inference_us", "skipped"):
+        values.update(diagnostics.flatten(summary, s[summary]))
+    values["seconds_since_observation"] = -1.0 if silent is None else silent
+    return values
 
 
 def _condition(s: dict, answering: Answering, silent: float | None) -> tuple[int, str]:

@@ -23,6 +23,7 @@ import numpy as np
 from ddpg_ros.errors import ConfigError
 from sim_node.action_gate import ActionGate
 from sim_node.answers import Answers
+from sim_node.policy_watch import PolicyWatch
 from sim_node.schedule import LockstepSchedule, RealtimeSchedule, loop_timing
 from sim_node.sim_env import env_dt, perturbation_of
 from sim_node.statistics import LoopStatistics
@@ -70,6 +71,7 @@ class SimLoop:
         self.gate = ActionGate(env.action_space.low, env.action_space.high)
         self.stats = LoopStatistics(params.stats_window)
         self.answers = Answers(self.gate, self.stats, log)
+        self.policy_watch = PolicyWatch(log)
         self.schedule = (LockstepSchedule(params, clock) if params.mode == "lockstep"
                          else RealtimeSchedule(self.timing.period, clock, self.stats))
         self.drop_rng = np.random.default_rng(params.seed)
@@ -126,6 +128,9 @@ class SimLoop:
             self.stats.dropped += 1
         elif action is None:
             self.stats.misses += 1
+            self.policy_watch.missed(self.clock(), self.episode, self.step_in_episode, params.fallback)
+        else:
+            self.policy_watch.answered(self.clock())
         fallback_action = action is None
         if fallback_action:
             action = self.last_action if params.fallback == "hold" else self.gate.zero()

@@ -107,7 +107,8 @@ class SimNode(Node):
         self.executor_ = SingleThreadedExecutor(context=self.context)
         self.executor_.add_node(self)
         self.lean = LeanWait(self.context, [self.action_sub])
-        self.recorder_reports = (peers.RecorderReports(self)
+        own_loop = diagnostics.loop_namespace(self.resolve_topic_name(names.OBSERVATION))
+        self.recorder_reports = (peers.RecorderReports(self, own_loop)
                                  if self.params.wait_for_policy and self.params.wait_for_recorder else None)
 
     # --- callbacks -----------------------------------------------------------------

@@ -5,9 +5,10 @@ another node that subscribes to both. Seeing a recorder's subscriptions in the g
 enough: whether the policy's action publisher has matched the recorder is known only to
 those two, and under load (CI, 2 cores) that match came 1.7 s after the sim saw both, so the
 first 170 actions of a 100 Hz run were missing from the bag. The project's recorder says on
-/diagnostics when every loop topic has a matched publisher (status `<node>: recording`,
-value `loop_matched`); a recorder that never reports (`ros2 bag record`) is trusted after
-SILENT_RECORDER_GRACE_S.
+/diagnostics which loops have a matched publisher on all their topics (status `<node>: recording`,
+value `matched_loops`: a fleet's recorder of several loops names this one while another robot is
+down; a reporter without it says `loop_matched` of its one loop); a recorder that never reports
+(`ros2 bag record`) is trusted after SILENT_RECORDER_GRACE_S.
 """
 
 from __future__ import annotations
@@ -41,10 +42,11 @@ def policies_and_recorders(node, obs_topic: str, action_topic: str) -> tuple[set
 
 
 class RecorderReports:
-    """What recorders say on /diagnostics: which have matched publishers on all loop topics."""
+    """What recorders say on /diagnostics: which have matched publishers on all of this loop's topics."""
 
-    def __init__(self, node):
-        self.node = node
+    def __init__(self, node, loop: str):
+        """`loop`: this loop's namespace ('/robot2'; '/' for the root), as matched_loops names it."""
+        self.node, self.loop = node, loop
         self.matched: set[str] = set()
         self.reporting: set[str] = set()
         self.first_seen: dict[str, float] = {}
@@ -58,7 +60,11 @@ class RecorderReports:
                 continue
             self.reporting.add(node_name)
             values = {kv.key: kv.value for kv in status.values}
-            if values.get(diagnostics.LOOP_MATCHED) == "true":
+            if diagnostics.MATCHED_LOOPS in values:
+                matched = self.loop in values[diagnostics.MATCHED_LOOPS].split(",")
+            else:
+                matched = values.get(diagnostics.LOOP_MATCHED) == "true"
+            if matched:
                 self.matched.add(node_name)
             else:
                 self.matched.discard(node_name)

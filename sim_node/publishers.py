@@ -12,6 +12,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
+from ddpg_ros.envs import task_env_of
 from ddpg_ros.ros import loop_qos, names
 from ddpg_ros.ros.stamps import time_msg
 from ddpg_ros.task.interface import interface_for_task, sensor_topic
@@ -36,8 +37,8 @@ class SensorPublishers:
     @classmethod
     def of_env(cls, node, env) -> "SensorPublishers | None":
         """The sensors of a task file's env (ddpg_ros.task.env.TaskEnv); None for any other env."""
-        base = env.unwrapped
-        if not hasattr(base, "layout"):
+        base = task_env_of(env)
+        if base is None:
             return None
         addresses = {sensor_topic(name): at for part in base.layout.observation if part.source == "sensordata"
                      for name, at in part.by_name().items()}

@@ -24,12 +24,12 @@ from diagnostic_msgs.msg import DiagnosticArray
 from ddpg_ros.ddpg.checkpoint import load_policy, load_policy_bytes
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.ros import loop_qos
+from ddpg_ros.ros.names import ACTOR_TOPIC  # global: one learner's actors for every loop of the fleet
 from helpers.recording_support import wait_for_log
 from helpers.ros_testing import ROOT, NodeProcess, Probe, make_checkpoint, ros_env
 
 pytestmark = pytest.mark.timeout(400)
 
-ACTOR_TOPIC = "/ddpg_ros/actor"  # global: one learner's actors for every loop of the fleet
 ENV = "Pendulum-v1"  # obs_dim 3, act_dim 1
 TAKEN = f"from {ACTOR_TOPIC} (env"  # policy_node's line for an actor taken from the topic
 REFUSED = "actor refused"
@@ -161,7 +161,11 @@ def test_trainer_gym_publishes_each_export_to_policy_nodes_started_without_a_che
     probe.spin_until(lambda: (observe(0.2), trainer.poll() is not None)[1], 200, "the trainer's end")
     assert trainer.returncode == 0, (tmp_path / "trainer.log").read_text()
     observe(1.0)
-    assert [m.version for _, m in published] == [1, 2, 3]
+    # Every export from the one the probe matched on: a subscriber matched late (CI's loaded machine
+    # found the trainer after its first two exports, 150 ms apart) gets the newest at once
+    # (transient local, depth 1), then each one after.
+    versions = [m.version for _, m in published]
+    assert versions and versions == list(range(versions[0], 4)), versions
     last = published[-1][1]
     assert bytes(last.data) == (out / "actor.safetensors").read_bytes()  # exactly the file written
     assert last.sha256 == hashlib.sha256(bytes(last.data)).hexdigest() and last.env_id == ENV
@@ -169,7 +173,7 @@ def test_trainer_gym_publishes_each_export_to_policy_nodes_started_without_a_che
         assert _versions_taken(node)[-1] == 3, node.log()
         assert answers[ns] and answers[ns][-1][1].policy_version == 3
         assert "Traceback" not in node.log()
-    assert "publishing each exported actor on /ddpg_ros/actor" in (tmp_path / "trainer.log").read_text()
+    assert f"publishing each exported actor on {ACTOR_TOPIC}" in (tmp_path / "trainer.log").read_text()
 
 
 def test_bad_actor_topic_names_are_one_line_and_exit_2(tmp_path, ros, trainer):

@@ -3,11 +3,17 @@ run it always was. (This machine has no GPU: the CUDA path runs where torch sees
 
 from __future__ import annotations
 
+import json
+import shutil
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 
+from helpers.bags_support import reacher_bag
 from ddpg_ros.ddpg.agent import DDPGAgent
+from ddpg_ros.ddpg.checkpoint import load_policy
 from ddpg_ros.ddpg.config import make_config
 from ddpg_ros.ddpg.device import resolve_device
 from ddpg_ros.ddpg.replay import ReplayBuffer
@@ -63,3 +69,56 @@ def test_a_cuda_learner_starts_from_the_cpu_weights_and_learns_alike():
     assert all(torch.equal(on_gpu[k], on_cpu[k]) for k in on_cpu)  # one seed, one initial actor
     trained_gpu, trained_cpu = _updates(torch.device("cuda")), _updates(torch.device("cpu"))
     assert all(torch.allclose(trained_gpu[k], trained_cpu[k], atol=1e-4) for k in trained_cpu)
+
+
+# --- the command line: trainer gym and trainer bags --device ------------------------------------
+
+TINY_GYM = ["gym", "--env", "Pendulum-v1", "--steps", "300", "--learning-starts", "200", "--hidden", "32", "32",
+            "--batch-size", "32", "--eval-every", "300", "--eval-episodes", "1", "--threads", "1", "--no-progress"]
+TINY_BAGS = ["--env", "Reacher-v5", "--batch-size", "32", "--hidden", "32", "32", "--algo", "td3",
+             "--obs-noise", "0.1", "--threads", "1", "--no-progress"]
+
+
+def _summary_device(out: Path) -> str:
+    return json.loads((out / "summary.json").read_text())["device"]
+
+
+def test_trainer_gym_on_the_cpu_device_is_the_run_without_the_option(tmp_path, trainer):
+    default, cpu = tmp_path / "default", tmp_path / "cpu"
+    for out, device in ((default, []), (cpu, ["--device", "cpu"])):
+        result = trainer(*TINY_GYM, "--out", str(out), *device)
+        assert result.returncode == 0, result.stderr
+    assert (cpu / "actor.safetensors").read_bytes() == (default / "actor.safetensors").read_bytes()
+    assert _summary_device(cpu) == "cpu" and _summary_device(default) == ("cuda" if HAS_CUDA else "cpu")
+
+
+def test_trainer_bags_resumed_on_the_cpu_device_is_the_run_without_the_option(tmp_path, trainer):
+    """TD3 and batch noise (both drawn on CPU generators) from a bag, resumed with and without --device cpu."""
+    bag = reacher_bag(tmp_path / "bag", episodes=1, length=100)
+    first = tmp_path / "first"
+    assert trainer("bags", str(bag), "--updates", "20", "--out", str(first), *TINY_BAGS).returncode == 0
+    resumed = {}
+    for name, device in (("default", []), ("cpu", ["--device", "cpu"])):
+        out = tmp_path / name
+        shutil.copytree(first, out)
+        result = trainer("bags", str(bag), "--updates", "40", "--resume", str(out / "checkpoint.safetensors"),
+                         "--out", str(out), *TINY_BAGS, *device)
+        assert result.returncode == 0, result.stderr
+        resumed[name] = out
+    assert load_policy(resumed["cpu"] / "actor.safetensors")[1].step == 40
+    assert (resumed["cpu"] / "actor.safetensors").read_bytes() == (resumed["default"] / "actor.safetensors").read_bytes()
+    assert (resumed["cpu"] / "actor.safetensors").read_bytes() != (first / "actor.safetensors").read_bytes()
+    assert _summary_device(resumed["cpu"]) == "cpu"
+
+
+@pytest.mark.skipif(HAS_CUDA, reason="a CUDA device is there")
+@pytest.mark.parametrize("command", ["gym", "bags"])
+def test_device_cuda_without_a_gpu_is_one_error_line_and_nothing_written(tmp_path, trainer, command):
+    bag = reacher_bag(tmp_path / "bag", episodes=1, length=100)
+    out = tmp_path / "run"
+    args = TINY_GYM if command == "gym" else ["bags", str(bag), "--updates", "20", *TINY_BAGS]
+    result = trainer(*args, "--out", str(out), "--device", "cuda")
+    assert result.returncode == 2, result.stdout + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("trainer: error: --device cuda: torch "), result.stderr
+    assert not out.exists()

@@ -13,3 +13,19 @@ def test_action_scaler_maps_the_agents_range_onto_the_bounds_and_back():
     env_units = np.array([[-1.5, 2.5], [0.5, 9.0]])
     np.testing.assert_allclose(scaler.to_normalised(env_units), [[-0.75, -0.5], [0.25, 0.8]])
     np.testing.assert_allclose(scaler.to_env(scaler.to_normalised(env_units[0])), env_units[0])
+
+
+def test_task_env_of_finds_a_task_under_its_wrappers_and_nothing_in_a_gymnasium_env():
+    import gymnasium as gym
+
+    from ddpg_ros.envs import make_env, task_env_of
+    from ddpg_ros.perturbation import PerturbedEnv, TrainingPerturbation
+    from ddpg_ros.task.env import TaskEnv
+
+    task = make_env("examples/cart_pole/task.yaml")  # a TimeLimit'd TaskEnv
+    wrapped = PerturbedEnv(gym.wrappers.ClipAction(task), TrainingPerturbation(obs_noise=0.1), obs_scale=None, seed=0)
+    found = task_env_of(wrapped)
+    assert isinstance(found, TaskEnv) and found is task.unwrapped
+    # HalfCheetah is a MujocoEnv too (model, data, dt) but no task file's env.
+    for env_id in ("Pendulum-v1", "HalfCheetah-v5"):
+        assert task_env_of(gym.wrappers.ClipAction(make_env(env_id))) is None

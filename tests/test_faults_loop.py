@@ -6,11 +6,10 @@ keep going and that nothing is lost; tolerances are those of a loaded 2-core mac
 from __future__ import annotations
 
 import math
+import re
 import signal
-import time
 from collections import Counter
 
-import numpy as np
 import pytest
 from ddpg_ros_msgs.msg import Action, Observation
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -19,6 +18,8 @@ from helpers.recording_support import read_with_mcap, wait_for_log
 from helpers.ros_testing import assert_replayed, make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(180)
+GONE = "no answer from the policy for 3 ticks in a row"  # what sim_node logs (sim_node/policy_watch.py)
+BACK = "the policy answers again, after"
 
 
 def stamp_ns(m) -> int:
@@ -33,8 +34,9 @@ def assert_contiguous(keys: list[tuple[int, int]]) -> None:
 
 
 def test_policy_killed_sim_falls_back_keeps_publishing_and_recovers(tmp_path, ros):
-    """SIGKILL policy_node mid-run: every tick still steps (the fallback) and publishes; a new
-    policy_node takes over; the recorder's bag has every observation, no gap."""
+    """SIGKILL policy_node mid-run: the sim says the policy is gone, every tick still steps (the
+    fallback) and publishes, flagged; a new policy_node takes over and the sim says so; the
+    recorder's bag has every observation, no gap, and the counts add up exactly."""
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
     probe = ros.probe()
     observations = probe.record(Observation, "observation")
@@ -49,28 +51,18 @@ def test_policy_killed_sim_falls_back_keeps_publishing_and_recovers(tmp_path, ro
     probe.spin_until(lambda: len(actions) >= 100, 60, "100 answers of the first policy")
     first.proc.send_signal(signal.SIGKILL)
     assert first.wait(10) == -signal.SIGKILL
-    killed_at = time.monotonic()
-    probe.spin_for(2.0)
-    outage = [(t, m) for t, m in observations if t > killed_at + 0.1]
-    answers_in_outage = [m for t, m in actions if t > killed_at + 0.1]
-    assert sim.proc.poll() is None, sim.log()
-    # The sim kept its rate without a policy: ~190 observations in those 1.9 s.
-    assert len(outage) >= 120, len(outage)
-    gaps = np.diff([stamp_ns(m) for _, m in outage]) / 1e9
-    assert gaps.max() < 0.25, gaps.max()
-    assert not answers_in_outage
-    n_before = len(actions)
-    second = ros.node("policy_node", {"checkpoint": str(ckpt),
-                                      "stats_file": str(tmp_path / "policy2.json")})
-    probe.spin_until(lambda: len(actions) >= n_before + 100, 60, "100 answers of the second policy")
+    probe.spin_until(lambda: GONE in sim.log(), 30, "the sim saying its policy is gone")
+    seen = len(observations)
+    probe.spin_until(lambda: len(observations) >= seen + 50, 60, "50 more observations without a policy")
+    second = ros.node("policy_node", {"checkpoint": str(ckpt), "stats_file": str(tmp_path / "policy2.json")})
+    probe.spin_until(lambda: BACK in sim.log(), 60, "the sim saying its policy is back")
+    answers = len(actions)
+    probe.spin_until(lambda: len(actions) >= answers + 100, 60, "100 more answers of the second policy")
     assert sim.stop() == 0, sim.log()
     second.stop()
     assert recorder.stop() == 0, recorder.log()
     stats = read_json(tmp_path / "sim.json")
-    # Each tick without an answer was a miss with the fallback applied, not a skipped step.
-    assert stats["deadline_misses"] >= 150, stats
-    assert stats["non_finite_observations"] == 0
-    assert read_json(tmp_path / "policy2.json")["answered"] >= 100
+    assert stats["non_finite_observations"] == 0 and read_json(tmp_path / "policy2.json")["answered"] >= 100
     # The recorded bag: every observation the sim published, no gap across the outage.
     bag = read_with_mcap(tmp_path / "bag")
     assert "__errors__" not in bag, bag.get("__errors__")
@@ -80,9 +72,19 @@ def test_policy_killed_sim_falls_back_keeps_publishing_and_recovers(tmp_path, ro
     by_key = {(m.episode, m.step): stamp_ns(m) for _, m in bag["/observation"]}
     assert all(by_key.get((a.episode, a.step)) == stamp_ns(a) for _, a in bag["/action"])
     # Each miss marks the observation it led to, so a trainer knows which steps the fallback drove.
-    flagged = {(m.episode, m.step) for _, m in bag["/observation"] if m.fallback_action}
-    assert len(flagged) == stats["deadline_misses"], (len(flagged), stats)
-    assert {(m.episode, m.step) for _, m in outage if m.step > 0} <= flagged  # resets apply no action
+    flagged = {(m.episode, m.step): m.fallback_action for _, m in bag["/observation"]}
+    assert sum(flagged.values()) == stats["deadline_misses"], stats
+    # Each spell the sim said began at (episode, step) and ended after n missed ticks is that in the
+    # bag: the n steps from there were the fallback's, the next one the policy's. One spell is the
+    # outage, of 50 ticks at least; a loaded machine may add shorter ones (CI run 29: the second
+    # policy stalled 0.3 s after it took over), and one may still be open when the sim stops.
+    log = sim.log()
+    spells = [(int(e), int(s)) for e, s in re.findall(GONE + r", since episode (\d+) step (\d+)", log)]
+    missed = [int(n) for n in re.findall(BACK + r" (\d+) missed ticks", log)]
+    assert len(missed) <= len(spells) <= len(missed) + 1 and max(missed) >= 50, log[-3000:]
+    for start, n in zip(spells, missed):
+        stepped = [key for key in keys[keys.index(start) + 1:] if key[1] > 0][:n + 1]  # resets apply no action
+        assert [flagged[key] for key in stepped] == [True] * n + [False], (start, n)
 
 
 def policy_statuses(diags: list, level=None) -> list[DiagnosticStatus]:
@@ -162,12 +164,14 @@ def test_flood_of_malformed_actions_is_rejected_and_counted_and_never_applied(tm
     probe = ros.probe()
     observations = probe.record(Observation, "observation")
     actions = probe.record(Action, "action")  # the policy's, and the flood's own
-    pub = probe.publisher(Action, "action")
     policy = ros.node("policy_node", {"checkpoint": str(ckpt),
                                       "stats_file": str(tmp_path / "policy.json")})
-    # The probe reads observations and publishes actions, so it looks like a policy to the sim:
-    # min_subscribers 2 makes the sim wait for policy_node's reader too (sim_node, which no
-    # longer imports torch, is up long before policy_node is).
+    # Every answer of the policy is needed for the replay: the probe is matched with its publisher
+    # before the sim starts (on a loaded machine the graph shows it well before that). The flood
+    # comes from a node of its own, which the sim does not take for a policy: it reads nothing.
+    probe.spin_until(lambda: probe.matched_publishers("action") > 0, 60, "policy_node's action publisher")
+    pub = ros.probe(name="flood").publisher(Action, "action")
+    # min_subscribers 2: the sim waits for policy_node's reader and the probe's.
     sim = ros.node("sim_node", {
         "env_id": "HalfCheetah-v5", "mode": "realtime", "rate_hz": 100.0, "min_subscribers": 2,
         "max_steps": 800, "stats_file": str(tmp_path / "sim.json")})

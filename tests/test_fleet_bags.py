@@ -95,17 +95,7 @@ def test_a_made_to_order_fleet_bag_read_while_written_gives_each_loop_its_own(tm
     robot2 = make_loop([Episode(3, "terminated"), Episode(8, "truncated"), Episode(5, "open")], namespace="/robot2",
                        drop_obs={(1, 2)}, fallback={(2, 4)}, loop_index=2)
     messages = sorted(robot1.messages + robot2.messages, key=lambda m: m[3])  # stable: robot1 first at a tie
-    bag = tmp_path / "fleet"
-    writer = BagWriter(bag, chunk_size=1024, chunk_interval_s=None)
-    ingestor = BagIngestor([bag])
-    parts = []
-    for i, (topic, type_name, data, stamp) in enumerate(messages):
-        writer.write(topic, type_name, data, stamp)
-        if i % 9 == 0:
-            parts.append(ingestor.poll())
-    writer.close()
-    parts.append(ingestor.close())
-    got = Transitions.concatenate(parts)
+    got, ingestor = _written_and_polled(tmp_path / "fleet", messages)
 
     made = []
     for i in range(len(got)):
@@ -129,30 +119,91 @@ def test_a_made_to_order_fleet_bag_read_while_written_gives_each_loop_its_own(tm
     assert ingestor.stats.join.duplicate_observations == 0 and not ingestor.stats.problems
 
 
+def _written_and_polled(bag, messages: list) -> tuple[Transitions, BagIngestor]:
+    """`messages` written into `bag` in 1 KiB chunks, the bag polled every 9 messages as it grows
+    and closed: every transition read, and the ingestor (its statistics)."""
+    writer = BagWriter(bag, chunk_size=1024, chunk_interval_s=None)
+    ingestor = BagIngestor([bag])
+    parts = []
+    for i, (topic, type_name, data, stamp) in enumerate(messages):
+        writer.write(topic, type_name, data, stamp)
+        if i % 9 == 0:
+            parts.append(ingestor.poll())
+    writer.close()
+    parts.append(ingestor.close())
+    return Transitions.concatenate(parts), ingestor
+
+
+def _written_late(messages: list, namespace: str, first: int, count: int, by: int) -> list:
+    """`messages` with `count` actions of `namespace` from its `first` written `by` messages after
+    the last of them, in their order: a recorder of several loops fell behind on one loop's
+    action queue so (597 and 749 actions late, up to 1962 messages)."""
+    actions = [i for i, m in enumerate(messages) if m[0] == f"{namespace}/action"][first:first + count]
+    late = set(actions)
+    kept = [m for i, m in enumerate(messages) if i not in late]
+    at = actions[-1] - count + 1 + by
+    return kept[:at] + [messages[i] for i in actions] + kept[at:]
+
+
+def test_actions_written_hundreds_of_messages_late_are_joined_by_a_bag_read_while_written(tmp_path):
+    """Two loops whose recorder wrote some actions 300 and 700 messages after their observation
+    (past the next observations and an episode end), polled every 9 messages: every transition
+    exactly once and no loss counted, but the one action truly dropped still is, by the end."""
+    robot1 = make_loop([Episode(150, "truncated"), Episode(120, "terminated")], namespace="/robot1",
+                       drop_act={(1, 40)}, loop_index=1)
+    robot2 = make_loop([Episode(100, "terminated"), Episode(160, "open")], namespace="/robot2", loop_index=2)
+    messages = sorted(robot1.messages + robot2.messages, key=lambda m: m[3])
+    for namespace, first, count, by in [("/robot1", 10, 30, 300), ("/robot1", 140, 60, 300), ("/robot2", 50, 40, 700)]:
+        messages = _written_late(messages, namespace, first, count, by)
+    where = {(topic, stamp): i for i, (topic, _, _, stamp) in enumerate(messages)}
+    start, period = 1_000_000_000, 1_000_000  # make_loop's: observation (e, t) at start + (101 e + t) period
+    # /robot2's action (0, 89) is written after the observation (1, 0) that began its next episode.
+    assert where["/robot2/action", start + 89 * period + period // 2] > where["/robot2/observation", start + 101 * period]
+    got, ingestor = _written_and_polled(tmp_path / "fleet", messages)
+
+    made = Counter((loop_of(got.obs[i]), int(got.episode[i]), int(got.step[i])) for i in range(len(got)))
+    expected = Counter([(1, e, t) for e, t in robot1.expected] + [(2, e, t) for e, t in robot2.expected])
+    assert made == expected  # each once
+    for i in range(len(got)):
+        assert np.array_equal(got.actions[i], act_value(int(got.episode[i]), int(got.step[i]), ACT_DIM, loop_of(got.obs[i])))
+    join = {info.namespace: info.join for info in ingestor.stats.streams.values()}
+    assert join["/robot1"].observations_without_action == 1  # (1, 40), dropped
+    assert join["/robot2"].observations_without_action == 0
+    assert join["/robot1"].actions_without_observation == join["/robot2"].actions_without_observation == 0
+    assert join["/robot2"].open_episode_tails == 1 and join["/robot1"].open_episode_tails == 0
+
+
+def wait_for_recorded(bag, topic: str, count: int, after_ns: int = 0, timeout: float = 120) -> None:
+    """Until the bag holds `count` messages on `topic` that the recorder received after `after_ns`."""
+    end = time.monotonic() + timeout
+    while sum(log_time > after_ns for log_time, _ in read_with_mcap(bag).get(topic, [])) < count:
+        assert time.monotonic() < end, f"{topic}: fewer than {count} messages recorded in {timeout} s"
+        time.sleep(0.3)
+
+
 def test_a_robot_killed_mid_run_the_other_loop_and_the_recorder_go_on(tmp_path, ros, trainer):
     """SIGKILL /robot2's sim_node and policy_node once the bag holds 300 of its observations:
-    /robot1 runs its 3000 steps to the end, the recorder records it after the kill and closes
-    the bag cleanly, and trainer bags uses both loops' data, /robot2's up to the kill."""
-    recording = start_recording(ros, tmp_path, FLEET, [1, 2], [3000, 1_000_000], max_episode_steps=100,
+    /robot1 goes on (300 more observations recorded after the kill, then a Ctrl-C), the recorder
+    records all of it and closes the bag cleanly, and trainer bags uses both loops' data,
+    /robot2's up to the kill. (Neither loop has a step count: one of 3000 steps ended before the
+    other had 300, at 1300 steps/s on an idle machine.)"""
+    recording = start_recording(ros, tmp_path, FLEET, [1, 2], [1_000_000, 1_000_000], max_episode_steps=100,
                                 exploration="gaussian", sigma=0.3,
                                 recorder_params={"namespaces": FLEET, "flush_period": 0.2})
     robot1, robot2 = recording.loops
-    end = time.monotonic() + 120
-    while len(read_with_mcap(recording.bag).get("/robot2/observation", [])) < 300:
-        assert time.monotonic() < end, "/robot2 did not record 300 observations in 120 s"
-        time.sleep(0.3)
-    assert robot1.sim.proc.poll() is None, "robot1 ended before the kill: the test shows nothing"
+    wait_for_recorded(recording.bag, "/robot2/observation", 300)
     killed_at = time.time_ns()  # the recorder's clock: log times are its receive times
     robot2.kill()
+    wait_for_recorded(recording.bag, "/robot1/observation", 300, after_ns=killed_at)
     assert recording.recorder.proc.poll() is None, recording.recorder.log()
-    recorder_exit, recorder_log = stop_recording(recording)  # robot1's sim must end by itself, exit 0
+    assert robot1.sim.stop() == 0, robot1.sim.log()
+    recorder_exit, recorder_log = stop_recording(recording)
     assert recorder_exit == 0, recorder_log
 
     messages = read_with_mcap(recording.bag)
     assert "__errors__" not in messages, messages["__errors__"]
     sim1 = robot1.stats("sim")
-    assert sim1["steps"] == 3000 and len(messages["/robot1/observation"]) == 3000 + sim1["episodes"]
-    assert max(log_time for log_time, _ in messages["/robot1/observation"]) > killed_at
+    assert len(messages["/robot1/observation"]) == sim1["steps"] + sim1["episodes"], sim1
 
     joinable = {ns: len(joinable_steps(messages, ns)) for ns in FLEET}
     assert joinable["/robot2"] >= 250  # 300 observations, less an open tail and any deadline miss
@@ -161,6 +212,27 @@ def test_a_robot_killed_mid_run_the_other_loop_and_the_recorder_go_on(tmp_path, 
     assert result.returncode == 0, result.stdout + result.stderr
     assert loop_lines(result.stdout) == joinable, result.stdout
     assert f"after 200 updates on {sum(joinable.values())} transitions" in result.stdout
+
+
+def test_a_robot_started_while_the_other_is_down_is_recorded_from_its_first_message(tmp_path, ros):
+    """A recorder of /robot1 and /robot2 with only /robot2's sim_node (wait_for_recorder) and
+    policy_node running, as when /robot2 restarts while /robot1 is down: /robot1's topics never
+    match (loop_matched stays false), the recorder names /robot2 in matched_loops, and /robot2's
+    sim starts on that and is recorded from (0, 0) on, every observation and the first answers."""
+    recording = start_recording(ros, tmp_path, ["/robot2"], [2], [300], recorder_params={"namespaces": FLEET})
+    recorder_exit, recorder_log = stop_recording(recording)  # the sim must run its 300 steps
+    assert recorder_exit == 0, recorder_log
+    assert "/robot1/observation: publisher matched" not in recorder_log
+    robot2 = recording.loops[0]
+    assert "ready: /recorder" in robot2.sim.log(), robot2.sim.log()
+    messages = read_with_mcap(recording.bag)
+    assert set(messages) == {"/robot2/observation", "/robot2/action"}
+    sim = robot2.stats("sim")
+    observations = [(m.episode, m.step) for _, m in messages["/robot2/observation"]]
+    assert sim["steps"] == 300 and observations[0] == (0, 0)
+    assert len(observations) == sim["steps"] + sim["episodes"]  # every observation the sim published
+    actions = [(m.episode, m.step) for _, m in messages["/robot2/action"]]
+    assert actions[:10] == [(0, step) for step in range(10)], actions[:10]
 
 
 @pytest.mark.parametrize("params, message", [

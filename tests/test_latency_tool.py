@@ -96,3 +96,45 @@ def test_a_task_file_is_measured_through_its_ros2_control_topics(tmp_path, monke
     assert result["loop"]["count"] + result["loop"]["misses"] >= 200 - result["episodes"], result
     assert result["policy_answered"] >= result["loop"]["count"]
     assert "sensors/pole_gyro" in (tmp_path / "interface.yaml").read_text()
+
+
+def test_each_budget_option_fails_the_gate_on_its_own_figure_alone():
+    """.ci/run's gate options on a made-up result: each fails on its figure past its limit, at
+    the limit it passes, and a figure that is not a number fails."""
+    from argparse import Namespace
+
+    from latency.report import check_budget
+
+    result = {"loop": {"p99_ms": 3.0, "misses": 5}, "floor": {"p99_ms": 1.0}, "achieved_rate_hz": 96.0}
+
+    def failures(result=result, **options) -> list[str]:
+        unset = dict.fromkeys(("max_p99_ratio", "max_p99_ms", "max_misses", "min_rate"))
+        return check_budget(result, Namespace(**{**unset, "rate": 100.0, **options}))
+
+    assert failures() == []
+    assert failures(max_p99_ratio=3, max_p99_ms=3, max_misses=5, min_rate=0.96) == []
+    assert failures(max_p99_ratio=2.9) == ["loop p99 3.000 ms > 2.9 x floor p99 1.000 ms = 2.900 ms"]
+    assert failures(max_p99_ms=2.5) == ["loop p99 3.000 ms > ceiling 2.5 ms"]
+    assert failures(max_misses=4) == ["loop misses 5 > 4"]
+    assert failures(min_rate=0.97) == ["achieved 96.00 Hz < 0.97 x 100 Hz"]
+    not_run = {"loop": {"p99_ms": float("nan"), "misses": 0}, "floor": {"p99_ms": 1.0}, "achieved_rate_hz": None}
+    assert len(failures(not_run, max_p99_ratio=3, max_p99_ms=8, min_rate=0.95)) == 3
+
+
+def test_a_refused_rt_priority_is_reported_and_the_run_goes_on(tmp_path, monkeypatch):
+    """--rt-priority where SCHED_FIFO is not permitted (here: without CAP_SYS_NICE, RLIMIT_RTPRIO
+    0): the loop runs at the default scheduling and the JSON says why."""
+    import resource
+    import sys
+
+    if resource.getrlimit(resource.RLIMIT_RTPRIO)[0] > 0 or shutil.which("setpriv") is None:
+        pytest.skip("cannot take SCHED_FIFO away here (RLIMIT_RTPRIO > 0, or no setpriv)")
+    monkeypatch.setenv("AMENT_PREFIX_PATH", sys.prefix)
+    exe = ros2run_find("ddpg_ros", "latency")
+    out = subprocess.run(["setpriv", "--bounding-set", "-sys_nice", "--inh-caps", "-sys_nice", exe, "--out",
+                          str(tmp_path), "--env", "Pendulum-v1", "--steps", "50", "--no-floor", "--rt-priority", "20"],
+                         env={**ros_env(new_domain()), "AMENT_PREFIX_PATH": ""}, capture_output=True, text=True,
+                         timeout=200, cwd=tmp_path)
+    assert out.returncode == 0, out.stdout + out.stderr
+    config = json.loads((tmp_path / "latency.json").read_text())["config"]
+    assert config["rt_priority"] == "20" and "SCHED_FIFO 20 not permitted" in config["scheduling"], config

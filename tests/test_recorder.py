@@ -3,6 +3,7 @@ by readers that are not ours: the mcap library with mcap_ros2's decoder, and ros
 
 from __future__ import annotations
 
+import re
 import signal
 import sys
 import time
@@ -165,3 +166,33 @@ def test_extra_topics_take_the_qos_their_publishers_offer(tmp_path, ros):
                for t in info["topics_with_message_count"]}
     assert offered["/chatter"]["reliability"] == "best_effort"
     assert offered["/latched"]["durability"] == "transient_local"
+
+
+def test_a_burst_sent_just_before_sigint_is_drained_into_the_bag(tmp_path, ros):
+    """A reliable publisher bursts 3000 messages and the recorder gets SIGINT at once: it
+    drains what its subscription was delivered before closing (most of the burst: 1983 of the
+    2114 it recorded, on a loaded machine), and says how many it wrote so."""
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import String
+
+    count = 3000
+    probe = ros.probe()
+    bag = tmp_path / "bag"
+    burst = probe.node.create_publisher(String, "burst", QoSProfile(
+        depth=count, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST))
+    recorder = ros.node("recorder", {"output": str(bag), "record_loop": False, "topics": ["burst"]})
+    probe.spin_until(lambda: "/burst: publisher matched" in recorder.log(), 60, "the recorder's subscription")
+    for i in range(count):
+        burst.publish(String(data=str(i)))
+    recorder.proc.send_signal(signal.SIGINT)
+    probe.spin_until(lambda: recorder.proc.poll() is not None, 60, "the recorder's exit")  # the writer resends meanwhile
+    assert recorder.stop() == 0, recorder.log()
+    messages = read_with_mcap(bag)
+    assert "__errors__" not in messages, messages.get("__errors__")
+    # A reliable writer's messages come in order, so the bag holds the burst's start, whole: all of
+    # it unless the machine dropped some on the way and the writer's repair (a heartbeat away, 3 s
+    # in Fast DDS) came after the recorder had gone quiet (2114 of 3000 with two CPU hogs).
+    recorded = [int(m.data) for _, m in messages["/burst"]]
+    assert recorded == list(range(len(recorded))), recorded[:20]
+    drained = re.search(r"stopping: (\d+) messages written while draining", recorder.log())
+    assert drained and 0 < int(drained.group(1)) <= len(recorded), recorder.log()

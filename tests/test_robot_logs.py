@@ -29,9 +29,22 @@ def rosbags_store():
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-def robot_rollout(episodes: int, steps: int, seed: int = 0):
-    """(time ns, joint names, positions, velocities, command, env reward, env obs) per step of a
-    real rollout, episodes one second apart (the robot was reset by hand)."""
+def random_commands(obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    return rng.uniform(-0.5, 0.5, size=1)
+
+
+# A hand-tuned balancing controller on (cart position, pole angle, their velocities): it holds the
+# pole for all 1000 steps; with noise of std 1 on its command it falls after 33 steps on average.
+BALANCING_GAINS = np.array([0.5, 5.0, 1.0, 1.0])
+
+
+def noisy_controller(obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    return np.clip(BALANCING_GAINS @ obs + rng.normal(0.0, 1.0), -3.0, 3.0).reshape(1)
+
+
+def robot_rollout(episodes: int, steps: int, seed: int = 0, behaviour=random_commands):
+    """(time ns, joint names, positions, velocities, command, env obs) per step of a real
+    rollout of `behaviour`, episodes one second apart (the robot was reset by hand)."""
     env = make_env(ENV, seed=seed)
     joints = MujocoJoints.of_env(env)
     rng = np.random.default_rng(seed)
@@ -39,7 +52,7 @@ def robot_rollout(episodes: int, steps: int, seed: int = 0):
     for _ in range(episodes):
         obs, _ = env.reset(seed=int(rng.integers(1 << 30)))
         for _ in range(steps):
-            action = rng.uniform(-0.5, 0.5, size=1)
+            action = behaviour(obs, rng)
             rows.append((now, list(joints.names), joints.positions(), joints.velocities(), action, obs.copy()))
             obs, reward, terminated, truncated, _ = env.step(action)
             now += PERIOD_NS
@@ -135,28 +148,44 @@ def test_a_reward_topic_and_bad_messages_inside_good_data(tmp_path, interface_fi
     assert len(transitions) == commanded - 1 - 2
 
 
-def run_trainer(tmp_path, *args):
+def run_trainer(tmp_path, *args, updates: int = 60, batch_size: int = 32):
     return subprocess.run([sys.executable, "-m", "trainer", "bags", *map(str, args), "--env", ENV,
-                           "--updates", "60", "--batch-size", "32", "--learning-starts", "32", "--no-progress",
+                           "--updates", str(updates), "--batch-size", str(batch_size),
+                           "--learning-starts", str(batch_size), "--no-progress",
                            "--out", str(tmp_path / "out"), "--export-every", "30"],
-                          capture_output=True, text=True, timeout=120)
+                          capture_output=True, text=True, timeout=300)
 
 
-def test_trainer_bags_learns_from_a_robot_log_with_td3_bc(tmp_path, interface_file):
+def test_td3_bc_learns_from_a_small_robot_log_beyond_its_behaviour(tmp_path, interface_file):
+    """40 episodes (1337 transitions) of a noisy balancing controller, with the reward function:
+    TD3+BC's actor balances far longer than the controller that made the log, and than random
+    actions. Measured: 1000 (every episode to the time limit) at seeds 0..3 after 1000 updates;
+    the controller 33, random 5 (90 after 2000 updates at seed 0, still beyond both)."""
     from ddpg_ros.ddpg.checkpoint import load_policy
+    from ddpg_ros.ddpg.policy import Policy
+    from ddpg_ros.envs import env_for_actor
+    from trainer.evaluation import episode_returns, random_policy_return
 
-    rows = robot_rollout(episodes=8, steps=50)
+    rows = robot_rollout(episodes=40, steps=1000, behaviour=noisy_controller)
     write_robot_bag(tmp_path / "bag", rows)
     out = run_trainer(tmp_path, tmp_path / "bag", "--interface", interface_file,
                       "--reward", "trainer.rewards:inverted_pendulum", "--algo", "td3", "--bc-alpha", "2.5",
-                      "--normalize-observations")
+                      "--normalize-observations", updates=1000, batch_size=256)
     assert out.returncode == 0, out.stdout + out.stderr
-    assert "transitions in 8 episodes" in out.stdout and "observations normalised" in out.stdout
+    assert "transitions in 40 episodes" in out.stdout and "observations normalised" in out.stdout
     actor, meta = load_policy(tmp_path / "out" / "actor.safetensors")
     assert meta.config.algo == "td3" and meta.config.bc_alpha == 2.5
     # The dataset's statistics travel with the actor (policy_node, trainer eval and ONNX apply them).
     states = np.array([r[5] for r in rows if r[4] is not None])
     np.testing.assert_allclose(actor.obs_scale.mean.numpy(), states.mean(axis=0), atol=1e-2)
+    # The same ten seeds for the learnt actor and for the behaviour that logged the data.
+    env = make_env(ENV)
+    rng = np.random.default_rng(0)
+    behaviour = episode_returns(env, lambda obs: noisy_controller(obs, rng), range(10)).mean()
+    learned = episode_returns(env_for_actor(env, meta.config), Policy.load(tmp_path / "out" / "actor.safetensors"),
+                              range(10)).mean()
+    random_return = random_policy_return(ENV)
+    assert learned >= 2 * behaviour and learned >= random_return + 50, (learned, behaviour, random_return)
 
 
 def test_bad_logs_and_rewards_exit_2_and_write_nothing(tmp_path, interface_file):
@@ -214,3 +243,24 @@ def test_ready_made_rewards_give_the_envs_reward(env_id, reward, tolerance):
     assert np.corrcoef(ours, theirs)[0, 1] > 0.95 or tolerance == 0.0
     assert ours_terminated == theirs_terminated
     assert math.isfinite(float(np.mean(ours)))
+
+
+def test_episode_gap_and_episode_topic_end_episodes(tmp_path, interface_file):
+    """The log: 6 episodes of 7 commands at 50 Hz, one second apart (36
+    transitions: a batch of run_trainer's 32 fits), and a /reset message
+    between the 5th and 6th command of the first. The default gap (5 periods, 100 ms) ends an
+    episode at each pause; --episode-gap 2 (s) bridges all five, a transition each;
+    --episode-topic /reset also ends one at the message, one transition fewer."""
+    store = rosbags_store()
+    rows = robot_rollout(episodes=6, steps=7)  # at 9 steps one of 4 terminates
+    commands = [r[0] for r in rows if r[4] is not None]
+    assert len(commands) == 42  # no episode terminated: only the pause and the topic end them
+    reset = ("/reset", "std_msgs/msg/Empty", commands[5] - PERIOD_NS // 2, store.types["std_msgs/msg/Empty"]())
+    write_robot_bag(tmp_path / "bag", rows, extra=[reset])
+    reward = ["--interface", interface_file, "--reward", "trainer.rewards:inverted_pendulum", "--overwrite"]
+    for options, transitions, episodes in [([], 36, 6), (["--episode-gap", "2"], 41, 1),
+                                           (["--episode-topic", "/reset"], 35, 7),
+                                           (["--episode-gap", "2", "--episode-topic", "/reset"], 40, 2)]:
+        out = run_trainer(tmp_path, tmp_path / "bag", *reward, *options)
+        assert out.returncode == 0, out.stdout + out.stderr
+        assert f"; {transitions} transitions in {episodes} episodes;" in out.stdout, (options, out.stdout)

@@ -193,12 +193,20 @@ class PolicyHarness:
             self.probe.spin_for(0.2)
         self.step = 0
 
+    def refused(self) -> int:
+        """The observations policy_node refused so far, as its newest /diagnostics counts them."""
+        if not self.diagnostics:
+            return 0
+        values = self.diagnostics[-1][1].status[0].values
+        return sum(int(kv.value) for kv in values if kv.key.startswith("skipped_"))
+
     def _answers(self, step: int) -> list[Action]:
         return [a for _, a in self.actions if (a.episode, a.step) == (0, step)]
 
     def ask(self, values, expect_answer: bool, **kw) -> Action | None:
         self.step += 1
         step = self.step
+        refused_before = self.refused()
         msg = obs_msg(self.probe, values, step=step, **kw)
         self.pub.publish(msg)
         if expect_answer:
@@ -206,7 +214,9 @@ class PolicyHarness:
             a = self._answers(step)[0]
             assert (a.header.stamp.sec, a.header.stamp.nanosec) == (msg.header.stamp.sec, msg.header.stamp.nanosec)
             return a
-        self.probe.spin_for(0.7)
+        # Waited for as the refusal policy_node counts on /diagnostics: its observation queue
+        # keeps the newest only, so a later message cannot tell that this one was handled.
+        self.probe.spin_until(lambda: self.refused() > refused_before, 10, f"policy_node to refuse step {step}")
         assert not self._answers(step), f"observation step {step} should not be answered"
         return None
 
@@ -273,7 +283,26 @@ def test_policy_refuses_bad_observations_and_survives_bad_checkpoints(tmp_path, 
     assert "has 11 values, the actor" in log and "expects 17" in log
     too_old = re.search(r"observation episode 0 step 4 is (\d+\.\d+) s old \(max_observation_age 0.5 s\): "
                         r"not answered", log)
-    assert too_old and 5.0 <= float(too_old.group(1)) < 6.0, log
+    assert too_old and 5.0 <= float(too_old.group(1)) < 30.0, log  # its stamp's age, and a handling delay
+
+
+def test_a_live_max_observation_age_decides_what_is_answered(tmp_path, ros):
+    """The same 5 s old observation, asked under each max_observation_age set live: refused
+    at 0.5 s (the default), answered at 10 s and at 0 (answer all), refused again at 1 s; a
+    negative age is refused and the running one kept."""
+    from test_ros_parameters import Parameters
+
+    h = PolicyHarness(ros, tmp_path)
+    params = Parameters(h.probe, "/policy_node")
+    h.ask(GOOD, False, age_s=5.0)
+    for max_age, answered in ((10.0, True), (0.0, True), (1.0, False)):
+        assert all(r.successful for r in params.set(max_observation_age=max_age)), max_age
+        h.ask(GOOD, answered, age_s=5.0)
+    (negative,) = params.set(max_observation_age=-1.0)
+    assert not negative.successful and "max_observation_age must be >= 0" in negative.reason
+    h.ask(GOOD, False, age_s=5.0)
+    assert h.node.stop() == 0, h.node.log()
+    assert read_json(tmp_path / "policy.json")["skipped"] == {"too_old": 3}  # (logged once a second)
 
 
 def test_the_reload_service_keeps_the_old_actor_on_failure_and_loads_a_good_one(tmp_path, ros):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import ast
+import importlib.util
 import os
 import subprocess
 import sys
@@ -70,7 +72,7 @@ def test_ament_index_knows_ddpg_ros(ament_prefix):
     assert Path(get_package_prefix("ddpg_ros")) == PREFIX
     assert (Path(get_package_share_directory("ddpg_ros")) / "package.xml").read_text().count("<name>ddpg_ros</name>") == 1
     found = {os.path.basename(p) for p in ros2run_executable_paths("ddpg_ros")}
-    assert {"sim_node", "policy_node", "launcher"} <= found
+    assert {"sim_node", "policy_node", "launcher", "recorder", "trainer"} <= found  # trainer: fleet.launch.py's
     example = Path(get_package_share_directory("ddpg_ros")) / "examples" / "cart_pole" / "task.yaml"
     assert make_env(str(example)).observation_space.shape == (7,)  # the installed task finds its model and reward
 
@@ -113,15 +115,44 @@ def ros2launch_find(package: str, file_name: str) -> str:
     return matches[0]
 
 
+LAUNCH_FILES = ("loop.launch.py", "loop.yaml", "fleet.launch.py", "fleet.yaml")
+
+
+def package_imports(launch_file: str) -> dict[str, set[str]]:
+    """What a launch file imports from ddpg_ros: module -> names."""
+    imports: dict[str, set[str]] = {}
+    for node in ast.walk(ast.parse((ROOT / "launch" / launch_file).read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module.split(".")[0] == "ddpg_ros":
+            imports.setdefault(node.module, set()).update(alias.name for alias in node.names)
+    return imports
+
+
+def defined_names(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text())
+    return {node.name for node in tree.body if isinstance(node, (ast.FunctionDef, ast.ClassDef))} | {
+        target.id for node in tree.body if isinstance(node, ast.Assign) for target in node.targets
+        if isinstance(target, ast.Name)}
+
+
 def test_launch_files_are_installed_in_the_share_directory(ament_prefix):
-    for name in ("loop.launch.py", "loop.yaml"):
+    for name in LAUNCH_FILES:
         found = Path(ros2launch_find("ddpg_ros", name))
         assert found.parent.name == "launch" and found.read_text() == (ROOT / "launch" / name).read_text()
-    # The launch file compiles and offers what its README says (running it needs ros2launch).
+    # The launch files compile and offer what the README says (running them needs ros2launch).
+    for name in ("loop.launch.py", "fleet.launch.py"):
+        compile((ROOT / "launch" / name).read_text(), name, "exec")
     source = (ROOT / "launch" / "loop.launch.py").read_text()
-    compile(source, "loop.launch.py", "exec")
     for argument in ("namespace", "env_id", "rate_hz", "mode", "checkpoint", "exploration", "record", "params_file"):
         assert f'"{argument}":' in source
+    # fleet.launch.py's arguments are fleet_description's table (its tests) and runs fleet.yaml beside it.
+    fleet_source = (ROOT / "launch" / "fleet.launch.py").read_text()
+    assert "launch_arguments(_description())" in fleet_source and '"fleet.yaml"' in fleet_source
+    # What the launch files import from ddpg_ros is what this install's Python finds: the shared module
+    # needs `launch`, so its names are looked for in its source.
+    for launch_file in ("loop.launch.py", "fleet.launch.py"):
+        for module, names in package_imports(launch_file).items():
+            spec = importlib.util.find_spec(module)
+            assert spec is not None and names <= defined_names(Path(spec.origin)), (launch_file, module)
 
 
 def test_colcon_builds_the_package_with_its_launch_files(tmp_path):
@@ -141,9 +172,15 @@ def test_colcon_builds_the_package_with_its_launch_files(tmp_path):
                            capture_output=True, text=True, timeout=300)
     assert built.returncode == 0, built.stdout + built.stderr
     prefix = tmp_path / "ws" / "install" / "ddpg_ros"
-    for name in ("launch/loop.launch.py", "launch/loop.yaml", "examples/cart_pole/task.yaml",
+    for name in (*(f"launch/{f}" for f in LAUNCH_FILES), "examples/cart_pole/task.yaml",
                  "examples/cart_pole/cart_pole.xml", "examples/cart_pole/reward.py"):
         assert (prefix / "share" / "ddpg_ros" / name).read_text() == (ROOT / name).read_text()
+    site_packages = next(prefix.glob("lib/python*/site-packages"))
+    for launch_file in ("loop.launch.py", "fleet.launch.py"):  # the modules they import, installed too
+        for module in package_imports(launch_file):
+            path = module.replace(".", "/") + ".py"
+            assert (site_packages / path).read_text() == (ROOT / path).read_text(), (launch_file, module)
+    assert os.access(prefix / "lib" / "ddpg_ros" / "trainer", os.X_OK)  # fleet.launch.py's learner
     assert (prefix / "share" / "ddpg_ros" / "package.xml").is_file()
     assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / "ddpg_ros").is_file()
     usage = subprocess.run([str(prefix / "lib" / "ddpg_ros" / "sim_node"), "--help"], capture_output=True, text=True,

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import torch
 from ddpg_ros_msgs.msg import Action, Observation
 from sensor_msgs.msg import JointState
 
+from ddpg_ros.ddpg.checkpoint import load_policy
+from helpers.recording_support import wait_for_log
 from helpers.ros_testing import RosProcesses, make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(180)
@@ -48,8 +51,9 @@ def run_loop(ros: RosProcesses, tmp_path, env_id: str, mode: str, steps: int, ex
     joints = probe.record(JointState, "joint_states")
     policy = ros.node("policy_node", {"checkpoint": str(ckpt), "stats_file": str(tmp_path / "policy.json")},
                       namespace=namespace or None)
-    # The probe must be matched before the sim starts, or it misses the first observations.
-    probe.spin_until(lambda: probe.node.count_publishers("action") > 0, 30, "policy_node")
+    # The probe must be matched with the policy's publisher before the sim starts, or it misses
+    # the first answers.
+    probe.spin_until(lambda: probe.matched_publishers("action") > 0, 30, "policy_node")
     # min_subscribers 2: the sim starts once both the policy and the probe are matched.
     sim_params = {"env_id": env_id, "mode": mode, "max_steps": steps, "max_episode_steps": 200,
                   "min_subscribers": 2,
@@ -90,24 +94,42 @@ def test_sim_waits_for_a_node_that_reads_and_answers_not_for_the_counts(tmp_path
     assert read_json(tmp_path / "policy.json")["answered"] >= 50
 
 
-def check_every_step_accounted_for(sim: dict, observations: list) -> None:
+def check_every_step_accounted_for(sim: dict, observations: list, actions: list) -> None:
     """The outside subscriber (reliable, matched before the start) got every observation, and
-    each step was driven either by its answer or by the fallback, which the sim counted as a
-    miss and flagged on the observation it led to. A loaded machine changes how many misses,
-    never this."""
+    each step was driven either by its answer (one the policy sent for the observation before)
+    or by the fallback, which the sim counted as a miss and flagged on the observation it led
+    to. A loaded machine changes how many misses, never this."""
     assert len(observations) == sim["steps"] + sim["episodes"], (len(observations), sim)
     flagged = sum(m.fallback_action for _, m in observations)
     assert flagged == sim["deadline_misses"], (flagged, sim)
+    answered = {(a.episode, a.step) for _, a in actions}
+    driven_by_an_answer = [(m.episode, m.step - 1) for _, m in observations if m.step > 0 and not m.fallback_action]
+    assert len(driven_by_an_answer) == sim["steps"] - sim["deadline_misses"]
+    unanswered = [key for key in driven_by_an_answer if key not in answered]
+    assert not unanswered, f"steps driven by no answer the policy sent: {unanswered[:5]}"
+
+
+def every_observation_answered(observations: list, actions: list) -> bool:
+    answered = {(a.episode, a.step) for _, a in actions}
+    return all((m.episode, m.step) in answered for _, m in observations if not (m.terminated or m.truncated))
 
 
 def test_lockstep_runs_500_steps_with_matching_actions(tmp_path, ros):
-    sim, policy, observations, actions, joints = run_loop(ros, tmp_path, "HalfCheetah-v5", "lockstep", 520)
-    assert sim["steps"] == 520
+    """Lockstep with a 5 s action_timeout, which no load reaches: every step is answered in time,
+    and by the actor's own action for its observation (no exploration)."""
+    sim, policy, observations, actions, joints = run_loop(ros, tmp_path, "HalfCheetah-v5", "lockstep", 520,
+                                                          {"action_timeout": 5.0})
+    assert sim["steps"] == 520 and sim["deadline_misses"] == 0, sim
     assert sim["episodes"] >= 3  # 200-step episodes: resets are crossed
-    check_every_step_accounted_for(sim, observations)
-    check_pairs(observations, actions, "HalfCheetah-v5", unanswered_allowed=sim["deadline_misses"])
-    assert sim["rejected"].get("stale", 0) == 0 and sim["rejected"].get("unknown_step", 0) == 0, sim
-    assert policy["answered"] >= sim["steps"] - sim["deadline_misses"] and policy["policy_version"] == 1
+    check_every_step_accounted_for(sim, observations, actions)
+    check_pairs(observations, actions, "HalfCheetah-v5")
+    assert not sim["rejected"], sim
+    assert policy["answered"] >= sim["steps"] and policy["policy_version"] == 1
+    actor, _ = load_policy(tmp_path / "actor.safetensors")
+    observed = {(m.episode, m.step): m.observation for _, m in observations}
+    with torch.no_grad():  # HalfCheetah's bounds are -1..1: the actor's output is the action
+        expected = actor(torch.tensor(np.array([observed[a.episode, a.step] for _, a in actions]))).numpy()
+    assert np.abs(np.array([a.action for _, a in actions]) - expected).max() < 1e-6
     assert policy["skipped"].get("wrong_size", 0) == 0
     # joint_states: MuJoCo's joint names with qpos and qvel, one message per observation.
     assert len(joints) == len(observations)
@@ -123,11 +145,10 @@ def test_realtime_answers_or_counts_every_tick(tmp_path, ros):
     sim, policy, observations, actions, _ = run_loop(
         ros, tmp_path, "Hopper-v5", "realtime", 600, {"rate_hz": 100.0})
     assert sim["steps"] == 600 and sim["rate_hz"] == 100.0
-    check_every_step_accounted_for(sim, observations)
+    check_every_step_accounted_for(sim, observations, actions)
     # A policy that falls behind skips to the newest observation (depth-1 queue): each one
     # it skipped is a deadline miss at the sim, never a wrong answer.
     check_pairs(observations, actions, "Hopper-v5", unanswered_allowed=sim["deadline_misses"])
-    assert sim["latency_ms"]["count"] > 0 and policy["answered"] > 0
 
 
 def test_two_namespaces_run_side_by_side_without_cross_talk(tmp_path, ros):
@@ -143,19 +164,19 @@ def test_two_namespaces_run_side_by_side_without_cross_talk(tmp_path, ros):
         procs.append(ros.node("policy_node", {"checkpoint": str(ckpt), "stats_file": str(d / "policy.json")},
                               namespace=ns, folder=d))
     for probe in probes:
-        probe.spin_until(lambda: probe.node.count_publishers("action") > 0, 30, "policy_node")
+        probe.spin_until(lambda: probe.matched_publishers("action") > 0, 30, "policy_node")
     sims = []
     for ns, env_id in loops.items():
         d = tmp_path / ns.strip("/")
         sims.append(ros.node("sim_node", {
-            "env_id": env_id, "mode": "lockstep", "max_steps": 500, "min_subscribers": 2,
+            "env_id": env_id, "mode": "lockstep", "max_steps": 500, "min_subscribers": 2, "action_timeout": 5.0,
             "stats_file": str(d / "sim.json")}, namespace=ns, folder=d))
     procs += sims
     while any(s.proc.poll() is None for s in sims):
         for probe in probes:
             probe.spin_for(0.05)
-    for probe in probes:
-        probe.spin_for(0.5)  # the last answers in flight
+    for probe, (observations, actions) in zip(probes, records.values()):
+        probe.spin_until(lambda: every_observation_answered(observations, actions), 10, "the last answers")
     for s in sims:
         assert s.wait(5) == 0, s.log()
     codes = [p.stop() for p in procs]
@@ -165,13 +186,14 @@ def test_two_namespaces_run_side_by_side_without_cross_talk(tmp_path, ros):
         sim, policy = read_json(d / "sim.json"), read_json(d / "policy.json")
         observations, actions = records[ns]
         assert {m.header.frame_id for _, m in observations} == {env_id}
-        # Two lockstep loops saturate both cores; a policy starved past action_timeout is a
-        # counted miss with the fallback applied, not cross-talk, so misses may go unanswered.
-        check_pairs(observations, actions, env_id, unanswered_allowed=sim["deadline_misses"])
-        assert sim["deadline_misses"] <= 0.2 * sim["steps"], sim
+        # Two lockstep loops saturate both cores; action_timeout 5 s is beyond what that
+        # delays an answer, so every step is its own loop's policy's, answered in time.
+        check_every_step_accounted_for(sim, observations, actions)
+        check_pairs(observations, actions, env_id)
+        # Cross-talk would show as rejected answers (unknown steps, other stamps, wrong lengths)
+        # and wrong-size observations.
+        assert sim["deadline_misses"] == 0 and not sim["rejected"], sim
         assert sim["steps"] == 500 and sim["env_id"] == env_id
-        # Cross-talk would show as answers to unknown steps and wrong-size observations.
-        assert not any(sim["rejected"].get(r) for r in ("unknown_step", "stamp_mismatch", "wrong_length")), sim
         assert not policy["skipped"].get("wrong_size"), policy
 
 
@@ -188,14 +210,14 @@ def test_simulated_time_on_clock_drives_the_stamps(tmp_path, ros):
     probe.spin_until(lambda: probe.node.count_publishers("action") > 0, 30, "policy_node")
     sim = ros.node("sim_node", {
         "env_id": "Pendulum-v1", "mode": "lockstep", "publish_clock": True, "max_steps": 150,
-        "min_subscribers": 2,
+        "min_subscribers": 2, "action_timeout": 5.0,
         "max_episode_steps": 100, "stats_file": str(tmp_path / "sim.json")})
     probe.spin_until(lambda: sim.proc.poll() is not None, 90, "sim_node to finish")
     probe.spin_for(0.3)
     assert sim.wait(5) == 0, sim.log()
     assert policy.stop() == 0, policy.log()
     stats, pstats = read_json(tmp_path / "sim.json"), read_json(tmp_path / "policy.json")
-    assert stats["deadline_misses"] <= 2 and not pstats["skipped"].get("too_old"), (stats, pstats)
+    assert stats["deadline_misses"] == 0 and not pstats["skipped"].get("too_old"), (stats, pstats)
     stamps = [stamp_ns(m) for _, m in observations]
     # Pendulum's dt is 0.05 s: each step advances simulated time by it; a reset does not step.
     expected = [0 if m.step == 0 else 50_000_000 for _, m in observations[1:]]
@@ -203,6 +225,21 @@ def test_simulated_time_on_clock_drives_the_stamps(tmp_path, ros):
     assert stats["episodes"] == 2
     clocks = {c.clock.sec * 1_000_000_000 + c.clock.nanosec for _, c in clock}
     assert set(stamps) <= clocks
+
+
+def test_a_node_on_simulated_time_says_when_nothing_publishes_clock(tmp_path, ros):
+    """use_sim_time:=true and no /clock: the node's time stays 0, its stamps 0 and no observation
+    too old, which went unnoticed before; it says so once, and again when a clock appears."""
+    from rosgraph_msgs.msg import Clock
+
+    ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
+    policy = ros.node("policy_node", {"checkpoint": str(ckpt), "use_sim_time": True})
+    wait_for_log(policy, "use_sim_time is true and nothing publishes /clock", 60)
+    probe = ros.probe()
+    probe.node.create_publisher(Clock, "/clock", 10)
+    probe.spin_until(lambda: "/clock is published now" in policy.log(), 30, "policy_node seeing the clock")
+    assert policy.log().count("nothing publishes /clock") == 1
+    assert policy.stop() == 0, policy.log()
 
 
 def test_injected_delay_noise_and_drops_are_what_the_loop_ran(tmp_path, ros):

@@ -50,28 +50,17 @@ def diagnostics_values(probe: Probe, hardware_part: str, timeout: float = 10.0) 
     return {kv.key: kv.value for kv in status.values}
 
 
-def ticks_per_second(probe: Probe, seconds: float = 3.0) -> float:
-    """sim_node's tick rate over a window, from two /diagnostics reports of its tick count."""
-    first = diagnostics_values(probe, "sim_node: loop")
-    start = time.monotonic()
-    probe.spin_for(seconds)
-    last = diagnostics_values(probe, "sim_node: loop")
-    return (int(last["ticks"]) - int(first["ticks"])) / (time.monotonic() - start)
-
-
 def test_sim_node_applies_live_parameters_and_refuses_bad_ones(tmp_path, ros):
     sim = ros.node("sim_node", {"env_id": "Pendulum-v1", "rate_hz": 20.0,
                                 "wait_for_policy": False, "diagnostics_period": 0.5})
     probe = ros.probe()
     params = Parameters(probe, "/sim_node")
-    before = ticks_per_second(probe)
-    # An integer, as `ros2 param set /sim_node rate_hz 50` sends it: applied as 50.0.
+    # An integer, as `ros2 param set /sim_node rate_hz 50` sends it: applied as 50.0, to the loop's
+    # schedule (its /diagnostics rate; test_sim_loop times the next tick by hand).
     (result,) = params.set(rate_hz=50)
     assert result.successful, result.reason
     assert params.get("rate_hz") == [50.0]
     assert float(diagnostics_values(probe, "sim_node: loop")["rate_hz"]) == 50.0
-    # 2.5 times the ticks; a loaded machine may lose a few of either, not half.
-    assert ticks_per_second(probe) > 1.8 * before
 
     refused = params.set(fallback="bogus", rate_hz=-5.0, action_timeout=0.0)
     assert [r.successful for r in refused] == [False, False, False]

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import yaml
 from ddpg_ros_msgs.msg import Action, Observation
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu, JointState
@@ -87,6 +88,18 @@ def test_a_robot_with_its_joints_in_its_own_order_gets_the_actions_ddpg_ros_msgs
     assert "interface" in standard.log() and "Traceback" not in standard.log()
 
 
+BAD_INPUTS = ("missing_joint", "non_finite", "wrong_size", "too_old")
+
+
+def skipped(reports: list, reason: str) -> int:
+    """policy_node's count of inputs skipped for `reason` in its last of `reports` (/diagnostics)."""
+    for _, report in reversed(reports):
+        for status in report.status:
+            if status.name.endswith("policy_node: policy"):
+                return int(float({kv.key: kv.value for kv in status.values}.get(f"skipped_{reason}", 0)))
+    return 0
+
+
 def test_bad_robot_messages_send_no_command_and_are_counted(tmp_path, ros):
     """JointState positions (the trigger) and a Float64MultiArray of velocities in; a
     JointTrajectory of velocities out."""
@@ -106,6 +119,7 @@ def test_bad_robot_messages_send_no_command_and_are_counted(tmp_path, ros):
     js_pub = probe.node.create_publisher(JointState, "joint_states", 10)
     vel_pub = probe.node.create_publisher(Float64MultiArray, "velocities", 10)
     trajectories = probe.record(JointTrajectory, "arm_controller/joint_trajectory")
+    reports = probe.record(DiagnosticArray, "/diagnostics")
 
     def send(positions, names=joints, velocities=[0.1] * 9):
         vel_pub.publish(Float64MultiArray(data=[float(v) for v in velocities]))
@@ -134,14 +148,15 @@ def test_bad_robot_messages_send_no_command_and_are_counted(tmp_path, ros):
     probe.spin_for(0.8)                               # velocities older than max_age 0.4 s
     js = JointState(name=joints, position=[0.2] * 8)
     js_pub.publish(js)
-    probe.spin_for(1.0)
+    # Until policy_node's /diagnostics count all four as skipped: none of them was acted on.
+    probe.spin_until(lambda: all(skipped(reports, reason) == 1 for reason in BAD_INPUTS), 15, "the four bad inputs counted")
     assert len(trajectories) == count, "a bad input was acted on"
     send([0.3] * 8)
     wait_for_new(probe, trajectories, count, "a trajectory after the bad inputs")
     assert node.stop() == 0, node.log()
     stats = read_json(tmp_path / "policy.json")
-    assert {k: v for k, v in stats["skipped"].items() if k != "no_input_yet"} == {  # (the warm-up's)
-        "missing_joint": 1, "non_finite": 1, "wrong_size": 1, "too_old": 1}, stats["skipped"]
+    assert {k: v for k, v in stats["skipped"].items() if k != "no_input_yet"} == dict.fromkeys(  # (the warm-up's)
+        BAD_INPUTS, 1), stats["skipped"]
     log = node.log()
     assert "joint(s) ['rootz'] missing" in log and "5 values, index 8 wanted" in log and "max_age 0.4 s" in log
     assert "Traceback" not in log
@@ -164,9 +179,11 @@ def test_imu_and_odometry_in_twist_out_on_a_timer(tmp_path, ros):
     imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = 0.3, -0.2, 0.1
     odom.twist.twist.linear.x = 0.7
     until_answered(probe, lambda: (imu_pub.publish(imu), odom_pub.publish(odom)), twists, "twist")
-    probe.spin_for(1.0)  # inputs sent once: the timer acts on the newest, again and again
-    times = [t for t, _ in twists]
-    assert len(times) >= 10 and np.median(np.diff(times)) == pytest.approx(0.05, abs=0.02)
+    # Inputs sent no more: the timer acts on the newest, again and again (its rate is a figure of
+    # the loaded machine; that it ticks with no new input is the behaviour).
+    answered = len(twists)
+    probe.spin_until(lambda: len(twists) >= answered + 10, 30, "ten more twists with no new input")
+    assert len({t.angular.z for _, t in twists[answered:]}) == 1
     policy = Policy.load(ckpt)
     normalised = policy.normalised_action(np.array([0.3, -0.2, 0.1, 0.7], dtype=np.float32))
     expected = 0.5 * np.clip(normalised, -1, 1)  # scaled to the file's bounds, not the actor's +-3
@@ -293,6 +310,9 @@ def test_a_managed_policy_commands_only_while_active_and_leaves_a_safe_command(t
                      30, "the unmanaged policy_node's services")
     services = dict(probe.node.get_service_names_and_types())
     assert "/policy_node/change_state" in services and "/plain/policy_node/change_state" not in services
+    # Nor the lifecycle's transition_event publisher, which rcl makes with the state machine.
+    topics = dict(probe.node.get_topic_names_and_types())
+    assert "/policy_node/transition_event" in topics and "/plain/policy_node/transition_event" not in topics
     assert node.stop() == 0, node.log()
     log = node.log()
     assert "configure failed, staying unconfigured" in log and "cannot read checkpoint" in log

@@ -94,11 +94,31 @@ def test_bags_keeps_the_best_actor_and_logs_its_statistics(tmp_path, trainer):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["command"] == "bags" and summary["updates"] == 300 and summary["stopped_by"] == "updates"
     assert summary["best"]["return_mean"] == max(returns) and summary["transitions"] == 600
+    # Every tag trainer bags writes (docs/training.md), each the figure the run's CSV files hold.
     scalars = _scalars(next(tb.iterdir()))
+    assert set(scalars) == {"eval/mean_reward", "rollout/ep_rew_mean", "train/critic_loss", "train/actor_loss",
+                            "train/q_mean", "time/updates_per_s"}
     with (out / "train_stats.csv").open() as f:
         stats = list(csv.DictReader(f))
-    assert scalars["train/critic_loss"] == [(int(r["update"]), np.float32(r["critic_loss"])) for r in stats]
-    assert [s for s, _ in scalars["eval/mean_reward"]] == [0, 100, 200, 300]
+    for tag, column in (("train/critic_loss", "critic_loss"), ("train/actor_loss", "actor_loss"),
+                        ("train/q_mean", "q_mean"), ("time/updates_per_s", "updates_per_s")):
+        assert scalars[tag] == [(int(r["update"]), np.float32(r[column])) for r in stats], tag
+    assert scalars["eval/mean_reward"] == [(u, np.float32(r)) for u, r in zip([0, 100, 200, 300], returns)]
+    assert scalars["rollout/ep_rew_mean"] == [(u, np.float32(r["train_return_recent"]))  # none before the data
+                                              for u, r in zip([0, 100, 200, 300], rows) if r["train_return_recent"] != "nan"]
+
+    # A resume keeps the best so far: a later evaluation replaces it only by beating it.
+    kept = (out / "best_actor.safetensors").read_bytes()
+    more = trainer("bags", str(bag), "--env", "Reacher-v5", "--updates", "500", "--eval-every", "100",
+                   "--eval-episodes", "2", "--batch-size", "32", "--hidden", "32", "32", "--out", str(out),
+                   "--resume", str(out / "checkpoint.safetensors"), "--threads", "1", "--no-progress")
+    assert more.returncode == 0, more.stderr
+    resumed = [float(r["eval_return_mean"]) for r in _curve(out)]
+    assert len(resumed) == 6 and resumed[:4] == returns
+    _, meta = load_policy(out / "best_actor.safetensors")
+    assert meta.eval_return == max(resumed)
+    assert ((out / "best_actor.safetensors").read_bytes() == kept) == (max(resumed[4:]) <= max(returns))
+    assert json.loads((out / "summary.json").read_text())["best"]["return_mean"] == max(resumed)
 
 
 def test_compare_tabulates_runs_and_plots_their_curves(tmp_path, trainer):

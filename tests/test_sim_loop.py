@@ -277,3 +277,28 @@ def test_done_after_max_steps():
     assert not loop.done()
     loop.tick()
     assert loop.done() and loop.statistics()["steps"] == 2
+
+
+def test_the_loop_says_when_its_policy_stops_answering_and_when_it_answers_again(caplog):
+    """Two misses in a row are a hiccup and say nothing; the third says the policy is gone, once,
+    with where it began; 10 s on, one reminder; the next applied answer says it is back."""
+    caplog.set_level(logging.INFO, logger=__name__)
+    loop = make_loop(env_id="Pendulum-v1", mode="realtime", rate_hz=10.0, fallback="zero")
+    loop.start()
+
+    def tick(answered: bool) -> list[str]:
+        caplog.clear()
+        if answered:
+            answer(loop, [0.5])
+        loop.clock.now += 0.25
+        loop.tick()
+        return [r.getMessage() for r in caplog.records]
+
+    assert tick(True) == [] and tick(False) == [] and tick(False) == [] and tick(True) == []
+    assert tick(False) == [] and tick(False) == []  # from 1.25 s on, at step 4
+    assert tick(False) == ["no answer from the policy for 3 ticks in a row, since episode 0 step 4: "
+                           "applying the 'zero' fallback until it answers"]
+    said = [line for _ in range(40) for line in tick(False)]
+    assert said == ["still no answer from the policy: 43 ticks missed in 10.5 s"]
+    assert tick(True) == ["the policy answers again, after 43 missed ticks (10.8 s)"]
+    assert tick(False) == [] and loop.stats.misses == 46

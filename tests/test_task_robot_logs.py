@@ -62,16 +62,21 @@ def run_logged_loop(ros: RosProcesses, tmp: Path, actor: Path, interface: Path) 
     """sim_node and policy_node in lockstep over the task's ros2_control topics, both recorders on.
 
     Start order makes the logs whole: the policy's command publisher is there before the sim
-    starts, and the sim waits for two joint_states subscribers (the policy and the robot's
-    recorder, which finds the gyro beside it: the sim makes that publisher first)."""
+    starts, and the sim waits for three joint_states subscribers: the policy, the robot's
+    recorder (which finds the gyro beside it: the sim makes that publisher first) and the sim's
+    recorder. That one records joint_states only so that the sim waits for it: it subscribes to
+    an extra topic once it has found the sim, so the sim that sees this subscription has seen the
+    recorder's /observation subscription announced before it. Without it, CI run 28's loaded
+    machine lost the first 194 of 428 observations to a late match."""
     policy = ros.node("policy_node", {"checkpoint": str(actor), "interface": str(interface), "exploration": "gaussian",
                                       "exploration_sigma": 0.3, "seed": 2})
     robot_log = ros.node("recorder", {"output": str(tmp / "robot_log"), "record_loop": False, "topics": ROBOT_TOPICS,
                                       "stats_file": str(tmp / "robot_log.json")})
-    sim_log = ros.node("recorder", {"output": str(tmp / "sim_log"), "stats_file": str(tmp / "sim_log.json")})
+    sim_log = ros.node("recorder", {"output": str(tmp / "sim_log"), "topics": ["joint_states"],
+                                    "stats_file": str(tmp / "sim_log.json")})
     wait_for_log(robot_log, f"/{COMMANDS}: publisher matched", 60)
     sim = ros.node("sim_node", {"env_id": str(TASK), "interface": "ros2_control", "mode": "lockstep",
-                                "max_steps": STEPS, "seed": 1, "action_timeout": 2.0, "min_subscribers": 2,
+                                "max_steps": STEPS, "seed": 1, "action_timeout": 2.0, "min_subscribers": 3,
                                 "stats_file": str(tmp / "sim.json")})
     assert sim.wait(120) == 0, sim.log()
     time.sleep(0.5)  # the last command in flight
@@ -97,7 +102,7 @@ def logged(tmp_path_factory) -> LoggedRun:
         ros.close(show_logs=True)
         raise
     ros.close(show_logs=False)
-    assert read_json(tmp / "sim_log.json")["messages"].keys() == {"/observation"}  # the robot has none of these
+    assert read_json(tmp / "sim_log.json")["messages"].keys() == {"/observation", "/joint_states"}
     observations = [message for _, message in read_with_mcap(tmp / "sim_log")["/observation"]]
     return LoggedRun(interface, tmp / "robot_log", observations, read_json(tmp / "robot_log.json")["messages"])
 

@@ -12,12 +12,26 @@ import sys
 
 import pytest
 
+import yaml
+
 from ddpg_ros.ddpg.checkpoint import load_policy
+from ddpg_ros.ros.names import ACTOR_TOPIC
+from helpers.recording_support import read_with_mcap
 from helpers.ros_testing import new_domain
 from helpers.ros_testing import ROOT, ros_env
 from trainer.evaluation import random_policy_return
 
 pytestmark = pytest.mark.timeout(360)
+
+
+def _run_demo(out, options: list[str], timeout_s: int) -> subprocess.CompletedProcess:
+    """`python -m demo` into `out` on a domain of its own, evaluating every 1000 updates and
+    exporting every 100, with `options` on top."""
+    return subprocess.run(
+        [sys.executable, "-m", "demo", "--out", str(out), "--eval-every", "1000", "--export-every", "100",
+         "--split-s", "5", *options],
+        cwd=ROOT, env={**ros_env(new_domain()), "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
+        timeout=timeout_s)
 
 
 def _alive(pid: int) -> bool:
@@ -31,18 +45,13 @@ def _alive(pid: int) -> bool:
 def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
     """Until the noise-free evaluation reaches -400 on Pendulum-v1 (a random policy: about
     -1200; the README's run got there in about 30 s), or 150 s; then every process stops."""
-    result = subprocess.run(
-        [sys.executable, "-m", "demo", "--out", str(tmp_path), "--time-limit", "150", "--target-return", "-400",
-         "--eval-every", "1000", "--eval-episodes", "5", "--export-every", "100", "--split-s", "5"],
-        cwd=ROOT, env={**ros_env(new_domain()), "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
-        timeout=300)
+    result = _run_demo(tmp_path, ["--time-limit", "150", "--target-return", "-400", "--eval-episodes", "5"], 300)
     out = result.stdout
     assert result.returncode == 0, out + result.stderr
     assert "[demo] all processes stopped cleanly" in out
     (run,) = tmp_path.glob("demo-*")
-    launcher_log = (run / "logs" / "launcher.log").read_text()
-    pids = [int(p) for p in re.findall(r"started \S+ \(pid (\d+)\)", launcher_log)]
-    assert len(pids) == 3 and not any(_alive(p) for p in pids), launcher_log[-2000:]
+    pids = _launched_pids(run)
+    assert len(pids) == 3 and not any(_alive(p) for p in pids), (run / "logs" / "launcher.log").read_text()[-2000:]
 
     # The printed curve is the CSV's, starting with the initial actor.
     with (run / "trainer" / "learning_curve.csv").open() as f:
@@ -58,7 +67,7 @@ def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
     # The loop ran on the trainer's actors, delivered over the actor topic with no file shared:
     # policy_node took them, the recorder kept all.
     policy = json.loads((run / "logs" / "policy.json").read_text())
-    assert policy["checkpoint"] == "" and policy["actor_topic"] == "/ddpg_ros/actor"
+    assert policy["checkpoint"] == "" and policy["actor_topic"] == ACTOR_TOPIC
     assert policy["actors_taken"] >= 3 and policy["actors_refused"] == 0, policy
     assert "the recorder has" in out
     published, recorded = map(int, re.search(r"published (\d+) observations .* the recorder has (\d+)", out).groups())
@@ -69,15 +78,79 @@ def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
     assert (run / "trainer" / "checkpoint.safetensors").exists()
 
 
+def _launched_pids(run) -> list[int]:
+    return [int(p) for p in re.findall(r"started \S+ \(pid (\d+)\)", (run / "logs" / "launcher.log").read_text())]
+
+
+def _versions_in_step_order(actions: list) -> list[int]:
+    """The policy_version of a loop's recorded actions, in the order the sim stepped them."""
+    return [a.policy_version for a in sorted((m for _, m in actions), key=lambda a: (a.episode, a.step))]
+
+
+def test_demo_fleet_of_two_loops_each_stepped_on_the_learners_actors(tmp_path):
+    """`python -m demo --robots 2` for 400 updates: /robot1 and /robot2 (seeds 1 and 2) each step,
+    take the one trainer's actors from ACTOR_TOPIC in increasing versions (one loop from the
+    first), are recorded into the one bag, and the report gives each loop's steps, misses and last actor
+    version as its nodes' stats files hold them; every process stops cleanly. It stops at an
+    update count, not at a time: CI run 28, on a loaded machine, spent all of a 30 s limit
+    starting the five processes and stepped neither loop."""
+    result = _run_demo(tmp_path, ["--robots", "2", "--updates", "400", "--time-limit", "200", "--eval-episodes", "1"],
+                       300)
+    out = result.stdout
+    assert result.returncode == 0, out + result.stderr
+    assert "[demo] all processes stopped cleanly" in out
+    (run,) = tmp_path.glob("demo-*")
+    pids = _launched_pids(run)
+    assert len(pids) == 5 and not any(_alive(p) for p in pids), out[-3000:]
+    nodes = yaml.safe_load((run / "loop.yaml").read_text())["nodes"]
+    recorder = next(n for n in nodes if n["executable"] == "recorder")
+    assert recorder["parameters"]["namespaces"] == ["/robot1", "/robot2"]
+    seeds = {(n["namespace"], n["executable"]): n["parameters"]["seed"] for n in nodes if "seed" in n["parameters"]}
+    assert seeds == {("/robot1", "sim_node"): 1, ("/robot1", "policy_node"): 1,
+                     ("/robot2", "sim_node"): 2, ("/robot2", "policy_node"): 2}
+
+    messages = read_with_mcap(run / "bags" / "loop")
+    learned = dict(re.findall(r"^trainer: loop (/robot\d): (\d+) transitions", out, re.MULTILINE))
+    total = int(re.search(r"after \d+ updates on (\d+) transitions", out).group(1))
+    assert sorted(learned) == ["/robot1", "/robot2"] and total == sum(map(int, learned.values())), out[-3000:]
+    first_versions = []
+    for ns in ("/robot1", "/robot2"):
+        sim = json.loads((run / "logs" / ns.strip("/") / "sim.json").read_text())
+        policy = json.loads((run / "logs" / ns.strip("/") / "policy.json").read_text())
+        assert sim["steps"] > 0 and policy["actor_topic"] == ACTOR_TOPIC and policy["checkpoint"] == "", (sim, policy)
+        assert policy["actors_taken"] >= 3 and policy["actors_refused"] == 0, policy
+        versions = _versions_in_step_order(messages[f"{ns}/action"])
+        # A loop whose policy_node starts late takes the newest actor (transient local, depth 1):
+        # on CI (session 14's stop) one loop's first action was on version 3, the other loop's data having
+        # already paid for 200 updates. So each loop's versions only increase.
+        assert versions == sorted(versions) and len(set(versions)) >= 2, sorted(set(versions))
+        first_versions.append(versions[0])
+        assert policy["policy_version"] >= versions[-1]
+        assert (f"[demo] loop {ns}: {sim['steps']} steps " in out
+                and f" {sim['deadline_misses']} deadline misses, actor version {policy['policy_version']} " in out
+                and f"the trainer learned from {learned[ns]} transitions" in out), out[-3000:]
+        # What the report says was recorded is what the bag holds. Not all that was published, on a
+        # loaded machine: the one recorder of two loops lagged 1.5 s behind /robot1's sim at the stop
+        # once, and the 635 observations of that tail were lost as the nodes stopped together.
+        recorded = len(messages[f"{ns}/observation"])
+        assert f"published {sim['steps'] + sim['episodes']} observations and the recorder has {recorded} " in out
+    # The trainer learns from the bag alone, so version 2 exists only once actions on version 1
+    # were recorded: some loop's first recorded action is on the first actor.
+    assert min(first_versions) == 1, first_versions
+
+
 def test_demo_runs_a_task_file_named_relative_to_where_it_starts(tmp_path):
     """--env cart_pole/task.yaml from the folder that holds it: the trainer (run in the repository)
-    and the loop's nodes (run in the run folder) both find the task, and everything stops cleanly."""
+    and the loop's nodes (run in the run folder) both find the task, and everything stops cleanly.
+    It stops after 20 updates (from 200 transitions), not at a time a loaded machine may spend
+    starting the nodes (CI run 28: 0 steps in a 20 s limit)."""
     task = shutil.copytree(ROOT / "examples" / "cart_pole", tmp_path / "cart_pole") / "task.yaml"
     result = subprocess.run(
         [sys.executable, "-m", "demo", "--env", "cart_pole/task.yaml", "--out", str(tmp_path / "runs"),
-         "--time-limit", "20", "--eval-every", "500", "--eval-episodes", "1", "--export-every", "100"],
+         "--updates", "20", "--time-limit", "200", "--eval-every", "500", "--eval-episodes", "1",
+         "--export-every", "10", "--", "--learning-starts", "200"],
         cwd=tmp_path, env={**ros_env(new_domain()), "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
-        timeout=200)
+        timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
     assert "[demo] all processes stopped cleanly" in result.stdout
     (run,) = (tmp_path / "runs").glob("demo-*")

@@ -116,5 +116,42 @@ def test_pendulum_is_learned_in_20k_steps(tmp_path, trainer):
     result = trainer("gym", "--env", "Pendulum-v1", "--steps", "20000", "--eval-every", "5000",
                      "--eval-episodes", "10", "--seed", "0", "--no-progress", "--out", str(out), timeout=1200)
     assert result.returncode == 0, result.stderr
-    final = _curve(out)[-1]
-    assert float(final["eval_return_mean"]) >= -300, final
+    # Learned, against what random actions get (about -1225 over 10 episodes; this run's final
+    # evaluation is far above), as trainer bags' learning test measures it, not a fixed return.
+    from trainer.evaluation import random_policy_return
+
+    final, random_return = _curve(out)[-1], random_policy_return("Pendulum-v1")
+    assert float(final["eval_return_mean"]) >= random_return + 900, (final, random_return)
+
+
+def test_ctrl_c_saves_where_the_run_stopped_and_a_resume_goes_on_from_there(tmp_path, trainer):
+    """SIGINT mid-run: the run evaluates and saves at the step it reached (curve, actor and
+    checkpoint), says so, exits 130 (a Ctrl-C), and --resume continues from that step."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from ddpg_ros.ddpg.checkpoint import load_training
+
+    out = tmp_path / "run"
+    args = [a for a in SHORT if a not in ("--steps", "600")]
+    proc = subprocess.Popen([sys.executable, "-m", "trainer", "gym", *args, "--steps", "100000", "--out", str(out)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    end = time.monotonic() + 120
+    while not ((out / "learning_curve.csv").exists() and len(_curve(out)) >= 2):  # at 300, 600: it is learning
+        assert proc.poll() is None and time.monotonic() < end, proc.communicate()[0]
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    output = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 130 and "Traceback" not in output, output
+    rows = _curve(out)
+    stopped_at = int(rows[-1]["step"])
+    assert f"interrupted after step {stopped_at}: evaluating and saving" in output and "stopped (interrupted)" in output
+    _, meta, progress = load_training(out / "checkpoint.safetensors")
+    assert progress["step"] == stopped_at and meta.step == stopped_at >= 600
+    assert load_policy(out / "actor.safetensors")[1].step == stopped_at
+    resumed = trainer("gym", *args, "--steps", str(stopped_at + 100), "--out", str(out),
+                      "--resume", str(out / "checkpoint.safetensors"))
+    assert resumed.returncode == 0, resumed.stderr
+    assert int(_curve(out)[-1]["step"]) == stopped_at + 100

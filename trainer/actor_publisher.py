@@ -22,6 +22,7 @@ from rclpy.exceptions import InvalidTopicNameException
 from rclpy.signals import SignalHandlerOptions
 
 from ddpg_ros.ddpg.checkpoint import PolicyMeta
+from ddpg_ros.errors import OptionError
 from ddpg_ros.ros import loop_qos
 from ddpg_ros.ros.discovery import localhost_by_default
 
@@ -35,7 +36,7 @@ class ActorPublisher:
     """A Policy message on `topic` for each policy file written (publish_file), until close()."""
 
     def __init__(self, topic: str):
-        """ValueError for a topic name ROS refuses."""
+        """OptionError for a topic name ROS refuses."""
         localhost_by_default()
         self.topic = topic
         self.publisher = None
@@ -49,7 +50,7 @@ class ActorPublisher:
         except InvalidTopicNameException as exc:
             self.close()
             reason = str(exc).splitlines()[0].removeprefix("Invalid topic name: ").rstrip(":")
-            raise ValueError(f"--publish-actor {topic!r} is not a topic name: {reason}") from None
+            raise OptionError(f"--publish-actor {topic!r} is not a topic name: {reason}") from None
         self.resolved_topic = self.publisher.topic_name
 
     def publish_file(self, path: Path, meta: PolicyMeta) -> None:

@@ -17,8 +17,11 @@ scalars (against the update count) and summary.json: trainer.run_record.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,6 +82,7 @@ class BagsRunOptions:
     # Only the observation noise: a delay or drop has to be in the recorded data (sim_node's
     # inject_delay_ms / drop_rate), as it cannot be replayed into steps that already happened.
     perturbation: TrainingPerturbation = TrainingPerturbation()
+    device: torch.device = torch.device("cpu")  # the learner's: networks, optimisers, each replay sample
 
 
 @dataclass
@@ -94,26 +98,49 @@ class BagsResult:
     curve: list[dict] = field(default_factory=list)
 
 
+@contextlib.contextmanager
+def interrupts_deferred():
+    """A Ctrl-C (SIGINT) during the block is raised once the block has finished. A KeyboardInterrupt
+    in the middle of a bag read leaves the ingestor half-updated, and the final read after it
+    never finished: once in a fresh CI run (tests/test_fleet_hosts.py), a trainer interrupted
+    while reading the bag the recorder had just closed was still running 30 s later and was
+    killed. Off the main thread, where no handler can be set, the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if caught:
+        raise KeyboardInterrupt
+
+
 class EpisodeReturns:
-    """Returns of the episodes in the recorded data (the exploring policy's), as they complete."""
+    """Returns of the episodes in the recorded data (the exploring policy's), as they complete.
+    An episode is (stream, episode number): every loop of a fleet numbers its episodes from 0."""
 
     def __init__(self):
-        self._partial: dict[int, float] = {}
+        self._partial: dict[tuple[int, int], float] = {}
         self.completed: list[float] = []
 
     def add(self, t: Transitions) -> None:
         if not len(t):
             return
-        ends = t.terminated | t.next_truncated
-        episodes, inverse = np.unique(t.episode, return_inverse=True)
+        keys = np.stack([t.stream.astype(np.int64), t.episode.astype(np.int64)], axis=1)
+        episodes, inverse = np.unique(keys, axis=0, return_inverse=True)
+        inverse = inverse.ravel()  # (n, 1) in some numpy 2 releases
         sums = np.bincount(inverse, weights=t.rewards.astype(np.float64))
-        ended = set(t.episode[ends].tolist())
-        for e, s in zip(episodes.tolist(), sums.tolist()):
-            total = self._partial.pop(e, 0.0) + s
-            if e in ended:
+        ended = np.zeros(len(episodes), bool)
+        ended[inverse[t.terminated | t.next_truncated]] = True
+        for key, s, done in zip(map(tuple, episodes.tolist()), sums.tolist(), ended.tolist()):
+            total = self._partial.pop(key, 0.0) + s
+            if done:
                 self.completed.append(total)
             else:
-                self._partial[e] = total
+                self._partial[key] = total
 
     def recent(self, n: int = 10) -> float:
         return float(np.mean(self.completed[-n:])) if self.completed else float("nan")
@@ -172,7 +199,8 @@ class BatchObservationNoise:
         if self.scale is None:
             return batch
         for states in (batch.obs, batch.next_obs):  # the sample's own tensors, refilled by the next sample
-            states.add_(torch.randn(states.shape, generator=self.generator) * self.scale)
+            # Drawn on the CPU generator, so that a seed gives the same noise on every device.
+            states.add_((torch.randn(states.shape, generator=self.generator) * self.scale).to(states.device))
         return batch
 
 
@@ -195,9 +223,9 @@ class BagsTrainer:
         self.act_dim = self.env.action_space.shape[0]
         self.scaler = ActionScaler(self.env.action_space.low, self.env.action_space.high)
         self.resumed = agent is not None
-        self.agent = agent or DDPGAgent(self.obs_dim, self.act_dim, config, seed=options.seed)
+        self.agent = agent or DDPGAgent(self.obs_dim, self.act_dim, config, seed=options.seed, device=options.device)
         self.replay = ReplayBuffer(self.obs_dim, self.act_dim, config.buffer_size, config.batch_size,
-                                   seed=options.seed)
+                                   seed=options.seed, device=options.device)
         self.ingestor = ingestor or BagIngestor(self.paths)
         self._preloaded = preloaded
         self.update = start_update
@@ -214,7 +242,7 @@ class BagsTrainer:
         self.record = RunRecord(self.out, "bags", env_id, options.seed, config, options.tensorboard,
                                 resumed_at=start_update if self.resumed else None,
                                 bags=[str(p) for p in self.paths], watch=options.watch, updates_asked=options.updates,
-                                training_perturbation=options.perturbation.to_dict())
+                                training_perturbation=options.perturbation.to_dict(), device=str(options.device))
 
     # --- data ------------------------------------------------------------------------
     def ingest(self, final: bool = False) -> int:
@@ -289,7 +317,8 @@ class BagsTrainer:
                          f"at {self.min_transitions}")
                 self._waiting_logged = True
             time.sleep(min(self.opt.poll_every_s, 0.2))
-        self.ingest()
+        with interrupts_deferred():
+            self.ingest()
         bar.set_postfix_str(f"data {self.transitions}", refresh=False)
         return not self._starved()
 

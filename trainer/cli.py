@@ -13,8 +13,7 @@ import argparse
 import sys
 from types import ModuleType
 
-from ddpg_ros.ddpg.checkpoint import CheckpointError
-from ddpg_ros.envs import EnvError
+from ddpg_ros.errors import UserInputError
 from ddpg_ros.malloc_tuning import keep_freed_memory
 from trainer.commands import bags, check_task, compare, evaluate, export, gym, interface, robustness
 
@@ -50,8 +49,13 @@ def main(argv: list[str] | None = None) -> int:
     keep_freed_memory()
     try:
         return args.main(args)
-    except (EnvError, CheckpointError, FileExistsError, ValueError) as exc:
+    # Only the user's mistakes are one line and exit 2; any other error (a ValueError of
+    # torch or of this code included) is a bug and keeps its traceback.
+    except UserInputError as exc:
         parser.exit(2, f"trainer: error: {exc}\n")
+    except KeyboardInterrupt:  # outside a run's own stop (a command's lazy imports, its set-up): the same 130
+        print("trainer: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

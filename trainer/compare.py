@@ -8,6 +8,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
+from ddpg_ros.errors import OptionError
 from ddpg_ros.run_files import CURVE_CSV, SUMMARY_JSON
 
 
@@ -23,15 +24,15 @@ class Run:
 
 
 def load_runs(paths: list[Path]) -> list[Run]:
-    """Each folder's summary and curve; ValueError naming the first folder that is not a run."""
+    """Each folder's summary and curve; OptionError naming the first folder that is not a run."""
     runs = []
     for path in paths:
         try:
             summary = json.loads((path / SUMMARY_JSON).read_text())
         except FileNotFoundError:
-            raise ValueError(f"{path} holds no {SUMMARY_JSON}: not a run folder of trainer gym / bags") from None
+            raise OptionError(f"{path} holds no {SUMMARY_JSON}: not a run folder of trainer gym / bags") from None
         except (OSError, ValueError) as exc:
-            raise ValueError(f"{path / SUMMARY_JSON} is unreadable: {exc}") from None
+            raise OptionError(f"{path / SUMMARY_JSON} is unreadable: {exc}") from None
         curve = []
         if (path / CURVE_CSV).exists():
             with (path / CURVE_CSV).open(newline="") as f:

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from ddpg_ros.ddpg.agent import DDPGAgent
@@ -43,6 +44,7 @@ class RunResult:
     steps: int
     train_wall_s: float
     steps_per_s: float
+    interrupted: bool = False   # a Ctrl-C ended it: evaluated and saved where it stopped
 
 
 @dataclass
@@ -87,7 +89,8 @@ class GymRun:
 
     def __init__(self, env_id: str, steps: int, config: DDPGConfig, out: Path, seed: int,
                  agent: DDPGAgent | None, start_step: int, record: RunRecord, perturbation: TrainingPerturbation,
-                 actor_publisher: ActorPublisher | None = None):
+                 actor_publisher: ActorPublisher | None = None, device: torch.device = torch.device("cpu")):
+        """`agent`: a resumed one (already on `device`, the learner's), else None for a new one."""
         self.env_id, self.steps, self.config, self.out, self.seed = env_id, steps, config, Path(out), seed
         self.record, self.perturbation, self.actor_publisher = record, perturbation, actor_publisher
         self.out.mkdir(parents=True, exist_ok=True)
@@ -99,8 +102,9 @@ class GymRun:
         obs_dim, self.act_dim = self.env.observation_space.shape[0], self.env.action_space.shape[0]
         self.scaler = ActionScaler(self.env.action_space.low, self.env.action_space.high)
         resumed = agent is not None
-        self.agent = agent or DDPGAgent(obs_dim, self.act_dim, config, seed=seed)
-        self.replay = ReplayBuffer(obs_dim, self.act_dim, min(config.buffer_size, steps), config.batch_size, seed=seed)
+        self.agent = agent or DDPGAgent(obs_dim, self.act_dim, config, seed=seed, device=device)
+        self.replay = ReplayBuffer(obs_dim, self.act_dim, min(config.buffer_size, steps), config.batch_size, seed=seed,
+                                   device=device)
         self.curve = LearningCurve(self.out / CURVE_CSV, resume=resumed)
         # A resumed run has a trained actor: it explores with it, never with random actions.
         self.random_until = start_step if resumed else config.learning_starts
@@ -161,28 +165,42 @@ def train_gym(env_id: str, steps: int, config: DDPGConfig, out: Path, seed: int 
               eval_episodes: int = 10, agent: DDPGAgent | None = None, start_step: int = 0,
               progress: bool = True, tensorboard: Path | None = None,
               perturbation: TrainingPerturbation = TrainingPerturbation(),
-              actor_publisher: ActorPublisher | None = None) -> RunResult:
+              actor_publisher: ActorPublisher | None = None, device: torch.device = torch.device("cpu")) -> RunResult:
     record = RunRecord(out, "gym", env_id, seed, config, tensorboard,
                        resumed_at=start_step if agent is not None else None, steps_asked=steps,
-                       training_perturbation=perturbation.to_dict())
-    run = GymRun(env_id, steps, config, out, seed, agent, start_step, record, perturbation, actor_publisher)
+                       training_perturbation=perturbation.to_dict(), device=str(device))
+    run = GymRun(env_id, steps, config, out, seed, agent, start_step, record, perturbation, actor_publisher, device)
     obs, _ = run.env.reset(seed=seed)
     run.agent.reset_noise()
-    train_wall, row = 0.0, None
+    train_wall, row, done, interrupted = 0.0, None, start_step, False
     bar = tqdm(total=steps, initial=start_step, disable=not progress, unit="step", dynamic_ncols=True)
     tick = time.perf_counter()
-    for step in range(start_step, steps):
-        obs = run.step(step, obs)
-        bar.update(1)
-        if (step + 1) % eval_every == 0 or step + 1 == steps:
-            train_wall += time.perf_counter() - tick  # evaluation time is not training time
-            row = run.evaluate_and_save(step + 1, eval_episodes, train_wall, step + 1 - start_step)
-            bar.set_postfix(eval=f"{row['eval_return_mean']:.1f}", sps=row["steps_per_s"])
-            tqdm.write(f"step {step + 1:>8d}  eval return {row['eval_return_mean']:9.2f} +- "
-                       f"{row['eval_return_std']:7.2f}  ({row['steps_per_s']:.0f} steps/s)")
-            tick = time.perf_counter()
+    try:
+        for step in range(start_step, steps):
+            obs = run.step(step, obs)
+            done = step + 1
+            bar.update(1)
+            if done % eval_every == 0 or done == steps:
+                train_wall += time.perf_counter() - tick  # evaluation time is not training time
+                row = _evaluated(run, bar, done, eval_episodes, train_wall, done - start_step)
+                tick = time.perf_counter()
+    except KeyboardInterrupt:  # Ctrl-C: what was learnt is evaluated and saved, so --resume goes on from it
+        interrupted = True
+        tqdm.write(f"interrupted after step {done}: evaluating and saving")
+        if row is None or row["step"] != done:
+            train_wall += time.perf_counter() - tick
+            row = _evaluated(run, bar, done, eval_episodes, train_wall, done - start_step)
     bar.close()
     run.close()
     record.close()
-    return RunResult(row["eval_return_mean"], row["eval_return_std"], steps - start_step, train_wall,
-                     row["steps_per_s"])
+    return RunResult(row["eval_return_mean"], row["eval_return_std"], row["step"] - start_step, train_wall,
+                     row["steps_per_s"], interrupted)
+
+
+def _evaluated(run: GymRun, bar, step: int, eval_episodes: int, train_wall: float, done_steps: int) -> dict:
+    """run.evaluate_and_save, shown on the progress bar and printed."""
+    row = run.evaluate_and_save(step, eval_episodes, train_wall, done_steps)
+    bar.set_postfix(eval=f"{row['eval_return_mean']:.1f}", sps=row["steps_per_s"])
+    tqdm.write(f"step {step:>8d}  eval return {row['eval_return_mean']:9.2f} +- "
+               f"{row['eval_return_std']:7.2f}  ({row['steps_per_s']:.0f} steps/s)")
+    return row

@@ -12,26 +12,27 @@ import numpy as np
 from tqdm import tqdm
 
 from ddpg_ros.envs import env_for_actor, make_env
+from ddpg_ros.errors import OptionError
 from ddpg_ros.perturbation import Perturbation, PerturbedEnv
 from trainer.evaluation import episode_returns
 
 
 def check_grid(env: gym.Env, noises: list[float], delays_ms: list[float], drops: list[float]) -> None:
-    """ValueError for a grid the env cannot take: negative noise or delay, a drop rate outside
+    """OptionError for a grid the env cannot take: negative noise or delay, a drop rate outside
     [0, 1], a delay as long as the whole episode."""
     if any(not s >= 0 for s in noises):
-        raise ValueError(f"--obs-noise must be >= 0, got {noises}")
+        raise OptionError(f"--obs-noise must be >= 0, got {noises}")
     if any(not d >= 0 for d in delays_ms):
-        raise ValueError(f"--action-delay-ms must be >= 0, got {delays_ms}")
+        raise OptionError(f"--action-delay-ms must be >= 0, got {delays_ms}")
     if any(not 0 <= p <= 1 for p in drops):
-        raise ValueError(f"--drop-rate must be in [0, 1], got {drops}")
+        raise OptionError(f"--drop-rate must be in [0, 1], got {drops}")
     longest = max(delays_ms, default=0)
     dt = getattr(env.unwrapped, "dt", None)
     if longest > 0 and dt is None:
-        raise ValueError(f"{env.spec.id} has no control period (no dt), so --action-delay-ms has no meaning there")
+        raise OptionError(f"{env.spec.id} has no control period (no dt), so --action-delay-ms has no meaning there")
     limit = env.spec.max_episode_steps if env.spec else None
     if longest > 0 and limit and longest >= limit * dt * 1e3:
-        raise ValueError(f"--action-delay-ms {longest:g} is not shorter than an episode of {env.spec.id} "
+        raise OptionError(f"--action-delay-ms {longest:g} is not shorter than an episode of {env.spec.id} "
                          f"({limit} steps of {dt * 1e3:g} ms = {limit * dt * 1e3:g} ms)")
 
 

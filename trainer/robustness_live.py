@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ddpg_ros.errors import UserInputError
+from ddpg_ros.errors import OptionError, UserInputError
 from ddpg_ros.perturbation import Perturbation
 from ddpg_ros.processes import Children
 from ddpg_ros.ros.discovery import default_domain, localhost_by_default
@@ -54,7 +54,7 @@ class LiveLoop:
 
     def __init__(self, actor: Path, env_id: str, episodes: int, seed: int, work: Path, episode_steps: int):
         if episodes > MAX_EPISODES:
-            raise ValueError(f"--live runs at most {MAX_EPISODES} --episodes per cell, got {episodes}")
+            raise OptionError(f"--live runs at most {MAX_EPISODES} --episodes per cell, got {episodes}")
         self.actor, self.env_id, self.episodes, self.seed = Path(actor).resolve(), env_id, episodes, seed
         self.work, self.cells_run = Path(work), 0
         self.budget_s = 120 + episodes * episode_steps * 0.05  # 50 ms a step: a policy at 20 Hz, at the worst

@@ -4,8 +4,10 @@ The incremental form is for `trainer bags --watch`: each poll rediscovers the fi
 watched bag directories (the recorder splits into new ones), reads from every file only
 what was added since the last poll (whole chunks; a chunk still being written waits), and
 returns only the new transitions. Episode tails whose next observation has not been
-recorded yet are held back and joined by a later poll. `poll(final=True)` (or `close()`)
-settles everything and counts what never got joined.
+recorded yet are held back and joined by a later poll, and so are rows waiting for a partner
+the recorder wrote late (with several loops, an action up to ~1000 of its loop's steps after
+its observation): they count as lost only once 4096 later ones of their loop have been read.
+`poll(final=True)` (or `close()`) settles everything and counts what never got joined.
 
 Each loop is joined on its own: the observations on `<ns>/observation` with the actions on
 `<ns>/action` of the same bag only (a recorder with namespaces:=['/robot1', '/robot2'] writes
@@ -25,6 +27,8 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
+
+import numpy as np
 
 from .mcap_scan import MessageBlock, McapScanner, concat_blocks
 from .reader import ChannelRole, DecodedTables, classify_channel, decode_block, discover_files, unsupported_storage
@@ -104,6 +108,7 @@ class _FileState:
 @dataclass
 class _StreamState:
     info: StreamInfo
+    number: int  # Transitions.stream of its transitions: the order streams were first read in
     new_observations: list[ObservationTable] = field(default_factory=list)
     new_actions: list[ActionTable] = field(default_factory=list)
     pending_observations: ObservationTable | None = None
@@ -223,7 +228,7 @@ class BagIngestor:
     def _stream(self, bag: str, namespace: str) -> _StreamState:
         key = (bag, namespace)
         if key not in self._streams:
-            self._streams[key] = _StreamState(StreamInfo(bag, namespace))
+            self._streams[key] = _StreamState(StreamInfo(bag, namespace), len(self._streams))
             self.stats.streams[f"{bag}:{namespace or '/'}"] = self._streams[key].info
         return self._streams[key]
 
@@ -257,6 +262,7 @@ class BagIngestor:
                 info.join.transitions -= len(result.transitions)
                 continue
             info.transitions += len(result.transitions)
+            result.transitions.stream = np.full(len(result.transitions), stream.number, np.uint32)
             parts.append(result.transitions)
         if not parts:
             return Transitions.empty(self.obs_dim or 0, self.act_dim or 0)

@@ -13,7 +13,7 @@ Whatever cannot be joined is counted: observation steps missing inside an episod
 (dropped), observations with no answering action, steps the fallback drove, actions with no
 observation, duplicates and episode tails left open when the recording ended. In incremental
 use (a growing bag) rows that may still be joined by later data are handed back as pending,
-not counted.
+not counted: episode tails, and rows waiting for a partner the recorder wrote late.
 """
 
 from __future__ import annotations
@@ -21,6 +21,15 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 import numpy as np
+
+
+# The recorder's reorder window, in a loop's rows: the incremental join lets an observation wait
+# for its action while fewer than this many later observations of its loop have been read. The recorder writes
+# each topic in order but not the topics in one order (one executor, a queue per subscription):
+# for two lockstep loops at ~450 steps/s each it wrote actions up to 1962 messages (both loops,
+# both topics: ~500-1000 of the loop's steps) after the observation they answer. 4096 is
+# twice the worst; it bounds what a poll holds, and a truly lost action is counted 4096 steps on.
+REORDER_WINDOW = 4096
 
 
 @dataclass
@@ -77,6 +86,13 @@ class Transitions:
     step: np.ndarray  # uint32 (n,): step of obs
     policy_version: np.ndarray  # uint32 (n,)
     exploratory: np.ndarray  # bool (n,)
+    # uint32 (n,): the recorded loop each came from (BagIngestor's stream number, one per bag and
+    # namespace), as a fleet's loops share (episode, step) keys; 0 for all where not given.
+    stream: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.stream is None:
+            self.stream = np.zeros(len(self.rewards), np.uint32)
 
     def __len__(self) -> int:
         return len(self.rewards)
@@ -182,31 +198,38 @@ class _Links:
 
 
 def join_transitions(
-    observations: ObservationTable, actions: ActionTable, final: bool = True, keep_episodes: int = 2
+    observations: ObservationTable, actions: ActionTable, final: bool = True, keep_episodes: int = 2,
+    reorder_window: int = REORDER_WINDOW,
 ) -> JoinResult:
     """All transitions these observations and actions make.
 
     final=False (a growing bag): rows of the newest `keep_episodes` episodes that could still be
-    joined by data yet to come are returned as pending instead of being counted as losses.
+    joined by data yet to come are returned as pending instead of being counted as losses, and
+    so is every row from the first one still waiting for a late partner (`_reorder_cut`).
     """
     stats = JoinStats()
     obs, obs_keys, stats.duplicate_observations = _sorted_unique(observations)
     act, act_keys, stats.duplicate_actions = _sorted_unique(actions)
     links = _link(obs, obs_keys, act_keys)
+    _, act_has_obs = _lookup(obs_keys, act_keys)
     # Episodes above this one may still receive rows (incremental use); None when nothing will.
     still_open_above = None if final else _newest_episode(obs, act) - keep_episodes
     pending_obs = _pending_observations(obs, links, still_open_above)
+    act_for_pending = np.zeros(len(act), dtype=bool)
+    if not final:
+        cut = _reorder_cut(obs_keys, act_keys, links, act_has_obs, reorder_window)
+        if cut is not None:
+            pending_obs |= obs_keys >= cut
+            act_for_pending |= ~act_has_obs & (act_keys >= cut)
     _count_observation_outcomes(obs, links, ~pending_obs, stats)
-    transitions = _transitions_made(obs, act, links)
+    transitions = _transitions_made(obs, act, links, ~pending_obs)
     stats.transitions = len(transitions)
 
     # Actions: matched to a settled observation are used up (or counted with it); an action whose
     # observation is missing is a loss unless that observation may still arrive.
-    _, act_has_obs = _lookup(obs_keys, act_keys)
     if still_open_above is None:
         stats.actions_without_observation = int((~act_has_obs).sum())
         return JoinResult(transitions, stats)
-    act_for_pending = np.zeros(len(act), dtype=bool)
     act_for_pending[links.action_index[pending_obs & links.has_action]] = True
     act_for_pending |= ~act_has_obs & (act.episode.astype(np.int64) > still_open_above)
     stats.actions_without_observation = int((~act_has_obs & ~act_for_pending).sum())
@@ -216,6 +239,25 @@ def join_transitions(
         take_rows(obs, np.flatnonzero(pending_obs)),
         take_rows(act, np.flatnonzero(act_for_pending)),
     )
+
+
+def _reorder_cut(obs_keys: np.ndarray, act_keys: np.ndarray, links: _Links, act_has_obs: np.ndarray,
+                 window: int) -> np.uint64 | None:
+    """The first key still waiting for a late partner, or None. Waiting, among the newest `window`
+    rows of its kind: an unanswered observation; the newest observation (its next is yet to
+    come, though the actions may be episodes ahead); an action without observation newer than
+    every observation here (one older is the late answer to a deadline miss whose observation
+    was settled: 247 and 265 of 3847 and 3582 steps in a 2-loop demo bag, too many to wait on).
+    Rows from it on wait with it, so that a waiting observation keeps the next one it needs."""
+    waiting_obs = ~links.ends & links.has_next & ~links.has_action & ~links.next_by_fallback
+    waiting_act = ~act_has_obs
+    if len(obs_keys):
+        waiting_obs[-1] |= ~links.ends[-1]
+        waiting_act &= act_keys > obs_keys[-1]
+    waiting_obs[: max(len(obs_keys) - window, 0)] = False
+    waiting_act[: max(len(act_keys) - window, 0)] = False
+    waiting = np.concatenate([obs_keys[waiting_obs], act_keys[waiting_act]])
+    return waiting.min() if len(waiting) else None
 
 
 def _sorted_unique(table):
@@ -281,8 +323,8 @@ def _count_observation_outcomes(obs: ObservationTable, links: _Links, settled: n
     stats.open_episode_tails = int((~ends & ~has_next & ~links.later_in_episode & settled).sum())
 
 
-def _transitions_made(obs: ObservationTable, act: ActionTable, links: _Links) -> Transitions:
-    rows = np.flatnonzero(links.makes_transition)
+def _transitions_made(obs: ObservationTable, act: ActionTable, links: _Links, settled: np.ndarray) -> Transitions:
+    rows = np.flatnonzero(links.makes_transition & settled)
     nxt = links.next_index[rows]
     act_rows = links.action_index[rows]
     return Transitions(

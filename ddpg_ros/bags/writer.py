@@ -48,7 +48,8 @@ class _UnbufferedFile:
     """
 
     def __init__(self, path: Path):
-        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        # 0666 less the umask, as open() makes a file (0644 took group write away under umask 002).
+        self._fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         self._position = 0
 
     def write(self, data: bytes | bytearray | memoryview) -> int:

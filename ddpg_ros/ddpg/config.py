@@ -10,6 +10,8 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from ddpg_ros.errors import ConfigError
+
 NOISE_KINDS = ("ou", "gaussian", "param", "none")
 ALGORITHMS = ("ddpg", "td3")
 
@@ -104,17 +106,37 @@ PRESETS: dict[str, DDPGConfig] = {
 
 
 def make_config(preset: str = "modern", **overrides) -> DDPGConfig:
-    """The named preset with overrides; parameter noise switches on actor layer norm."""
+    """The named preset with overrides; parameter noise switches on actor layer norm.
+    ConfigError for a value the agent cannot be built or trained with."""
     if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
+        raise ConfigError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
     overrides = {k: v for k, v in overrides.items() if v is not None}
     config = PRESETS[preset].replace(**overrides)
-    if config.noise not in NOISE_KINDS:
-        raise ValueError(f"unknown noise {config.noise!r}; choose one of {NOISE_KINDS}")
-    if config.algo not in ALGORITHMS:
-        raise ValueError(f"unknown algorithm {config.algo!r}; choose one of {ALGORITHMS}")
-    if config.bc_alpha < 0:
-        raise ValueError(f"--bc-alpha must be >= 0, got {config.bc_alpha}")
+    check_config(config)
     if config.noise == "param" and not config.network.actor_layer_norm:
         config = config.replace(network={"actor_layer_norm": True})
     return config
+
+
+def check_config(config: DDPGConfig) -> None:
+    """ConfigError naming the option of the first value that torch, numpy or the replay buffer
+    would refuse deeper down (a negative learning rate, an empty batch, ...)."""
+    if config.noise not in NOISE_KINDS:
+        raise ConfigError(f"unknown noise {config.noise!r}; choose one of {NOISE_KINDS}")
+    if config.algo not in ALGORITHMS:
+        raise ConfigError(f"unknown algorithm {config.algo!r}; choose one of {ALGORITHMS}")
+    not_negative = {"--bc-alpha": config.bc_alpha, "--actor-lr": config.actor_lr, "--critic-lr": config.critic_lr,
+                    "--critic-weight-decay": config.critic_weight_decay, "--noise-sigma": config.noise_sigma}
+    for option, value in not_negative.items():
+        if not value >= 0:
+            raise ConfigError(f"{option} must be >= 0, got {value:g}")
+    for option, value in {"--batch-size": config.batch_size, "--buffer-size": config.buffer_size}.items():
+        if value < 1:
+            raise ConfigError(f"{option} must be at least 1, got {value}")
+    hidden = config.network.hidden
+    if not hidden or min(hidden) < 1:
+        raise ConfigError(f"--hidden needs at least one layer, each at least 1 wide, got {list(hidden)}")
+    if not config.network.critic_action_layer < len(hidden):
+        raise ConfigError(f"--preset {config.preset} joins the action at the critic's hidden layer "
+                          f"{config.network.critic_action_layer + 1}; --hidden {' '.join(map(str, hidden))} "
+                          f"has {len(hidden)}")

@@ -9,9 +9,17 @@ WARN = DiagnosticStatus.WARN
 ERROR = DiagnosticStatus.ERROR
 
 # The recorder's status is named "<node>: recording"; its LOOP_MATCHED value is "true" once every
-# loop topic it records has a matched publisher (sim_node's wait_for_recorder waits for that).
+# loop topic it records has a matched publisher, and MATCHED_LOOPS names the loops (namespaces,
+# comma-separated) whose topics all have one: sim_node's wait_for_recorder waits for its own loop
+# there, as a fleet's recorder is never matched to all of its loops while one robot is down.
 RECORDING = "recording"
 LOOP_MATCHED = "loop_matched"
+MATCHED_LOOPS = "matched_loops"
+
+
+def loop_namespace(topic: str) -> str:
+    """The loop a resolved loop topic belongs to: '/robot1/observation' -> '/robot1', '/observation' -> '/'."""
+    return topic.rpartition("/")[0] or "/"
 
 
 def _fmt(value) -> str:

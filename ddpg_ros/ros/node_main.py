@@ -1,23 +1,28 @@
 """The `main()` shared by the node executables: init, run, clean exit codes.
 
 Exit codes: 0 after a requested stop (SIGINT, a finished run), 2 for a configuration the
-node cannot run with (unknown env id, unreadable checkpoint, bad parameter), 1 otherwise.
+node cannot run with (a --ros-args rule rcl cannot parse, unknown env id, unreadable checkpoint,
+bad parameter), 1 otherwise.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import signal
 import sys
 from typing import Callable
 
 import rclpy
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
 
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.ros.discovery import localhost_by_default
 from ddpg_ros.ros.parameters import usage
 from ddpg_ros.ros.scheduling import realtime_priority_from_env
+from ddpg_ros.ros.sim_time import watch_for_a_clock
 
 
 class StopSignal:
@@ -42,11 +47,43 @@ class StopSignal:
         return self.signum is not None
 
 
+class RosArgumentsError(UserInputError):
+    """A `--ros-args` rule rcl cannot parse: a missing or malformed --params-file, `-p NAME`
+    without `:=VALUE`, a remap without `:=`."""
+
+
+# rcl's reason, e.g. "Couldn't parse params file: '--params-file x.yaml'. Error: Error opening
+# YAML file, at /project/src/parser.c:271, at ...": what, the argument, why, then C locations.
+_RCL_PARSE_ERROR = re.compile(r"Couldn't parse (?P<what>[^:]+): '(?P<argument>.*?)'\. Error: (?P<why>.*?)"
+                              r"(?:,\s*at \S+:\d+)*\s*$", re.DOTALL)
+_RULE_HINTS = {"parameter override rule": " (write -p NAME:=VALUE)", "remap rule": " (write -r FROM:=TO)"}
+
+
+def check_ros_arguments(args: list[str]) -> None:
+    """Raise RosArgumentsError, naming the argument, for a `--ros-args` rule rcl refuses.
+
+    rcl parses the same rules again in rclpy.init, but there a refusal is an RCLError (a 15-line
+    traceback, exit 1) after an `[ERROR] [rcl]: Failed to parse global arguments` line of its own;
+    parsing them here first logs nothing.
+    """
+    try:
+        remove_ros_args(args)
+    except _rclpy.RCLError as exc:
+        found = _RCL_PARSE_ERROR.search(str(exc))
+        if found is None:
+            raise
+        why = " ".join(found["why"].split())
+        hint = _RULE_HINTS.get(found["what"], "")
+        raise RosArgumentsError(f"--ros-args: cannot use {found['what']} '{found['argument']}': {why}{hint}") from None
+
+
 def init_without_signal_handlers(args: list[str] | None) -> StopSignal:
     """rclpy.init for a node executable, with our StopSignal in place of rclpy's handlers."""
+    args = sys.argv if args is None else args
+    check_ros_arguments(args)
     stop = StopSignal().install()
     localhost_by_default()  # discovery stays on this host unless the user set a range
-    rclpy.init(args=sys.argv if args is None else args, signal_handler_options=SignalHandlerOptions.NO)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     return stop
 
 
@@ -77,15 +114,16 @@ def run_node(make_node: Callable, args: list[str] | None = None, realtime: bool 
         print_usage(make_node)
         return 0
     scheduling = realtime_priority_from_env() if realtime else ""  # before rclpy.init: its threads inherit it
-    stop = init_without_signal_handlers(args)
     node = None
     code = 0
     try:
+        stop = init_without_signal_handlers(args)
         node = make_node()
+        watch_for_a_clock(node)
         if scheduling:
             node.get_logger().info(scheduling)
         node.run(stop)
-    except UserInputError as exc:  # a bad parameter, env id or checkpoint
+    except UserInputError as exc:  # a bad --ros-args rule, parameter, env id or checkpoint
         name = node.get_name() if node is not None else os.path.basename(sys.argv[0])
         print(f"[FATAL] [{name}]: {exc}", file=sys.stderr, flush=True)
         code = 2

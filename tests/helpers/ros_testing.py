@@ -20,6 +20,8 @@ from typing import IO
 
 import numpy as np
 
+from ddpg_ros.ros.launch_description import parameter_arguments
+
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 
@@ -37,17 +39,6 @@ def ros_env(domain: int) -> dict:
             "PYTHONUNBUFFERED": "1", "PYTHONFAULTHANDLER": "1"}  # a crash leaves its traceback in the log
 
 
-def param_args(params: dict) -> list[str]:
-    out = []
-    for key, value in params.items():
-        if isinstance(value, bool):
-            value = "true" if value else "false"
-        elif isinstance(value, float):
-            value = repr(value)
-        out += ["-p", f"{key}:={value}"]
-    return out
-
-
 class NodeProcess:
     """One node executable as a user starts it: `EXE --ros-args -p k:=v -r __ns:=NS`."""
 
@@ -59,7 +50,7 @@ class NodeProcess:
         while self.log_path.exists():
             n += 1
             self.log_path = tmp / f"{self.name}.{n}.log"
-        cmd = [executable_path or str(BIN / exe), "--ros-args", *param_args(params or {})]
+        cmd = [executable_path or str(BIN / exe), "--ros-args", *parameter_arguments(params or {})]
         if namespace:
             cmd += ["-r", f"__ns:={namespace}"]
         self._log = open(self.log_path, "w")
@@ -191,6 +182,12 @@ class Probe:
 
         return self.node.create_publisher(msg_type, topic, loop_qos.STREAM_PUBLISHER)
 
+    def matched_publishers(self, topic: str) -> int:
+        """Publishers matched with this probe's subscription to `topic`: their messages reach it
+        from now on (the graph's count_publishers can show a publisher before that)."""
+        name = self.node.resolve_topic_name(topic)
+        return sum(s.get_publisher_count() for s in self.node.subscriptions if s.topic_name == name)
+
     def spin_for(self, seconds: float) -> None:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
@@ -216,6 +213,16 @@ class Probe:
         self.executor.shutdown()
         self.node.destroy_node()
         self.rclpy.shutdown(context=self.context)
+
+
+def _stop(proc: subprocess.Popen, grace_s: float = 30.0) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
 
 
 class RosProcesses:
@@ -253,8 +260,9 @@ class RosProcesses:
 
     def process(self, cmd: list[str], log_path: Path | None, **popen_args) -> subprocess.Popen:
         """A program started other than as NodeProcess starts a node (the trainer, a bag writer,
-        a node in another environment), its output in `log_path` (None: where `popen_args`
-        say); killed at the end if it still runs."""
+        a launcher, a node in another environment), its output in `log_path` (None: where
+        `popen_args` say); stopped at the end if it still runs (SIGINT, killed after 30 s: a
+        launcher stops its nodes, a trainer saves)."""
         log = open(log_path, "w") if log_path else None
         if log:
             popen_args = {"stdout": log, "stderr": subprocess.STDOUT, **popen_args}
@@ -275,9 +283,7 @@ class RosProcesses:
                     started.stop()
                 else:
                     proc, log = started
-                    if proc.poll() is None:
-                        proc.kill()
-                        proc.wait()
+                    _stop(proc)
                     if log:
                         log.close()
             except Exception as exc:  # stop the rest all the same

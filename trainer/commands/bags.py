@@ -13,7 +13,9 @@ import logging
 from pathlib import Path
 
 from ddpg_ros.ddpg.checkpoint import CheckpointError, load_training
+from ddpg_ros.ddpg.device import resolve_device
 from ddpg_ros.envs import make_env, same_env
+from ddpg_ros.errors import OptionError
 from ddpg_ros.ros.interface_file import check_against_actor, load_interface
 from trainer.commands.options import (
     actor_publisher, add_algorithm_options, add_run_options, check_out_dir, config_from_args, resumed_perturbation,
@@ -72,7 +74,8 @@ def main(args: argparse.Namespace) -> int:
 
     _check_paths(args)
     use_threads(args)
-    agent, config, meta, progress, perturbation = _start(args)
+    device = resolve_device(args.device)
+    agent, config, meta, progress, perturbation = _start(args, device)
     paths = list(args.paths) + ([args.watch] if args.watch is not None else [])
     ingestor, data, env_id = _read_logs_first(args) if args.interface else _read_bags_first(args, paths)
     if meta is not None and not same_env(meta.env_id, env_id):
@@ -90,7 +93,7 @@ def main(args: argparse.Namespace) -> int:
         eval_episodes=args.eval_episodes, log_every=args.log_every, seed=args.seed, watch=args.watch is not None,
         poll_every_s=args.poll_every, max_updates_per_transition=args.max_updates_per_transition,
         target_return=args.target_return, time_limit_s=args.time_limit, progress=not args.no_progress,
-        tensorboard=args.tensorboard, perturbation=perturbation,
+        tensorboard=args.tensorboard, perturbation=perturbation, device=device,
     )
     with actor_publisher(args) as publisher:
         trainer = BagsTrainer(paths, args.out, config, env_id, options, agent=agent,
@@ -108,30 +111,30 @@ def main(args: argparse.Namespace) -> int:
 
 def _check_paths(args: argparse.Namespace) -> None:
     if not args.paths and args.watch is None:
-        raise ValueError("give bag PATHs to train from, or --watch DIR")
+        raise OptionError("give bag PATHs to train from, or --watch DIR")
     missing = [str(p) for p in args.paths if not p.exists()]
     if missing:
-        raise ValueError(f"no such bag: {', '.join(missing)}")
+        raise OptionError(f"no such bag: {', '.join(missing)}")
     if args.max_updates_per_transition is not None and not args.max_updates_per_transition > 0:
-        raise ValueError("--max-updates-per-transition must be > 0")
+        raise OptionError("--max-updates-per-transition must be > 0")
 
 
-def _start(args: argparse.Namespace):
+def _start(args: argparse.Namespace, device):
     """(agent or None, config, training meta or None, progress, perturbation) of a new or a
-    resumed run."""
+    resumed run (its agent on `device`)."""
     from ddpg_ros.perturbation import TrainingPerturbation  # lazy: mujoco (see trainer/commands/)
 
     asked = TrainingPerturbation(obs_noise=args.obs_noise)
     if not asked.obs_noise >= 0:
-        raise ValueError(f"--obs-noise must be >= 0, got {asked.obs_noise:g}")
+        raise OptionError(f"--obs-noise must be >= 0, got {asked.obs_noise:g}")
     if not args.resume:
         return None, config_from_args(args), None, {}, asked
-    agent, meta, progress = load_training(args.resume)
+    agent, meta, progress = load_training(args.resume, device)
     if meta.config.last_action_in_observation:
         raise CheckpointError(f"{args.resume} takes the last action in its observation; trainer bags does not "
                               f"compose that from bags (train it with trainer gym)")
     if int(progress.get("update", 0)) >= args.updates:
-        raise ValueError(f"{args.resume} is already at update {progress.get('update')}; "
+        raise OptionError(f"{args.resume} is already at update {progress.get('update')}; "
                          f"--updates {args.updates} adds nothing")
     return agent, meta.config, meta, progress, resumed_perturbation(args, progress, asked)
 
@@ -154,7 +157,7 @@ def _read_bags_first(args: argparse.Namespace, paths: list[Path]):
     if env_id is None:
         if not watching:
             raise NoDataError(f"no observations/actions in {', '.join(map(str, args.paths))}{_problems(ingestor)}")
-        raise ValueError(f"--watch {args.watch} holds no data yet: name the env with --env{_problems(ingestor)}")
+        raise OptionError(f"--watch {args.watch} holds no data yet: name the env with --env{_problems(ingestor)}")
     return ingestor, data, env_id
 
 
@@ -163,13 +166,13 @@ def _read_logs_first(args: argparse.Namespace):
     from trainer.robot_logs import LogReadOptions, RobotLogIngestor  # lazy: see main
 
     if not args.env:
-        raise ValueError("--interface needs --env: the gymnasium env whose actor is trained (its sizes and bounds)")
+        raise OptionError("--interface needs --env: the gymnasium env whose actor is trained (its sizes and bounds)")
     if args.watch is not None:
-        raise ValueError("--interface reads finished logs; --watch is for the loop's own bags")
+        raise OptionError("--interface reads finished logs; --watch is for the loop's own bags")
     if (args.reward is None) == (args.reward_topic is None):
-        raise ValueError("--interface needs a reward: --reward MODULE:FUNCTION or --reward-topic TOPIC (one of them)")
+        raise OptionError("--interface needs a reward: --reward MODULE:FUNCTION or --reward-topic TOPIC (one of them)")
     if args.episode_gap is not None and not args.episode_gap > 0:
-        raise ValueError("--episode-gap must be > 0 seconds")
+        raise OptionError("--episode-gap must be > 0 seconds")
     env = make_env(args.env)
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     env.close()

@@ -10,7 +10,9 @@ import argparse
 from pathlib import Path
 
 from ddpg_ros.ddpg.checkpoint import CheckpointError, load_training
+from ddpg_ros.ddpg.device import resolve_device
 from ddpg_ros.envs import make_env, same_env
+from ddpg_ros.errors import OptionError
 from trainer.commands.options import (
     actor_publisher, add_algorithm_options, add_run_options, check_out_dir, config_from_args, resumed_perturbation,
     use_threads,
@@ -44,33 +46,35 @@ def main(args: argparse.Namespace) -> int:
     from trainer.gym_loop import train_gym  # lazy: matplotlib and mujoco (see trainer/commands/)
 
     use_threads(args)
-    agent, config, start_step, perturbation = _start(args)
+    device = resolve_device(args.device)
+    agent, config, start_step, perturbation = _start(args, device)
     _check_env(args.env, perturbation)
     check_out_dir(args.out, args.overwrite, resuming=args.resume is not None)
     with actor_publisher(args) as publisher:
         result = train_gym(
             args.env, args.steps, config, args.out, seed=args.seed, eval_every=args.eval_every,
             eval_episodes=args.eval_episodes, agent=agent, start_step=start_step, progress=not args.no_progress,
-            tensorboard=args.tensorboard, perturbation=perturbation, actor_publisher=publisher,
+            tensorboard=args.tensorboard, perturbation=perturbation, actor_publisher=publisher, device=device,
         )
-    print(f"final noise-free return {result.eval_return_mean:.2f} +- {result.eval_return_std:.2f} "
+    stopped = "stopped (interrupted); " if result.interrupted else ""
+    print(f"{stopped}final noise-free return {result.eval_return_mean:.2f} +- {result.eval_return_std:.2f} "
           f"over {args.eval_episodes} episodes; {result.steps_per_s:.0f} steps/s; outputs in {args.out}")
-    return 0
+    return 130 if result.interrupted else 0
 
 
-def _start(args: argparse.Namespace):
-    """(agent or None, config, first step, perturbation) of a new or a resumed run."""
+def _start(args: argparse.Namespace, device):
+    """(agent or None, config, first step, perturbation) of a new or a resumed run (its agent on `device`)."""
     from ddpg_ros.perturbation import TrainingPerturbation  # lazy: mujoco (see trainer/commands/)
 
     asked = TrainingPerturbation(args.obs_noise, args.action_delay_ms, args.drop_rate)
     if not args.resume:
         return None, config_from_args(args), 0, asked
-    agent, meta, progress = load_training(args.resume)
+    agent, meta, progress = load_training(args.resume, device)
     if not same_env(meta.env_id, args.env):
         raise CheckpointError(f"{args.resume} was trained on {meta.env_id}, not --env {args.env}")
     start_step = int(progress.get("step", 0))
     if start_step >= args.steps:
-        raise ValueError(f"{args.resume} is already at step {start_step}; --steps {args.steps} adds nothing")
+        raise OptionError(f"{args.resume} is already at step {start_step}; --steps {args.steps} adds nothing")
     return agent, meta.config, start_step, resumed_perturbation(args, progress, asked)
 
 
@@ -82,6 +86,6 @@ def _check_env(env_id: str, perturbation) -> None:
     try:
         check_grid(env, [perturbation.obs_noise], [perturbation.max_action_delay_ms], [perturbation.drop_rate])
         if perturbation.drop_rate == 1:
-            raise ValueError("--drop-rate 1 never applies a command: nothing to learn from")
+            raise OptionError("--drop-rate 1 never applies a command: nothing to learn from")
     finally:
         env.close()

@@ -12,7 +12,9 @@ import torch
 
 from ddpg_ros.ddpg.checkpoint import CheckpointError
 from ddpg_ros.ddpg.config import NOISE_KINDS, PRESETS, DDPGConfig, make_config
+from ddpg_ros.ddpg.device import DEVICES
 from ddpg_ros.envs import task_change
+from ddpg_ros.errors import OptionError
 from ddpg_ros.run_files import CURVE_CSV, POLICY_FILE, TRAINING_FILE
 
 
@@ -39,6 +41,9 @@ def add_algorithm_options(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--bc-alpha", type=float, help="behaviour regularisation of TD3+BC: actor loss "
                                                   "-alpha/mean|Q| Q(s, pi(s)) + (pi(s) - a)^2 (2.5 in the paper; 0 = off)")
     g.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
+    g.add_argument("--device", choices=DEVICES, default="auto",
+                   help="where the networks, optimisers and each replay sample live (auto: cuda where torch sees "
+                        "one, else cpu); checkpoints and exported actors are CPU tensors either way")
 
 
 def config_from_args(args: argparse.Namespace) -> DDPGConfig:
@@ -62,6 +67,8 @@ def config_from_args(args: argparse.Namespace) -> DDPGConfig:
 
 def use_threads(args: argparse.Namespace) -> None:
     """--threads, when given, as torch's intra-op thread count."""
+    if args.threads is not None and args.threads < 1:
+        raise OptionError(f"--threads must be at least 1, got {args.threads}")
     if args.threads:
         torch.set_num_threads(args.threads)
 
@@ -88,7 +95,7 @@ def actor_publisher(args: argparse.Namespace) -> contextlib.AbstractContextManag
     try:
         from trainer.actor_publisher import ActorPublisher
     except ImportError as exc:
-        raise ValueError(f"--publish-actor needs ROS 2 (rclpy and ddpg_ros_msgs), which this Python lacks: {exc}") \
+        raise OptionError(f"--publish-actor needs ROS 2 (rclpy and ddpg_ros_msgs), which this Python lacks: {exc}") \
             from None
     publisher = ActorPublisher(args.publish_actor)
     print(f"trainer: publishing each exported actor on {publisher.resolved_topic} (ddpg_ros_msgs/Policy)", flush=True)
@@ -96,10 +103,10 @@ def actor_publisher(args: argparse.Namespace) -> contextlib.AbstractContextManag
 
 
 def check_out_dir(out: Path, overwrite: bool, resuming: bool) -> None:
-    """FileExistsError when --out already holds a run that neither --overwrite nor --resume claims."""
+    """OptionError when --out already holds a run that neither --overwrite nor --resume claims."""
     existing = [n for n in (CURVE_CSV, POLICY_FILE, TRAINING_FILE) if (out / n).exists()]
     if existing and not (overwrite or resuming):
-        raise FileExistsError(
+        raise OptionError(
             f"--out {out} already holds a run ({', '.join(existing)}); pass --overwrite, --resume, or another --out"
         )
 
@@ -111,7 +118,7 @@ def resumed_perturbation(args: argparse.Namespace, progress: dict, asked):
 
     saved = TrainingPerturbation.from_dict(progress.get("perturbation", {}))
     if asked.active and asked != saved:
-        raise ValueError(f"{args.resume} trained under {saved.to_dict()}; --resume goes on with it, "
+        raise OptionError(f"{args.resume} trained under {saved.to_dict()}; --resume goes on with it, "
                          f"so leave out the perturbation options (--obs-noise, ...)")
     return saved
 

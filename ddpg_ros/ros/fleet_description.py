@@ -1,0 +1,134 @@
+"""A fleet in a launch description: many robots' loops, one recorder, one learner (no rclpy needed).
+
+    robots: 2                         # launcher --robots N, ros2 launch ... robots:=N
+    robot_nodes:                      # once per robot k = 1..N, in <namespace>/robot<k>
+      - executable: sim_node
+        parameters: {env_id: Pendulum-v1, seed: 0}   # a `seed` is seed + k: each robot its own
+    nodes:                            # once: the fleet's own
+      - executable: recorder
+        parameters: {namespaces: $(robot_namespaces)}   # ['/robot1', '/robot2']
+    processes:
+      - executable: trainer
+        options: {env: $(sim_node.env_id)}               # another entry's value, after --set
+
+A value that is exactly `$(robot_namespaces)` or `$(NAME.KEY)` is replaced. A robot's nodes stop
+together when one of them exits (the other robots go on); the fleet's own stop everything.
+`launcher launch/fleet.yaml` and `ros2 launch ddpg_ros fleet.launch.py` both run launch/fleet.yaml
+through `fleet_specs`, so the two start the same processes.
+"""
+
+from __future__ import annotations
+
+import copy
+import re
+
+from ddpg_ros.ros.launch_description import Description, LaunchError, NodeSpec, apply_overrides
+
+ROBOT_NAMESPACES = "$(robot_namespaces)"
+REFERENCE = re.compile(r"\$\((\w+)\.(\w+)\)")
+
+# fleet.launch.py's arguments beside robots, trainer, namespace and params_file: what each sets in
+# the description (its default is the description's value there) and its help text.
+LAUNCH_ARGUMENTS = {
+    "env_id": (["sim_node.env_id"], "gymnasium id or task file of every robot (the trainer's --env follows it)"),
+    "mode": (["sim_node.mode"], "realtime | lockstep"),
+    "rate_hz": (["sim_node.rate_hz"], "loop rate in realtime mode; 0 = 1/env.dt"),
+    "fallback": (["sim_node.fallback"], "hold | zero"),
+    "seed": (["sim_node.seed", "policy_node.seed", "trainer.seed"], "robot k's nodes take seed + k, as the demo's"),
+    "exploration": (["policy_node.exploration"], "none | gaussian | ou | param"),
+    "exploration_sigma": (["policy_node.exploration_sigma"], "exploration noise scale"),
+    "actor_topic": (["policy_node.actor_topic", "trainer.publish_actor"],
+                    "the learner's actors (ddpg_ros_msgs/Policy)"),
+    "bag": (["recorder.output"], "the fleet's bag, every robot's loop in it (the trainer watches it)"),
+    "trainer_out": (["trainer.out"], "the trainer's output folder (checkpoint, actor, learning curve)"),
+    "updates": (["trainer.updates"], "gradient updates before the trainer, and the fleet, stop"),
+}
+
+
+def robot_count(value) -> int:
+    """The number of robots from YAML (2) or a command line ('2'): an integer >= 1."""
+    text = str(value).strip()
+    if isinstance(value, bool) or not text.isdigit() or int(text) < 1:
+        raise LaunchError(f"robots must be an integer >= 1, got {value!r}")
+    return int(text)
+
+
+def robot_namespace(parent: str, k: int) -> str:
+    return f"{parent.rstrip('/')}/robot{k}"
+
+
+def _robot_copy(template: NodeSpec, namespace: str, k: int) -> NodeSpec:
+    spec = copy.deepcopy(template)
+    spec.namespace, spec.group = namespace, namespace
+    if "seed" in spec.parameters:
+        seed = spec.parameters["seed"]
+        if isinstance(seed, bool) or not isinstance(seed, int):
+            raise LaunchError(f"{spec.name}.seed must be an integer, got {seed!r}")
+        spec.parameters["seed"] = seed + k
+    return spec
+
+
+def _substitute(specs: list[NodeSpec], values: dict[str, dict], namespaces: list[str]) -> None:
+    """Replace each value that is `$(robot_namespaces)` or `$(NAME.KEY)` (one level: the value it
+    names is taken as it is after --set)."""
+    for spec in specs:
+        table = spec.options if spec.process else spec.parameters
+        for key, value in table.items():
+            if value == ROBOT_NAMESPACES:
+                table[key] = list(namespaces)
+            elif isinstance(value, str) and (match := REFERENCE.fullmatch(value)):
+                name, other = match.groups()
+                if other not in values.get(name, {}):
+                    raise LaunchError(f"{spec.name}.{key}: {value} names no value of the description")
+                table[key] = values[name][other]
+
+
+def expand(description: Description, overrides: list[str], namespace: str | None = None,
+           robots=None) -> list[NodeSpec]:
+    """Every node and process to start: the fleet's nodes, each robot's, then the processes, with
+    --set `overrides` (one robot node's name sets it for every robot) and --namespace applied."""
+    if robots is not None and not description.robot_nodes:
+        raise LaunchError("--robots: this description has no robot_nodes")
+    count = robot_count(robots if robots is not None else description.robots or 1)
+    for template in description.robot_nodes:
+        if template.namespace:
+            raise LaunchError(f"robot_nodes: {template.name} has a namespace; robot k's is <namespace>/robot<k>, "
+                              f"the fleet's namespace is --namespace's")
+    apply_overrides(description.templates, overrides, namespace)
+    values = {s.name: copy.deepcopy(s.options if s.process else s.parameters) for s in description.templates}
+    parent = namespace or ""
+    namespaces = [robot_namespace(parent, k) for k in range(1, count + 1)] if description.robot_nodes else []
+    robot_specs = [_robot_copy(t, namespaces[k - 1], k) for k in range(1, count + 1) for t in description.robot_nodes]
+    specs = [*copy.deepcopy(description.nodes), *robot_specs, *copy.deepcopy(description.processes)]
+    _substitute(specs, values, namespaces)
+    return specs
+
+
+def launch_arguments(description: Description) -> dict[str, tuple[str, str]]:
+    """fleet.launch.py's arguments: name -> (default, help), defaults from the description."""
+    values = {s.name: s.options if s.process else s.parameters for s in description.templates}
+    table = {"robots": (str(description.robots or 1), "loops in the fleet: /robot1 .. /robotN (an integer >= 1)")}
+    for name, (targets, text) in LAUNCH_ARGUMENTS.items():
+        node, _, key = targets[0].partition(".")
+        table[name] = (str(values.get(node, {}).get(key, "")), text)
+    table["trainer"] = ("true", "false: the robots only; the recorder and the learner run on another host")
+    table["namespace"] = ("", "parent namespace of the fleet: robots in <namespace>/robot<k>")
+    return table
+
+
+def fleet_specs(description: Description, arguments: dict[str, str]) -> list[NodeSpec]:
+    """What `ros2 launch ddpg_ros fleet.launch.py` starts for its (string) arguments: the same as
+    `launcher` with the --set each argument stands for."""
+    overrides = [f"{target}={arguments[name]}" for name, (targets, _) in LAUNCH_ARGUMENTS.items()
+                 if name in arguments for target in targets]
+    with_learner = arguments.get("trainer", "true").lower()
+    if with_learner not in ("true", "false"):
+        raise LaunchError(f"trainer must be true or false, got {arguments['trainer']!r}")
+    specs = expand(description, overrides, arguments.get("namespace") or None, arguments.get("robots"))
+    return specs if with_learner == "true" else robots_only(specs)
+
+
+def robots_only(specs: list[NodeSpec]) -> list[NodeSpec]:
+    """Without the fleet's own nodes and processes (recorder, trainer): the robots of a host whose
+    learner runs on another."""
+    return [s for s in specs if s.group]

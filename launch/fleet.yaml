@@ -1,0 +1,42 @@
+# A fleet: N control loops (sim_node + policy_node in /robot1 .. /robotN, each its own seed), one
+# recorder of every loop into one bag, and one learner (trainer bags --watch) whose actors every
+# policy_node takes from /ddpg_ros/actor (ddpg_ros_msgs/Policy). For the pip launcher:
+#   launcher launch/fleet.yaml --robots 4 --set sim_node.env_id=HalfCheetah-v5 --set sim_node.rate_hz=100
+# ros2 launch ddpg_ros fleet.launch.py robots:=4 env_id:=HalfCheetah-v5 runs this file too.
+# Parameters are those of `sim_node --ros-args` / `policy_node --ros-args`, options those of
+# `trainer bags`; see launch/README.md.
+robots: 2                       # --robots N; robot k's seeds are seed + k
+robot_nodes:
+  - executable: sim_node
+    parameters:
+      env_id: Pendulum-v1
+      mode: realtime            # realtime | lockstep
+      rate_hz: 0.0              # 0 = 1/env.dt
+      fallback: hold            # hold | zero
+      seed: 0
+      wait_for_recorder: true   # every loop is in the bag from its first message
+      publish_joint_states: false
+  - executable: policy_node
+    parameters:
+      checkpoint: ""            # none: it answers from the first actor the trainer publishes
+      actor_topic: /ddpg_ros/actor
+      exploration: gaussian     # none | gaussian | ou | param
+      exploration_sigma: 0.2
+      seed: 0
+nodes:
+  - executable: recorder
+    parameters:
+      output: fleet/bag         # must not exist yet
+      namespaces: $(robot_namespaces)
+processes:
+  - executable: trainer
+    arguments: [bags]
+    options:
+      watch: $(recorder.output)
+      env: $(sim_node.env_id)
+      out: fleet/trainer        # must not exist yet
+      publish_actor: $(policy_node.actor_topic)
+      seed: 0
+      updates: 1000000
+      export_every: 250
+      no_progress: true

@@ -1,0 +1,98 @@
+"""The pip launcher running launch/fleet.yaml: two lockstep Pendulum loops, one recorder of both,
+one trainer bags --watch whose actors both policy_nodes take from /ddpg_ros/actor."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import time
+
+import pytest
+
+from helpers.recording_support import joinable_steps, read_with_mcap
+from test_ros_launcher import alive, start, wait_for
+
+pytestmark = pytest.mark.timeout(300)
+ROBOTS = ("/robot1", "/robot2")
+# Lockstep loops take what CPU the two cores have: a small, early learner exports often enough.
+FAST_LEARNER = ["--set", "trainer.export_every=20", "--set", "trainer.learning_starts=200",
+                "--set", "trainer.batch_size=64", "--set", "trainer.threads=1"]
+
+
+def start_fleet(ros, tmp_path, *args):
+    return start(ros, tmp_path, "--robots", "2", "--set", "sim_node.mode=lockstep", "--set", "sim_node.action_timeout=1.0",
+                 *FAST_LEARNER, *args, description="fleet.yaml")
+
+
+def started(read_log, count: int = 6, timeout: float = 30) -> dict[str, int]:
+    """The launcher's children by label (/robot1/sim_node, trainer, ...) and pid."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        found = dict(re.findall(r"started (\S+) \(pid (\d+)\)", read_log()))
+        if len(found) >= count:
+            return {label: int(pid) for label, pid in found.items()}
+        time.sleep(0.1)
+    raise AssertionError(read_log())
+
+
+def versions_taken(log: str, robot: str) -> list[int]:
+    return [int(v) for v in re.findall(rf"\[{robot.strip('/')}.policy_node\]: policy version (\d+) from /ddpg_ros/actor",
+                                       log)]
+
+
+def wait_for_version(read_log, robot: str, at_least: int, timeout: float) -> None:
+    """Until `robot`'s policy_node took version `at_least` or a later one: it may skip some, as
+    the topic keeps only the newest (depth 1) and the learner exports every 20 updates."""
+    end = time.monotonic() + timeout
+    while max(versions_taken(read_log(), robot), default=0) < at_least:
+        assert time.monotonic() < end, f"{robot} took no version >= {at_least} in {timeout} s:\n{read_log()[-3000:]}"
+        time.sleep(0.2)
+
+
+def test_the_fleet_learns_from_both_loops_into_one_bag_and_ctrl_c_stops_it(ros, tmp_path):
+    proc, read_log = start_fleet(ros, tmp_path)
+    pids = started(read_log)
+    assert set(pids) == {"/recorder", "trainer", *(f"{r}/{n}" for r in ROBOTS for n in ("sim_node", "policy_node"))}
+    for robot in ROBOTS:  # the learner reads both loops' data ...
+        wait_for(read_log, f"trainer: reading fleet/bag {robot}:", timeout=200)
+    # ... and each robot takes an actor exported after that. (Waiting for version 2 was not enough:
+    # with two CPU hogs it was learnt from /robot1's data before /robot2 had recorded any.)
+    newest = max(v for robot in ROBOTS for v in versions_taken(read_log(), robot))
+    for robot in ROBOTS:
+        wait_for_version(read_log, robot, newest + 1, timeout=200)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(60) == 0, read_log()
+    assert not any(alive(pid) for pid in pids.values())
+    log = read_log()
+    messages = read_with_mcap(tmp_path / "fleet" / "bag")
+    for robot in ROBOTS:
+        # What the learner learnt of each loop is in the bag, and the bag holds no more than the
+        # loop's sim stepped. Not all it stepped: the launcher stops every node at once, and the
+        # recorder may miss the last steps still in flight. (Both loops get the CPU unevenly: 361
+        # and 830 steps in one run, so no share of the run is each loop's for certain.)
+        steps = int(re.search(rf"\[{robot.strip('/')}.sim_node\]: stopped after (\d+) steps", log).group(1))
+        learned = int(re.search(rf"trainer: loop {robot}: (\d+) transitions", log).group(1))
+        assert 0 < learned <= len(joinable_steps(messages, robot)) <= steps, (learned, steps, log[-3000:])
+        versions = {m.policy_version for _, m in messages[f"{robot}/action"]}
+        assert max(versions) > 1  # each loop acted with the trainer's actors, a learnt one (a late one takes the newest)
+    assert (tmp_path / "fleet" / "trainer" / "actor.safetensors").is_file()
+
+
+def test_a_killed_robot_stops_alone_while_the_other_and_the_learner_go_on(ros, tmp_path):
+    proc, read_log = start_fleet(ros, tmp_path)
+    pids = started(read_log)
+    for robot in ROBOTS:
+        wait_for_version(read_log, robot, 1, timeout=120)
+    os.kill(pids["/robot2/sim_node"], signal.SIGKILL)
+    wait_for(read_log, "stopping /robot2, the other robots go on", timeout=30)
+    end = time.monotonic() + 30
+    while alive(pids["/robot2/policy_node"]):
+        assert time.monotonic() < end, read_log()
+        time.sleep(0.2)
+    wait_for_version(read_log, "/robot1", 3, timeout=200)  # the learner goes on, robot1 takes its actors
+    assert all(alive(pids[label]) for label in ("/robot1/sim_node", "/robot1/policy_node", "/recorder", "trainer"))
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(60) == 128 + signal.SIGKILL, read_log()  # the launch says a node died
+    assert not any(alive(pid) for pid in pids.values())
+    assert "[robot1.sim_node]: stopped after" in read_log()
