@@ -9,10 +9,13 @@ module (an untrained actor, HalfCheetah-v5's sizes by default), in two regimes:
           the caches and the core have cooled down, which is what policy_node's
           `inference_us` on /diagnostics shows in a live loop;
   warmed  the idle regime with an untimed call --warm-lead-ms before each timed one (a
-          warm-up on the last observation shortly before the next is due).
+          warm-up on the last observation shortly before the next is due);
+  kept warm  the idle regime with untimed calls every --keep-warm-gap-ms all through the idle
+          time (what keeping the actor hot would cost: most of a core at 0.1 ms).
 
     .venv/bin/python benchmarks/actor_latency.py [--presets modern paper] [--calls 20000]
-        [--idle-ms 10] [--idle-calls 500] [--warm-lead-ms 1] [--obs-dim 17] [--act-dim 6]
+        [--idle-ms 10] [--idle-calls 500] [--warm-lead-ms 1] [--keep-warm-gap-ms 0.1]
+        [--obs-dim 17] [--act-dim 6]
 
 Exit status 1 when the numpy backend's hot p99 of the modern preset exceeds --goal-us (50).
 """
@@ -47,14 +50,21 @@ def onnxruntime_forward(actor: Actor, obs_dim: int, act_dim: int):
     return lambda obs: session.run(None, {"observation": obs.reshape(1, -1)})[0]
 
 
-def time_calls(forward, obs: np.ndarray, calls: int, idle_s: float, warm_lead_s: float = 0.0) -> dict[str, float]:
+def time_calls(forward, obs: np.ndarray, calls: int, idle_s: float, warm_lead_s: float = 0.0,
+               keep_warm_gap_s: float = 0.0) -> dict[str, float]:
     """Latency summary (us) of `calls` timed calls, each after `idle_s` of sleep; with
-    `warm_lead_s`, an untimed call that long before each timed one."""
+    `warm_lead_s`, an untimed call that long before each timed one; with `keep_warm_gap_s`,
+    untimed calls all through the idle time, that long apart."""
     for _ in range(min(calls, 1000)):  # warm-up: first-call allocations, branch predictors
         forward(obs)
     samples = Samples(calls)  # policy_node's own statistics, so the figures compare
     for _ in range(calls):
-        if warm_lead_s:
+        if keep_warm_gap_s:
+            due = time.perf_counter() + idle_s
+            while time.perf_counter() < due - keep_warm_gap_s:
+                forward(obs)
+                time.sleep(keep_warm_gap_s)
+        elif warm_lead_s:
             time.sleep(idle_s - warm_lead_s)
             forward(obs)
             time.sleep(warm_lead_s)
@@ -74,6 +84,8 @@ def main() -> int:
     parser.add_argument("--idle-calls", type=int, default=500)
     parser.add_argument("--warm-lead-ms", type=float, default=1.0,
                         help="warmed regime: an untimed call this long before each timed one after idle")
+    parser.add_argument("--keep-warm-gap-ms", type=float, default=0.1,
+                        help="kept-warm regime: untimed calls this far apart all through the idle time")
     parser.add_argument("--obs-dim", type=int, default=17)
     parser.add_argument("--act-dim", type=int, default=6)
     parser.add_argument("--goal-us", type=float, default=50.0)
@@ -98,10 +110,13 @@ def main() -> int:
             hot = time_calls(forward, obs, args.calls, 0.0)
             idle = time_calls(forward, obs, args.idle_calls, args.idle_ms / 1e3)
             warmed = time_calls(forward, obs, args.idle_calls, args.idle_ms / 1e3, args.warm_lead_ms / 1e3)
+            kept = time_calls(forward, obs, args.idle_calls, args.idle_ms / 1e3,
+                              keep_warm_gap_s=args.keep_warm_gap_ms / 1e3)
             results[name] = hot
             print(f"  {name:>11}  hot p50 {hot['p50']:6.1f} us  p99 {hot['p99']:6.1f} us  max {hot['max']:7.1f} us"
                   f"   after {args.idle_ms:g} ms idle: p50 {idle['p50']:6.1f} us  p99 {idle['p99']:6.1f} us"
-                  f"   warmed {args.warm_lead_ms:g} ms before: p50 {warmed['p50']:6.1f} us  p99 {warmed['p99']:6.1f} us")
+                  f"   warmed {args.warm_lead_ms:g} ms before: p50 {warmed['p50']:6.1f} us  p99 {warmed['p99']:6.1f} us"
+                  f"   kept warm every {args.keep_warm_gap_ms:g} ms: p50 {kept['p50']:6.1f} us  p99 {kept['p99']:6.1f} us")
         if "numpy" in results:
             numpy_hot_p99[preset] = results["numpy"]["p99"]
             for other in ("torch", "onnxruntime"):

@@ -7,14 +7,16 @@ For each thread count (1 and 2 by default) it measures, one after the other in t
            of random data) for each preset and env size: updates/s, and GFLOP/s from the
            FLOPs torch's FlopCounterMode counts in one update;
   sb3      Stable-Baselines3's DDPG.train() on the same sizes (net_arch, batch), if installed
-           (pip install -e '.[bench]'): the same figures, and ours/sb3.
+           (pip install -e '.[bench]'): the same figures, and ours/sb3;
+  compiled with --compile, ours again with the networks through torch.compile (forward and
+           backward compiled, the fused optimiser steps as they are), and its first update's time.
 GFLOP/s is then a fraction of the fp32 matmul peak (the faster of the two shapes) at the same
 thread count. The CPU's vector
 extensions (AVX2, AVX-512, AMX) are printed from /proc/cpuinfo: bf16 is fast only with the
 last two.
 
     .venv/bin/python benchmarks/learner_speed.py [--threads 1 2] [--presets modern paper]
-        [--envs HalfCheetah-v5 Pendulum-v1] [--seconds 3] [--json docs/benchmarks/learner-speed.json]
+        [--envs HalfCheetah-v5 Pendulum-v1] [--seconds 3] [--compile] [--json docs/benchmarks/learner-speed.json]
 """
 
 from __future__ import annotations
@@ -86,19 +88,29 @@ def counted_flops(step) -> int:
     return counter.get_total_flops()
 
 
-def bare_update(env_id: str, config) -> Callable[[], None]:
+def bare_update(env_id: str, config, compiled: bool = False) -> Callable[[], None]:
     """One update of our agent per call, on a full buffer of random data: the update loop
-    with no environment (compare_sb3.py's floor too)."""
+    with no environment (compare_sb3.py's floor too). `compiled`: the four networks through
+    torch.compile (forward and backward; the optimiser steps stay as they are)."""
     obs_dim, act_dim = env_sizes(env_id)
     agent = DDPGAgent(obs_dim, act_dim, config, seed=0)
+    if compiled:
+        for name in ("actor", "critic", "actor_target", "critic_target"):
+            setattr(agent, name, torch.compile(getattr(agent, name), dynamic=False))
     replay = filled_replay(obs_dim, act_dim, config.batch_size)
     return lambda: agent.update(replay.sample())
 
 
-def ours(preset: str, env_id: str, seconds: float) -> dict:
+def ours(preset: str, env_id: str, seconds: float, compiled: bool = False) -> dict:
     config = make_config(preset)
-    step = bare_update(env_id, config)
-    return {"updates_per_s": timed_rate(step, seconds), "flops_per_update": counted_flops(step),
+    step = bare_update(env_id, config, compiled)
+    started = time.perf_counter()
+    step()  # torch.compile's compilation, where asked for
+    first_s = time.perf_counter() - started
+    rate = timed_rate(step, seconds)
+    if compiled:  # the same arithmetic; the counter's module hooks would only set compiled modules off
+        return {"updates_per_s": rate, "first_update_s": first_s}
+    return {"updates_per_s": rate, "flops_per_update": counted_flops(step), "first_update_s": first_s,
             "hidden": list(config.network.hidden), "batch_size": config.batch_size}
 
 
@@ -124,7 +136,7 @@ def sb3(preset: str, env_id: str, seconds: float) -> dict | None:
     return {"updates_per_s": timed_rate(step, seconds), "flops_per_update": counted_flops(step)}
 
 
-def measure(threads: int, presets: list[str], envs: list[str], seconds: float) -> dict:
+def measure(threads: int, presets: list[str], envs: list[str], seconds: float, compiled: bool = False) -> dict:
     torch.set_num_threads(threads)
     width, batch = 256, 256
     peak = {f"{dtype}_{shape}": matmul_gflops(*dims, getattr(torch, dtype), seconds)
@@ -135,6 +147,8 @@ def measure(threads: int, presets: list[str], envs: list[str], seconds: float) -
         for env_id in envs:
             row = {"preset": preset, "env": env_id, "ours": ours(preset, env_id, seconds),
                    "sb3": sb3(preset, env_id, seconds)}
+            if compiled:
+                row["ours_compiled"] = ours(preset, env_id, seconds, compiled=True)
             runs.append(row)
             print_run(threads, row, max(peak["float32_square"], peak["float32_update"]))
     return {"threads": threads, "matmul_gflops": peak, "runs": runs}
@@ -158,6 +172,9 @@ def print_run(threads: int, row: dict, peak: float) -> None:
     if theirs:
         line += (f" | sb3 {theirs['updates_per_s']:7.1f} upd/s {gflops(theirs):6.1f} GFLOP/s"
                  f" | ours/sb3 {mine['updates_per_s'] / theirs['updates_per_s']:.2f}x")
+    if compiled := row.get("ours_compiled"):
+        line += (f" | torch.compile {compiled['updates_per_s']:7.1f} upd/s "
+                 f"({compiled['updates_per_s'] / mine['updates_per_s']:.2f}x, first update {compiled['first_update_s']:.1f} s)")
     print(line, flush=True)
 
 
@@ -167,13 +184,14 @@ def main() -> None:
     parser.add_argument("--presets", nargs="+", default=["modern", "paper"])
     parser.add_argument("--envs", nargs="+", default=["HalfCheetah-v5", "Pendulum-v1"])
     parser.add_argument("--seconds", type=float, default=3.0, help="time per measurement")
+    parser.add_argument("--compile", action="store_true", help="also our update with torch.compile'd networks")
     parser.add_argument("--json", type=Path, help="write the figures here")
     args = parser.parse_args()
     flags = cpu_vector_flags()
     print(f"CPU vector extensions: {' '.join(flags) or 'unknown'}; torch {torch.__version__}")
     results = []
     for threads in args.threads:
-        results.append(measure(threads, args.presets, args.envs, args.seconds))
+        results.append(measure(threads, args.presets, args.envs, args.seconds, args.compile))
         print_peak(results[-1])
     if args.json:
         args.json.write_text(json.dumps({"cpu_flags": flags, "torch": torch.__version__, "results": results},

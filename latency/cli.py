@@ -15,9 +15,10 @@ that echoes its stamp, on its monotonic clock (with --interface ros2_control: fr
 joint_states to receiving the Float64MultiArray command that follows). A miss is a tick without a valid answer
 (the floor's: a ping whose echo had not come back by the next ping).
 
-It prints a table (p50, p90, p99, p99.9, max, misses; the loop, the floor, their ratio),
-writes the JSON (`loop` and `floor`, each with p50_ms, p90_ms, p99_ms, p999_ms, max_ms and
-misses) and a histogram PNG. With a budget (--max-p99-ratio, --max-p99-ms, --max-misses, --min-rate)
+It prints a table (p50, p90, p99, p99.9, max, misses; the loop, the floor, their ratio) and
+the tick profile (where the round trip's microseconds go: the sim's physics and publishing,
+policy_node's compute and actor call, the transport), writes the JSON (`loop` and `floor`,
+each with p50_ms, p90_ms, p99_ms, p999_ms, max_ms and misses; `profile_us`) and a histogram PNG. With a budget (--max-p99-ratio, --max-p99-ms, --max-misses, --min-rate)
 it exits 1 when the loop exceeds it. Exit 2: bad options or a part that failed to run.
 
 Discovery stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set) and the
@@ -41,7 +42,8 @@ from ddpg_ros.ros.launch_description import NodeSpec, apply_overrides
 from ddpg_ros.ros.scheduling import PRIORITY_VARIABLE
 from ddpg_ros.run_files import POLICY_FILE
 from latency.measure import RunError, env_dims, make_actor, measure_floor, measure_loop, write_interface
-from latency.report import check_budget, histogram, load_average, ratios, summary_ms, table
+from latency.report import (check_budget, histogram, load_average, profile_table, ratios, summary_ms, table,
+                            tick_profile)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -122,10 +124,12 @@ def build_result(args, env: dict, domain: int, checkpoint: Path, floor: dict, lo
         "achieved_rate_hz": sim.get("achieved_rate_hz"), "overruns": sim.get("overruns"),
         "episodes": sim.get("episodes"), "policy_answered": policy.get("answered"),
         "rejected": sim.get("rejected"), "tick_lateness_ms": sim.get("tick_lateness_ms"),
+        "sim_physics_us": sim.get("physics_us"), "sim_publish_us": sim.get("publish_us"),
         "policy_compute_us": policy.get("compute_us"), "policy_inference_us": policy.get("inference_us"),
         "floor_late_echoes": floor.get("raw", {}).get("late", 0),
         "load_average_start": load_start, "load_average_end": load_average(),
     }
+    result["profile_us"] = tick_profile(result)
     if args.record:
         result["recorder"] = loop.get("recorder")
     failures = check_budget(result, args)
@@ -145,6 +149,7 @@ def print_result(result: dict, loop: dict, json_path: Path, png_path: Path) -> N
     if cfg["record"]:
         print(f"recorder: {(result.get('recorder') or {}).get('messages')} in {loop.get('bag')}")
     print(f"sim_node {cfg['scheduling'] or 'scheduling: ?'}")
+    print(profile_table(result["profile_us"]))
     print(f"latency: wrote {json_path} and {png_path}")
 
 

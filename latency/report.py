@@ -35,6 +35,33 @@ def table(result: dict) -> str:
     return "\n".join(rows)
 
 
+def tick_profile(result: dict) -> dict:
+    """Where the loop's microseconds go, p50 and p99 of each part (NaN where a part was not
+    measured): the sim's own work on a tick, policy_node's answer and its actor call, and the
+    round trip beside the floor's; `transport` is the loop's p50 round trip less policy_node's
+    p50 compute (the middleware both ways and the wake-ups; percentiles do not subtract, so
+    p50 only)."""
+    def part(summary: dict | None, scale: float = 1.0) -> dict:
+        summary = summary or {}
+        return {q: summary.get(q, float("nan")) * scale for q in ("p50", "p99")}
+    loop, floor = ({"p50": d["p50_ms"] * 1e3, "p99": d["p99_ms"] * 1e3} for d in (result["loop"], result["floor"]))
+    parts = {"sim tick lateness": part(result.get("tick_lateness_ms"), 1e3),
+             "sim physics": part(result.get("sim_physics_us")),
+             "sim compose + publish": part(result.get("sim_publish_us")),
+             "policy compute": part(result.get("policy_compute_us")),
+             "  of which the actor": part(result.get("policy_inference_us")),
+             "round trip": loop, "floor round trip": floor}
+    parts["transport (round trip - compute)"] = {"p50": loop["p50"] - parts["policy compute"]["p50"],
+                                                 "p99": float("nan")}
+    return parts
+
+
+def profile_table(profile: dict) -> str:
+    rows = [f"{'tick profile (us)':34s}{'p50':>9s}{'p99':>9s}"]
+    rows += [f"{name:34s}{d['p50']:9.1f}{d['p99']:9.1f}".replace("nan", "  -") for name, d in profile.items()]
+    return "\n".join(rows)
+
+
 def load_average() -> list[float]:
     try:
         return [round(x, 2) for x in os.getloadavg()]

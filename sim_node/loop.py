@@ -137,7 +137,9 @@ class SimLoop:
         # The gate only lets finite actions through and the fallbacks are finite by
         # construction; this is the last line that guarantees the physics never sees NaN.
         assert np.all(np.isfinite(action)), action
+        started = self.clock()
         obs, reward, terminated, truncated, _ = self.env.step(action)
+        self.stats.physics.add(self.clock() - started)
         self.last_action = action
         self.total_steps += 1
         self.step_in_episode += 1
@@ -154,6 +156,7 @@ class SimLoop:
         self._publish(obs, reward, terminated, truncated, fallback_action)
 
     def _publish(self, obs, reward, terminated: bool, truncated: bool, fallback_action: bool) -> None:
+        started = self.clock()
         stamp_ns = self.output.stamp_ns(self.sim_time_ns)
         record = ObservationRecord(self.episode, self.step_in_episode, stamp_ns, obs, float(reward),
                                    bool(terminated), bool(truncated), fallback_action)
@@ -161,6 +164,7 @@ class SimLoop:
         self.answers.expect((self.episode, self.step_in_episode, stamp_ns), bool(terminated or truncated),
                             self.clock())
         self.output.publish(composed)
+        self.stats.publish.add(self.clock() - started)
 
     # --- the schedule ----------------------------------------------------------------
     def settled(self) -> bool:

@@ -222,7 +222,8 @@ class SimNode(Node):
         s = self.statistics()
         values = {k: v for k, v in s.items() if not isinstance(v, (dict, list))}
         values.update(diagnostics.flatten("latency_ms", s["latency_ms"]))
-        values.update(diagnostics.flatten("tick_lateness_ms", s["tick_lateness_ms"]))
+        for summary in ("tick_lateness_ms", "physics_us", "publish_us"):
+            values.update(diagnostics.flatten(summary, s[summary]))
         values.update(diagnostics.flatten("rejected", s["rejected"]))
         values["episode"] = self.loop.episode
         values["step"] = self.loop.step_in_episode

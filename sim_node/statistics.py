@@ -13,6 +13,9 @@ class LoopStatistics:
     def __init__(self, window: int):
         self.latency = Samples(window)        # seconds from an observation out to its answer in
         self.tick_lateness = Samples(window)  # realtime: seconds a tick started after its time
+        # Where a tick's own time goes (the rest of the round trip is transport and policy_node):
+        self.physics = Samples(window)        # seconds in env.step
+        self.publish = Samples(window)        # seconds composing and publishing an observation
         self.ticks = 0
         self.misses = 0    # ticks with no valid answer: the fallback applied
         self.dropped = 0   # drop_rate's: valid answers not applied
@@ -27,5 +30,6 @@ class LoopStatistics:
             "deadline_misses": self.misses, "dropped": self.dropped, "overruns": self.overruns,
             "rejected": dict(self.rejected), "non_finite_observations": self.non_finite_observations,
             "latency_ms": self.latency.summary(1e3), "tick_lateness_ms": self.tick_lateness.summary(1e3),
+            "physics_us": self.physics.summary(1e6), "publish_us": self.publish.summary(1e6),
             "episode_returns": self.episode_returns[-100:],
         }

@@ -49,6 +49,16 @@ def test_short_run_writes_json_table_and_histogram(tmp_path, monkeypatch):
     assert messages["/action"] == result["policy_answered"]
     assert (tmp_path / "latency.png").stat().st_size > 10_000
     assert "loop / floor" in out.stdout and "within budget" in out.stdout
+    # The tick profile: the sim timed every step's physics and every observation it sent, and the
+    # transport is the round trip less policy_node's compute.
+    assert result["sim_physics_us"]["count"] == 300 and result["sim_publish_us"]["count"] == 300 + result["episodes"]
+    profile = result["profile_us"]
+    assert profile["round trip"]["p50"] == pytest.approx(result["loop"]["p50_ms"] * 1e3)
+    assert profile["transport (round trip - compute)"]["p50"] == pytest.approx(
+        profile["round trip"]["p50"] - result["policy_compute_us"]["p50"])
+    assert all(0 < profile[part]["p50"] <= profile[part]["p99"] for part in
+               ("sim physics", "sim compose + publish", "policy compute", "  of which the actor")), profile
+    assert "tick profile (us)" in out.stdout
 
 
 def test_budget_exceeded_exits_1_and_bad_options_exit_2(tmp_path, monkeypatch):

@@ -270,6 +270,37 @@ def test_a_non_finite_observation_ends_the_episode_and_is_never_published():
     assert last(loop).episode == 1
 
 
+class TakesTime(gym.Wrapper):
+    """Physics that takes `step_s` of the loop's clock per step."""
+
+    def __init__(self, env, clock: HandClock, step_s: float):
+        super().__init__(env)
+        self.clock, self.step_s = clock, step_s
+
+    def step(self, action):
+        self.clock.now += self.step_s
+        return self.env.step(action)
+
+
+def test_the_tick_profile_times_each_physics_step_and_each_observation_sent():
+    """physics_us: env.step alone, once per step; publish_us: composing and sending, once per
+    observation (the resets' too): 3 steps, a reset and a step give 4 and 6."""
+    params = sim_params(mode="lockstep", max_episode_steps=3)
+    clock = HandClock()
+    output = KeptRecords(clock)
+    output.publish_s = 0.002
+    loop = SimLoop(TakesTime(make_sim_env(params), clock, 0.004), params, output, logging.getLogger(__name__), clock)
+    loop.start()
+    for _ in range(5):
+        answer(loop, [0.5])
+        loop.tick()
+    counts = loop.statistics()
+    assert [r.step for r in output.records] == [0, 1, 2, 3, 0, 1]
+    assert counts["physics_us"]["count"] == 4 and counts["publish_us"]["count"] == 6
+    for part, each_us in (("physics_us", 4000), ("publish_us", 2000)):
+        assert [counts[part][q] for q in ("p50", "max")] == pytest.approx([each_us, each_us]), part
+
+
 def test_done_after_max_steps():
     loop = make_loop(mode="lockstep", max_steps=2)
     loop.start()
