@@ -88,13 +88,15 @@ def _versions_in_step_order(actions: list) -> list[int]:
 
 
 def test_demo_fleet_of_two_loops_each_stepped_on_the_learners_actors(tmp_path):
-    """`python -m demo --robots 2` for 400 updates: /robot1 and /robot2 (seeds 1 and 2) each step,
+    """`python -m demo --robots 2` for 1000 updates: /robot1 and /robot2 (seeds 1 and 2) each step,
     take the one trainer's actors from ACTOR_TOPIC in increasing versions (one loop from the
     first), are recorded into the one bag, and the report gives each loop's steps, misses and last actor
     version as its nodes' stats files hold them; every process stops cleanly. It stops at an
     update count, not at a time: CI run 28, on a loaded machine, spent all of a 30 s limit
-    starting the five processes and stepped neither loop."""
-    result = _run_demo(tmp_path, ["--robots", "2", "--updates", "400", "--time-limit", "200", "--eval-episodes", "1"],
+    starting the five processes and stepped neither loop. 1000 updates are 11 exports (every
+    100): a loop whose policy_node starts as late as 700 updates after the first still takes
+    three (CI once saw one 200 updates late)."""
+    result = _run_demo(tmp_path, ["--robots", "2", "--updates", "1000", "--time-limit", "200", "--eval-episodes", "1"],
                        300)
     out = result.stdout
     assert result.returncode == 0, out + result.stderr
