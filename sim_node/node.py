@@ -250,6 +250,10 @@ class SimNode(Node):
             f"misses {s['deadline_misses']}" + (f", dropped {s['dropped']}" if s["dropped"] else "")
             + f", rejected {s['rejected']}, latency ms {s['latency_ms']}")
         self.loop.env.close()
+        # Now, while the context lives: left to the garbage collector after rclpy.shutdown, the
+        # executor's __del__ destroys its SIGINT guard condition a second time and prints an
+        # InvalidHandle traceback (rclpy 7.1.6; `ros2 launch` then Ctrl-C, 3 of 3 runs).
+        self.executor_.shutdown(timeout_sec=0)
 
 
 def main(args: list[str] | None = None) -> int:
