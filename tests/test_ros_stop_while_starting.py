@@ -7,6 +7,7 @@ from __future__ import annotations
 import re
 import signal
 import subprocess
+import sys
 import time
 
 import pytest
@@ -105,3 +106,35 @@ def test_a_ctrl_c_while_the_trainer_starts_is_one_line_and_exit_130(tmp_path, ro
         assert proc.wait(60) == 130, log.read_text()
         text = log.read_text()
         assert "Traceback" not in text and "KeyboardInterrupt" not in text, f"after {delay} s:\n{text}"
+
+
+# trainer's main with building the options slowed down: the window between its start-up handler
+# and a command's own Ctrl-C handling, a few milliseconds otherwise, made seconds long.
+SLOW_OPTIONS = """
+import sys, time
+import trainer.cli as cli
+build_parser = cli.build_parser
+def slow_build_parser():
+    print("building the options", flush=True)
+    time.sleep(30)
+    return build_parser()
+cli.build_parser = slow_build_parser
+sys.argv = ["trainer", "gym", "--help"]
+import trainer.__main__
+sys.exit(trainer.__main__.main())
+"""
+
+
+def test_a_ctrl_c_while_the_trainer_builds_its_options_is_one_line_and_exit_130(tmp_path, ros):
+    """Before the fix, a Ctrl-C there was a KeyboardInterrupt traceback (in the full suite, the
+    1.5 s delay of the test above landed in it once)."""
+    log = tmp_path / "trainer.log"
+    proc = ros.process([sys.executable, "-c", SLOW_OPTIONS], log, cwd=ROOT)
+    end = time.monotonic() + 60
+    while "building the options" not in log.read_text():
+        assert proc.poll() is None and time.monotonic() < end, log.read_text()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(60) == 130, log.read_text()
+    text = log.read_text()
+    assert "Traceback" not in text and "KeyboardInterrupt" not in text and "trainer: interrupted" in text, text

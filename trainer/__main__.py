@@ -13,7 +13,11 @@ def main() -> int:
     from trainer.cli import main as cli_main
 
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    return cli_main()
+    try:
+        return cli_main()
+    except KeyboardInterrupt:  # before a command's own handling: building and parsing the options
+        print("trainer: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":
