@@ -79,6 +79,24 @@ def test_a_signal_once_the_node_logged_its_start_is_a_quiet_exit_0(tmp_path, ros
         assert_quiet_stop(proc, log, f"{node}, SIGINT after its first line")
 
 
+def test_signals_repeated_until_the_node_is_gone_are_a_quiet_exit_0(tmp_path, ros, node_args):
+    """A terminal's Ctrl-C reaches the whole group and `ros2 launch` sends its own SIGINT after it:
+    one that came while Python finalized killed the node (exit -2: launch's '[ERROR] process has
+    died'; `ros2 launch loop.launch.py managed:=true`, 2 of 6 Ctrl-Cs). A SIGINT every 3 ms from
+    the node's start line to its end: -2 in 5 of 5 policy_node runs before the fix."""
+    for node, args in node_args.items():
+        proc, log = start(ros, tmp_path, node, args, "repeated")
+        end = time.monotonic() + 60
+        while "[INFO]" not in log.read_text():  # its first line: rclpy is up, the node being built
+            assert proc.poll() is None and time.monotonic() < end, log.read_text()
+            time.sleep(0.01)
+        time.sleep(0.5)  # and running
+        while proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+            time.sleep(0.003)
+        assert_quiet_stop(proc, log, f"{node}, SIGINT until it stopped")
+
+
 def test_launcher_stopping_a_starting_policy_node_shows_no_traceback(tmp_path, ros, node_args):
     """sim_node fails at once (mode:=fast), and the launcher stops policy_node, still importing
     torch: the launch says why it failed (sim_node's exit 2) and nothing about policy_node."""

@@ -140,4 +140,10 @@ def run_node(make_node: Callable, args: list[str] | None = None, realtime: bool 
                 pass
         if rclpy.ok():
             rclpy.shutdown()
+        # Stopped: a later SIGINT or SIGTERM asks for nothing more. Python resets its handlers to
+        # the default as it finalizes, so one arriving then (`ros2 launch` sends its own SIGINT
+        # after the terminal's Ctrl-C reached the whole group) killed the node: exit -2, which
+        # launch reports as an error. An ignored signal stays ignored through finalization.
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
     return code
