@@ -47,6 +47,14 @@ def start(ros, tmp_path, node: str, args: list[str], label: str) -> tuple[subpro
     return proc, log
 
 
+def wait_for_first_line(proc: subprocess.Popen, log, timeout: float = 60.0) -> None:
+    """Until the node's first log line: rclpy is up, the node being built."""
+    end = time.monotonic() + timeout
+    while "[INFO]" not in log.read_text():
+        assert proc.poll() is None and time.monotonic() < end, log.read_text()
+        time.sleep(0.01)
+
+
 def assert_quiet_stop(proc: subprocess.Popen, log, what: str) -> None:
     code = proc.wait(60)
     text = log.read_text()
@@ -71,10 +79,7 @@ def test_a_signal_during_start_up_is_a_quiet_exit_0(tmp_path, ros, node_args, si
 def test_a_signal_once_the_node_logged_its_start_is_a_quiet_exit_0(tmp_path, ros, node_args):
     for node, args in node_args.items():
         proc, log = start(ros, tmp_path, node, args, "logged")
-        end = time.monotonic() + 60
-        while "[INFO]" not in log.read_text():  # its first line: rclpy is up, the node being built
-            assert proc.poll() is None and time.monotonic() < end, log.read_text()
-            time.sleep(0.01)
+        wait_for_first_line(proc, log)
         proc.send_signal(signal.SIGINT)
         assert_quiet_stop(proc, log, f"{node}, SIGINT after its first line")
 
@@ -86,10 +91,7 @@ def test_signals_repeated_until_the_node_is_gone_are_a_quiet_exit_0(tmp_path, ro
     the node's start line to its end: -2 in 5 of 5 policy_node runs before the fix."""
     for node, args in node_args.items():
         proc, log = start(ros, tmp_path, node, args, "repeated")
-        end = time.monotonic() + 60
-        while "[INFO]" not in log.read_text():  # its first line: rclpy is up, the node being built
-            assert proc.poll() is None and time.monotonic() < end, log.read_text()
-            time.sleep(0.01)
+        wait_for_first_line(proc, log)
         time.sleep(0.5)  # and running
         while proc.poll() is None:
             proc.send_signal(signal.SIGINT)
