@@ -18,8 +18,9 @@ joint_states to receiving the Float64MultiArray command that follows). A miss is
 It prints a table (p50, p90, p99, p99.9, max, misses; the loop, the floor, their ratio) and
 the tick profile (where the round trip's microseconds go: the sim's physics and publishing,
 policy_node's compute and actor call, the transport), writes the JSON (`loop` and `floor`,
-each with p50_ms, p90_ms, p99_ms, p999_ms, max_ms and misses; `profile_us`) and a histogram PNG. With a budget (--max-p99-ratio, --max-p99-ms, --max-misses, --min-rate)
-it exits 1 when the loop exceeds it. Exit 2: bad options or a part that failed to run.
+each with p50_ms, p90_ms, p99_ms, p999_ms, max_ms and misses; `profile_us`) and a histogram
+PNG. With a budget (--max-p99-ratio, --max-p99-ms, --max-misses, --min-rate) it exits 1 when
+the loop exceeds it. Exit 2: bad options or a part that failed to run.
 
 Discovery stays on this host (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST unless set) and the
 run takes its own ROS_DOMAIN_ID (--domain; default: the environment's, else one derived

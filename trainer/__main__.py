@@ -13,11 +13,7 @@ def main() -> int:
     from trainer.cli import main as cli_main
 
     signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        return cli_main()
-    except KeyboardInterrupt:  # before a command's own handling: building and parsing the options
-        print("trainer: interrupted", file=sys.stderr)
-        return 130
+    return cli_main()
 
 
 if __name__ == "__main__":

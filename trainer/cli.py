@@ -41,19 +41,21 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    for name in COUNTS:
-        if getattr(args, name, 1) is not None and getattr(args, name, 1) < 1:
-            parser.error(f"--{name.replace('_', '-')} must be at least 1")
-    keep_freed_memory()
     try:
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        for name in COUNTS:
+            if getattr(args, name, 1) is not None and getattr(args, name, 1) < 1:
+                parser.error(f"--{name.replace('_', '-')} must be at least 1")
+        keep_freed_memory()
         return args.main(args)
     # Only the user's mistakes are one line and exit 2; any other error (a ValueError of
     # torch or of this code included) is a bug and keeps its traceback.
     except UserInputError as exc:
         parser.exit(2, f"trainer: error: {exc}\n")
-    except KeyboardInterrupt:  # outside a run's own stop (a command's lazy imports, its set-up): the same 130
+    # Outside a run's own stop (building and parsing the options, a command's lazy imports, its
+    # set-up): the same 130.
+    except KeyboardInterrupt:
         print("trainer: interrupted", file=sys.stderr)
         return 130
 
