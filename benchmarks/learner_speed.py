@@ -34,7 +34,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from ddpg_ros.ddpg.agent import DDPGAgent
 from ddpg_ros.ddpg.config import make_config
 from ddpg_ros.ddpg.replay import ReplayBuffer
-from ddpg_ros.envs import make_env
+from ddpg_ros.envs import env_dims, make_env
 
 VECTOR_FLAGS = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_bf16", "amx_tile")
 PEAK_SIZE = 1024  # a square matmul this large runs at the kernel's peak
@@ -66,14 +66,6 @@ def matmul_gflops(m: int, k: int, n: int, dtype: torch.dtype, seconds: float) ->
     return 2 * m * k * n * timed_rate(lambda: torch.mm(a, b, out=out), seconds, warm_up=1) / 1e9
 
 
-def env_sizes(env_id: str) -> tuple[int, int]:
-    env = make_env(env_id)
-    try:
-        return env.observation_space.shape[0], env.action_space.shape[0]
-    finally:
-        env.close()
-
-
 def filled_replay(obs_dim: int, act_dim: int, batch_size: int) -> ReplayBuffer:
     rng = np.random.default_rng(0)
     replay = ReplayBuffer(obs_dim, act_dim, BUFFER, batch_size)
@@ -92,7 +84,7 @@ def bare_update(env_id: str, config, compiled: bool = False) -> Callable[[], Non
     """One update of our agent per call, on a full buffer of random data: the update loop
     with no environment (compare_sb3.py's floor too). `compiled`: the four networks through
     torch.compile (forward and backward; the optimiser steps stay as they are)."""
-    obs_dim, act_dim = env_sizes(env_id)
+    obs_dim, act_dim = env_dims(env_id)
     agent = DDPGAgent(obs_dim, act_dim, config, seed=0)
     if compiled:
         for name in ("actor", "critic", "actor_target", "critic_target"):

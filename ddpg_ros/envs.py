@@ -38,6 +38,15 @@ def make_env(env_id: str, seed: int | None = None, max_episode_steps: int | None
     return env
 
 
+
+def env_dims(env_id: str) -> tuple[int, int]:
+    """The observation and action sizes of `env_id` (a gymnasium id or a task file)."""
+    env = make_env(env_id)
+    try:
+        return env.observation_space.shape[0], env.action_space.shape[0]
+    finally:
+        env.close()
+
 def _make_gym_env(env_id: str, max_episode_steps: int | None) -> gym.Env:
     try:
         return gym.make(env_id, max_episode_steps=max_episode_steps) if max_episode_steps else gym.make(env_id)

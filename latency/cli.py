@@ -37,12 +37,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ddpg_ros.envs import env_dims
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.ros.discovery import default_domain, localhost_by_default
 from ddpg_ros.ros.launch_description import NodeSpec, apply_overrides
 from ddpg_ros.ros.scheduling import PRIORITY_VARIABLE
 from ddpg_ros.run_files import POLICY_FILE
-from latency.measure import RunError, env_dims, make_actor, measure_floor, measure_loop, write_interface
+from latency.measure import RunError, make_actor, measure_floor, measure_loop, write_interface
 from latency.report import (check_budget, histogram, load_average, profile_table, ratios, summary_ms, table,
                             tick_profile)
 

@@ -57,16 +57,6 @@ def write_interface(work: Path, env_id: str) -> Path:
     return path
 
 
-def env_dims(env_id: str) -> tuple[int, int]:
-    from ddpg_ros.envs import make_env
-
-    env = make_env(env_id)
-    try:
-        return env.observation_space.shape[0], env.action_space.shape[0]
-    finally:
-        env.close()
-
-
 def measure_floor(args, env: dict, work: Path, obs_dim: int, act_dim: int) -> dict:
     out = work / "floor.json"
     kids = Children(env, work)
