@@ -11,6 +11,8 @@ steps per second of a bare loop of our update step, with no environment at all.
 
 `--ours-noise gaussian param` also trains ours with adaptive parameter-space noise
 (which SB3 lacks); the speed ratio is always ours-gaussian against SB3, like for like.
+`--precision fp32 bf16` also trains each of ours with bf16 matmuls (`trainer --precision`),
+compared with its fp32 run over the same seeds; `--hidden` sets both implementations' widths.
 """
 
 from __future__ import annotations
@@ -35,6 +37,8 @@ from ddpg_ros.envs import make_env  # noqa: E402
 from ddpg_ros.malloc_tuning import keep_freed_memory  # noqa: E402
 from trainer.evaluation import EVAL_SEED_OFFSET, episode_returns  # noqa: E402
 from trainer.gym_loop import train_gym  # noqa: E402
+
+BF16_SUFFIX = "-bf16"
 
 
 def run_ours(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> dict:
@@ -82,9 +86,9 @@ def update_floor(env_id: str, config, updates: int) -> float:
 
 def summarise(rows: list[dict], floor: float | None) -> None:
     """The per-run table, then per implementation: mean return over seeds and steps/s."""
-    print(f"{'impl':<15}{'seed':>5}{'return':>12}{'+-':>9}{'wall_s':>10}{'steps/s':>10}")
+    print(f"{'impl':<20}{'seed':>5}{'return':>12}{'+-':>9}{'wall_s':>10}{'steps/s':>10}")
     for r in rows:
-        print(f"{r['impl']:<15}{r['seed']:>5}{r['return']:>12.1f}{r['return_std']:>9.1f}"
+        print(f"{r['impl']:<20}{r['seed']:>5}{r['return']:>12.1f}{r['return_std']:>9.1f}"
               f"{r['wall_s']:>10.1f}{r['steps_per_s']:>10.1f}")
     print()
     names = list(dict.fromkeys(r["impl"] for r in rows))
@@ -93,20 +97,25 @@ def summarise(rows: list[dict], floor: float | None) -> None:
     for name in names:
         spread = returns[name].std(ddof=1) if len(returns[name]) > 1 else float("nan")
         of_floor = f" = {speed[name] / floor:.0%} of the floor" if floor else ""
-        print(f"{name:<15} return over {len(returns[name])} seeds: {returns[name].mean():8.1f} +- {spread:6.1f} "
+        print(f"{name:<20} return over {len(returns[name])} seeds: {returns[name].mean():8.1f} +- {spread:6.1f} "
               f"(std), {speed[name]:6.1f} steps/s{of_floor}")
     if floor:
         print(f"floor (bare update loop): {floor:.1f} updates/s")
-    sb3 = returns.get("sb3", np.array([]))
     for name in names:
-        ours = returns[name]
-        if name != "sb3" and len(ours) > 1 and len(sb3) > 1:
-            # Seeds vary far more than runs of one seed: judge the difference against its standard error.
-            stderr = np.sqrt(ours.var(ddof=1) / len(ours) + sb3.var(ddof=1) / len(sb3))
-            print(f"return {name} - sb3: {ours.mean() - sb3.mean():+.1f} "
-                  f"(standard error of the difference {stderr:.1f})")
+        # A bf16 run against its fp32 twin, every run of ours against SB3.
+        for reference in {name.removesuffix(BF16_SUFFIX), "sb3"} - {name}:
+            if reference in returns:
+                print_difference(name, returns[name], reference, returns[reference])
     if "sb3" in speed and "ours-gaussian" in speed:
         print(f"steps/s ratio ours-gaussian/sb3: {speed['ours-gaussian'] / speed['sb3']:.2f}x")
+
+
+def print_difference(name: str, returns: np.ndarray, reference: str, reference_returns: np.ndarray) -> None:
+    if len(returns) > 1 and len(reference_returns) > 1:
+        # Seeds vary far more than runs of one seed: judge the difference against its standard error.
+        stderr = np.sqrt(returns.var(ddof=1) / len(returns) + reference_returns.var(ddof=1) / len(reference_returns))
+        print(f"return {name} - {reference}: {returns.mean() - reference_returns.mean():+.1f} "
+              f"(standard error of the difference {stderr:.1f})")
 
 
 def plot(rows: list[dict], floor: float | None, path: Path, title: str) -> None:
@@ -140,7 +149,7 @@ def plot(rows: list[dict], floor: float | None, path: Path, title: str) -> None:
     plt.close(fig)
 
 
-def main() -> None:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--env", default="HalfCheetah-v5")
     parser.add_argument("--steps", type=int, default=100_000)
@@ -151,13 +160,34 @@ def main() -> None:
     parser.add_argument("--threads", type=int, help="torch threads for both (default: torch's)")
     parser.add_argument("--ours-noise", nargs="*", default=["gaussian"], choices=["gaussian", "ou", "param"],
                         help="exploration noises to train ours with (each a run per seed; none: SB3 only)")
+    parser.add_argument("--precision", nargs="+", default=["fp32"], choices=["fp32", "bf16"],
+                        help="the update's arithmetic for ours (each a run per noise and seed)")
+    parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256], help="both implementations' widths")
     parser.add_argument("--sb3", action=argparse.BooleanOptionalAction, default=True,
                         help="also train SB3 (--no-sb3: ours only)")
     parser.add_argument("--json", type=Path, help="also write the figures here")
     parser.add_argument("--plot", type=Path, help="also plot returns and steps/s into this PNG")
     parser.add_argument("--from-json", type=Path, nargs="+", metavar="JSON",
                         help="train nothing: summarise (and --plot) the figures of earlier --json files")
-    args = parser.parse_args()
+    return parser
+
+
+def implementations(args: argparse.Namespace) -> list[tuple]:
+    """(name, run function, config) of each implementation to train: ours per noise and
+    precision, then SB3 (with ours' Gaussian noise settings)."""
+    network = {"hidden": tuple(args.hidden)}
+    runs = [(f"ours-{noise}" + (BF16_SUFFIX if precision == "bf16" else ""), run_ours,
+             make_config("modern", noise=noise, noise_sigma=0.1 if noise != "ou" else 0.2,
+                         learning_starts=args.learning_starts, network=network, precision=precision))
+            for noise in args.ours_noise for precision in args.precision]
+    if args.sb3:
+        runs.append(("sb3", run_sb3, make_config("modern", noise="gaussian", noise_sigma=0.1,
+                                                 learning_starts=args.learning_starts, network=network)))
+    return runs
+
+
+def main() -> None:
+    args = build_parser().parse_args()
 
     if args.from_json:
         saved = [json.loads(path.read_text()) for path in args.from_json]
@@ -166,7 +196,7 @@ def main() -> None:
         floor = float(np.mean(floors)) if floors else None
         summarise(rows, floor)
         if args.plot:
-            plot(rows, floor, args.plot, f"{args.env}: ours vs Stable-Baselines3 DDPG")
+            plot(rows, floor, args.plot, f"{args.env}: {' vs '.join(dict.fromkeys(r['impl'] for r in rows))}")
         return
 
     if args.threads:
@@ -174,13 +204,8 @@ def main() -> None:
     # The trainer's malloc tuning (ddpg_ros.malloc_tuning), for both implementations alike: this
     # compares the code of the two, not their allocators.
     keep_freed_memory()
-    config = make_config("modern", noise="gaussian", noise_sigma=0.1, learning_starts=args.learning_starts)
-    runs = [(f"ours-{noise}", run_ours, make_config("modern", noise=noise, noise_sigma=0.1 if noise != "ou" else 0.2,
-                                                     learning_starts=args.learning_starts))
-            for noise in args.ours_noise]
-    if args.sb3:
-        runs.append(("sb3", run_sb3, config))
-
+    runs = implementations(args)
+    config = make_config("modern", learning_starts=args.learning_starts, network={"hidden": tuple(args.hidden)})
     rows = []
     for seed in args.seeds:
         for name, run, run_config in runs:
@@ -199,7 +224,7 @@ def main() -> None:
         figures = {"runs": rows, **({"floor_updates_per_s": floor} if floor else {})}
         args.json.write_text(json.dumps(figures, indent=2))
     if args.plot:
-        plot(rows, floor, args.plot, f"{args.env}, {args.steps} steps: ours vs Stable-Baselines3 DDPG")
+        plot(rows, floor, args.plot, f"{args.env}, {args.steps} steps: {' vs '.join(name for name, *_ in runs)}")
 
 
 if __name__ == "__main__":

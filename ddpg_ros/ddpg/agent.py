@@ -6,11 +6,13 @@ The update step is the hot path of training. It allocates nothing it can avoid,
 reads no value back to the host, takes gradients with autograd.grad (the actor's
 without the critic's weight gradients, and no .grad to store or zero), steps each
 network with one fused Adam kernel (ddpg_ros.ddpg.optim) and moves all target parameters
-in one fused `_foreach_lerp_`.
+in one fused `_foreach_lerp_`. With config.precision "bf16" its forward passes and losses run
+under torch.autocast and the gradients are taken outside it, as torch's autocast recipe has it.
 """
 
 from __future__ import annotations
 
+import contextlib
 import copy
 
 import numpy as np
@@ -60,6 +62,7 @@ class DDPGAgent:
         self.last_critic_loss = torch.zeros((), device=device)
         self.last_actor_loss = torch.zeros((), device=device)
 
+        self._bf16 = config.precision == "bf16"
         self.rng = np.random.default_rng(seed)
         self.noise_generator = torch.Generator().manual_seed(seed + 1)
         sigma = config.param_noise_delta if config.noise == "param" else config.noise_sigma
@@ -88,12 +91,13 @@ class DDPGAgent:
         critic_loss = self._critic_step(batch)
         # TD3 moves the actor and the targets every policy_delay updates only.
         if not self.twin or self.updates % c.policy_delay == 0:
-            policy_action = self.actor(obs)
-            q = self.critic(obs, policy_action)
-            actor_loss = -q.mean()
-            if c.bc_alpha > 0:  # TD3+BC: Q's scale divided out, so alpha weighs the two terms alike
-                lam = c.bc_alpha / q.abs().mean().detach()
-                actor_loss = lam * actor_loss + torch.nn.functional.mse_loss(policy_action, batch.actions)
+            with self._precision():
+                policy_action = self.actor(obs)
+                q = self.critic(obs, policy_action).float()  # the loss in fp32 in bf16 runs too
+                actor_loss = -q.mean()
+                if c.bc_alpha > 0:  # TD3+BC: Q's scale divided out, so alpha weighs the two terms alike
+                    lam = c.bc_alpha / q.abs().mean().detach()
+                    actor_loss = lam * actor_loss + torch.nn.functional.mse_loss(policy_action, batch.actions)
             self.actor_adam.step(torch.autograd.grad(actor_loss, self.actor_adam.params))
             self.last_actor_loss = actor_loss.detach()
             with torch.no_grad():
@@ -105,9 +109,15 @@ class DDPGAgent:
         self.last_critic_loss = critic_loss.detach()
         self.updates += 1
 
+    def _precision(self) -> contextlib.AbstractContextManager:
+        """Where the update computes forward: bf16 autocast, or as it is (fp32 adds no context)."""
+        if self._bf16:
+            return torch.autocast(self.device.type, dtype=torch.bfloat16)
+        return contextlib.nullcontext()
+
     def _critic_step(self, batch: ReplaySample) -> torch.Tensor:
         c = self.config
-        with torch.no_grad():
+        with torch.no_grad(), self._precision():
             next_action = self.actor_target(batch.next_obs)
             if self.twin:  # target policy smoothing, and the smaller of the two target critics
                 # Drawn on the CPU generator, so that a seed gives the same run on every device.
@@ -119,9 +129,11 @@ class DDPGAgent:
             else:
                 next_q = self.critic_target(batch.next_obs, next_action)
             target_q = batch.rewards + c.gamma * (1.0 - batch.terminated) * next_q
-        critic_loss = torch.nn.functional.mse_loss(self.critic(batch.obs, batch.actions), target_q)
-        if self.twin:
-            critic_loss = critic_loss + torch.nn.functional.mse_loss(self.critic2(batch.obs, batch.actions), target_q)
+        with self._precision():
+            critic_loss = torch.nn.functional.mse_loss(self.critic(batch.obs, batch.actions), target_q)
+            if self.twin:
+                critic_loss = critic_loss + torch.nn.functional.mse_loss(self.critic2(batch.obs, batch.actions),
+                                                                         target_q)
         self.critic_adam.step(torch.autograd.grad(critic_loss, self.critic_adam.params))
         return critic_loss
 

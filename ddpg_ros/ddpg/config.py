@@ -14,6 +14,7 @@ from ddpg_ros.errors import ConfigError
 
 NOISE_KINDS = ("ou", "gaussian", "param", "none")
 ALGORITHMS = ("ddpg", "td3")
+PRECISIONS = ("fp32", "bf16")
 
 
 @dataclass(frozen=True)
@@ -69,6 +70,11 @@ class DDPGConfig:
     # of the state, which the observation alone does not show. Every consumer of the actor
     # composes it: envs.LastActionInObservation in-process, policy_node in the loop.
     last_action_in_observation: bool = False
+    # The update's arithmetic: "bf16" runs its forward passes under torch.autocast (the matmuls in
+    # bfloat16, the weights, gradients and Adam state in float32). Fast only where the hardware
+    # multiplies bf16 (AMX, AVX-512 BF16, a GPU); on this project's AVX2 CPU 75x slower than fp32
+    # (docs/benchmarks.md, "The learner against this CPU's matmul peak").
+    precision: str = "fp32"
 
     def replace(self, **changes) -> "DDPGConfig":
         if "network" in changes and isinstance(changes["network"], dict):
@@ -125,6 +131,8 @@ def check_config(config: DDPGConfig) -> None:
         raise ConfigError(f"unknown noise {config.noise!r}; choose one of {NOISE_KINDS}")
     if config.algo not in ALGORITHMS:
         raise ConfigError(f"unknown algorithm {config.algo!r}; choose one of {ALGORITHMS}")
+    if config.precision not in PRECISIONS:
+        raise ConfigError(f"unknown precision {config.precision!r}; choose one of {PRECISIONS}")
     not_negative = {"--bc-alpha": config.bc_alpha, "--actor-lr": config.actor_lr, "--critic-lr": config.critic_lr,
                     "--critic-weight-decay": config.critic_weight_decay, "--noise-sigma": config.noise_sigma}
     for option, value in not_negative.items():

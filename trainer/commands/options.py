@@ -11,7 +11,7 @@ from pathlib import Path
 import torch
 
 from ddpg_ros.ddpg.checkpoint import CheckpointError
-from ddpg_ros.ddpg.config import NOISE_KINDS, PRESETS, DDPGConfig, make_config
+from ddpg_ros.ddpg.config import NOISE_KINDS, PRECISIONS, PRESETS, DDPGConfig, make_config
 from ddpg_ros.ddpg.device import DEVICES
 from ddpg_ros.envs import task_change
 from ddpg_ros.errors import OptionError
@@ -40,6 +40,8 @@ def add_algorithm_options(parser: argparse.ArgumentParser) -> None:
                                                             "smoothing 0.2 clipped at 0.5, the actor every 2 updates")
     g.add_argument("--bc-alpha", type=float, help="behaviour regularisation of TD3+BC: actor loss "
                                                   "-alpha/mean|Q| Q(s, pi(s)) + (pi(s) - a)^2 (2.5 in the paper; 0 = off)")
+    g.add_argument("--precision", choices=PRECISIONS, help="the update's matmuls: fp32 (default), or bf16 under "
+                   "torch.autocast with float32 weights and optimiser state; fast only with AMX, AVX-512 BF16 or a GPU")
     g.add_argument("--threads", type=int, help="torch intra-op threads (default: torch's)")
     g.add_argument("--device", choices=DEVICES, default="auto",
                    help="where the networks, optimisers and each replay sample live (auto: cuda where torch sees "
@@ -62,6 +64,7 @@ def config_from_args(args: argparse.Namespace) -> DDPGConfig:
         critic_weight_decay=args.critic_weight_decay, gamma=args.gamma, tau=args.tau,
         batch_size=args.batch_size, buffer_size=args.buffer_size, learning_starts=args.learning_starts,
         algo=args.algo, bc_alpha=args.bc_alpha, last_action_in_observation=last_action,
+        precision=args.precision,
     )
 
 
