@@ -31,9 +31,13 @@ def test_soft_update_moves_targets_by_tau(preset):
         assert torch.allclose(new, old + 0.25 * (online - old), atol=1e-6)
 
 
-def test_critic_learns_the_bellman_fixed_point():
+# bf16 (--precision) at 32-32 units: its matmuls are slow without AMX or AVX-512 BF16 (this CPU
+# has neither); 8 bits of mantissa hold 2.0 to about 0.01.
+@pytest.mark.parametrize("precision, network", [("fp32", None), ("bf16", {"hidden": (32, 32)})])
+def test_critic_learns_the_bellman_fixed_point(precision, network):
     # Constant reward 1, never terminated, gamma 0.5: Q converges to 1 / (1 - 0.5) = 2.
-    config = make_config("modern", gamma=0.5, tau=0.05, critic_lr=1e-3, batch_size=64)
+    config = make_config("modern", gamma=0.5, tau=0.05, critic_lr=1e-3, batch_size=64, precision=precision,
+                         network=network)
     agent = DDPGAgent(3, 1, config, seed=0)
     buf = _filled_replay(agent)
     for _ in range(1500):

@@ -78,23 +78,6 @@ def test_bf16_moves_the_weights_where_fp32_does_but_not_to_the_same_bits():
     assert any(not torch.equal(fp32[name], bf16[name]) for name in initial)  # bf16 rounding did happen
 
 
-def test_a_bf16_critic_learns_the_bellman_fixed_point():
-    # Constant reward 1, never terminated, gamma 0.5: Q converges to 1 / (1 - 0.5) = 2, in bf16 too
-    # (8 bits of mantissa: 2.0 is held to about 0.01).
-    config = make_config("modern", gamma=0.5, tau=0.05, critic_lr=1e-3, batch_size=64, network=SMALL,
-                         precision="bf16")
-    agent = DDPGAgent(3, 1, config, seed=0)
-    rng = np.random.default_rng(0)
-    buf = ReplayBuffer(3, 1, 512, 64, seed=0)
-    for _ in range(512):
-        buf.add(rng.standard_normal(3), rng.uniform(-1, 1, 1), 1.0, rng.standard_normal(3), False)
-    for _ in range(1500):
-        agent.update(buf.sample())
-    obs, act, *_ = buf.sample()
-    with torch.no_grad():
-        assert agent.critic(obs, act).mean().item() == pytest.approx(2.0, abs=0.15)
-
-
 def test_an_unknown_precision_is_refused_and_an_older_config_is_fp32():
     with pytest.raises(ValueError, match="unknown precision 'fp16'"):
         make_config("modern", precision="fp16")
