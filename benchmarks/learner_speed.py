@@ -110,22 +110,18 @@ def flat_view(tensors: list[torch.Tensor]) -> torch.Tensor:
     return flat
 
 
-class FlatAdam(FusedAdam):
-    """FusedAdam over one flat tensor: the gradients of `params` are concatenated into one
-    buffer and stepped by one kernel (the optimiser state of torch's Adam is not kept up)."""
+class FlatAdam:
+    """FusedAdam over one flat tensor in the agent's place: the gradients of `params` (what the
+    agent differentiates by) are concatenated into one buffer and stepped by one kernel."""
 
     def __init__(self, adam: FusedAdam, flat: torch.Tensor):
         group = adam.optimizer.param_groups[0]
-        super().__init__([flat], group["lr"], group["weight_decay"])
-        self.params, self._flat, self._grads = adam.params, [flat], torch.empty_like(flat)
+        self.params, self._grads = adam.params, torch.empty_like(flat)
+        self._adam = FusedAdam([flat], group["lr"], group["weight_decay"])
 
     def step(self, grads) -> None:
         torch.cat([g.reshape(-1) for g in grads], out=self._grads)
-        torch._foreach_add_(self._steps, 1)
-        group = self.optimizer.param_groups[0]
-        torch._fused_adam_(self._flat, [self._grads], self._exp_avgs, self._exp_avg_sqs, [], self._steps,
-                           amsgrad=False, lr=group["lr"], beta1=group["betas"][0], beta2=group["betas"][1],
-                           weight_decay=group["weight_decay"], eps=group["eps"], maximize=False)
+        self._adam.step([self._grads])
 
 
 def flatten_agent(agent: DDPGAgent) -> None:
