@@ -24,6 +24,18 @@ class Parameters:
         self.probe = probe
         self.client = AsyncParameterClient(probe.node, node_name)
         probe.spin_until(lambda: self.client.services_are_ready(), 60, f"parameter services of {node_name}")
+        # "Ready" means our requests reach the node, not that its answers reach us yet: the server
+        # gives an answer 100 ms to find our reader, then drops it (ros2/ros2#1253, "failed to
+        # send response (timeout)"), which lost the first set of a node just started in one CI
+        # run. An empty get and set change nothing; sent until each is answered, both paths are known.
+        for call in (self.client.get_parameters, self.client.set_parameters):
+            probe.spin_until(lambda call=call: self._answered(call([]), 2.0), 60, f"{node_name}'s first answer")
+
+    def _answered(self, future, timeout: float) -> bool:
+        end = time.monotonic() + timeout
+        while not future.done() and time.monotonic() < end:
+            self.probe.executor.spin_once(timeout_sec=0.05)
+        return future.done()
 
     def _wait(self, future):
         self.probe.spin_until(future.done, 10, "a parameter service answer")

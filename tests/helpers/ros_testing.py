@@ -203,6 +203,10 @@ class Probe:
     def call(self, srv_type, name: str, timeout: float = 10.0):
         client = self.node.create_client(srv_type, name)
         self.spin_until(lambda: client.service_is_ready(), timeout, f"service {name}")
+        # Ready means the request path is matched; the server gives its answer 100 ms to find our
+        # reader, then drops it (ros2/ros2#1253, "failed to send response (timeout)"). A Trigger
+        # cannot be sent twice to find out, so discovery gets half a second to finish first.
+        self.spin_for(0.5)
         future = client.call_async(srv_type.Request())
         self.spin_until(future.done, timeout, f"answer of {name}")
         return future.result()
