@@ -172,17 +172,16 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def implementations(args: argparse.Namespace) -> list[tuple]:
+def implementations(args: argparse.Namespace, config) -> list[tuple]:
     """(name, run function, config) of each implementation to train: ours per noise and
-    precision, then SB3 (with ours' Gaussian noise settings)."""
+    precision, then SB3 with `config` (the modern preset's, Gaussian noise 0.1, as ours-gaussian)."""
     network = {"hidden": tuple(args.hidden)}
     runs = [(f"ours-{noise}" + (BF16_SUFFIX if precision == "bf16" else ""), run_ours,
              make_config("modern", noise=noise, noise_sigma=0.1 if noise != "ou" else 0.2,
                          learning_starts=args.learning_starts, network=network, precision=precision))
             for noise in args.ours_noise for precision in args.precision]
     if args.sb3:
-        runs.append(("sb3", run_sb3, make_config("modern", noise="gaussian", noise_sigma=0.1,
-                                                 learning_starts=args.learning_starts, network=network)))
+        runs.append(("sb3", run_sb3, config))
     return runs
 
 
@@ -204,8 +203,8 @@ def main() -> None:
     # The trainer's malloc tuning (ddpg_ros.malloc_tuning), for both implementations alike: this
     # compares the code of the two, not their allocators.
     keep_freed_memory()
-    runs = implementations(args)
     config = make_config("modern", learning_starts=args.learning_starts, network={"hidden": tuple(args.hidden)})
+    runs = implementations(args, config)
     rows = []
     for seed in args.seeds:
         for name, run, run_config in runs:

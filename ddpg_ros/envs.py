@@ -38,7 +38,6 @@ def make_env(env_id: str, seed: int | None = None, max_episode_steps: int | None
     return env
 
 
-
 def env_dims(env_id: str) -> tuple[int, int]:
     """The observation and action sizes of `env_id` (a gymnasium id or a task file)."""
     env = make_env(env_id)
@@ -46,6 +45,7 @@ def env_dims(env_id: str) -> tuple[int, int]:
         return env.observation_space.shape[0], env.action_space.shape[0]
     finally:
         env.close()
+
 
 def _make_gym_env(env_id: str, max_episode_steps: int | None) -> gym.Env:
     try:

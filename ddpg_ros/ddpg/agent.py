@@ -62,7 +62,6 @@ class DDPGAgent:
         self.last_critic_loss = torch.zeros((), device=device)
         self.last_actor_loss = torch.zeros((), device=device)
 
-        self._bf16 = config.precision == "bf16"
         self.rng = np.random.default_rng(seed)
         self.noise_generator = torch.Generator().manual_seed(seed + 1)
         sigma = config.param_noise_delta if config.noise == "param" else config.noise_sigma
@@ -111,7 +110,7 @@ class DDPGAgent:
 
     def _precision(self) -> contextlib.AbstractContextManager:
         """Where the update computes forward: bf16 autocast, or as it is (fp32 adds no context)."""
-        if self._bf16:
+        if self.config.precision == "bf16":
             return torch.autocast(self.device.type, dtype=torch.bfloat16)
         return contextlib.nullcontext()
 
