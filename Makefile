@@ -5,8 +5,12 @@ VENV := .venv
 STAMP := $(VENV)/.setup-done
 SETUP_INPUTS := pyproject.toml $(wildcard scripts/*.sh) $(wildcard ddpg_ros_msgs/*.* ddpg_ros_msgs/msg/*.msg)
 PYTEST_ARGS ?=
+# Three pytest-xdist workers on two cores: most of a ROS test is waiting for processes. The whole
+# suite took 17.3 min in one process and 5.3 min in three here (AMD EPYC, 2 cores); a test file
+# stays on one worker (--dist loadfile), so its module fixtures run once.
+TEST_WORKERS ?= 3
 
-.PHONY: setup test demo clean
+.PHONY: setup test test-quick demo clean
 
 # The ament layout (links to the console scripts and launch files) is redone every time: it
 # takes milliseconds, and a launch file added since the last set-up is then installed too.
@@ -18,7 +22,12 @@ $(STAMP): $(SETUP_INPUTS)
 	touch $@
 
 test: setup
-	$(VENV)/bin/python -m pytest $(PYTEST_ARGS)
+	$(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadfile $(PYTEST_ARGS)
+
+# The edit-test loop: everything but the learning runs and the tests that start node processes
+# (the markers are set in tests/conftest.py).
+test-quick: setup
+	$(VENV)/bin/python -m pytest -n $(TEST_WORKERS) --dist loadfile -m "not slow and not ros" $(PYTEST_ARGS)
 
 # The closed loop: sim_node (lockstep) -> policy_node (exploring, hot-reloading) -> recorder
 # -> trainer bags --watch -> a new actor every few hundred updates. ENV picks the env,

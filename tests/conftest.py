@@ -12,19 +12,60 @@ ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
-def run_trainer(*args: str, cwd: Path | None = None, timeout: float = 600):
-    """`trainer ...` in a real subprocess, as a user types it."""
+def run_trainer_process(*args: str, cwd: Path | None = None, timeout: float = 600):
+    """`trainer ...` in a real subprocess, as a user types it, on a ROS domain of its own (for
+    --live and --publish-actor): for a test of the entry point, of a signal, or of a run that
+    another process watches."""
     import subprocess
+
+    from helpers.ros_testing import new_domain
 
     return subprocess.run(
         [sys.executable, "-m", "trainer.cli", *args], cwd=cwd or ROOT, capture_output=True, text=True,
-        timeout=timeout, env={**os.environ, "PYTHONPATH": str(ROOT)},
+        timeout=timeout, env={**os.environ, "PYTHONPATH": str(ROOT), "ROS_DOMAIN_ID": str(new_domain())},
     )
+
+
+def run_trainer(*args: str, cwd: Path | None = None, timeout: float = 600):
+    """`trainer ...` through trainer.cli.main in this process, its output captured: what the
+    subprocess gives (exit status, stdout, stderr) without 2-4 s of imports per call (about 170
+    calls in the suite). `timeout` is the subprocess's; here pytest-timeout guards the test."""
+    import contextlib
+    import io
+    import subprocess
+
+    import torch
+
+    from helpers.ros_testing import new_domain
+    from trainer.cli import main
+
+    stdout, stderr = io.StringIO(), io.StringIO()
+    threads = torch.get_num_threads()  # --threads sets this process's
+    previous_domain = os.environ.get("ROS_DOMAIN_ID")
+    os.environ["ROS_DOMAIN_ID"] = str(new_domain())
+    try:
+        with contextlib.chdir(cwd or ROOT), contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            try:
+                code = main(list(args))
+            except SystemExit as exit_:  # argparse's exit, trainer's parser.exit(2, ...)
+                code = exit_.code if isinstance(exit_.code, int) else 1
+    finally:
+        torch.set_num_threads(threads)
+        if previous_domain is None:
+            del os.environ["ROS_DOMAIN_ID"]
+        else:
+            os.environ["ROS_DOMAIN_ID"] = previous_domain
+    return subprocess.CompletedProcess(["trainer", *args], code, stdout.getvalue(), stderr.getvalue())
 
 
 @pytest.fixture
 def trainer():
     return run_trainer
+
+
+@pytest.fixture
+def trainer_process():
+    return run_trainer_process
 
 
 @pytest.fixture
@@ -37,6 +78,45 @@ def ros(tmp_path, request):
     yield processes
     call = getattr(request.node, "report_call", None)
     processes.close(show_logs=call is not None and call.failed)
+
+
+# The tiers, decided here and nowhere else: `make test-quick` runs `-m "not slow and not ros"`,
+# `make test` and CI everything.
+# ros: the test starts node processes. A test taking the `ros` fixture does; these start them
+# otherwise (a launch, the demo, the latency tool, `trainer robustness --live`, a node's exit).
+STARTS_NODES = (
+    "tests/test_fleet_hosts.py::",
+    "tests/test_latency_tool.py::test_short_run",
+    "tests/test_latency_tool.py::test_budget_exceeded",
+    "tests/test_latency_tool.py::test_the_ros2_control_loop",
+    "tests/test_latency_tool.py::test_a_task_file_is_measured",
+    "tests/test_latency_tool.py::test_a_refused_rt_priority",
+    "tests/test_robust_training.py::test_policy_node_composes_the_last_action_as_training_did",
+    "tests/test_robustness.py::test_live_cells",
+    "tests/test_ros2_launch.py::",
+    "tests/test_ros_parameters.py::",
+    "tests/test_task_robot_logs.py::test_the_robot_log",
+    "tests/test_task_robot_logs.py::test_trainer_bags_trains_on_the_robot_log",
+    "tests/test_task_robot_logs.py::test_the_composed_rewards",
+    "tests/test_task_robot_logs.py::test_each_fall",
+    "tests/test_trainer_bags_demo.py::",
+)
+# slow: a learning run, one that trains until the actor has learned something.
+LEARNING_RUNS = (
+    "tests/test_fleet_launcher.py::test_the_fleet_learns",
+    "tests/test_robot_logs.py::test_td3_bc_learns",
+    "tests/test_trainer_bags.py::test_learns_from_a_bag",
+    "tests/test_trainer_bags_demo.py::test_demo_learns",
+    "tests/test_trainer_gym.py::test_pendulum_is_learned",
+)
+
+
+def pytest_collection_modifyitems(items):
+    for item in items:
+        if "ros" in item.fixturenames or item.nodeid.startswith(STARTS_NODES):
+            item.add_marker(pytest.mark.ros)
+        if item.nodeid.startswith(LEARNING_RUNS):
+            item.add_marker(pytest.mark.slow)
 
 
 @pytest.hookimpl(hookwrapper=True)

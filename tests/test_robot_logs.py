@@ -5,13 +5,12 @@ and the ready-made rewards against the envs' own."""
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 import yaml
 
+from conftest import run_trainer as run_trainer_in_process
 from ddpg_ros.envs import make_env
 from ddpg_ros.joints import MujocoJoints
 from ddpg_ros.ros.env_interface import interface_for_env
@@ -149,11 +148,9 @@ def test_a_reward_topic_and_bad_messages_inside_good_data(tmp_path, interface_fi
 
 
 def run_trainer(tmp_path, *args, updates: int = 60, batch_size: int = 32):
-    return subprocess.run([sys.executable, "-m", "trainer", "bags", *map(str, args), "--env", ENV,
-                           "--updates", str(updates), "--batch-size", str(batch_size),
-                           "--learning-starts", str(batch_size), "--no-progress",
-                           "--out", str(tmp_path / "out"), "--export-every", "30"],
-                          capture_output=True, text=True, timeout=300)
+    return run_trainer_in_process("bags", *map(str, args), "--env", ENV, "--updates", str(updates),
+                                  "--batch-size", str(batch_size), "--learning-starts", str(batch_size),
+                                  "--no-progress", "--out", str(tmp_path / "out"), "--export-every", "30")
 
 
 def test_td3_bc_learns_from_a_small_robot_log_beyond_its_behaviour(tmp_path, interface_file):

@@ -110,7 +110,6 @@ def test_checkpoint_with_wrong_shapes_fails_clearly(tmp_path, trainer):
     assert not out.exists()
 
 
-@pytest.mark.slow
 def test_pendulum_is_learned_in_20k_steps(tmp_path, trainer):
     out = tmp_path / "pendulum"
     result = trainer("gym", "--env", "Pendulum-v1", "--steps", "20000", "--eval-every", "5000",

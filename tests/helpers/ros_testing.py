@@ -25,13 +25,25 @@ from ddpg_ros.ros.launch_description import parameter_arguments
 ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 
-# Every test that starts nodes takes the next domain of 1..101 (Linux's safe range), the
-# start spread by pid so that two pytest runs at once rarely share one.
-_domains = itertools.count(os.getpid() % 101)
+
+
+def _domain_block() -> range:
+    """This pytest process's share of the domains 1..101 (Linux's safe range): all of them, or
+    under pytest-xdist worker k of N's 101 // N, so that two workers never share a domain."""
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    worker = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw"))
+    size = 101 // workers
+    return range(1 + worker * size, 1 + (worker + 1) * size)
+
+
+# Every test that starts nodes takes the next domain of its process's block, the start spread
+# by pid so that two pytest runs at once rarely share one.
+_block = _domain_block()
+_domains = itertools.count(os.getpid() % len(_block))
 
 
 def new_domain() -> int:
-    return 1 + next(_domains) % 101
+    return _block[next(_domains) % len(_block)]
 
 
 def ros_env(domain: int) -> dict:
