@@ -3,7 +3,8 @@ on one switch (benchmarks/netns_hosts.py), the processes' environments a real ma
 (ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET, one ROS_DOMAIN_ID; UDPv4 only, so nothing takes the
 shared-memory path past the network). The robot's policy_node takes its actor from the learner's
 `trainer bags --watch --publish-actor` and the learner's recorder records the robot's loop, all of
-it through the robot's interface. Needs root (`ip netns`); skipped with the reason where not.
+it through the robot's interface. Needs root (`ip netns`); skipped with the reason where not,
+failed under CI=true.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import pytest
 from ddpg_ros.ddpg.policy import Policy
 from helpers.recording_support import read_with_mcap
 from helpers.ros_testing import ROOT, new_domain
+from helpers.tools import tool_missing
 
 sys.path.insert(0, str(ROOT / "benchmarks"))  # the hosts and the fleet's commands: one home, the benchmark's
 from fleet_hosts import ACTOR_TOPIC, TAKEN, host_env, node_argv  # noqa: E402
@@ -35,7 +37,7 @@ def hosts(tmp_path):
     """`learner` and `robot1`, deleted at the test's end, and their processes, stopped before that."""
     why_not = namespaces_permitted()
     if why_not:
-        pytest.skip(f"network namespaces are not permitted here (needs root): {why_not}")
+        tool_missing(f"network namespaces are not permitted here (needs root): {why_not}")
     domain = new_domain()
     with Network(f"t{os.getpid()}", ["learner", "robot1"]) as net:
         processes = HostProcesses(net, lambda host: host_env(net, host, domain), tmp_path, tmp_path)

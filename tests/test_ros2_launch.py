@@ -1,11 +1,13 @@
 """The launch files under the real `ros2 launch` (ros2launch, launch, launch_ros of a full ROS 2
 Jazzy install), stopped as a user stops them: Ctrl-C in the terminal, which sends SIGINT to the
-launch and to every node of its process group. Pip installs and CI have no ros2launch: these
-tests skip there (put it in .venv with ../shared/tools/real-ros-tools.sh to run them)."""
+launch and to every node of its process group. Pip installs have no ros2launch: these tests skip
+there (../shared/tools/real-ros-tools.sh puts it in .venv). .ci/run installs it, and under CI=true
+a missing ros2launch fails them."""
 
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -13,17 +15,27 @@ import time
 from pathlib import Path
 
 import pytest
+from ddpg_ros_msgs.msg import Observation
 
-from helpers.ros_testing import BIN, ROOT, make_checkpoint, new_domain, ros_env
+from ddpg_ros.ddpg.checkpoint import load_policy
+from helpers.recording_support import read_with_mcap
+from helpers.ros_testing import BIN, ROOT, Probe, make_checkpoint, new_domain, ros_env
+from helpers.tools import tool_missing
 
-pytest.importorskip("ros2launch", reason="no ros2launch here (a full ROS 2 install has it)")
+try:
+    import ros2launch  # noqa: F401
+except ImportError:
+    tool_missing("no ros2launch here (a full ROS 2 install has it; ../shared/tools/real-ros-tools.sh puts it in .venv)",
+                 module=True)
 pytestmark = pytest.mark.timeout(180)
 
 
-def ros2_launch(tmp_path: Path, *arguments: str) -> tuple[subprocess.Popen, Path]:
-    """`ros2 launch ddpg_ros ARGUMENTS` in a session of its own (its process group is the terminal's)."""
+def ros2_launch(tmp_path: Path, *arguments: str, domain: int | None = None) -> tuple[subprocess.Popen, Path]:
+    """`ros2 launch ddpg_ros ARGUMENTS` in a session of its own (its process group is the terminal's),
+    on `domain` (default: a new one)."""
     log = tmp_path / "launch.log"
-    env = {**ros_env(new_domain()), "AMENT_PREFIX_PATH": sys.prefix, "ROS_LOG_DIR": str(tmp_path / "ros_log")}
+    domain = new_domain() if domain is None else domain
+    env = {**ros_env(domain), "AMENT_PREFIX_PATH": sys.prefix, "ROS_LOG_DIR": str(tmp_path / "ros_log")}
     with log.open("w") as out:
         proc = subprocess.Popen([str(BIN / "ros2"), "launch", "ddpg_ros", *arguments], cwd=tmp_path, env=env,
                                 stdout=out, stderr=subprocess.STDOUT, start_new_session=True,
@@ -92,3 +104,103 @@ def test_use_sim_time_without_a_clock_is_said_by_the_nodes(tmp_path):
         time.sleep(0.2)
     output = ctrl_c(proc, log)
     assert proc.returncode == 0, output[-4000:]
+
+
+def pid_of(executable: str, namespace: str) -> int:
+    """The pid of the launch's `executable` node in `namespace` (launch_ros passes -r __ns:=NS)."""
+    for entry in Path("/proc").iterdir():
+        try:
+            argv = (entry / "cmdline").read_bytes().split(b"\0")
+        except OSError:
+            continue
+        if any(a.endswith(executable.encode()) for a in argv[:2]) and f"__ns:={namespace}".encode() in argv:
+            return int(entry.name)
+    raise AssertionError(f"no {executable} in {namespace} is running")
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+
+
+@pytest.mark.timeout(300)
+def test_the_fleet_launch_stops_a_killed_robots_partner_runs_the_other_on_and_its_trainer_learns(tmp_path):
+    """robots:=2 with a params_file (robot1's episodes 50 steps, robot2's the env's 200): once
+    /robot2's sim is SIGKILLed, its policy_node is stopped and /robot1 steps on; the trainer ends
+    the launch after its updates, with its outputs and each loop's share of the data."""
+    params = tmp_path / "params.yaml"
+    params.write_text("/**:\n  ros__parameters:\n    action_timeout: 1.0\n"
+                      "/robot1/sim_node:\n  ros__parameters:\n    max_episode_steps: 50\n")
+    domain, proc = new_domain(), None
+    probe = Probe(domain)
+    try:
+        seen = {robot: probe.record(Observation, f"/{robot}/observation") for robot in ("robot1", "robot2")}
+        proc, log = ros2_launch(tmp_path, "fleet.launch.py", "robots:=2", "mode:=lockstep", f"params_file:={params}",
+                                f"bag:={tmp_path / 'bag'}", f"trainer_out:={tmp_path / 'trainer'}", "updates:=600",
+                                domain=domain)
+        probe.spin_until(lambda: any(m.episode >= 1 for _, m in seen["robot1"]) and len(seen["robot2"]) > 50, 150,
+                         f"both loops stepping:\n{log.read_text()[-3000:]}")
+        assert max(m.step for _, m in seen["robot1"]) == 50  # the params_file's, for robot1 only
+        assert max(m.step for _, m in seen["robot2"]) > 50
+        os.kill(pid_of("sim_node", "/robot2"), signal.SIGKILL)
+        partner = pid_of("policy_node", "/robot2")
+        probe.spin_until(lambda: not alive(partner), 30, f"/robot2's policy_node to stop:\n{log.read_text()[-3000:]}")
+        stepped = len(seen["robot1"])
+        probe.spin_until(lambda: len(seen["robot1"]) >= stepped + 100, 60, "/robot1 stepping on")
+        proc.wait(240)  # the trainer's end stops the launch (its status is the trainer's: 0)
+    finally:
+        probe.close()
+        if proc and proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    output = log.read_text()
+    assert "stopping /robot2, the other robots go on" in output, output[-4000:]
+    assert re.search(r"trainer: loop /robot1: [1-9]\d* transitions", output), output[-4000:]
+    assert re.search(r"trainer: loop /robot2: [1-9]\d* transitions", output), output[-4000:]
+    for name in ("actor.safetensors", "checkpoint.safetensors"):
+        assert (tmp_path / "trainer" / name).is_file(), name
+    assert load_policy(tmp_path / "trainer" / "actor.safetensors")[1].step == 600
+
+
+def test_on_simulated_time_every_nodes_stamps_come_from_clock(tmp_path):
+    """publish_clock:=true use_sim_time:=true record:=true: the observations are stamped with the
+    sim's /clock, and every node's diagnostics and the recorder's log times are simulated time
+    (Pendulum from 0, 0.05 s a step), not the wall clock's."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rosgraph_msgs.msg import Clock
+
+    actor = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
+    domain, proc = new_domain(), None
+    probe = Probe(domain)
+    try:
+        clock = probe.record(Clock, "/clock")
+        observations = probe.record(Observation, "observation")
+        diagnostics = probe.record(DiagnosticArray, "/diagnostics")
+        proc, log = ros2_launch(tmp_path, "loop.launch.py", f"checkpoint:={actor}", "mode:=lockstep",
+                                "publish_clock:=true", "use_sim_time:=true", "record:=true",
+                                f"bag:={tmp_path / 'bag'}", domain=domain)
+        nodes = ("/sim_node", "/policy_node", "/recorder")
+        probe.spin_until(lambda: len(observations) > 300 and {s.name.split(":")[0] for _, d in diagnostics
+                                                              for s in d.status} >= set(nodes), 120,
+                         f"the loop and every node's diagnostics:\n{log.read_text()[-3000:]}")
+        output = ctrl_c(proc, log)
+    finally:
+        probe.close()
+        if proc and proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, output[-4000:]
+    clocks = {stamp_ns(c.clock) for _, c in clock}
+    stamps = [stamp_ns(m.header.stamp) for _, m in observations]
+    assert set(stamps) <= clocks and stamps[0] < 1e9, stamps[:5]
+    latest = max(clocks)
+    for _, array in diagnostics:
+        assert stamp_ns(array.header.stamp) <= latest, (array.status[0].name, array.header.stamp)
+    recorded = read_with_mcap(tmp_path / "bag")
+    log_times = [t for topic in ("/observation", "/action") for t, _ in recorded[topic]]
+    assert len(log_times) > 300 and max(log_times) <= latest, (max(log_times), latest)
+
+
+def stamp_ns(stamp) -> int:
+    return stamp.sec * 1_000_000_000 + stamp.nanosec
