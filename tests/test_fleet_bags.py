@@ -240,6 +240,10 @@ def test_a_robot_started_while_the_other_is_down_is_recorded_from_its_first_mess
                                  "be absolute, it must lead with a '/'"),
     ({"namespaces": ["/robot1", "/robot2", "/robot1"]}, "namespaces must name each loop once: /robot1 given twice"),
     ({"namespaces": ["/robot1/"]}, "'/robot1/': namespace must not end with a '/'"),
+    ({"namespaces": [""]}, "namespaces must be absolute ROS namespaces ('/robot1'): '': namespace must not be empty"),
+    ({"namespaces": ["/robot1", "/robot-1"]}, "'/robot-1': namespace must not contain characters other than "
+                                              "alphanumerics, '_', or '/'"),
+    ({"namespaces": ["/1robot"]}, "'/1robot': namespace must not have a token that starts with a number"),
     ({"namespaces": ["/robot1"], "record_loop": False}, "are loops to record, and record_loop is false"),
 ])
 def test_bad_namespaces_are_one_line_and_exit_2(tmp_path, ros, params, message):

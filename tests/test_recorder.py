@@ -13,7 +13,7 @@ import pytest
 import yaml
 
 from ddpg_ros.bags import load_transitions
-from helpers.recording_support import joinable_steps, read_with_mcap, record_loop
+from helpers.recording_support import joinable_steps, read_with_mcap, record_loop, wait_for_log
 from helpers.ros_testing import make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(240)
@@ -124,6 +124,25 @@ def test_bad_parameters_exit_2_without_touching_the_output(tmp_path, monkeypatch
         assert message in node.log()
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
     assert [p.name for p in taken.iterdir()] == ["x"]
+
+
+def test_namespaces_slash_records_the_root_loop(tmp_path, ros):
+    """'/' is no bad namespace (those are test_fleet_bags' test_bad_namespaces_are_one_line_and_exit_2):
+    it names the root loop, as diagnostics.loop_namespace('/observation') does and as a root sim_node
+    waits for it in matched_loops. The recorder runs in /lab, where its own loop would be /lab/...,
+    so the bag's /observation and /action can only come from namespaces:=['/']."""
+    bag, steps = tmp_path / "bag", 30
+    sim = ros.node("sim_node", {"env_id": "Pendulum-v1", "mode": "lockstep", "max_steps": steps, "seed": 0,
+                                "action_timeout": 1.0, "wait_for_recorder": True})
+    recorder = ros.node("recorder", {"output": str(bag), "namespaces": ["/"]}, namespace="/lab")
+    wait_for_log(recorder, "/observation: publisher matched", 60)  # the sim's; the policy publishes /action
+    ros.node("policy_node", {"checkpoint": str(make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1"))})
+    assert sim.wait(120) == 0, sim.log()  # it started: it found the recorder ready for the loop '/'
+    recorder.proc.send_signal(signal.SIGINT)
+    assert recorder.wait(30) == 0, recorder.log()
+    messages = read_with_mcap(bag)
+    assert set(messages) == {"/observation", "/action"}, set(messages)
+    assert len(messages["/observation"]) == steps + 1  # the reset's observation, then one per step
 
 
 def test_extra_topics_take_the_qos_their_publishers_offer(tmp_path, ros):

@@ -1,6 +1,6 @@
 """Parameters as ROS 2 users set them: live through the parameter services (what `ros2 param`
 calls), refused with a reason, read-only where a change cannot apply, integers for doubles
-through -p and params files, and `--help`."""
+through -p and params files, `--help`, and lean_wait:=false (the executor's wait)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import time
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 
-from helpers.ros_testing import BIN, Probe, make_checkpoint, new_domain, ros_env
+from helpers.ros_testing import BIN, Probe, make_checkpoint, new_domain, read_json, ros_env
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -135,6 +135,38 @@ def test_policy_node_loads_a_new_checkpoint_live_and_keeps_the_old_one_on_failur
     (bad,) = params.set(exploration="brownian")
     assert not bad.successful and "exploration must be one of" in bad.reason
     assert policy.stop() == 0, policy.log()
+
+
+def test_lean_wait_false_serves_everything_from_the_executor_and_answers_every_step(tmp_path, ros):
+    """lean_wait:=false on both nodes: each waits in the executor's spin_once instead of a lean
+    wait set, and what the lean loop runs in its slack (parameter services, the checkpoint watch,
+    policy_node's /diagnostics) runs on the executor's services and timers. A lockstep loop with a
+    5 s action_timeout (no load reaches it), run until stopped: all of it served while it runs,
+    and no step left to the fallback."""
+    from ddpg_ros_msgs.msg import Action
+
+    checkpoint = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1", seed=0)
+    probe = ros.probe()
+    versions: set[int] = set()
+    probe.subscribe(Action, "action", lambda msg: versions.add(msg.policy_version))
+    policy = ros.node("policy_node", {"checkpoint": str(checkpoint), "lean_wait": False, "watch_period": 0.1,
+                                      "diagnostics_period": 0.2, "stats_file": str(tmp_path / "policy.json")})
+    probe.spin_until(lambda: probe.matched_publishers("action") > 0, 30, "policy_node's action publisher")
+    sim = ros.node("sim_node", {"env_id": "Pendulum-v1", "mode": "lockstep", "action_timeout": 5.0, "lean_wait": False,
+                                "diagnostics_period": 0.2, "stats_file": str(tmp_path / "sim.json")})
+    probe.spin_until(lambda: versions == {1}, 60, "the loop's first answers")
+    assert "step" in diagnostics_values(probe, "sim_node: loop")
+    assert int(diagnostics_values(probe, "policy_node: policy")["answered"]) > 0  # on its timer
+    (fallback,) = Parameters(probe, "/sim_node").set(fallback="zero")
+    assert fallback.successful, fallback.reason
+    # A new actor written over the watched file (atomically, as the trainer saves): the watch's timer reloads it.
+    make_checkpoint(tmp_path / "next.safetensors", "Pendulum-v1", seed=1).replace(checkpoint)
+    probe.spin_until(lambda: 2 in versions, 30, "an answer of the reloaded actor")
+    assert sim.stop() == 0 and policy.stop() == 0, sim.log() + policy.log()
+    stats = read_json(tmp_path / "sim.json")
+    assert stats["steps"] > 0 and stats["deadline_misses"] == 0, stats  # every step had its answer
+    assert read_json(tmp_path / "policy.json")["answered"] >= stats["steps"]
+    assert "parameter fallback: 'hold' -> 'zero'" in sim.log(), sim.log()
 
 
 @pytest.mark.parametrize("how", ["-p", "params file"])
