@@ -2,8 +2,9 @@
 as a ddpg_ros_msgs/Policy, and policy_node `-p actor_topic:=TOPIC` takes them, between real
 processes: a node started without a checkpoint starts answering with the first one, every loop
 of a fleet takes each new version, a late joiner gets the newest (transient local), bad messages
-are refused and counted while the loop keeps its actor, and a killed trainer leaves the loops
-their actors until a resumed one publishes again."""
+are refused and counted while the loop keeps its actor (or, with none yet, keeps waiting), an
+actor that does not fit the node's interface file is refused, and a trainer that ended or was
+killed leaves the loops their actors, a resumed one publishing the next."""
 
 from __future__ import annotations
 
@@ -11,22 +12,24 @@ import hashlib
 import io
 import signal
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+import yaml
 from ddpg_ros_msgs.msg import Action, Observation
 from ddpg_ros_msgs.msg import Policy as PolicyMessage
 from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist
+from std_msgs.msg import Float64MultiArray
 
 from ddpg_ros.ddpg.checkpoint import load_policy, load_policy_bytes
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.ros import loop_qos
 from ddpg_ros.ros.names import ACTOR_TOPIC  # global: one learner's actors for every loop of the fleet
 from helpers.recording_support import wait_for_log
-from helpers.ros_testing import ROOT, NodeProcess, Probe, make_checkpoint, ros_env
+from helpers.ros_testing import ROOT, NodeProcess, Probe, make_checkpoint, read_json, ros_env
 
 pytestmark = pytest.mark.timeout(400)
 
@@ -122,12 +125,65 @@ def test_bad_actor_messages_are_refused_counted_and_the_loop_keeps_its_actor(tmp
     assert "Traceback" not in policy.log()
 
 
-def test_trainer_gym_publishes_each_export_to_policy_nodes_started_without_a_checkpoint(tmp_path, ros):
-    """Unmanaged and managed (configure succeeds without a checkpoint) policy_nodes answer nothing
-    until the first actor, then answer with its version; each message is the file's bytes."""
+def test_a_node_with_an_interface_and_no_actor_refuses_bad_and_misfit_actors_and_takes_a_fitting_one(tmp_path, ros):
+    """policy_node with an interface file (3 values from /features in, a Twist out at 20 Hz) and
+    no checkpoint: a corrupt first message and an actor that does not fit the interface are each
+    refused in one ERROR line and counted, the node still waiting; a fitting actor after them
+    is taken and commands."""
+    interface = tmp_path / "interface.yaml"
+    interface.write_text(yaml.safe_dump({
+        "observation": [{"topic": "features", "type": "std_msgs/msg/Float64MultiArray", "indices": [0, 1, 2]}],
+        "action": {"topic": "cmd_vel", "type": "geometry_msgs/msg/Twist", "fields": ["angular.z"],
+                   "low": [-2.0], "high": [2.0]},
+        "rate_hz": 20}))
+    good = make_checkpoint(tmp_path / "good.safetensors", ENV, seed=3)
+    misfit = make_checkpoint(tmp_path / "car.safetensors", "MountainCarContinuous-v0").read_bytes()  # 2 in
+    node = ros.node("policy_node", {"actor_topic": ACTOR_TOPIC, "interface": str(interface),
+                                    "stats_file": str(tmp_path / "policy.json")})
+    probe = ros.probe()
+    actor_pub = probe.node.create_publisher(PolicyMessage, ACTOR_TOPIC, loop_qos.ACTOR_QOS)
+    features = probe.node.create_publisher(Float64MultiArray, "features", 10)
+    twists = probe.record(Twist, "cmd_vel")
+    wait_for_log(node, f"waiting for an actor on {ACTOR_TOPIC}", 60)
+    probe.spin_until(lambda: actor_pub.get_subscription_count() > 0, 30, "policy_node on the actor topic")
+    refusals = [(_message(good.read_bytes()[:100], 2), "truncated or corrupt safetensors"),
+                (_message(misfit, 3, env_id="MountainCarContinuous-v0"),
+                 "does not fit the interface file: the observation composed from the interface has 3 (features) "
+                 "= 3 values; the actor expects 2")]
+    for n, (msg, reason) in enumerate(refusals, start=1):
+        actor_pub.publish(msg)
+        probe.spin_until(lambda: node.log().count(REFUSED) == n, 30, f"refusal {n} ({reason})")
+    errors = [line for line in node.log().splitlines() if "[ERROR]" in line]
+    assert len(errors) == 2 and all(f"{REFUSED}, still no actor: answering nothing" in e and r in e
+                                    for e, (_, r) in zip(errors, refusals)), errors
+    assert node.proc.poll() is None and not twists
+    actor_pub.publish(_message(good.read_bytes(), 4))
+    probe.spin_until(lambda: (features.publish(Float64MultiArray(data=[0.3, -0.2, 0.1])), len(twists) >= 3)[1], 30,
+                     "commands of the fitting actor")
+    normalised = Policy.load(good).normalised_action(np.array([0.3, -0.2, 0.1], dtype=np.float32))
+    assert twists[-1][1].angular.z == pytest.approx(2.0 * float(np.clip(normalised, -1, 1)[0]), abs=1e-6)
+    assert node.stop() == 0, node.log()
+    stats = read_json(tmp_path / "policy.json")
+    assert (stats["actors_refused"], stats["actors_taken"], stats["policy_version"]) == (2, 1, 4), stats
+    assert "Traceback" not in node.log()
+
+
+def _configure_and_activate(probe: Probe, managed: NodeProcess) -> None:
+    """The managed policy_node in /managed through its lifecycle's configure and activate."""
     from lifecycle_msgs.msg import Transition
     from lifecycle_msgs.srv import ChangeState
 
+    client = probe.node.create_client(ChangeState, "/managed/policy_node/change_state")
+    probe.spin_until(client.service_is_ready, 30, "the managed node's change_state")
+    for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
+        future = client.call_async(ChangeState.Request(transition=Transition(id=transition)))
+        probe.spin_until(future.done, 10, "the transition")
+        assert future.result().success, managed.log()
+
+
+def test_trainer_gym_publishes_each_export_to_policy_nodes_started_without_a_checkpoint(tmp_path, ros):
+    """Unmanaged and managed (configure succeeds without a checkpoint) policy_nodes answer nothing
+    until the first actor, then answer with its version; each message is the file's bytes."""
     probe = ros.probe()
     published = probe.record(PolicyMessage, ACTOR_TOPIC)
     plain = ros.node("policy_node", {"actor_topic": ACTOR_TOPIC, "max_observation_age": 0.0})
@@ -135,14 +191,12 @@ def test_trainer_gym_publishes_each_export_to_policy_nodes_started_without_a_che
                        namespace="/managed")
     answers = {ns: probe.record(Action, f"{ns}/action") for ns in ("", "/managed")}
     observation_pubs = {ns: probe.publisher(Observation, f"{ns}/observation") for ns in ("", "/managed")}
-    for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
-        client = probe.node.create_client(ChangeState, "/managed/policy_node/change_state")
-        probe.spin_until(client.service_is_ready, 30, "the managed node's change_state")
-        future = client.call_async(ChangeState.Request(transition=Transition(id=transition)))
-        probe.spin_until(future.done, 10, "the transition")
-        assert future.result().success, managed.log()
+    _configure_and_activate(probe, managed)
     for node in (plain, managed):
         wait_for_log(node, f"waiting for an actor on {ACTOR_TOPIC}", 30)
+    # An answer would reach the probe: each node's action publisher (made as it configured) matched.
+    for ns in answers:
+        probe.spin_until(lambda: probe.matched_publishers(f"{ns}/action") == 1, 30, f"{ns}/action matched")
 
     def observe(seconds: float) -> None:
         for step in range(int(seconds * 20)):
@@ -154,6 +208,8 @@ def test_trainer_gym_publishes_each_export_to_policy_nodes_started_without_a_che
 
     observe(1.0)
     assert not answers[""] and not answers["/managed"], "answers before any actor came"
+    # None was asked for: a node subscribes to its observations only once an actor came (below).
+    assert [pub.get_subscription_count() for pub in observation_pubs.values()] == [0, 0]
     out = tmp_path / "run"
     trainer = _trainer(ros, tmp_path, "trainer.log", "gym", "--env", ENV, "--steps", "1500", "--eval-every", "500",
                        "--eval-episodes", "1", "--threads", "1", "--no-progress", "--out", str(out),
@@ -161,6 +217,7 @@ def test_trainer_gym_publishes_each_export_to_policy_nodes_started_without_a_che
     probe.spin_until(lambda: (observe(0.2), trainer.poll() is not None)[1], 200, "the trainer's end")
     assert trainer.returncode == 0, (tmp_path / "trainer.log").read_text()
     observe(1.0)
+    assert [pub.get_subscription_count() for pub in observation_pubs.values()] == [1, 1]  # the same publishers
     # Every export from the one the probe matched on: a subscriber matched late (CI's loaded machine
     # found the trainer after its first two exports, 150 ms apart) gets the newest at once
     # (transient local, depth 1), then each one after.
@@ -207,62 +264,80 @@ class Fleet:
         for node in self.policies.values():
             wait_for_log(node, f"waiting for an actor on {ACTOR_TOPIC}", 60)
 
-    def policy(self, namespace: str) -> NodeProcess:
+    def policy(self, namespace: str, **params) -> NodeProcess:
         return self.ros.node("policy_node", {"actor_topic": ACTOR_TOPIC, "exploration": "gaussian",
-                                             "exploration_sigma": 0.3}, namespace=namespace)
+                                             "exploration_sigma": 0.3, **params}, namespace=namespace)
 
-    def trainer(self, log_name: str, *extra: str):
+    def trainer(self, log_name: str, *extra: str, updates: int = 100_000, max_updates_per_transition: float = 0.5):
         return _trainer(self.ros, self.tmp, log_name, "bags", "--watch", str(self.bags), "--env", ENV,
-                        "--out", str(self.out), "--updates", "100000", "--export-every", "50", "--log-every", "50",
-                        "--max-updates-per-transition", "0.5", "--batch-size", "64", "--learning-starts", "64",
-                        "--poll-every", "0.3", "--threads", "1", "--no-progress", "--publish-actor", ACTOR_TOPIC,
-                        *extra)
+                        "--out", str(self.out), "--updates", str(updates), "--export-every", str(EXPORT_EVERY),
+                        "--log-every", "50", "--max-updates-per-transition", str(max_updates_per_transition),
+                        "--batch-size", "64", "--learning-starts", "64", "--poll-every", "0.3", "--threads", "1",
+                        "--no-progress", "--publish-actor", ACTOR_TOPIC, *extra)
 
     def versions(self, namespace: str, since: int = 0) -> list[int]:
         return [a.policy_version for _, a in self.actions[namespace][since:]]
 
-    def wait_for_exports_to_stop(self, quiet_s: float = 3.0, timeout: float = 60) -> int:
-        """The exported version once the trainer made none for `quiet_s` (it starves without data)."""
-        end, version, since = time.monotonic() + timeout, _file_version(self.out / "actor.safetensors"), time.monotonic()
-        while time.monotonic() - since < quiet_s:
-            assert time.monotonic() < end, "the trainer kept exporting"
-            self.probe.spin_for(0.5)
-            now = _file_version(self.out / "actor.safetensors")
-            if now != version:
-                version, since = now, time.monotonic()
-        return version
+    def wait_for_version(self, namespace: str, version: int, timeout: float = 60) -> None:
+        self.probe.spin_until(lambda: max(self.versions(namespace), default=0) >= version, timeout,
+                              f"answers of version {version} at {namespace}")
+
+    def versions_answered_next(self, namespace: str, count: int = 100) -> set[int]:
+        """The versions of `namespace`'s next `count` answers."""
+        since = len(self.actions[namespace])
+        self.probe.spin_until(lambda: len(self.actions[namespace]) >= since + count, 30, f"answers at {namespace}")
+        return set(self.versions(namespace, since))
 
 
-def test_a_fleet_takes_each_version_late_joiners_the_newest_and_outlives_a_killed_trainer(tmp_path, ros):
+EXPORT_EVERY = 50
+FIRST_UPDATES = 200  # the first trainer exports versions 1 (at its start) to 5 (at update 200), then ends
+
+
+def answers_to_the_probe(fleet: Fleet, namespace: str) -> list:
+    """A loop without a sim: the probe sends `namespace` observations until 10 are answered."""
+    answers = fleet.probe.record(Action, f"{namespace}/action")
+    observations = fleet.probe.publisher(Observation, f"{namespace}/observation")
+    step = 0
+    while len(answers) < 10:
+        assert step < 600, f"{namespace} answered {len(answers)} of {step} observations"
+        msg = Observation(observation=[1.0, 0.0, 0.0], step=step, episode=0)
+        msg.header.frame_id = ENV
+        observations.publish(msg)
+        fleet.probe.spin_for(0.05)
+        step += 1
+    return [a for _, a in answers]
+
+
+def test_a_fleet_takes_each_version_late_joiners_the_newest_and_outlives_its_trainers(tmp_path, ros):
     fleet = Fleet(ros, tmp_path)
-    first = fleet.trainer("trainer.log")
-    # Every loop answers with each new version: both reach version 4 through at least three versions.
-    for ns in fleet.actions:
-        fleet.probe.spin_until(lambda: max(fleet.versions(ns), default=0) >= 4, 150, f"version 4 at {ns}")
+    first = fleet.trainer("trainer.log", updates=FIRST_UPDATES)
+    fleet.probe.spin_until(lambda: first.poll() is not None, 200, f"the first trainer's end ({FIRST_UPDATES} updates)")
+    assert first.returncode == 0, (tmp_path / "trainer.log").read_text()
+    last = _file_version(fleet.out / "actor.safetensors")
+    assert last == 1 + FIRST_UPDATES // EXPORT_EVERY
+    # Every loop answered with each new version it took, through at least three, up to the last.
     for ns, node in fleet.policies.items():
+        fleet.wait_for_version(ns, last)
         taken = _versions_taken(node)
-        assert taken[0] == 1 and taken == sorted(taken) and len(taken) >= 3, (ns, taken)
+        assert taken[0] == 1 and taken == sorted(taken) and len(taken) >= 3 and taken[-1] == last, (ns, taken)
         assert fleet.versions(ns) == sorted(fleet.versions(ns)), ns
-    # No data (robot1's sim stopped) and the trainer makes no more exports; a policy_node started
-    # now gets the newest actor from the trainer's transient-local writer, and only that one.
-    assert fleet.sims["/robot1"].stop() == 0
-    newest = fleet.wait_for_exports_to_stop()
-    late = fleet.policy("/robot3")
-    wait_for_log(late, TAKEN, 60)
-    fleet.probe.spin_for(1.0)
-    assert _versions_taken(late) == [newest] and newest >= 4, late.log()
-    assert _file_version(fleet.out / "actor.safetensors") == newest
-    # The trainer killed: every policy_node keeps its last actor, and robot2 goes on answering with it.
-    first.send_signal(signal.SIGKILL)
-    first.wait()
-    killed_at = len(fleet.actions["/robot2"])
-    fleet.probe.spin_until(lambda: len(fleet.actions["/robot2"]) > killed_at + 100, 30, "answers after the kill")
-    assert set(fleet.versions("/robot2", killed_at)) == {newest}
-    assert all(node.proc.poll() is None for node in (*fleet.policies.values(), late))
+    # The trainer gone, every loop keeps its last actor: robot2 goes on answering with it.
+    assert fleet.versions_answered_next("/robot2") == {last}
     # A trainer resumed from the checkpoint exports (and publishes) at once, a version after the
-    # last, and every policy_node takes it.
-    fleet.trainer("resumed.log", "--resume", str(fleet.out / "checkpoint.safetensors"))
-    fleet.probe.spin_until(lambda: max(fleet.versions("/robot2")) > newest, 120, "robot2 on the resumed version")
+    # last, and every policy_node takes it. Allowed 0.001 updates a transition, it makes no update
+    # (it is at 200), so no export after: a policy_node started now gets that one, and only it.
+    resumed = fleet.trainer("resumed.log", "--resume", str(fleet.out / "checkpoint.safetensors"),
+                            max_updates_per_transition=0.001)
+    for ns in fleet.actions:
+        fleet.wait_for_version(ns, last + 1, timeout=120)
+    late = fleet.policy("/robot3", max_observation_age=0.0)
+    assert {a.policy_version for a in answers_to_the_probe(fleet, "/robot3")} == {last + 1}
+    assert _versions_taken(late) == [last + 1], late.log()
+    # The trainer killed: every policy_node keeps its actor, and robot2 goes on answering with it.
+    resumed.send_signal(signal.SIGKILL)
+    resumed.wait()
+    assert fleet.versions_answered_next("/robot2") == {last + 1}
     for node in (*fleet.policies.values(), late):
-        fleet.probe.spin_until(lambda: _versions_taken(node)[-1] > newest, 30, f"{node.name} on the resumed version")
+        assert node.proc.poll() is None and _versions_taken(node)[-1] == last + 1, node.log()
         assert REFUSED not in node.log() and "Traceback" not in node.log()
+    assert _file_version(fleet.out / "actor.safetensors") == last + 1

@@ -83,17 +83,31 @@ def _summary_device(out: Path) -> str:
     return json.loads((out / "summary.json").read_text())["device"]
 
 
-def test_trainer_gym_on_the_cpu_device_is_the_run_without_the_option(tmp_path, trainer):
+def _cuda_seen(monkeypatch) -> None:
+    """From now on torch says it sees CUDA, as on a GPU machine: there `auto` is cuda, so a run on
+    the CPU is one that obeyed --device cpu. (This CPU-only torch cannot move a learner to CUDA:
+    a run that ignored --device fails.)"""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+
+
+def test_trainer_gym_on_the_cpu_device_is_the_run_without_the_option(tmp_path, trainer, monkeypatch):
     default, cpu = tmp_path / "default", tmp_path / "cpu"
-    for out, device in ((default, []), (cpu, ["--device", "cpu"])):
-        result = trainer(*TINY_GYM, "--out", str(out), *device)
-        assert result.returncode == 0, result.stderr
-    assert (cpu / "actor.safetensors").read_bytes() == (default / "actor.safetensors").read_bytes()
+    result = trainer(*TINY_GYM, "--out", str(default))
+    assert result.returncode == 0, result.stderr
+    _cuda_seen(monkeypatch)
+    result = trainer(*TINY_GYM, "--out", str(cpu), "--device", "cpu")
+    assert result.returncode == 0, result.stderr
     assert _summary_device(cpu) == "cpu" and _summary_device(default) == ("cuda" if HAS_CUDA else "cpu")
+    if not HAS_CUDA:
+        assert (cpu / "actor.safetensors").read_bytes() == (default / "actor.safetensors").read_bytes()
+        # ... and the device resolved is the learner's: auto, now cuda, goes to the learner and fails there.
+        with pytest.raises(AssertionError, match="Torch not compiled with CUDA enabled"):
+            trainer(*TINY_GYM, "--out", str(tmp_path / "auto"))
 
 
-def test_trainer_bags_resumed_on_the_cpu_device_is_the_run_without_the_option(tmp_path, trainer):
-    """TD3 and batch noise (both drawn on CPU generators) from a bag, resumed with and without --device cpu."""
+def test_trainer_bags_resumed_on_the_cpu_device_is_the_run_without_the_option(tmp_path, trainer, monkeypatch):
+    """TD3 and batch noise (both drawn on CPU generators) from a bag, resumed with and without
+    --device cpu, that one where auto would be cuda (_cuda_seen)."""
     bag = reacher_bag(tmp_path / "bag", episodes=1, length=100)
     first = tmp_path / "first"
     assert trainer("bags", str(bag), "--updates", "20", "--out", str(first), *TINY_BAGS).returncode == 0
@@ -101,13 +115,17 @@ def test_trainer_bags_resumed_on_the_cpu_device_is_the_run_without_the_option(tm
     for name, device in (("default", []), ("cpu", ["--device", "cpu"])):
         out = tmp_path / name
         shutil.copytree(first, out)
+        if device:
+            _cuda_seen(monkeypatch)
         result = trainer("bags", str(bag), "--updates", "40", "--resume", str(out / "checkpoint.safetensors"),
                          "--out", str(out), *TINY_BAGS, *device)
         assert result.returncode == 0, result.stderr
         resumed[name] = out
     assert load_policy(resumed["cpu"] / "actor.safetensors")[1].step == 40
-    assert (resumed["cpu"] / "actor.safetensors").read_bytes() == (resumed["default"] / "actor.safetensors").read_bytes()
-    assert (resumed["cpu"] / "actor.safetensors").read_bytes() != (first / "actor.safetensors").read_bytes()
+    actors = {name: (out / "actor.safetensors").read_bytes() for name, out in resumed.items()}
+    if not HAS_CUDA:
+        assert actors["cpu"] == actors["default"]
+    assert actors["cpu"] != (first / "actor.safetensors").read_bytes()
     assert _summary_device(resumed["cpu"]) == "cpu"
 
 

@@ -11,6 +11,7 @@ from collections import Counter
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 
 from ddpg_ros.bags import BagIngestor, BagWriter, Transitions, load_transitions, loop_summaries
 from helpers.bags_support import ACT_DIM, OBS_DIM, Episode, act_value, loop_of, make_loop, obs_value, reward_value
@@ -52,6 +53,12 @@ def own_transitions(transitions: Transitions, messages: dict) -> Counter:
     return counts
 
 
+def steps_an_answer_drove(sim: dict) -> int:
+    """A sim's steps (its stats file) that its policy's answer drove, not the fallback: each one,
+    recorded whole, is a transition of the loop, however many the machine's load made miss."""
+    return sim["steps"] - sim["deadline_misses"] - sim["dropped"]
+
+
 def loop_lines(stdout: str) -> dict[str, int]:
     """`trainer bags`'s per-loop lines: namespace -> transitions."""
     return {ns: int(n) for ns, n in re.findall(r"^trainer: loop (\S+): (\d+) transitions;", stdout, re.M)}
@@ -66,14 +73,14 @@ def test_two_recorded_loops_are_joined_each_alone_and_trained_on(tmp_path, ros, 
     messages = read_with_mcap(recording.bag)
     assert "__errors__" not in messages, messages["__errors__"]
     assert set(messages) == {f"{ns}/{topic}" for ns in FLEET for topic in ("observation", "action")}
-    for loop in recording.loops:
+    joinable = {ns: len(joinable_steps(messages, ns)) for ns in FLEET}
+    for loop, steps in zip(recording.loops, (500, 400)):
         sim = loop.stats("sim")
-        assert len(messages[f"{loop.namespace}/observation"]) == sim["steps"] + sim["episodes"]
+        assert sim["steps"] == steps and len(messages[f"{loop.namespace}/observation"]) == steps + sim["episodes"]
+        assert joinable[loop.namespace] == steps_an_answer_drove(sim), sim  # every answered step, recorded
 
     transitions, stats = load_transitions([recording.bag])
-    joinable = {ns: len(joinable_steps(messages, ns)) for ns in FLEET}
     assert own_transitions(transitions, messages) == joinable
-    assert joinable["/robot1"] > joinable["/robot2"] > 300  # 500 and 400 steps, less any deadline miss
     assert {info.namespace: info.transitions for info in stats.streams.values()} == joinable
     assert stats.join.duplicate_observations == stats.join.duplicate_actions == 0
 
@@ -206,7 +213,11 @@ def test_a_robot_killed_mid_run_the_other_loop_and_the_recorder_go_on(tmp_path, 
     assert len(messages["/robot1/observation"]) == sim1["steps"] + sim1["episodes"], sim1
 
     joinable = {ns: len(joinable_steps(messages, ns)) for ns in FLEET}
-    assert joinable["/robot2"] >= 250  # 300 observations, less an open tail and any deadline miss
+    assert joinable["/robot1"] == steps_an_answer_drove(sim1), sim1
+    # /robot2 has no stats file (killed): each of its recorded observations that an answer reached
+    # is a transition, but for the last answer, which the kill may have cut from the recorder.
+    reached = sum(not m.fallback_action and m.step > 0 for _, m in messages["/robot2/observation"])
+    assert 0 < reached - 1 <= joinable["/robot2"] <= reached, (reached, joinable)
     out = tmp_path / "run"
     result = trainer("bags", str(recording.bag), "--updates", "200", "--out", str(out), *SMALL)
     assert result.returncode == 0, result.stdout + result.stderr
@@ -214,14 +225,31 @@ def test_a_robot_killed_mid_run_the_other_loop_and_the_recorder_go_on(tmp_path, 
     assert f"after 200 updates on {sum(joinable.values())} transitions" in result.stdout
 
 
+def _recorder_statuses(diagnostics: list) -> list[dict[str, str]]:
+    """The values of each /recorder status among the /diagnostics messages, in order."""
+    return [{kv.key: kv.value for kv in status.values} for _, array in diagnostics for status in array.status
+            if status.name == "/recorder: recording"]
+
+
 def test_a_robot_started_while_the_other_is_down_is_recorded_from_its_first_message(tmp_path, ros):
     """A recorder of /robot1 and /robot2 with only /robot2's sim_node (wait_for_recorder) and
     policy_node running, as when /robot2 restarts while /robot1 is down: /robot1's topics never
     match (loop_matched stays false), the recorder names /robot2 in matched_loops, and /robot2's
     sim starts on that and is recorded from (0, 0) on, every observation and the first answers."""
-    recording = start_recording(ros, tmp_path, ["/robot2"], [2], [300], recorder_params={"namespaces": FLEET})
+    probe = ros.probe()
+    diagnostics = probe.record(DiagnosticArray, "/diagnostics")
+    recording = start_recording(ros, tmp_path, ["/robot2"], [2], [300],
+                                recorder_params={"namespaces": FLEET, "diagnostics_period": 0.2})
+    # The recorder reports on /diagnostics every 0.2 s while it runs: it names /robot2 once that
+    # loop's topics all matched, and never calls the whole fleet matched.
+    probe.spin_until(lambda: any("/robot2" in v["matched_loops"].split(",") for v in _recorder_statuses(diagnostics)),
+                     60, "the recorder naming /robot2 in matched_loops")
     recorder_exit, recorder_log = stop_recording(recording)  # the sim must run its 300 steps
     assert recorder_exit == 0, recorder_log
+    probe.spin_for(0.3)  # the statuses still in flight
+    statuses = _recorder_statuses(diagnostics)
+    assert {v["loop_matched"] for v in statuses} == {"false"}, statuses
+    assert {v["matched_loops"] for v in statuses} <= {"", "/robot2"}, statuses
     assert "/robot1/observation: publisher matched" not in recorder_log
     robot2 = recording.loops[0]
     assert "ready: /recorder" in robot2.sim.log(), robot2.sim.log()

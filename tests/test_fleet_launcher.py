@@ -79,20 +79,34 @@ def test_the_fleet_learns_from_both_loops_into_one_bag_and_ctrl_c_stops_it(ros, 
     assert (tmp_path / "fleet" / "trainer" / "actor.safetensors").is_file()
 
 
+def wait_for_recorded(bag, what: str, found, timeout: float = 200) -> None:
+    """Until `found(messages)` holds for the bag as the recorder writes it (it flushes every 0.5 s)."""
+    end = time.monotonic() + timeout
+    while not found(read_with_mcap(bag)):
+        assert time.monotonic() < end, f"{bag} recorded no {what} in {timeout} s"
+        time.sleep(0.3)
+
+
 def test_a_killed_robot_stops_alone_while_the_other_and_the_learner_go_on(ros, tmp_path):
     proc, read_log = start_fleet(ros, tmp_path)
     pids = started(read_log)
-    for robot in ROBOTS:
-        wait_for_version(read_log, robot, 1, timeout=120)
+    bag = tmp_path / "fleet" / "bag"
+    wait_for_recorded(bag, "answers of both robots", lambda m: all(m.get(f"{robot}/action") for robot in ROBOTS))
+    newest_at_kill = max(versions_taken(read_log(), "/robot1"))
+    killed_at = time.time_ns()  # the recorder's clock: a bag's log times are its receive times
     os.kill(pids["/robot2/sim_node"], signal.SIGKILL)
     wait_for(read_log, "stopping /robot2, the other robots go on", timeout=30)
     end = time.monotonic() + 30
     while alive(pids["/robot2/policy_node"]):
         assert time.monotonic() < end, read_log()
         time.sleep(0.2)
-    wait_for_version(read_log, "/robot1", 3, timeout=200)  # the learner goes on, robot1 takes its actors
+    # robot1 goes on stepping, and the learner goes on: robot1 answers with an actor it exported
+    # after the kill, as the bag shows.
+    wait_for_recorded(bag, f"/robot1 answer of a version after {newest_at_kill} since the kill", lambda m: any(
+        t > killed_at and a.policy_version > newest_at_kill for t, a in m.get("/robot1/action", [])))
     assert all(alive(pids[label]) for label in ("/robot1/sim_node", "/robot1/policy_node", "/recorder", "trainer"))
     proc.send_signal(signal.SIGINT)
     assert proc.wait(60) == 128 + signal.SIGKILL, read_log()  # the launch says a node died
     assert not any(alive(pid) for pid in pids.values())
-    assert "[robot1.sim_node]: stopped after" in read_log()
+    stepped = [m for t, m in read_with_mcap(bag)["/robot1/observation"] if t > killed_at and not m.fallback_action]
+    assert stepped, "robot1 made no step on an answer after the kill"

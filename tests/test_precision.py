@@ -3,6 +3,7 @@ gradients and Adam state; fp32 (the default) is the update as it always was."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 
 import numpy as np
@@ -15,7 +16,8 @@ from ddpg_ros.ddpg.checkpoint import load_training
 from ddpg_ros.ddpg.config import DDPGConfig, make_config
 from ddpg_ros.ddpg.replay import ReplayBuffer, ReplaySample
 
-from test_device import TINY_GYM
+from helpers.bags_support import reacher_bag
+from test_device import TINY_BAGS, TINY_GYM
 
 SMALL = {"hidden": (32, 32)}  # bf16 matmuls are slow without AMX or AVX-512 BF16 (this CPU has neither)
 
@@ -85,15 +87,80 @@ def test_an_unknown_precision_is_refused_and_an_older_config_is_fp32():
     assert DDPGConfig.from_dict(saved_before_the_option).precision == "fp32"
 
 
-def test_trainer_gym_precision_bf16_is_recorded_and_kept_on_resume(tmp_path, trainer):
+@contextlib.contextmanager
+def linear_output_dtypes():
+    """The dtypes every nn.Linear of this process computed in while inside (a global forward hook):
+    what a whole in-process trainer run, its updates and its acting, multiplied in."""
+    seen: set[torch.dtype] = set()
+
+    def hook(module, _inputs, output):
+        if isinstance(module, nn.Linear):
+            seen.add(output.dtype)
+
+    handle = torch.nn.modules.module.register_module_forward_hook(hook)
+    try:
+        yield seen
+    finally:
+        handle.remove()
+
+
+def _summary_precision(out) -> str:
+    return json.loads((out / "summary.json").read_text())["config"]["precision"]
+
+
+def _one_error_line(result) -> str:
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stdout + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("trainer: error: "), result.stderr
+    return lines[0]
+
+
+def test_trainer_gym_precision_bf16_is_used_recorded_and_kept_on_resume(tmp_path, trainer):
     out = tmp_path / "run"
-    first = trainer(*TINY_GYM, "--out", str(out), "--precision", "bf16")
+    with linear_output_dtypes() as dtypes:
+        first = trainer(*TINY_GYM, "--out", str(out), "--precision", "bf16")
     assert first.returncode == 0, first.stderr
-    assert json.loads((out / "summary.json").read_text())["config"]["precision"] == "bf16"
-    resumed = trainer(*[a if a != "300" else "400" for a in TINY_GYM], "--out", str(out),
-                      "--resume", str(out / "checkpoint.safetensors"))
+    # The updates multiplied in bf16 (the acting in float32): not only the config says so.
+    assert dtypes == {torch.bfloat16, torch.float32}, dtypes
+    assert _summary_precision(out) == "bf16"
+    longer = [a if a != "300" else "400" for a in TINY_GYM]
+    with linear_output_dtypes() as dtypes:
+        resumed = trainer(*longer, "--out", str(out), "--resume", str(out / "checkpoint.safetensors"))
     assert resumed.returncode == 0, resumed.stderr
+    assert torch.bfloat16 in dtypes  # the resumed updates too
     agent, meta, progress = load_training(out / "checkpoint.safetensors", torch.device("cpu"))
     assert meta.config.precision == agent.config.precision == "bf16" and progress["step"] == 400
+    # A --precision the checkpoint did not train in is refused, not dropped, before anything is written.
+    checkpoint = (out / "checkpoint.safetensors").read_bytes()
+    conflicting = trainer(*[a if a != "300" else "500" for a in TINY_GYM], "--out", str(out),
+                          "--resume", str(out / "checkpoint.safetensors"), "--precision", "fp32")
+    assert _one_error_line(conflicting) == (f"trainer: error: {out / 'checkpoint.safetensors'} trained with "
+                                            "--precision bf16; --resume goes on with it, so leave out --precision fp32")
+    assert (out / "checkpoint.safetensors").read_bytes() == checkpoint
     refused = trainer(*TINY_GYM, "--out", str(tmp_path / "other"), "--precision", "fp16")
     assert refused.returncode == 2 and "invalid choice: 'fp16'" in refused.stderr
+
+
+def test_trainer_bags_precision_bf16_is_used_recorded_and_kept_on_resume(tmp_path, trainer):
+    bag = reacher_bag(tmp_path / "bag", episodes=1, length=100)
+    runs = {precision: tmp_path / precision for precision in ("fp32", "bf16")}
+    seen = {}
+    for precision, out in runs.items():
+        with linear_output_dtypes() as seen[precision]:
+            result = trainer("bags", str(bag), "--updates", "20", "--out", str(out), *TINY_BAGS,
+                             *(["--precision", "bf16"] if precision == "bf16" else []))
+        assert result.returncode == 0, result.stdout + result.stderr
+        assert _summary_precision(out) == precision
+    assert torch.bfloat16 in seen["bf16"] and seen["fp32"] == {torch.float32}, seen
+    checkpoint = runs["bf16"] / "checkpoint.safetensors"
+    conflicting = trainer("bags", str(bag), "--updates", "40", "--out", str(runs["bf16"]), *TINY_BAGS,
+                          "--resume", str(checkpoint), "--precision", "fp32")
+    assert "trained with --precision bf16; --resume goes on with it" in _one_error_line(conflicting)
+    # The checkpoint's own precision, given again, is no conflict: the run goes on in bf16.
+    with linear_output_dtypes() as dtypes:
+        agreeing = trainer("bags", str(bag), "--updates", "40", "--out", str(runs["bf16"]), *TINY_BAGS,
+                           "--resume", str(checkpoint), "--precision", "bf16")
+    assert agreeing.returncode == 0, agreeing.stdout + agreeing.stderr
+    assert torch.bfloat16 in dtypes
+    agent, meta, progress = load_training(checkpoint, torch.device("cpu"))
+    assert meta.config.precision == agent.config.precision == "bf16" and progress["update"] == 40

@@ -55,13 +55,20 @@ def wait_for_first_line(proc: subprocess.Popen, log, timeout: float = 60.0) -> N
         time.sleep(0.01)
 
 
-def assert_quiet_stop(proc: subprocess.Popen, log, what: str) -> None:
+def assert_quiet_stop(proc: subprocess.Popen, log, what: str, while_starting: bool | None) -> None:
+    """Exit 0, no traceback, and `while_starting`: True for a signal during the imports (node_start's
+    one line, nothing else), False for one after the node's first line (node_main's StopSignal took
+    the signals before it: never that line), None where either may be."""
     code = proc.wait(60)
     text = log.read_text()
     assert code == 0, f"{what}: exit {code}\n{text}"
     assert "Traceback" not in text and "KeyboardInterrupt" not in text, f"{what}:\n{text}"
-    if STOPPED_WHILE_STARTING in text:  # stopped before the node was up: that line only
-        assert len(text.splitlines()) == 1, f"{what}:\n{text}"
+    if while_starting is None:
+        while_starting = STOPPED_WHILE_STARTING in text
+    if while_starting:  # stopped before the node was up: that line only
+        assert len(text.splitlines()) == 1 and STOPPED_WHILE_STARTING in text, f"{what}:\n{text}"
+    else:
+        assert STOPPED_WHILE_STARTING not in text, f"{what}:\n{text}"
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
@@ -73,7 +80,11 @@ def test_a_signal_during_start_up_is_a_quiet_exit_0(tmp_path, ros, node_args, si
             time.sleep(delay)
             proc.send_signal(sig)
         for node, (proc, log) in runs.items():
-            assert_quiet_stop(proc, log, f"{node}, {sig.name} after {delay} s")
+            # Right as its imports began, every node has most of them ahead (0.1 s of CPU time for
+            # the recorder to 1 s for policy_node) before StopSignal: the line must be there. The
+            # later signals may land before or after StopSignal.
+            during_imports = True if delay == 0 else None
+            assert_quiet_stop(proc, log, f"{node}, {sig.name} after {delay} s", while_starting=during_imports)
 
 
 def test_a_signal_once_the_node_logged_its_start_is_a_quiet_exit_0(tmp_path, ros, node_args):
@@ -81,7 +92,7 @@ def test_a_signal_once_the_node_logged_its_start_is_a_quiet_exit_0(tmp_path, ros
         proc, log = start(ros, tmp_path, node, args, "logged")
         wait_for_first_line(proc, log)
         proc.send_signal(signal.SIGINT)
-        assert_quiet_stop(proc, log, f"{node}, SIGINT after its first line")
+        assert_quiet_stop(proc, log, f"{node}, SIGINT after its first line", while_starting=False)
 
 
 def test_signals_repeated_until_the_node_is_gone_are_a_quiet_exit_0(tmp_path, ros, node_args):
@@ -96,7 +107,7 @@ def test_signals_repeated_until_the_node_is_gone_are_a_quiet_exit_0(tmp_path, ro
         while proc.poll() is None:
             proc.send_signal(signal.SIGINT)
             time.sleep(0.003)
-        assert_quiet_stop(proc, log, f"{node}, SIGINT until it stopped")
+        assert_quiet_stop(proc, log, f"{node}, SIGINT until it stopped", while_starting=False)
 
 
 def test_launcher_stopping_a_starting_policy_node_shows_no_traceback(tmp_path, ros, node_args):

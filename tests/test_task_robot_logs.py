@@ -36,9 +36,11 @@ REWARD = "examples/cart_pole/reward.py:balance"
 COMMANDS = "forward_command_controller/commands"
 ROBOT_TOPICS = ["joint_states", "sensors/pole_gyro", COMMANDS]
 STEPS = 400  # an exploring actor of 300 steps drops the pole within 10 to 25 steps: about 27 episodes
-# A lockstep loop's commands come as fast as the sim steps (1.8 ms apart here), so the default gap
-# (five of those periods) would end an episode at any hiccup of the machine; here only resets do.
-EPISODE_GAP_S = 1.0
+# No episode ends on a pause in the commands: a lockstep loop's commands come as fast as the sim
+# steps (1.8 ms apart here), so any gap (the default is five of those periods) would end one at a
+# hiccup of the machine, and the sim's resets make no pause. The robot log marks no reset (the
+# xfail test below): the episodes are the sim's, from its Observation messages.
+EPISODE_GAP_S = float("inf")
 
 
 @dataclass
@@ -163,9 +165,13 @@ def test_the_composed_rewards_are_the_sims_transition_by_transition(logged, comp
     sim_rewards = [observations[j].reward for (_, j), one_step in zip(pairs, within) if one_step]
     np.testing.assert_allclose(composed.rewards[within], sim_rewards, rtol=0, atol=2e-7)
     assert not composed.terminated[within].any()  # the sim ended none of these steps
-    # The others each join the last state acted on to the next episode's first (the next test).
-    for i, j in (pair for pair, one_step in zip(pairs, within) if not one_step):
-        assert ends_episode(observations[i + 1]) and j == i + 2 and observations[j].step == 0
+    # The others are one a reset, each joining the last state acted on to the next episode's first
+    # (the next test): the reset after observation i + 1, an episode end, by the sim's messages.
+    resets = [(i, i + 2) for i in range(len(observations) - 2) if ends_episode(observations[i + 1])]
+    assert len(resets) == observations[-1].episode  # every episode but the last ended
+    assert [pair for pair, one_step in zip(pairs, within) if not one_step] == resets
+    assert all(observations[j].step == 0 and observations[j].episode == observations[i].episode + 1
+               for i, j in resets)
 
 
 @pytest.mark.xfail(strict=True, reason="sim_node's ros2_control face publishes a terminal state on Observation only "

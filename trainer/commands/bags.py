@@ -18,8 +18,8 @@ from ddpg_ros.envs import make_env, same_env
 from ddpg_ros.errors import OptionError
 from ddpg_ros.ros.interface_file import check_against_actor, load_interface
 from trainer.commands.options import (
-    actor_publisher, add_algorithm_options, add_run_options, check_out_dir, config_from_args, resumed_perturbation,
-    use_threads,
+    actor_publisher, add_algorithm_options, add_run_options, check_out_dir, check_resumed_precision, config_from_args,
+    resumed_perturbation, use_threads,
 )
 
 
@@ -130,6 +130,7 @@ def _start(args: argparse.Namespace, device):
     if not args.resume:
         return None, config_from_args(args), None, {}, asked
     agent, meta, progress = load_training(args.resume, device)
+    check_resumed_precision(args, meta.config)
     if meta.config.last_action_in_observation:
         raise CheckpointError(f"{args.resume} takes the last action in its observation; trainer bags does not "
                               f"compose that from bags (train it with trainer gym)")

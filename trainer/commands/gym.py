@@ -14,8 +14,8 @@ from ddpg_ros.ddpg.device import resolve_device
 from ddpg_ros.envs import make_env, same_env
 from ddpg_ros.errors import OptionError
 from trainer.commands.options import (
-    actor_publisher, add_algorithm_options, add_run_options, check_out_dir, config_from_args, resumed_perturbation,
-    use_threads,
+    actor_publisher, add_algorithm_options, add_run_options, check_out_dir, check_resumed_precision, config_from_args,
+    resumed_perturbation, use_threads,
 )
 
 
@@ -70,6 +70,7 @@ def _start(args: argparse.Namespace, device):
     if not args.resume:
         return None, config_from_args(args), 0, asked
     agent, meta, progress = load_training(args.resume, device)
+    check_resumed_precision(args, meta.config)
     if not same_env(meta.env_id, args.env):
         raise CheckpointError(f"{args.resume} was trained on {meta.env_id}, not --env {args.env}")
     start_step = int(progress.get("step", 0))

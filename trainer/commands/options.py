@@ -126,6 +126,14 @@ def resumed_perturbation(args: argparse.Namespace, progress: dict, asked):
     return saved
 
 
+def check_resumed_precision(args: argparse.Namespace, config: DDPGConfig) -> None:
+    """A resumed run goes on in the precision its checkpoint trained in: a --precision that says
+    otherwise is an error, not an option silently dropped."""
+    if args.precision is not None and args.precision != config.precision:
+        raise OptionError(f"{args.resume} trained with --precision {config.precision}; --resume goes on with it, "
+                          f"so leave out --precision {args.precision}")
+
+
 def check_actor_fits(path: Path, meta, env) -> None:
     """CheckpointError when the actor in `path` (its `meta`) has other sizes than `env`; a warning
     when `env` is a task that changed since the actor was trained on it."""
