@@ -80,10 +80,10 @@ def test_a_signal_during_start_up_is_a_quiet_exit_0(tmp_path, ros, node_args, si
             time.sleep(delay)
             proc.send_signal(sig)
         for node, (proc, log) in runs.items():
-            # Right as its imports began, every node has most of them ahead (0.1 s of CPU time for
-            # the recorder to 1 s for policy_node) before StopSignal: the line must be there. The
-            # later signals may land before or after StopSignal.
-            during_imports = True if delay == 0 else None
+            # Right as its imports began, policy_node has 1 s of CPU time of them (torch) ahead
+            # before StopSignal: the line must be there. The recorder's 0.1 s is too short to be sure
+            # of beside two CPU hogs, and later signals may land before or after StopSignal.
+            during_imports = True if delay == 0 and node == "policy_node" else None
             assert_quiet_stop(proc, log, f"{node}, {sig.name} after {delay} s", while_starting=during_imports)
 
 
