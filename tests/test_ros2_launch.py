@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from ddpg_ros_msgs.msg import Observation
 
@@ -167,7 +168,7 @@ def test_the_fleet_launch_stops_a_killed_robots_partner_runs_the_other_on_and_it
 def test_on_simulated_time_every_nodes_stamps_come_from_clock(tmp_path):
     """publish_clock:=true use_sim_time:=true record:=true: the observations are stamped with the
     sim's /clock, and every node's diagnostics and the recorder's log times are simulated time
-    (Pendulum from 0, 0.05 s a step), not the wall clock's."""
+    (0.05 s a Pendulum step from 0), not the wall clock's."""
     from diagnostic_msgs.msg import DiagnosticArray
     from rosgraph_msgs.msg import Clock
 
@@ -193,8 +194,13 @@ def test_on_simulated_time_every_nodes_stamps_come_from_clock(tmp_path):
     assert proc.returncode == 0, output[-4000:]
     clocks = {stamp_ns(c.clock) for _, c in clock}
     stamps = [stamp_ns(m.header.stamp) for _, m in observations]
-    assert set(stamps) <= clocks and stamps[0] < 1e9, stamps[:5]
-    latest = max(clocks)
+    # Each step advances simulated time by Pendulum's dt, 0.05 s; a reset does not. (The probe may
+    # find the sim a few thousand lockstep steps after it started.)
+    assert set(stamps) <= clocks and set(np.diff(stamps)) <= {0, 50_000_000}, stamps[:5]
+    # The sim's time when it stopped: no stamp is later. The probe's last /clock is no bound: it may
+    # still have held newer ones unread.
+    latest = int(re.search(r"\[sim_node-\d+\] .*stopped after (\d+) steps", output)[1]) * 50_000_000
+    assert max(stamps) <= latest
     for _, array in diagnostics:
         assert stamp_ns(array.header.stamp) <= latest, (array.status[0].name, array.header.stamp)
     recorded = read_with_mcap(tmp_path / "bag")
