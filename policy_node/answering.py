@@ -20,7 +20,7 @@ import time
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
 import numpy as np
 
@@ -28,17 +28,15 @@ from ddpg_ros.ddpg.checkpoint import CheckpointError
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.envs import ActionScaler, same_env
 from ddpg_ros.errors import ConfigError
+from ddpg_ros.ros.interface_file import Interface
 from ddpg_ros.ros.reason_log import ReasonLog
 from ddpg_ros.ros.stamps import stamp_ns
 from ddpg_ros.ros.standard_messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
 from ddpg_ros.ros.stats import Samples
 from policy_node.actor_messages import ActorMessages
 from policy_node.exploration import Exploration
+from policy_node.parameters import PolicyParameters
 from policy_node.reloader import Reloader
-
-if TYPE_CHECKING:  # built by ddpg_ros.ros.parameters, which imports rclpy
-    from ddpg_ros.ros.interface_file import Interface
-    from policy_node.parameters import PolicyParameters
 
 NO_ACTOR = "no_actor"  # actor_topic set and no actor came yet: not answered, counted, not a fault
 

@@ -51,7 +51,7 @@ from ddpg_ros.ros.lean import GcControl, LeanWait
 from ddpg_ros.ros.node_main import run_node
 from ddpg_ros.ros.parameters import NodeParameters
 from policy_node.answering import Answering
-from policy_node.parameters import PARAMETERS, PolicyParameters
+from policy_node.parameters import PolicyParameters
 from policy_node.standard_topics import StandardTopics
 
 
@@ -61,7 +61,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
     configures (load the checkpoint and interface) and activates (answer, command); unmanaged:
     no lifecycle services, configured and activated at start."""
 
-    PARAMETERS = PARAMETERS
+    PARAMETERS_CLASS = PolicyParameters  # what --help lists (node_main.print_usage)
 
     def __init__(self):
         Node.__init__(self, "policy_node")

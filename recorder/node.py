@@ -70,7 +70,7 @@ from ddpg_ros.ros import diagnostics, loop_qos, names
 from ddpg_ros.ros.message_types import import_message
 from ddpg_ros.ros.node_main import run_node
 from ddpg_ros.ros.parameters import NodeParameters
-from recorder.parameters import PARAMETERS, RecorderParameters
+from recorder.parameters import RecorderParameters
 from recorder.subscriptions import subscription_qos
 
 LOOP_TOPICS = {names.OBSERVATION: OBSERVATION_TYPE, names.ACTION: ACTION_TYPE}
@@ -90,7 +90,7 @@ def default_bag_name() -> str:
 
 
 class Recorder(Node):
-    PARAMETERS = PARAMETERS
+    PARAMETERS_CLASS = RecorderParameters  # what --help lists (node_main.print_usage)
 
     def __init__(self):
         super().__init__("recorder")

@@ -23,6 +23,7 @@ import numpy as np
 from ddpg_ros.errors import ConfigError
 from sim_node.action_gate import ActionGate
 from sim_node.answers import Answers
+from sim_node.parameters import SimParameters
 from sim_node.policy_watch import PolicyWatch
 from sim_node.schedule import LockstepSchedule, RealtimeSchedule, loop_timing
 from sim_node.sim_env import env_dt, perturbation_of
@@ -58,8 +59,9 @@ class LoopOutput(Protocol):
 
 
 class SimLoop:
-    def __init__(self, env, params, output: LoopOutput, log, clock: Callable[[], float] = time.monotonic):
-        """`env`: a PerturbedEnv (sim_env.make_sim_env); `params`: SimParameters; `log`: a logger
+    def __init__(self, env, params: SimParameters, output: LoopOutput, log,
+                 clock: Callable[[], float] = time.monotonic):
+        """`env`: a PerturbedEnv (sim_env.make_sim_env); `log`: a logger
         (.warning, .error); `clock`: monotonic seconds."""
         self.env = env
         self.params = params
@@ -83,7 +85,7 @@ class SimLoop:
         self.last_action = self.gate.zero()
         self.reset_requested = False   # ~/reset: the next tick starts a new episode
 
-    def set_params(self, new) -> str | None:
+    def set_params(self, new: SimParameters) -> str | None:
         """A live change the parameter checks passed: applied from the next tick, or the reason it is not."""
         try:
             timing = loop_timing(new, self.dt)

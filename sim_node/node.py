@@ -52,7 +52,7 @@ from ddpg_ros.ros.parameters import NodeParameters
 from ddpg_ros.ros.stamps import stamp_ns
 from sim_node import peers
 from sim_node.loop import SimLoop
-from sim_node.parameters import PARAMETERS, SimParameters
+from sim_node.parameters import SimParameters
 from sim_node.publishers import LoopPublishers, SensorPublishers
 from sim_node.sim_env import make_sim_env
 
@@ -62,7 +62,7 @@ def _names(nodes: set[str]) -> str:
 
 
 class SimNode(Node):
-    PARAMETERS = PARAMETERS
+    PARAMETERS_CLASS = SimParameters  # what --help lists (node_main.print_usage)
 
     def __init__(self):
         super().__init__("sim_node")

@@ -1,10 +1,14 @@
-"""sim_node's parameters: one list, declared and checked by ddpg_ros.ros.parameters.
+"""sim_node's parameters: one dataclass, declared and checked by ddpg_ros.ros.parameters.
 
 Live ones (`ros2 param set /sim_node rate_hz 50.0`) apply from the next tick; the rest
 shape the node at start-up (the env, the mode, what it publishes) and are read-only.
 """
 
-from ddpg_ros.ros.parameters import ParameterSpec, at_least, one_of, parameters_class, positive
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ddpg_ros.parameter_spec import NodeParameterSet, at_least, one_of, parameter, positive
 
 
 def _probability(v) -> str | None:
@@ -14,53 +18,58 @@ def _probability(v) -> str | None:
 def _all_at_least_zero(values) -> str | None:
     return None if all(v >= 0 for v in values) else f"must all be >= 0, got {list(values)}"
 
+
 MODES = ("realtime", "lockstep")
 FALLBACKS = ("hold", "zero")
 
-PARAMETERS = (
-    ParameterSpec("env_id", "Pendulum-v1", "gymnasium id of an env with a Box action space, or the path of a task "
-                  "file (.yaml: docs/tasks.md)"),
-    ParameterSpec("seed", 0, "seed of the first reset and of the action space"),
-    ParameterSpec("seed_every_episode", False, "reset episode k with seed + k, as trainer eval and trainer "
-                  "robustness do (false: only the first reset is seeded)"),
-    ParameterSpec("mode", "realtime", "realtime (fixed rate) | lockstep (step on each answer)", check=one_of(*MODES)),
-    ParameterSpec("rate_hz", 0.0, "loop rate in realtime mode; 0 = 1/env.dt", live=True, check=at_least(0.0)),
-    ParameterSpec("action_timeout", 0.1, "lockstep: seconds to wait for an answer before the fallback",
-                  live=True, check=positive),
-    ParameterSpec("fallback", "hold", "action when none valid arrived: hold (last applied) | zero",
-                  live=True, check=one_of(*FALLBACKS)),
-    ParameterSpec("max_episode_steps", 0, "time limit of an episode; 0 = the env's own", check=at_least(0)),
-    ParameterSpec("interface", "ddpg_ros", "ddpg_ros: Observation out, Action in; ros2_control: also joint_states "
-                  "at each step, and the actions from forward_command_controller/commands (Float64MultiArray)",
-                  check=one_of("ddpg_ros", "ros2_control")),
-    ParameterSpec("publish_joint_states", True, "publish joint_states (MuJoCo envs)"),
-    ParameterSpec("publish_clock", False, "publish simulated time on /clock and stamp with it"),
-    ParameterSpec("max_steps", 0, "stop after this many physics steps; 0 = run until stopped", check=at_least(0)),
-    ParameterSpec("max_episodes", 0, "stop once this many episodes have ended; 0 = run until stopped",
-                  check=at_least(0)),
-    # Perturbations of a real loop (trainer robustness --live; ddpg_ros.perturbation says what each does).
-    ParameterSpec("obs_noise", 0.0, "Gaussian noise on each published observation: obs_noise x obs_noise_scale "
-                  "(per dimension) std", live=True, check=at_least(0.0)),
-    ParameterSpec("obs_noise_scale", [1.0], "obs_noise's unit: one value for every dimension, or one per "
-                  "dimension (e.g. each dimension's std)", check=_all_at_least_zero),
-    ParameterSpec("inject_delay_ms", 0.0, "the previous action holds for the first inject_delay_ms of each step "
-                  "(in the physics substeps; beyond the env's dt, whole steps)", live=True, check=at_least(0.0)),
-    ParameterSpec("drop_rate", 0.0, "probability that a valid answer is dropped and the fallback applies "
-                  "(counted as dropped, flagged fallback_action)", live=True, check=_probability),
-    ParameterSpec("wait_for_policy", True,
-                  "start only once one node both subscribes to observation and publishes action"),
-    ParameterSpec("wait_for_recorder", False,
-                  "with wait_for_policy: also wait for another node that subscribes to both observation and "
-                  "action (a recorder), so that it records from the first message"),
-    ParameterSpec("min_subscribers", 1, "with wait_for_policy: observation subscribers to wait for",
-                  check=at_least(0)),
-    ParameterSpec("diagnostics_period", 1.0, "seconds between /diagnostics messages", live=True, check=positive),
-    ParameterSpec("stats_file", "", "write the final statistics as JSON here at exit"),
-    ParameterSpec("latency_file", "", "write every round-trip latency (seconds, .npy) here at exit"),
-    ParameterSpec("stats_window", 20000, "latency samples kept for percentiles (the most recent)", check=at_least(1)),
-    ParameterSpec("lean_wait", True, "wait for actions on a lean wait set (false: executor spin_once)"),
-    ParameterSpec("gc_in_slack", True, "garbage-collect only in slack time"),
-    ParameterSpec("housekeeping_period", 0.1, "seconds between executor spins in slack time", check=positive),
-)
 
-SimParameters = parameters_class("SimParameters", PARAMETERS)
+@dataclass(frozen=True)
+class SimParameters(NodeParameterSet):
+    env_id: str = parameter("Pendulum-v1", "gymnasium id of an env with a Box action space, or the path of a "
+                            "task file (.yaml: docs/tasks.md)")
+    seed: int = parameter(0, "seed of the first reset and of the action space")
+    seed_every_episode: bool = parameter(False, "reset episode k with seed + k, as trainer eval and trainer "
+                                         "robustness do (false: only the first reset is seeded)")
+    mode: str = parameter("realtime", "realtime (fixed rate) | lockstep (step on each answer)",
+                          check=one_of(*MODES))
+    rate_hz: float = parameter(0.0, "loop rate in realtime mode; 0 = 1/env.dt", live=True, check=at_least(0.0))
+    action_timeout: float = parameter(0.1, "lockstep: seconds to wait for an answer before the fallback",
+                                      live=True, check=positive)
+    fallback: str = parameter("hold", "action when none valid arrived: hold (last applied) | zero",
+                              live=True, check=one_of(*FALLBACKS))
+    max_episode_steps: int = parameter(0, "time limit of an episode; 0 = the env's own", check=at_least(0))
+    interface: str = parameter("ddpg_ros", "ddpg_ros: Observation out, Action in; ros2_control: also "
+                               "joint_states at each step, and the actions from "
+                               "forward_command_controller/commands (Float64MultiArray)",
+                               check=one_of("ddpg_ros", "ros2_control"))
+    publish_joint_states: bool = parameter(True, "publish joint_states (MuJoCo envs)")
+    publish_clock: bool = parameter(False, "publish simulated time on /clock and stamp with it")
+    max_steps: int = parameter(0, "stop after this many physics steps; 0 = run until stopped", check=at_least(0))
+    max_episodes: int = parameter(0, "stop once this many episodes have ended; 0 = run until stopped",
+                                  check=at_least(0))
+    # Perturbations of a real loop (trainer robustness --live; ddpg_ros.perturbation says what each does).
+    obs_noise: float = parameter(0.0, "Gaussian noise on each published observation: obs_noise x "
+                                 "obs_noise_scale (per dimension) std", live=True, check=at_least(0.0))
+    obs_noise_scale: list[float] = parameter([1.0], "obs_noise's unit: one value for every dimension, or one "
+                                             "per dimension (e.g. each dimension's std)",
+                                             check=_all_at_least_zero)
+    inject_delay_ms: float = parameter(0.0, "the previous action holds for the first inject_delay_ms of each "
+                                       "step (in the physics substeps; beyond the env's dt, whole steps)",
+                                       live=True, check=at_least(0.0))
+    drop_rate: float = parameter(0.0, "probability that a valid answer is dropped and the fallback applies "
+                                 "(counted as dropped, flagged fallback_action)", live=True, check=_probability)
+    wait_for_policy: bool = parameter(True, "start only once one node both subscribes to observation and "
+                                      "publishes action")
+    wait_for_recorder: bool = parameter(False, "with wait_for_policy: also wait for another node that "
+                                        "subscribes to both observation and action (a recorder), so that it "
+                                        "records from the first message")
+    min_subscribers: int = parameter(1, "with wait_for_policy: observation subscribers to wait for",
+                                     check=at_least(0))
+    diagnostics_period: float = parameter(1.0, "seconds between /diagnostics messages", live=True, check=positive)
+    stats_file: str = parameter("", "write the final statistics as JSON here at exit")
+    latency_file: str = parameter("", "write every round-trip latency (seconds, .npy) here at exit")
+    stats_window: int = parameter(20000, "latency samples kept for percentiles (the most recent)",
+                                  check=at_least(1))
+    lean_wait: bool = parameter(True, "wait for actions on a lean wait set (false: executor spin_once)")
+    gc_in_slack: bool = parameter(True, "garbage-collect only in slack time")
+    housekeeping_period: float = parameter(0.1, "seconds between executor spins in slack time", check=positive)

@@ -28,7 +28,8 @@ def _imported_after(statement: str) -> set[str]:
 @pytest.mark.parametrize("statement, forbidden", [
     ("import ddpg_ros.bags", {"torch", "rclpy"}),          # bags tools run without either
     ("import ddpg_ros.errors, ddpg_ros.atomic, ddpg_ros.processes, ddpg_ros.run_files, ddpg_ros.ddpg.config, "
-     "ddpg_ros.envs, ddpg_ros.perturbation, ddpg_ros.ros.names, ddpg_ros.ros.stats, ddpg_ros.ros.discovery, ddpg_ros.ros.scheduling",
+     "ddpg_ros.envs, ddpg_ros.perturbation, ddpg_ros.parameter_spec, ddpg_ros.ros.names, ddpg_ros.ros.stats, "
+     "ddpg_ros.ros.discovery, ddpg_ros.ros.scheduling",
      {"torch", "rclpy"}),                                    # the lowest layer
     ("import ddpg_ros.ddpg.agent, ddpg_ros.ddpg.checkpoint, trainer.cli", {"rclpy"}),  # training needs no ROS
     ("import ddpg_ros.ros.interface_file, ddpg_ros.ros.env_interface, ddpg_ros.ros.standard_messages",
@@ -36,6 +37,7 @@ def _imported_after(statement: str) -> set[str]:
     ("import sim_node.node", {"torch"}),                     # the sim writes its files without torch
     ("import sim_node.loop", {"rclpy", "torch"}),           # the sim's loop, driven in-process
     ("import policy_node.answering", {"rclpy"}),            # the policy's answering, driven in-process
+    ("import sim_node.parameters, policy_node.parameters, recorder.parameters", {"rclpy", "torch"}),  # the cores' types
     ("import ddpg_ros.ros.launch_description, launcher.cli, ddpg_ros.processes", {"rclpy", "torch"}),
 ])
 def test_layers_import_only_what_they_may(statement, forbidden):

@@ -19,20 +19,16 @@ from ddpg_ros.ros.standard_messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_
 from ddpg_ros.task.env import current_digest
 from policy_node.answering import Answering
 from policy_node.exploration import Exploration
-from policy_node.parameters import PARAMETERS, PolicyParameters
+from policy_node.parameters import PolicyParameters
 from tests.helpers.ros_testing import ROOT, make_checkpoint
 
 ENV = "Pendulum-v1"  # obs_dim 3, act_dim 1, actions in [-2, 2]
 NOW_NS = 1_700_000_000 * 1_000_000_000  # the clock the stamps are compared with
 
 
-def _params(**values) -> PolicyParameters:
-    return PolicyParameters(**{**{spec.name: spec.default for spec in PARAMETERS}, **values})
-
-
 def _answering(checkpoint, **values) -> Answering:
-    answering = Answering(_params(checkpoint=str(checkpoint), **values), logging.getLogger("policy_answering"),
-                          lambda: NOW_NS)
+    params = PolicyParameters.defaults(checkpoint=str(checkpoint), **values)
+    answering = Answering(params, logging.getLogger("policy_answering"), lambda: NOW_NS)
     answering.use(answering.load())
     return answering
 
@@ -166,11 +162,11 @@ def test_a_reload_that_fails_keeps_the_running_version(actor_file):
 
 
 def test_changes_before_configure_are_what_the_next_load_uses(actor_file, tmp_path):
-    answering = Answering(_params(), logging.getLogger("policy_answering"), lambda: NOW_NS)
+    answering = Answering(PolicyParameters.defaults(), logging.getLogger("policy_answering"), lambda: NOW_NS)
     with pytest.raises(ConfigError, match="'checkpoint' is required"):
         answering.load()
     assert answering.reload() == (False, "not configured: the checkpoint is loaded at configure")
-    assert answering.change(_params(checkpoint=str(actor_file), exploration="ou")) is None
+    assert answering.change(PolicyParameters.defaults(checkpoint=str(actor_file), exploration="ou")) is None
     answering.use(answering.load())
     assert answering.actor.reloader.path == actor_file and answering.actor.exploration.kind == "ou"
 

@@ -12,12 +12,8 @@ import pytest
 
 from sim_node import action_gate as gate
 from sim_node.loop import SimLoop
-from sim_node.parameters import PARAMETERS, SimParameters
+from sim_node.parameters import SimParameters
 from sim_node.sim_env import make_sim_env
-
-
-def sim_params(**changes) -> SimParameters:
-    return SimParameters(**{**{spec.name: spec.default for spec in PARAMETERS}, **changes})
 
 
 class HandClock:
@@ -53,7 +49,7 @@ class KeptRecords:
 
 
 def make_loop(env=None, **changes) -> SimLoop:
-    params = sim_params(**changes)
+    params = SimParameters.defaults(**changes)
     clock = HandClock()
     return SimLoop(env or make_sim_env(params), params, KeptRecords(clock), logging.getLogger(__name__), clock)
 
@@ -259,7 +255,7 @@ class BlowsUp(gym.Wrapper):
 
 
 def test_a_non_finite_observation_ends_the_episode_and_is_never_published():
-    params = sim_params(mode="lockstep")
+    params = SimParameters.defaults(mode="lockstep")
     loop = make_loop(env=BlowsUp(make_sim_env(params)), mode="lockstep")
     loop.start()
     loop.tick()
@@ -285,7 +281,7 @@ class TakesTime(gym.Wrapper):
 def test_the_tick_profile_times_each_physics_step_and_each_observation_sent():
     """physics_us: env.step alone, once per step; publish_us: composing and sending, once per
     observation (the resets' too): 3 steps, a reset and a step give 4 and 6."""
-    params = sim_params(mode="lockstep", max_episode_steps=3)
+    params = SimParameters.defaults(mode="lockstep", max_episode_steps=3)
     clock = HandClock()
     output = KeptRecords(clock)
     output.publish_s = 0.002

@@ -19,8 +19,8 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.utilities import remove_ros_args
 
 from ddpg_ros.errors import UserInputError
+from ddpg_ros.parameter_spec import usage
 from ddpg_ros.ros.discovery import localhost_by_default
-from ddpg_ros.ros.parameters import usage
 from ddpg_ros.ros.scheduling import realtime_priority_from_env
 from ddpg_ros.ros.sim_time import watch_for_a_clock
 
@@ -97,7 +97,7 @@ def print_usage(make_node: Callable) -> None:
     prog = os.path.basename(sys.argv[0])
     doc = sys.modules[make_node.__module__].__doc__ or ""
     try:
-        print(usage(prog, doc.split("\n\n")[0].strip(), make_node.PARAMETERS), flush=True)
+        print(usage(prog, doc.split("\n\n")[0].strip(), make_node.PARAMETERS_CLASS.specs()), flush=True)
     except BrokenPipeError:  # `sim_node --help | head`
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
 
@@ -105,7 +105,7 @@ def print_usage(make_node: Callable) -> None:
 def run_node(make_node: Callable, args: list[str] | None = None, realtime: bool = True) -> int:
     """Make the node, `node.run(stop)` until a signal or its end, then `node.close()`.
 
-    `--help` prints the node's PARAMETERS instead. `realtime`: take $DDPG_ROS_RT_PRIORITY's
+    `--help` prints the node's parameters (its PARAMETERS_CLASS) instead. `realtime`: take $DDPG_ROS_RT_PRIORITY's
     SCHED_FIFO (the loop's nodes; the recorder stays at the default priority). Exit code 2
     for a user's mistake (one line, no traceback), 1 when closing failed (a file not
     written), else 0.

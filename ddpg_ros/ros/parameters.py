@@ -1,10 +1,8 @@
-"""A node's ROS parameters as users of ROS 2 nodes expect them.
+"""A node's ROS parameters declared as users of ROS 2 nodes expect them.
 
-Each node lists its parameters once, as `ParameterSpec`s: name, default, description,
-whether it is applied while running (`live`) and what values it accepts (`check`).
-`parameters_class` makes that list one frozen dataclass, the node's typed parameters (as
-ros2_controllers' generate_parameter_library makes a `params_` struct of a YAML file), read as
-`node.params.rate_hz`. From the class `NodeParameters`
+Each node writes its parameters once, as a `NodeParameterSet` (ddpg_ros.parameter_spec: name,
+default, description, whether it is applied while running (`live`) and what values it accepts
+(`check`), without rclpy). From that class `NodeParameters`
 - declares them, read-only unless live, so `ros2 param set` on env_id answers "failed"
   with the reason instead of "successful" and nothing;
 - takes an integer where a float is expected (`-p rate_hz:=50`, `rate_hz: 50` in a params
@@ -13,14 +11,12 @@ ros2_controllers' generate_parameter_library makes a `params_` struct of a YAML 
 - checks every start-up value and every live change, refusing a bad one with its reason;
 - hands accepted live changes to the node's `apply`, as a new instance, on the node's own
   thread (the parameter services run in its slack time); `apply` may still refuse it, else
-  the new instance replaces the current one whole;
-and `usage` prints the list for `--help`.
+  the new instance replaces the current one whole.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
 from typing import Any, Callable
 
 from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
@@ -28,61 +24,14 @@ from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValu
 from rclpy.parameter import Parameter
 
 from ddpg_ros.errors import ConfigError
-
-Check = Callable[[Any], "str | None"]  # why a value is refused, or None
-
-
-@dataclass(frozen=True)
-class ParameterSpec:
-    name: str
-    default: Any            # its type is the parameter's type; a Parameter.Type for an array without default
-    description: str
-    live: bool = False      # applied while the node runs; otherwise read-only
-    check: Check | None = None
-
-    @property
-    def type_name(self) -> str:
-        if isinstance(self.default, Parameter.Type):
-            return self.default.name.lower()
-        return {bool: "bool", int: "integer", float: "double", str: "string"}.get(type(self.default), "array")
-
-    @property
-    def python_type(self) -> type:
-        """The type of its value: an array parameter's is a list (None where it has no default)."""
-        if isinstance(self.default, (bool, int, float, str)):
-            return type(self.default)
-        return list
+from ddpg_ros.parameter_spec import NodeParameterSet, ParameterSpec, UnsetArray
 
 
-def parameters_class(class_name: str, specs: tuple[ParameterSpec, ...]) -> type:
-    """A frozen dataclass with one field per spec, in their order; `SPECS` holds the specs."""
-    fields = [(spec.name, spec.python_type) for spec in specs]
-    return dataclasses.make_dataclass(class_name, fields, frozen=True, namespace={"SPECS": specs})
-
-
-def one_of(*choices: str) -> Check:
-    return lambda v: None if v in choices else f"must be one of {', '.join(choices)}, got {v!r}"
-
-
-def at_least(low: float) -> Check:
-    return lambda v: None if v >= low else f"must be >= {low:g}, got {v:g}"
-
-
-def positive(v) -> str | None:
-    return None if v > 0 else f"must be > 0, got {v:g}"
-
-
-def usage(prog: str, summary: str, specs: tuple[ParameterSpec, ...]) -> str:
-    """What `EXE --help` prints: how to pass parameters, and each one."""
-    width = max(len(s.name) for s in specs)
-    lines = [f"usage: {prog} [--help] [--ros-args -p NAME:=VALUE ... --params-file FILE -r __ns:=/NS]",
-             "", summary, "",
-             "parameters ([live]: `ros2 param set` applies it while running; the others are read-only):"]
-    for s in specs:
-        default = "" if isinstance(s.default, Parameter.Type) else f" = {s.default!r}"
-        lines.append(f"  {s.name:<{width}}  {s.type_name}{default}{'  [live]' if s.live else ''}")
-        lines.append(f"  {'':<{width}}  {s.description}")
-    return "\n".join(lines)
+def _declared_default(spec: ParameterSpec) -> Any:
+    """The default as rclpy declares it: an array without one by its Parameter.Type."""
+    if isinstance(spec.default, UnsetArray):
+        return Parameter.Type[spec.default.type_name.upper()]
+    return spec.default
 
 
 def _as_declared_type(spec: ParameterSpec, given: Parameter) -> Parameter:
@@ -93,14 +42,15 @@ def _as_declared_type(spec: ParameterSpec, given: Parameter) -> Parameter:
 
 
 class NodeParameters:
-    """Declares the parameters of `params_class` (a `parameters_class`) on `node` and keeps their
-    current values as one instance of it (`current`)."""
+    """Declares the parameters of `params_class` on `node` and keeps their current values as one
+    instance of it (`current`)."""
 
-    def __init__(self, node, params_class: type, apply: Callable[[Any], str | None] | None = None):
+    def __init__(self, node, params_class: type[NodeParameterSet],
+                 apply: Callable[[Any], str | None] | None = None):
         self.node = node
-        self.specs = {s.name: s for s in params_class.SPECS}
+        self.specs = {s.name: s for s in params_class.specs()}
         self.apply = apply
-        values = {spec.name: self._declare(spec) for spec in params_class.SPECS}
+        values = {spec.name: self._declare(spec) for spec in params_class.specs()}
         for name, value in values.items():
             reason = self._refusal(name, value)
             if reason:
@@ -117,7 +67,7 @@ class NodeParameters:
         if given is not None:
             overrides[spec.name] = _as_declared_type(spec, given)
         try:
-            return self.node.declare_parameter(spec.name, spec.default, descriptor).value
+            return self.node.declare_parameter(spec.name, _declared_default(spec), descriptor).value
         except (InvalidParameterTypeException, InvalidParameterValueException):
             value = given.value if given is not None else None
             article = "an" if spec.type_name[0] in "aeiou" else "a"

@@ -1,0 +1,109 @@
+"""A node's ROS parameters as data, without rclpy: what each one is, and the checks of its values.
+
+Each node writes its parameters once, as the fields of one frozen dataclass (as ros2_controllers'
+generate_parameter_library makes one `params_` struct of a YAML file), read as
+`node.params.rate_hz`:
+
+    @dataclass(frozen=True)
+    class SimParameters(NodeParameterSet):
+        rate_hz: float = parameter(0.0, "loop rate in realtime mode", live=True, check=at_least(0.0))
+
+Each field's annotation is its value's type, so editors and mypy see them; `specs()` turns the
+fields into `ParameterSpec`s, in their order, which ddpg_ros.ros.parameters declares on a node
+and `usage` prints for `--help`; `defaults(**changes)` is an instance for a test. The cores take
+these classes, so their tests build parameters without ROS.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from functools import cache
+from typing import Any, Callable, Self
+
+Check = Callable[[Any], "str | None"]  # why a value is refused, or None
+
+
+@dataclass(frozen=True)
+class UnsetArray:
+    """The default of an array parameter that has none: only its type, which rclpy declares it by."""
+
+    type_name: str  # rclpy's Parameter.Type name, lower case
+
+
+STRING_ARRAY = UnsetArray("string_array")
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    name: str
+    default: Any            # its type is the parameter's type; an UnsetArray for an array without default
+    description: str
+    live: bool = False      # applied while the node runs; otherwise read-only
+    check: Check | None = None
+
+    @property
+    def type_name(self) -> str:
+        if isinstance(self.default, UnsetArray):
+            return self.default.type_name
+        return {bool: "bool", int: "integer", float: "double", str: "string"}.get(type(self.default), "array")
+
+    @property
+    def value_default(self) -> Any:
+        """The value a node has when nothing sets it: rclpy leaves an unset array None."""
+        if isinstance(self.default, UnsetArray):
+            return None
+        return list(self.default) if isinstance(self.default, list) else self.default
+
+
+_SPEC = "ddpg_ros.parameter_spec"  # the metadata key of a field's spec
+
+
+def parameter(default: Any, description: str, *, live: bool = False, check: Check | None = None) -> Any:
+    """A field of a NodeParameterSet: no dataclass default, so a node's values are all given
+    (declared), and a test's come from `defaults`."""
+    return dataclasses.field(metadata={_SPEC: ParameterSpec("", default, description, live, check)})
+
+
+class NodeParameterSet:
+    """The base of a node's parameters class (a frozen dataclass of `parameter` fields)."""
+
+    @classmethod
+    def specs(cls) -> tuple[ParameterSpec, ...]:
+        return _specs(cls)
+
+    @classmethod
+    def defaults(cls, **changes: Any) -> Self:
+        """Every parameter at its default but `changes` (a TypeError names an unknown one)."""
+        return cls(**{**{spec.name: spec.value_default for spec in cls.specs()}, **changes})
+
+
+@cache
+def _specs(params_class: type) -> tuple[ParameterSpec, ...]:
+    return tuple(dataclasses.replace(field.metadata[_SPEC], name=field.name)
+                 for field in dataclasses.fields(params_class))
+
+
+def one_of(*choices: str) -> Check:
+    return lambda v: None if v in choices else f"must be one of {', '.join(choices)}, got {v!r}"
+
+
+def at_least(low: float) -> Check:
+    return lambda v: None if v >= low else f"must be >= {low:g}, got {v:g}"
+
+
+def positive(v) -> str | None:
+    return None if v > 0 else f"must be > 0, got {v:g}"
+
+
+def usage(prog: str, summary: str, specs: tuple[ParameterSpec, ...]) -> str:
+    """What `EXE --help` prints: how to pass parameters, and each one."""
+    width = max(len(s.name) for s in specs)
+    lines = [f"usage: {prog} [--help] [--ros-args -p NAME:=VALUE ... --params-file FILE -r __ns:=/NS]",
+             "", summary, "",
+             "parameters ([live]: `ros2 param set` applies it while running; the others are read-only):"]
+    for s in specs:
+        default = "" if isinstance(s.default, UnsetArray) else f" = {s.default!r}"
+        lines.append(f"  {s.name:<{width}}  {s.type_name}{default}{'  [live]' if s.live else ''}")
+        lines.append(f"  {'':<{width}}  {s.description}")
+    return "\n".join(lines)
