@@ -37,14 +37,15 @@ from ddpg_ros.envs import make_env  # noqa: E402
 from ddpg_ros.malloc_tuning import keep_freed_memory  # noqa: E402
 from trainer.evaluation import EVAL_SEED_OFFSET, episode_returns  # noqa: E402
 from trainer.gym_loop import train_gym  # noqa: E402
+from trainer.run_options import GymRunOptions  # noqa: E402
 
 BF16_SUFFIX = "-bf16"
 
 
 def run_ours(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> dict:
     with tempfile.TemporaryDirectory() as out:
-        result = train_gym(env_id, steps, config, Path(out), seed=seed, eval_every=steps,
-                           eval_episodes=eval_episodes, progress=False)
+        result = train_gym(env_id, config, Path(out), GymRunOptions(
+            steps=steps, seed=seed, eval_every=steps, eval_episodes=eval_episodes, progress=False))
     return {"return": result.eval_return_mean, "return_std": result.eval_return_std,
             "wall_s": result.train_wall_s, "steps_per_s": steps / result.train_wall_s}
 

@@ -22,6 +22,7 @@ from ddpg_ros.ddpg.config import make_config
 from ddpg_ros.malloc_tuning import keep_freed_memory
 from ddpg_ros.run_files import CURVE_CSV, SUMMARY_JSON
 from trainer.gym_loop import train_gym
+from trainer.run_options import GymRunOptions
 
 SOLVED = 90.0
 
@@ -44,8 +45,8 @@ def main() -> None:
     finals, bests = {}, {}
     for seed in args.seeds:
         out = args.out / f"seed{seed}"
-        result = train_gym("MountainCarContinuous-v0", args.steps, config, out, seed=seed,
-                           eval_every=args.eval_every, eval_episodes=args.eval_episodes, progress=False)
+        result = train_gym("MountainCarContinuous-v0", config, out, GymRunOptions(
+            steps=args.steps, seed=seed, eval_every=args.eval_every, eval_episodes=args.eval_episodes, progress=False))
         with (out / CURVE_CSV).open() as f:
             curve = [(int(r["step"]), float(r["eval_return_mean"])) for r in csv.DictReader(f)]
         best = json.loads((out / SUMMARY_JSON).read_text())["best"]  # its actor: best_actor.safetensors

@@ -22,6 +22,7 @@ from ddpg_ros.malloc_tuning import keep_freed_memory
 from ddpg_ros.run_files import SUMMARY_JSON
 from trainer.evaluation import episode_returns, random_policy_return
 from trainer.gym_loop import train_gym
+from trainer.run_options import GymRunOptions
 
 TASK = Path(__file__).resolve().parents[1] / "examples" / "cart_pole" / "task.yaml"
 # Gains on (cart position, pole angle, their velocities) found by hand on 2026-12-17: 499.5 of at
@@ -54,8 +55,8 @@ def main() -> None:
     rows = []
     for seed in args.seeds:
         out = args.out / f"seed{seed}"
-        result = train_gym(args.task, args.steps, make_config("modern"), out, seed=seed,
-                           eval_every=args.eval_every, eval_episodes=args.eval_episodes, progress=False)
+        result = train_gym(args.task, make_config("modern"), out, GymRunOptions(
+            steps=args.steps, seed=seed, eval_every=args.eval_every, eval_episodes=args.eval_episodes, progress=False))
         best = json.loads((out / SUMMARY_JSON).read_text())["best"]
         rows.append((seed, result.eval_return_mean, best["return_mean"], best["step"]))
         print(f"seed {seed}: final {result.eval_return_mean:.1f}, best {best['return_mean']:.1f} "

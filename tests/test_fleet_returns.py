@@ -9,7 +9,7 @@ import pytest
 
 from ddpg_ros.bags import BagIngestor, BagWriter
 from helpers.bags_support import Episode, make_loop, reward_value
-from trainer.bags_loop import EpisodeReturns
+from trainer.bags_data import EpisodeReturns
 
 
 def _returns(episodes: list[Episode], loop: int) -> list[float]:

@@ -14,6 +14,8 @@ from ddpg_ros.ddpg.checkpoint import load_training
 from ddpg_ros.ddpg.config import make_config
 from trainer.gym_loop import GymRun
 from ddpg_ros.perturbation import PerturbedEnv, TrainingPerturbation
+from trainer.outputs import RunOutputs
+from trainer.run_options import GymRunOptions
 from trainer.run_record import RunRecord
 
 
@@ -32,8 +34,8 @@ def replay_of(tmp_path, name: str, perturbation: TrainingPerturbation, steps: in
     """The observations a Pendulum GymRun stores over `steps` random-action steps."""
     config = make_config("modern", learning_starts=10**6)  # seeded uniform actions only: no actor in the way
     out = tmp_path / name
-    run = GymRun("Pendulum-v1", steps, config, out, 0, None, 0, RunRecord(out, "gym", "Pendulum-v1", 0, config, None),
-                 perturbation)
+    outputs = RunOutputs(out, RunRecord(out, "gym", "Pendulum-v1", 0, config, None), "curve", resume=False)
+    run = GymRun("Pendulum-v1", config, GymRunOptions(steps=steps, perturbation=perturbation), outputs)
     obs, _ = run.env.reset(seed=0)
     for step in range(steps):
         obs = run.step(step, obs)

@@ -223,7 +223,8 @@ def test_recorded_env_unit_actions_are_normalised_into_the_agents_range(tmp_path
     # Pendulum's sizes (obs 3, act 1) and bounds (+-2): a recorded action of -1.5 N m is the
     # agent's -0.75, and one beyond the bounds is clipped to -1. HalfCheetah (+-1) cannot tell.
     from helpers.bags_support import act_value
-    from trainer.bags_loop import BagsRunOptions, BagsTrainer
+    from trainer.bags_loop import BagsTrainer
+    from trainer.run_options import BagsRunOptions
 
     loop = make_loop([Episode(50), Episode(50), Episode(50)], act_dim=1)
     with BagWriter(tmp_path / "bag") as writer:

@@ -70,7 +70,9 @@ def _add_interface_options(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     # lazy: the bag readers, matplotlib and mujoco (see trainer/commands/)
-    from trainer.bags_loop import BagsRunOptions, BagsTrainer, NoDataError, check_bag_dims
+    from trainer.bags_data import NoDataError, check_bag_dims
+    from trainer.bags_loop import BagsTrainer
+    from trainer.run_options import BagsRunOptions
 
     _check_paths(args)
     use_threads(args)
@@ -148,7 +150,7 @@ def _read_bags_first(args: argparse.Namespace, paths: list[Path]):
     """(ingestor, what it read, env id): the bags are read before anything is written, so bad
     ones are reported, and the env id comes from the data (header.frame_id) unless --env names it."""
     from ddpg_ros.bags import BagIngestor, Transitions, has_bag_data  # lazy: see main
-    from trainer.bags_loop import NoDataError, env_id_of
+    from trainer.bags_data import NoDataError, env_id_of
 
     logging.getLogger("ddpg_ros.bags").addHandler(logging.NullHandler())  # problems are printed by the loop
     ingestor = BagIngestor(paths)

@@ -44,18 +44,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     from trainer.gym_loop import train_gym  # lazy: matplotlib and mujoco (see trainer/commands/)
+    from trainer.run_options import GymRunOptions
 
     use_threads(args)
     device = resolve_device(args.device)
     agent, config, start_step, perturbation = _start(args, device)
     _check_env(args.env, perturbation)
     check_out_dir(args.out, args.overwrite, resuming=args.resume is not None)
+    options = GymRunOptions(
+        steps=args.steps, seed=args.seed, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
+        progress=not args.no_progress, tensorboard=args.tensorboard, perturbation=perturbation, device=device,
+    )
     with actor_publisher(args) as publisher:
-        result = train_gym(
-            args.env, args.steps, config, args.out, seed=args.seed, eval_every=args.eval_every,
-            eval_episodes=args.eval_episodes, agent=agent, start_step=start_step, progress=not args.no_progress,
-            tensorboard=args.tensorboard, perturbation=perturbation, actor_publisher=publisher, device=device,
-        )
+        result = train_gym(args.env, config, args.out, options, agent=agent, start_step=start_step,
+                           actor_publisher=publisher)
     stopped = "stopped (interrupted); " if result.interrupted else ""
     print(f"{stopped}final noise-free return {result.eval_return_mean:.2f} +- {result.eval_return_std:.2f} "
           f"over {args.eval_episodes} episodes; {result.steps_per_s:.0f} steps/s; outputs in {args.out}")
