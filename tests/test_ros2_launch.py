@@ -142,10 +142,13 @@ def test_the_fleet_launch_stops_a_killed_robots_partner_runs_the_other_on_and_it
         proc, log = ros2_launch(tmp_path, "fleet.launch.py", "robots:=2", "mode:=lockstep", f"params_file:={params}",
                                 f"bag:={tmp_path / 'bag'}", f"trainer_out:={tmp_path / 'trainer'}", "updates:=600",
                                 domain=domain)
-        probe.spin_until(lambda: any(m.episode >= 1 for _, m in seen["robot1"]) and len(seen["robot2"]) > 50, 150,
+        # The probe may find a loop some steps in: it waits for an episode end of robot1's and a
+        # step past 50 of robot2's.
+        probe.spin_until(lambda: any(m.truncated for _, m in seen["robot1"]) and
+                         any(m.step > 50 for _, m in seen["robot2"]), 150,
                          f"both loops stepping:\n{log.read_text()[-3000:]}")
-        assert max(m.step for _, m in seen["robot1"]) == 50  # the params_file's, for robot1 only
-        assert max(m.step for _, m in seen["robot2"]) > 50
+        robot1_ends = {m.step for _, m in seen["robot1"] if m.truncated}
+        assert robot1_ends == {50} and max(m.step for _, m in seen["robot1"]) == 50  # the params_file's
         os.kill(pid_of("sim_node", "/robot2"), signal.SIGKILL)
         partner = pid_of("policy_node", "/robot2")
         probe.spin_until(lambda: not alive(partner), 30, f"/robot2's policy_node to stop:\n{log.read_text()[-3000:]}")
