@@ -4,9 +4,6 @@ reported as it is found, and the exploring episodes' returns counted as they com
 
 from __future__ import annotations
 
-import contextlib
-import signal
-import threading
 from pathlib import Path
 from typing import Callable
 
@@ -35,26 +32,6 @@ def env_id_of(ingestor: BagIngestor) -> str | None:
         if info.env_id and not info.skipped:
             return info.env_id
     return None
-
-
-@contextlib.contextmanager
-def interrupts_deferred():
-    """A Ctrl-C (SIGINT) during the block is raised once the block has finished. A KeyboardInterrupt
-    in the middle of a bag read leaves the ingestor half-updated, and the final read after it
-    never finished: once in a fresh CI run (tests/test_fleet_hosts.py), a trainer interrupted
-    while reading the bag the recorder had just closed was still running 30 s later and was
-    killed. Off the main thread, where no handler can be set, the block runs as it is."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    caught = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: caught.append(signum))
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-    if caught:
-        raise KeyboardInterrupt
 
 
 class EpisodeReturns:

@@ -30,8 +30,9 @@ from ddpg_ros.ddpg.config import DDPGConfig
 from ddpg_ros.envs import ActionScaler, make_env
 from ddpg_ros.ddpg.replay import ReplayBuffer, ReplaySample
 from ddpg_ros.run_files import POLICY_FILE, STATS_CSV
-from trainer.bags_data import BagsData, NoDataError, interrupts_deferred
+from trainer.bags_data import BagsData, NoDataError
 from trainer.evaluation import evaluate
+from trainer.interrupts import interrupts_deferred
 from trainer.outputs import RunOutputs, TrainStats, policy_meta
 from trainer.run_options import BagsRunOptions
 from trainer.run_record import RunRecord
@@ -164,6 +165,23 @@ class BagsTrainer:
                      f"  actor loss {row['actor_loss']:9.3f}  Q {row['q_mean']:9.3f}"
                      f"  ({row['updates_per_s']:.0f} upd/s)")
 
+    def _update_once(self, stats: TrainStats, bar, start: float) -> str | None:
+        """One update, with the statistics, export and evaluation it is due; what stops the
+        run when the evaluation reached the target return, else None."""
+        opt = self.opt
+        self.agent.update(self._noise(self.replay.sample()))
+        self.update += 1
+        bar.update(1)
+        if self.update % opt.log_every == 0:
+            self._log_statistics(stats, bar)
+        if self.update % opt.export_every == 0:
+            self.export()
+        if self.outputs.curve is not None and self.update % opt.eval_every == 0:
+            self.last_eval = self._evaluate(start)
+            if opt.target_return is not None and self.last_eval[0] >= opt.target_return:
+                return f"target return {opt.target_return:g} reached"
+        return None
+
     def _train(self, stats: TrainStats, start: float) -> str:
         """Updates until a stop condition; what stopped them."""
         opt = self.opt
@@ -181,17 +199,10 @@ class BagsTrainer:
                     next_poll = time.monotonic() + opt.poll_every_s
                     if not may_update:
                         continue
-                self.agent.update(self._noise(self.replay.sample()))
-                self.update += 1
-                bar.update(1)
-                if self.update % opt.log_every == 0:
-                    self._log_statistics(stats, bar)
-                if self.update % opt.export_every == 0:
-                    self.export()
-                if self.outputs.curve is not None and self.update % opt.eval_every == 0:
-                    self.last_eval = self._evaluate(start)
-                    if opt.target_return is not None and self.last_eval[0] >= opt.target_return:
-                        return f"target return {opt.target_return:g} reached"
+                with interrupts_deferred():  # a Ctrl-C stops the loop between two updates
+                    reached = self._update_once(stats, bar, start)
+                if reached:
+                    return reached
             return "updates"
         except KeyboardInterrupt:
             return "interrupted"

@@ -25,6 +25,7 @@ from ddpg_ros.envs import ActionScaler, env_for_actor, make_env
 from ddpg_ros.perturbation import PerturbedEnv
 from ddpg_ros.ddpg.replay import ReplayBuffer
 from trainer.evaluation import evaluate
+from trainer.interrupts import interrupts_deferred
 from trainer.outputs import RunOutputs, policy_meta
 from trainer.run_options import GymRunOptions
 from trainer.run_record import RunRecord
@@ -151,13 +152,14 @@ def train_gym(env_id: str, config: DDPGConfig, out: Path, options: GymRunOptions
     tick = time.perf_counter()
     try:
         for step in range(start_step, steps):
-            obs = run.step(step, obs)
-            done = step + 1
-            bar.update(1)
-            if done % eval_every == 0 or done == steps:
-                train_wall += time.perf_counter() - tick  # evaluation time is not training time
-                row = _evaluated(run, bar, done, train_wall, done - start_step)
-                tick = time.perf_counter()
+            with interrupts_deferred():  # a Ctrl-C stops the run between two steps
+                obs = run.step(step, obs)
+                done = step + 1
+                bar.update(1)
+                if done % eval_every == 0 or done == steps:
+                    train_wall += time.perf_counter() - tick  # evaluation time is not training time
+                    row = _evaluated(run, bar, done, train_wall, done - start_step)
+                    tick = time.perf_counter()
     except KeyboardInterrupt:  # Ctrl-C: what was learnt is evaluated and saved, so --resume goes on from it
         interrupted = True
         tqdm.write(f"interrupted after step {done}: evaluating and saving")
