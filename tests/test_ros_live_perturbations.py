@@ -46,6 +46,16 @@ def replayed(published: list, answers: dict, zero_from: int, delay_from: int):
         yield env.step(applied)[0]
 
 
+def stamped_after(observations: list, t_ns: int) -> int:
+    """How many of the last observations received (in the order sent) are stamped after `t_ns`."""
+    count = 0
+    for _, m in reversed(observations):
+        if m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec <= t_ns:
+            break
+        count += 1
+    return count
+
+
 def held_for(published: list, answers: dict, zero_from: int, delay_from: int) -> int:
     """How many of the published observations the replay gives (the index of the first it does not)."""
     for i, clean in enumerate(replayed(published, answers, zero_from, delay_from)):
@@ -67,8 +77,12 @@ def test_live_perturbations_change_the_loop_from_the_next_tick(tmp_path, ros):
     for change in ({}, {"drop_rate": 1.0}, {"fallback": "zero"}, {"drop_rate": 0.0, "inject_delay_ms": 50.0},
                    {"obs_noise": 0.2}):
         assert not change or all(r.successful for r in params.set(**change)), change
-        seen = len(observations)
-        probe.spin_until(lambda: len(observations) >= seen + PHASE, 60, f"{PHASE} observations after {change}")
+        # Stamped (wall clock) after the answer came, so published once the change was applied:
+        # counting what arrived instead took the ones still in flight, 2600 a second (a phase
+        # 3 observations short in one run).
+        answered_ns = time.time_ns()
+        probe.spin_until(lambda: stamped_after(observations, answered_ns) >= PHASE, 60,
+                         f"{PHASE} observations after {change}")
     assert sim.stop() == 0, sim.log()
     stats = read_json(tmp_path / "sim.json")
     probe.spin_until(lambda: len(observations) >= stats["steps"] + stats["episodes"], 10, "the last observations")
