@@ -242,14 +242,6 @@ def test_the_ros2_control_loop_steps_as_the_ddpg_ros_msgs_loop_does(tmp_path, ro
     assert "subscribes to '/joint_states' and publishes '/forward_command_controller/commands'" in loops[1][0].log()
 
 
-def lifecycle_call(probe: Probe, srv_type, name: str, request):
-    client = probe.node.create_client(srv_type, name)
-    probe.spin_until(client.service_is_ready, 30, f"service {name}")
-    future = client.call_async(request)
-    probe.spin_until(future.done, 10, f"answer of {name}")
-    return future.result()
-
-
 def set_string_parameter(probe: Probe, node: str, name: str, value: str) -> bool:
     """Whether `node` took `value` for its string parameter `name`."""
     from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
@@ -257,7 +249,7 @@ def set_string_parameter(probe: Probe, node: str, name: str, value: str) -> bool
 
     parameter = Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_STRING, string_value=value))
     request = SetParameters.Request(parameters=[parameter])
-    return lifecycle_call(probe, SetParameters, f"{node}/set_parameters", request).results[0].successful
+    return probe.call(SetParameters, f"{node}/set_parameters", request=request).results[0].successful
 
 
 def test_a_managed_policy_commands_only_while_active_and_leaves_a_safe_command(tmp_path, ros):
@@ -272,11 +264,11 @@ def test_a_managed_policy_commands_only_while_active_and_leaves_a_safe_command(t
     probe = ros.probe()
 
     def state() -> str:
-        return lifecycle_call(probe, GetState, "/policy_node/get_state", GetState.Request()).current_state.label
+        return probe.call(GetState, "/policy_node/get_state").current_state.label
 
     def change(transition_id: int) -> bool:
         request = ChangeState.Request(transition=Transition(id=transition_id))
-        return lifecycle_call(probe, ChangeState, "/policy_node/change_state", request).success
+        return probe.call(ChangeState, "/policy_node/change_state", request=request).success
 
     js_pub = probe.node.create_publisher(JointState, "joint_states", 10)
     commands = probe.record(Float64MultiArray, "forward_command_controller/commands")

@@ -175,6 +175,7 @@ class Probe:
         self.node = rclpy.create_node(name, namespace=namespace or None, context=self.context)
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
+        self._clients: dict = {}
 
     def record(self, msg_type, topic: str) -> list:
         from ddpg_ros.ros import loop_qos
@@ -212,14 +213,21 @@ class Probe:
                 raise AssertionError(f"timed out after {timeout} s waiting for {message}")
             self.executor.spin_once(timeout_sec=0.05)
 
-    def call(self, srv_type, name: str, timeout: float = 10.0):
-        client = self.node.create_client(srv_type, name)
-        self.spin_until(lambda: client.service_is_ready(), timeout, f"service {name}")
-        # Ready means the request path is matched; the server gives its answer 100 ms to find our
-        # reader, then drops it (ros2/ros2#1253, "failed to send response (timeout)"). A Trigger
-        # cannot be sent twice to find out, so discovery gets half a second to finish first.
-        self.spin_for(0.5)
-        future = client.call_async(srv_type.Request())
+    def client(self, srv_type, name: str, timeout: float = 30.0):
+        """This probe's one client of the service `name`, ready to call."""
+        if name not in self._clients:
+            client = self.node.create_client(srv_type, name)
+            self.spin_until(lambda: client.service_is_ready(), timeout, f"service {name}")
+            # Ready means the request path is matched; the server gives its answer 100 ms to find
+            # our reader, then drops it (ros2/ros2#1253, "failed to send response (timeout)"). A
+            # Trigger cannot be sent twice to find out, so discovery gets half a second to finish first.
+            self.spin_for(0.5)
+            self._clients[name] = client
+        return self._clients[name]
+
+    def call(self, srv_type, name: str, timeout: float = 10.0, request=None):
+        """`request` (default: an empty one) to the service `name`; its answer."""
+        future = self.client(srv_type, name, timeout).call_async(request or srv_type.Request())
         self.spin_until(future.done, timeout, f"answer of {name}")
         return future.result()
 
