@@ -33,6 +33,7 @@ def run_trainer(*args: str, cwd: Path | None = None, timeout: float = 600):
     import contextlib
     import io
     import subprocess
+    from unittest import mock
 
     import torch
 
@@ -41,20 +42,15 @@ def run_trainer(*args: str, cwd: Path | None = None, timeout: float = 600):
 
     stdout, stderr = io.StringIO(), io.StringIO()
     threads = torch.get_num_threads()  # --threads sets this process's
-    previous_domain = os.environ.get("ROS_DOMAIN_ID")
-    os.environ["ROS_DOMAIN_ID"] = str(new_domain())
     try:
-        with contextlib.chdir(cwd or ROOT), contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        with mock.patch.dict(os.environ, {"ROS_DOMAIN_ID": str(new_domain())}), contextlib.chdir(cwd or ROOT), \
+                contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
             try:
                 code = main(list(args))
             except SystemExit as exit_:  # argparse's exit, trainer's parser.exit(2, ...)
                 code = exit_.code if isinstance(exit_.code, int) else 1
     finally:
         torch.set_num_threads(threads)
-        if previous_domain is None:
-            del os.environ["ROS_DOMAIN_ID"]
-        else:
-            os.environ["ROS_DOMAIN_ID"] = previous_domain
     return subprocess.CompletedProcess(["trainer", *args], code, stdout.getvalue(), stderr.getvalue())
 
 

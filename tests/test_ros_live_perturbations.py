@@ -64,16 +64,8 @@ def held_for(published: list, answers: dict, zero_from: int, delay_from: int) ->
     return len(published)
 
 
-def test_live_perturbations_change_the_loop_from_the_next_tick(tmp_path, ros):
-    ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
-    probe = ros.probe()
-    observations = probe.record(Observation, "observation")
-    actions = probe.record(Action, "action")
-    policy = ros.node("policy_node", {"checkpoint": str(ckpt)})
-    probe.spin_until(lambda: probe.matched_publishers("action") > 0, 30, "policy_node")
-    sim = ros.node("sim_node", {"env_id": "Pendulum-v1", "mode": "lockstep", "action_timeout": 5.0,
-                                "min_subscribers": 2, "stats_file": str(tmp_path / "sim.json")})
-    params = Parameters(probe, "/sim_node")
+def run_phases(probe, params: Parameters, observations: list) -> None:
+    """Each setting of the module's docstring in turn, for PHASE observations published after it."""
     for change in ({}, {"drop_rate": 1.0}, {"fallback": "zero"}, {"drop_rate": 0.0, "inject_delay_ms": 50.0},
                    {"obs_noise": 0.2}):
         assert not change or all(r.successful for r in params.set(**change)), change
@@ -83,6 +75,18 @@ def test_live_perturbations_change_the_loop_from_the_next_tick(tmp_path, ros):
         answered_ns = time.time_ns()
         probe.spin_until(lambda: stamped_after(observations, answered_ns) >= PHASE, 60,
                          f"{PHASE} observations after {change}")
+
+
+def test_live_perturbations_change_the_loop_from_the_next_tick(tmp_path, ros):
+    ckpt = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
+    probe = ros.probe()
+    observations = probe.record(Observation, "observation")
+    actions = probe.record(Action, "action")
+    policy = ros.node("policy_node", {"checkpoint": str(ckpt)})
+    probe.spin_until(lambda: probe.matched_publishers("action") > 0, 30, "policy_node")
+    sim = ros.node("sim_node", {"env_id": "Pendulum-v1", "mode": "lockstep", "action_timeout": 5.0,
+                                "min_subscribers": 2, "stats_file": str(tmp_path / "sim.json")})
+    run_phases(probe, Parameters(probe, "/sim_node"), observations)
     assert sim.stop() == 0, sim.log()
     stats = read_json(tmp_path / "sim.json")
     probe.spin_until(lambda: len(observations) >= stats["steps"] + stats["episodes"], 10, "the last observations")

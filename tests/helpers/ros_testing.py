@@ -26,7 +26,6 @@ ROOT = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 
 
-
 def _domain_block() -> range:
     """This pytest process's share of the domains 1..101 (Linux's safe range): all of them, or
     under pytest-xdist worker k of N's 101 // N, so that two workers never share a domain."""
