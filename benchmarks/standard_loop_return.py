@@ -32,8 +32,8 @@ from loop_processes import ros_env, run_until_sim_exits, start_node
 
 def write_interface(work: Path, env_id: str) -> Path:
     """The env's interface file, as `trainer interface --env ENV --out FILE` writes it."""
-    from ddpg_ros.ros.env_interface import interface_for_env
-    from ddpg_ros.ros.interface_file import dump_interface
+    from ddpg_ros.interface.for_env import interface_for_env
+    from ddpg_ros.interface.file import dump_interface
 
     path = work / "interface.yaml"
     path.write_text(dump_interface(interface_for_env(env_id)))

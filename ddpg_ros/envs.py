@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 import gymnasium as gym
 import numpy as np
 
+from ddpg_ros.ddpg.action_scaler import ActionScaler
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.task.task_file import is_task_path
 
@@ -104,22 +105,6 @@ def check_spaces(env: gym.Env) -> None:
         raise EnvError(f"{env_id} needs a 1-D Box observation space, has {env.observation_space}")
     if not (np.all(np.isfinite(env.action_space.low)) and np.all(np.isfinite(env.action_space.high))):
         raise EnvError(f"{env_id} has unbounded actions; DDPG's tanh actor needs finite bounds")
-
-
-class ActionScaler:
-    """Maps between the agent's [-1, 1]^n and an environment's [low, high]."""
-
-    def __init__(self, low, high):
-        self.low = np.asarray(low, dtype=np.float64)
-        self.high = np.asarray(high, dtype=np.float64)
-        self._half_range = (self.high - self.low) / 2.0
-        self._mid = (self.high + self.low) / 2.0
-
-    def to_env(self, normalised: np.ndarray) -> np.ndarray:
-        return self._mid + self._half_range * np.clip(normalised, -1.0, 1.0)
-
-    def to_normalised(self, action: np.ndarray) -> np.ndarray:
-        return (np.asarray(action, dtype=np.float64) - self._mid) / self._half_range
 
 
 class LastActionInObservation(gym.Wrapper):

@@ -49,8 +49,8 @@ def make_actor(path: Path, env_id: str) -> Path:
 def write_interface(work: Path, env_id: str) -> Path:
     """The env's interface file (joint_states in, forward_command_controller out) in `work`."""
     from ddpg_ros.atomic import atomic_write_text
-    from ddpg_ros.ros.env_interface import interface_for_env
-    from ddpg_ros.ros.interface_file import dump_interface
+    from ddpg_ros.interface.for_env import interface_for_env
+    from ddpg_ros.interface.file import dump_interface
 
     path = work / "interface.yaml"
     atomic_write_text(path, dump_interface(interface_for_env(env_id)))

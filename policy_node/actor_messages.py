@@ -20,7 +20,7 @@ from typing import Callable
 from ddpg_ros.ddpg.checkpoint import CheckpointError, load_policy_bytes
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.envs import same_env
-from ddpg_ros.ros.interface_file import Interface, InterfaceError, check_against_actor
+from ddpg_ros.interface.file import Interface, InterfaceError, check_against_actor
 from policy_node.reloader import TaskCheck, check_fits
 
 

@@ -26,12 +26,13 @@ import numpy as np
 
 from ddpg_ros.ddpg.checkpoint import CheckpointError
 from ddpg_ros.ddpg.policy import Policy
-from ddpg_ros.envs import ActionScaler, same_env
+from ddpg_ros.ddpg.action_scaler import ActionScaler
+from ddpg_ros.envs import same_env
 from ddpg_ros.errors import ConfigError
-from ddpg_ros.ros.interface_file import Interface
+from ddpg_ros.interface.file import Interface
 from ddpg_ros.ros.reason_log import ReasonLog
 from ddpg_ros.ros.stamps import stamp_ns
-from ddpg_ros.ros.standard_messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
+from ddpg_ros.interface.messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
 from ddpg_ros.ros.stats import Samples
 from policy_node.actor_messages import ActorMessages
 from policy_node.exploration import Exploration

@@ -46,7 +46,7 @@ from std_srvs.srv import Trigger
 from ddpg_ros.atomic import atomic_write_text
 from ddpg_ros.errors import ConfigError, UserInputError
 from ddpg_ros.ros import diagnostics, loop_qos, names
-from ddpg_ros.ros.interface_file import check_against_actor, load_interface
+from ddpg_ros.interface.file import check_against_actor, load_interface
 from ddpg_ros.ros.lean import GcControl, LeanWait
 from ddpg_ros.ros.node_main import run_node
 from ddpg_ros.ros.parameters import NodeParameters

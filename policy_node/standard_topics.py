@@ -17,11 +17,11 @@ import time
 import numpy as np
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from ddpg_ros.envs import ActionScaler
-from ddpg_ros.ros.message_types import import_message
-from ddpg_ros.ros.interface_file import Interface
+from ddpg_ros.ddpg.action_scaler import ActionScaler
+from ddpg_ros.interface.message_types import import_message
+from ddpg_ros.interface.file import Interface
 from ddpg_ros.ros.lean import LeanWait
-from ddpg_ros.ros.standard_messages import CommandBuilder, Composer, Rejected
+from ddpg_ros.interface.messages import CommandBuilder, Composer, Rejected
 from policy_node.answering import Answering
 
 INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,

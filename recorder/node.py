@@ -67,7 +67,7 @@ from ddpg_ros.atomic import atomic_write_text
 from ddpg_ros.bags import ACTION_TYPE, OBSERVATION_TYPE, BagWriter, BagWriterError, QosProfile
 from ddpg_ros.errors import ConfigError
 from ddpg_ros.ros import diagnostics, loop_qos, names
-from ddpg_ros.ros.message_types import import_message
+from ddpg_ros.interface.message_types import import_message
 from ddpg_ros.ros.node_main import run_node
 from ddpg_ros.ros.parameters import NodeParameters
 from recorder.parameters import RecorderParameters

@@ -15,13 +15,13 @@ from std_msgs.msg import Float64MultiArray
 from ddpg_ros.envs import task_env_of
 from ddpg_ros.ros import loop_qos, names
 from ddpg_ros.ros.stamps import time_msg
-from ddpg_ros.task.interface import interface_for_task, sensor_topic
+from ddpg_ros.interface.for_task import interface_for_task, sensor_topic
 from sim_node.loop import ObservationRecord
 
 
 class SensorPublishers:
     """sensors/<name>: one std_msgs/Float64MultiArray per MJCF sensor a task's observation reads,
-    with all of its values, as the task's interface file (ddpg_ros.task.interface) reads them."""
+    with all of its values, as the task's interface file (ddpg_ros.interface.for_task) reads them."""
 
     def __init__(self, node, data, addresses: dict[str, np.ndarray], trigger: str):
         """`addresses`: the sensordata addresses to publish on each topic; `trigger`: the topic the

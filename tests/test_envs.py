@@ -4,7 +4,7 @@ import numpy as np
 
 
 def test_action_scaler_maps_the_agents_range_onto_the_bounds_and_back():
-    from ddpg_ros.envs import ActionScaler
+    from ddpg_ros.ddpg.action_scaler import ActionScaler
 
     scaler = ActionScaler([-2.0, 0.0], [2.0, 10.0])  # Pendulum's +-2 and an asymmetric [0, 10]
     np.testing.assert_allclose(scaler.to_env(np.array([-1.0, -1.0])), [-2.0, 0.0])

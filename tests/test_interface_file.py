@@ -13,10 +13,10 @@ from std_msgs.msg import Float64MultiArray
 
 from ddpg_ros.envs import EnvError, make_env
 from ddpg_ros.joints import MujocoJoints
-from ddpg_ros.ros.interface_file import (InterfaceError, check_against_actor, dump_interface, load_interface,
+from ddpg_ros.interface.file import (InterfaceError, check_against_actor, dump_interface, load_interface,
                                          parse_interface)
-from ddpg_ros.ros.standard_messages import CommandBuilder, CommandReader, Composer, Rejected
-from ddpg_ros.ros.env_interface import interface_for_env
+from ddpg_ros.interface.messages import CommandBuilder, CommandReader, Composer, Rejected
+from ddpg_ros.interface.for_env import interface_for_env
 
 GOOD = {
     "observation": [

@@ -32,7 +32,7 @@ def _imported_after(statement: str) -> set[str]:
      "ddpg_ros.ros.discovery, ddpg_ros.ros.scheduling",
      {"torch", "rclpy"}),                                    # the lowest layer
     ("import ddpg_ros.ddpg.agent, ddpg_ros.ddpg.checkpoint, trainer.cli", {"rclpy"}),  # training needs no ROS
-    ("import ddpg_ros.ros.interface_file, ddpg_ros.ros.env_interface, ddpg_ros.ros.standard_messages",
+    ("import ddpg_ros.interface.file, ddpg_ros.interface.for_env, ddpg_ros.interface.messages",
      {"torch", "rclpy"}),                                    # trainer interface, trainer bags --interface
     ("import sim_node.node", {"torch"}),                     # the sim writes its files without torch
     ("import sim_node.loop", {"rclpy", "torch"}),           # the sim's loop, driven in-process
@@ -115,14 +115,29 @@ def _imports(path: Path, modules: set[str]) -> set[str]:
     return imported
 
 
+def _library_graph() -> dict[str, set[str]]:
+    paths = {_module_name(path): path for path in _python_files("ddpg_ros", *PROGRAMS)}
+    return {name: _imports(path, set(paths)) for name, path in paths.items()}
+
+
+def test_no_two_library_subpackages_import_each_other_both_ways():
+    """`ddpg_ros.ros` and `ddpg_ros.task` once did (the interface code went back and forth)."""
+    def part(module: str) -> str:  # ddpg_ros.interface.file -> ddpg_ros.interface; ddpg_ros.envs stays
+        return ".".join(module.split(".")[:2])
+
+    edges = {(part(name), part(target)) for name, targets in _library_graph().items() if name.startswith("ddpg_ros.")
+             for target in targets if target.startswith("ddpg_ros.")}
+    both_ways = sorted(f"{a} <-> {b}" for a, b in edges if a < b and (b, a) in edges)
+    assert not both_ways, "these subpackages import each other:\n" + "\n".join(both_ways)
+
+
 def test_no_first_party_modules_import_each_other_in_a_circle():
     """The graph of imports among the library and the programs has no circle.
 
     Imports inside functions count too: one there cannot meet a half-initialised module, but
     it is the usual way round a circle rather than out of it (node_main imported parameters
     inside print_usage while parameters imported ConfigError from node_main)."""
-    paths = {_module_name(path): path for path in _python_files("ddpg_ros", *PROGRAMS)}
-    graph = {name: _imports(path, set(paths)) for name, path in paths.items()}
+    graph = _library_graph()
     circles, state = [], {}  # state: 1 while on the depth-first path, 2 when done
 
     def visit(name: str, path: list[str]) -> None:

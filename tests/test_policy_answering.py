@@ -15,7 +15,7 @@ from ddpg_ros_msgs.msg import Observation
 from ddpg_ros.ddpg.checkpoint import load_policy, save_policy
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.errors import ConfigError
-from ddpg_ros.ros.standard_messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
+from ddpg_ros.interface.messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZE
 from ddpg_ros.task.env import current_digest
 from policy_node.answering import Answering
 from policy_node.exploration import Exploration

@@ -13,8 +13,8 @@ import yaml
 from conftest import run_trainer as run_trainer_in_process
 from ddpg_ros.envs import make_env
 from ddpg_ros.joints import MujocoJoints
-from ddpg_ros.ros.env_interface import interface_for_env
-from ddpg_ros.ros.interface_file import dump_interface
+from ddpg_ros.interface.for_env import interface_for_env
+from ddpg_ros.interface.file import dump_interface
 from trainer import rewards
 from trainer.robot_logs import LogReadOptions, RobotLogIngestor
 
@@ -106,7 +106,7 @@ def interface_file(tmp_path_factory):
 
 
 def ingest(bag, interface_file, **kw):
-    from ddpg_ros.ros.interface_file import load_interface
+    from ddpg_ros.interface.file import load_interface
 
     ingestor = RobotLogIngestor([bag], LogReadOptions(load_interface(interface_file), **kw), act_dim=1)
     return ingestor.poll(), ingestor.stats

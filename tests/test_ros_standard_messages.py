@@ -18,8 +18,8 @@ from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
 from ddpg_ros.ddpg.policy import Policy
-from ddpg_ros.ros.interface_file import dump_interface
-from ddpg_ros.ros.env_interface import interface_for_env
+from ddpg_ros.interface.file import dump_interface
+from ddpg_ros.interface.for_env import interface_for_env
 from helpers.ros_testing import NodeProcess, Probe, RosProcesses, make_checkpoint, new_domain, read_json
 
 pytestmark = pytest.mark.timeout(180)

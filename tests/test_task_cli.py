@@ -13,7 +13,7 @@ from typing import Callable
 import pytest
 import yaml
 
-from ddpg_ros.ros.interface_file import FLOAT64_ARRAY, JOINT_STATE, load_interface
+from ddpg_ros.interface.file import FLOAT64_ARRAY, JOINT_STATE, load_interface
 from trainer.cli import main as trainer_main
 
 ROOT = Path(__file__).resolve().parents[1]

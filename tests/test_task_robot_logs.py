@@ -22,8 +22,8 @@ import pytest
 from conftest import run_trainer
 from ddpg_ros.bags import BagWriter, Transitions
 from ddpg_ros.ddpg.checkpoint import load_policy
-from ddpg_ros.ros.env_interface import interface_for_env
-from ddpg_ros.ros.interface_file import FLOAT64_ARRAY, JOINT_STATE, load_interface
+from ddpg_ros.interface.for_env import interface_for_env
+from ddpg_ros.interface.file import FLOAT64_ARRAY, JOINT_STATE, load_interface
 from ddpg_ros.task.env import current_digest
 from helpers.recording_support import read_with_mcap, wait_for_log
 from helpers.ros_testing import ROOT, RosProcesses, read_json

@@ -13,7 +13,7 @@ from ddpg_ros_msgs.msg import Observation
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from ddpg_ros.ros.interface_file import Interface, load_interface
+from ddpg_ros.interface.file import Interface, load_interface
 from ddpg_ros.ros.lean import LeanWait
 from helpers.ros_testing import ROOT, RosProcesses, new_domain, read_json
 

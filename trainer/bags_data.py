@@ -10,7 +10,7 @@ from typing import Callable
 import numpy as np
 
 from ddpg_ros.bags import BagIngestor, Transitions, has_bag_data
-from ddpg_ros.envs import ActionScaler
+from ddpg_ros.ddpg.action_scaler import ActionScaler
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.ddpg.replay import ReplayBuffer
 

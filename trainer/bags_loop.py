@@ -27,7 +27,8 @@ from tqdm import tqdm
 from ddpg_ros.ddpg.agent import DDPGAgent
 from ddpg_ros.bags import BagIngestor, Transitions, loop_summaries
 from ddpg_ros.ddpg.config import DDPGConfig
-from ddpg_ros.envs import ActionScaler, make_env
+from ddpg_ros.ddpg.action_scaler import ActionScaler
+from ddpg_ros.envs import make_env
 from ddpg_ros.ddpg.replay import ReplayBuffer, ReplaySample
 from ddpg_ros.run_files import POLICY_FILE, STATS_CSV
 from trainer.bags_data import BagsData, NoDataError

@@ -21,7 +21,8 @@ from tqdm import tqdm
 
 from ddpg_ros.ddpg.agent import DDPGAgent
 from ddpg_ros.ddpg.config import DDPGConfig
-from ddpg_ros.envs import ActionScaler, env_for_actor, make_env
+from ddpg_ros.ddpg.action_scaler import ActionScaler
+from ddpg_ros.envs import env_for_actor, make_env
 from ddpg_ros.perturbation import PerturbedEnv
 from ddpg_ros.ddpg.replay import ReplayBuffer
 from trainer.evaluation import evaluate

@@ -1,7 +1,7 @@
 """`trainer bags BAG... --interface FILE.yaml`: transitions from a robot's log of standard topics.
 
 At each recorded command (the interface's action topic) the observation is composed from the
-newest message of each input topic sent before it (ddpg_ros.ros.standard_messages, as
+newest message of each input topic sent before it (ddpg_ros.interface.messages, as
 policy_node composes it live, max_age included), the action is read from the command, and the
 next observation is the one composed at the next command. A message's send time is its MCAP
 publish_time (rosbag2's send_timestamp; the project's recorder writes the middleware's source
@@ -38,9 +38,9 @@ from ddpg_ros.bags.ingest import bags_under
 from ddpg_ros.bags.reader import discover_files
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.reward_function import RewardError, checked_reward, load_reward
-from ddpg_ros.ros.interface_file import Interface
-from ddpg_ros.ros.message_types import import_message
-from ddpg_ros.ros.standard_messages import CommandReader, Composer, Rejected
+from ddpg_ros.interface.file import Interface
+from ddpg_ros.interface.message_types import import_message
+from ddpg_ros.interface.messages import CommandReader, Composer, Rejected
 
 logger = logging.getLogger("ddpg_ros.bags")
 REWARD_TYPES = ("std_msgs/msg/Float64", "std_msgs/msg/Float32")

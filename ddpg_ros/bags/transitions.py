@@ -118,7 +118,7 @@ class Transitions:
     def replay_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(obs, actions, rewards, next_obs, terminated as float32), ReplayBuffer.add_batch's order.
 
-        Actions stay in env units: normalise them first (ddpg_ros.envs.ActionScaler.to_normalised).
+        Actions stay in env units: normalise them first (ddpg_ros.ddpg.action_scaler.ActionScaler.to_normalised).
         """
         return self.obs, self.actions, self.rewards, self.next_obs, self.terminated.astype(np.float32)
 

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from ddpg_ros.ddpg.checkpoint import PolicyMeta, load_policy
-from ddpg_ros.envs import ActionScaler
+from ddpg_ros.ddpg.action_scaler import ActionScaler
 from ddpg_ros.ddpg.fast_actor import numpy_forward
 
 

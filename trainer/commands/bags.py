@@ -16,7 +16,7 @@ from ddpg_ros.ddpg.checkpoint import CheckpointError, load_training
 from ddpg_ros.ddpg.device import resolve_device
 from ddpg_ros.envs import make_env, same_env
 from ddpg_ros.errors import OptionError
-from ddpg_ros.ros.interface_file import check_against_actor, load_interface
+from ddpg_ros.interface.file import check_against_actor, load_interface
 from trainer.commands.options import (
     actor_publisher, add_algorithm_options, add_run_options, check_out_dir, check_resumed_precision, config_from_args,
     resumed_perturbation, use_threads,

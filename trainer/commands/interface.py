@@ -12,8 +12,8 @@ import argparse
 from pathlib import Path
 
 from ddpg_ros.atomic import atomic_write_text
-from ddpg_ros.ros.env_interface import interface_for_env
-from ddpg_ros.ros.interface_file import dump_interface
+from ddpg_ros.interface.for_env import interface_for_env
+from ddpg_ros.interface.file import dump_interface
 from trainer.commands.check_task import task_report
 
 

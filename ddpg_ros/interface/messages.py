@@ -15,8 +15,8 @@ from operator import attrgetter
 import numpy as np
 from builtin_interfaces.msg import Duration
 
-from ddpg_ros.ros.message_types import import_message
-from ddpg_ros.ros.interface_file import FLOAT64_ARRAY, JOINT_STATE, JOINT_TRAJECTORY, MULTI_ARRAYS, Interface, Sink, Source
+from ddpg_ros.interface.message_types import import_message
+from ddpg_ros.interface.file import FLOAT64_ARRAY, JOINT_STATE, JOINT_TRAJECTORY, MULTI_ARRAYS, Interface, Sink, Source
 
 # Why an input is not acted on (policy_node) or makes no transition (trainer bags --interface),
 # as counted per reason and shown on /diagnostics.

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 import gymnasium as gym
 
 from ddpg_ros.joints import MujocoJoints
-from ddpg_ros.ros.interface_file import FLOAT64_ARRAY, JOINT_STATE, Interface, Sink, Source
+from ddpg_ros.interface.file import FLOAT64_ARRAY, JOINT_STATE, Interface, Sink, Source
 from ddpg_ros.ros.names import COMMANDS, JOINT_STATES
 from ddpg_ros.task.task_file import TaskError
 

@@ -6,7 +6,7 @@ look each entry up among the markers. Large velocity markers show where the env 
 (Hopper-v5 and Walker2d-v5 clip velocities to +-10). An entry that is no joint position or
 velocity (Pendulum's cos/sin, Ant's contact forces) means the env cannot be fed from
 joint_states alone: an EnvError names it. A task file's interface is read from its layout
-instead (ddpg_ros.task.interface), which names its sensors too.
+instead (ddpg_ros.interface.for_task), which names its sensors too.
 """
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ import numpy as np
 
 from ddpg_ros.envs import EnvError, make_env
 from ddpg_ros.joints import MujocoJoints
-from ddpg_ros.ros.interface_file import FLOAT64_ARRAY, JOINT_STATE, Interface, Sink, Source
+from ddpg_ros.interface.file import FLOAT64_ARRAY, JOINT_STATE, Interface, Sink, Source
 from ddpg_ros.ros.names import COMMANDS as COMMANDS_TOPIC
 from ddpg_ros.ros.names import JOINT_STATES as JOINT_STATES_TOPIC
-from ddpg_ros.task.interface import interface_for_task
+from ddpg_ros.interface.for_task import interface_for_task
 from ddpg_ros.task.task_file import is_task_path
 POSITION_BASE, VELOCITY_BASE, LARGE_VELOCITY_BASE = 0.1, 0.5, 1000.0
 STEP = 1e-3  # markers are BASE + STEP * index: distinct, and exact in float32 to 1e-7

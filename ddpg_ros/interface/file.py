@@ -29,7 +29,7 @@ from pathlib import Path
 import yaml
 
 from ddpg_ros.errors import UserInputError
-from ddpg_ros.ros.message_types import float_paths, import_message
+from ddpg_ros.interface.message_types import float_paths, import_message
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 MULTI_ARRAYS = ("std_msgs/msg/Float64MultiArray", "std_msgs/msg/Float32MultiArray")
