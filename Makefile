@@ -3,7 +3,7 @@
 SHELL := /bin/bash
 VENV := .venv
 STAMP := $(VENV)/.setup-done
-SETUP_INPUTS := pyproject.toml $(wildcard scripts/*.sh) $(wildcard ddpg_ros_msgs/*.* ddpg_ros_msgs/msg/*.msg)
+SETUP_INPUTS := pyproject.toml $(wildcard scripts/*.sh) $(wildcard msgs_schema/ddpg_ros_msgs/*.* msgs_schema/ddpg_ros_msgs/msg/*.msg)
 PYTEST_ARGS ?=
 # Three pytest-xdist workers on two cores: most of a ROS test is waiting for processes. The whole
 # suite took 17.3 min in one process and 5.3 min in three here (AMD EPYC, 2 cores); a test file

@@ -3,7 +3,7 @@
 <!-- The ament_python package of ddpg_ros for colcon workspaces (built by setup.py beside it,
      from the code at the repository root); `make setup` installs this file as
      share/ddpg_ros/package.xml for pip installs. It lives in a folder of its own because
-     colcon finds no package inside another: at the root it would hide ddpg_ros_msgs/. -->
+     colcon finds no package inside another: at the root it would hide msgs_schema/ddpg_ros_msgs/. -->
 <package format="3">
   <name>ddpg_ros</name>
   <version>0.1.0</version>

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Build the interface package ddpg_ros_msgs (ddpg_ros_msgs/) with plain CMake against the
+# Build the interface package ddpg_ros_msgs (msgs_schema/ddpg_ros_msgs/) with plain CMake against the
 # pip ROS 2 wheels and install it into the venv prefix, where rclpy finds it with no
-# environment variables. Idempotent: skipped when ddpg_ros_msgs/ is unchanged since the
+# environment variables. Idempotent: skipped when its folder is unchanged since the
 # last successful install (a content hash is kept next to the installed package).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -9,9 +9,10 @@ ROOT=$PWD
 PREFIX=${PREFIX:-$ROOT/.venv}
 PY=$PREFIX/bin/python
 BUILD=$ROOT/build/msgs
+MSGS=msgs_schema/ddpg_ros_msgs
 STAMP=$PREFIX/share/ddpg_ros_msgs/.ddpg_ros_build_hash
 
-HASH=$(cat ddpg_ros_msgs/package.xml ddpg_ros_msgs/CMakeLists.txt ddpg_ros_msgs/msg/*.msg scripts/build_msgs.sh \
+HASH=$(cat $MSGS/package.xml $MSGS/CMakeLists.txt $MSGS/msg/*.msg scripts/build_msgs.sh \
        | sha256sum | cut -d' ' -f1)
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$HASH" ] \
    && "$PY" -c 'from ddpg_ros_msgs.msg import Observation, Action' 2>/dev/null; then
@@ -43,14 +44,15 @@ BUILD_DEPS=(
 "$PY" -m pip --disable-pip-version-check -q install "${BUILD_DEPS[@]}"
 
 # The venv's bin first: its cmake, and the python the generators run with. A build folder
-# configured from another source folder (msgs_schema/, its name before) is started afresh.
-if [ -f "$BUILD/CMakeCache.txt" ] && ! grep -qx "CMAKE_HOME_DIRECTORY:INTERNAL=$ROOT/ddpg_ros_msgs" "$BUILD/CMakeCache.txt"; then
+# configured from another source folder (ddpg_ros_msgs/ at the root, where it was before) is
+# started afresh.
+if [ -f "$BUILD/CMakeCache.txt" ] && ! grep -qx "CMAKE_HOME_DIRECTORY:INTERNAL=$ROOT/$MSGS" "$BUILD/CMakeCache.txt"; then
     rm -rf "$BUILD"
 fi
 mkdir -p "$BUILD"
 export PATH=$PREFIX/bin:$PATH
 echo "building ddpg_ros_msgs into $PREFIX"
-cmake -S ddpg_ros_msgs -B "$BUILD" -DCMAKE_BUILD_TYPE=Release \
+cmake -S $MSGS -B "$BUILD" -DCMAKE_BUILD_TYPE=Release \
     -DCMAKE_PREFIX_PATH="$PREFIX" -DCMAKE_INSTALL_PREFIX="$PREFIX" \
     -DPython3_EXECUTABLE="$PY" -DBUILD_TESTING=OFF > "$BUILD.configure.log" 2>&1 \
     || { cat "$BUILD.configure.log"; exit 1; }

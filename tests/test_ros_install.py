@@ -36,7 +36,8 @@ def test_message_package_is_installed_with_its_definitions(ament_prefix):
 
     share = Path(get_package_share_directory("ddpg_ros_msgs"))
     for name in ("Observation", "Action"):
-        assert (share / "msg" / f"{name}.msg").read_text() == (ROOT / "ddpg_ros_msgs" / "msg" / f"{name}.msg").read_text()
+        source = ROOT / "msgs_schema" / "ddpg_ros_msgs" / "msg" / f"{name}.msg"
+        assert (share / "msg" / f"{name}.msg").read_text() == source.read_text()
     assert (share / "package.xml").is_file()
 
 
@@ -156,7 +157,7 @@ def test_launch_files_are_installed_in_the_share_directory(ament_prefix):
 
 
 def test_colcon_builds_the_package_with_its_launch_files(tmp_path):
-    """In a ROS workspace, `colcon build` finds both packages (ros_package/ beside ddpg_ros_msgs/,
+    """In a ROS workspace, `colcon build` finds both packages (ros_package/ beside msgs_schema/ddpg_ros_msgs/,
     neither inside the other) and installs ddpg_ros as `ros2 run` and `ros2 launch` expect."""
     src = tmp_path / "ws" / "src" / "ddpg_ros"
     tracked = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True, check=True).stdout

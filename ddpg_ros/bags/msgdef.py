@@ -8,7 +8,7 @@ comments stripped, dependencies in any order).
 
 No rclpy: the .msg files are looked up under the ament prefixes (AMENT_PREFIX_PATH, then
 sys.prefix, where the ROS wheels install share/<pkg>/msg/), then this repository's
-ddpg_ros_msgs/ for our own package, then a small embedded copy of std_msgs/Header and
+msgs_schema/ddpg_ros_msgs/ for our own package, then a small embedded copy of std_msgs/Header and
 builtin_interfaces/Time so the trainer works where no ROS is installed.
 """
 
@@ -60,7 +60,7 @@ _EMBEDDED_MSG_TEXT = {
     ),
 }
 
-_REPO_MSGS_DIR = Path(__file__).resolve().parents[2] / "ddpg_ros_msgs" / "msg"
+_REPO_MSGS_DIR = Path(__file__).resolve().parents[2] / "msgs_schema" / "ddpg_ros_msgs" / "msg"
 
 
 class MsgDefError(ValueError):
