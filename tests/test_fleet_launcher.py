@@ -11,7 +11,7 @@ import time
 import pytest
 
 from helpers.recording_support import joinable_steps, read_with_mcap
-from test_ros_launcher import alive, start, wait_for
+from helpers.launching import alive, start_launcher, wait_for, wait_for_children
 
 pytestmark = pytest.mark.timeout(300)
 ROBOTS = ("/robot1", "/robot2")
@@ -21,19 +21,8 @@ FAST_LEARNER = ["--set", "trainer.export_every=20", "--set", "trainer.learning_s
 
 
 def start_fleet(ros, tmp_path, *args):
-    return start(ros, tmp_path, "--robots", "2", "--set", "sim_node.mode=lockstep", "--set", "sim_node.action_timeout=1.0",
+    return start_launcher(ros, tmp_path, "--robots", "2", "--set", "sim_node.mode=lockstep", "--set", "sim_node.action_timeout=1.0",
                  *FAST_LEARNER, *args, description="fleet.yaml")
-
-
-def started(read_log, count: int = 6, timeout: float = 30) -> dict[str, int]:
-    """The launcher's children by label (/robot1/sim_node, trainer, ...) and pid."""
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        found = dict(re.findall(r"started (\S+) \(pid (\d+)\)", read_log()))
-        if len(found) >= count:
-            return {label: int(pid) for label, pid in found.items()}
-        time.sleep(0.1)
-    raise AssertionError(read_log())
 
 
 def versions_taken(log: str, robot: str) -> list[int]:
@@ -52,7 +41,7 @@ def wait_for_version(read_log, robot: str, at_least: int, timeout: float) -> Non
 
 def test_the_fleet_learns_from_both_loops_into_one_bag_and_ctrl_c_stops_it(ros, tmp_path):
     proc, read_log = start_fleet(ros, tmp_path)
-    pids = started(read_log)
+    pids = wait_for_children(read_log, 6)
     assert set(pids) == {"/recorder", "trainer", *(f"{r}/{n}" for r in ROBOTS for n in ("sim_node", "policy_node"))}
     for robot in ROBOTS:  # the learner reads both loops' data ...
         wait_for(read_log, f"trainer: reading fleet/bag {robot}:", timeout=200)
@@ -89,7 +78,7 @@ def wait_for_recorded(bag, what: str, found, timeout: float = 200) -> None:
 
 def test_a_killed_robot_stops_alone_while_the_other_and_the_learner_go_on(ros, tmp_path):
     proc, read_log = start_fleet(ros, tmp_path)
-    pids = started(read_log)
+    pids = wait_for_children(read_log, 6)
     bag = tmp_path / "fleet" / "bag"
     wait_for_recorded(bag, "answers of both robots", lambda m: all(m.get(f"{robot}/action") for robot in ROBOTS))
     newest_at_kill = max(versions_taken(read_log(), "/robot1"))

@@ -19,8 +19,9 @@ import pytest
 from ddpg_ros_msgs.msg import Observation
 
 from ddpg_ros.ddpg.checkpoint import load_policy
+from helpers.launching import alive
 from helpers.recording_support import read_with_mcap
-from helpers.ros_testing import BIN, ROOT, Probe, make_checkpoint, new_domain, ros_env
+from helpers.ros_testing import BIN, Probe, make_checkpoint, new_domain, ros_env
 from helpers.tools import tool_missing
 
 try:
@@ -117,14 +118,6 @@ def pid_of(executable: str, namespace: str) -> int:
         if any(a.endswith(executable.encode()) for a in argv[:2]) and f"__ns:={namespace}".encode() in argv:
             return int(entry.name)
     raise AssertionError(f"no {executable} in {namespace} is running")
-
-
-def alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
 
 
 @pytest.mark.timeout(300)

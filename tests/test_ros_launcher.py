@@ -3,56 +3,14 @@
 from __future__ import annotations
 
 import os
-import re
 import signal
-import sys
-import time
 
 import pytest
 
-from helpers.ros_testing import ROOT, make_checkpoint, ros_env
+from helpers.launching import alive, start_launcher as start, wait_for, wait_for_children
+from helpers.ros_testing import make_checkpoint
 
 pytestmark = pytest.mark.timeout(120)
-LAUNCHER = os.path.join(os.path.dirname(sys.executable), "launcher")
-
-
-def start(ros, tmp_path, *args, description: str = "loop.yaml"):
-    """The launcher on launch/`description` in `tmp_path`, on the test's domain; it and its log.
-    `ros` stops it at the test's end (SIGINT: it stops its nodes), also when the test failed:
-    in CI run 28, a fleet left running by a failed test took the CPU of every module after it."""
-    proc = ros.process([LAUNCHER, str(ROOT / "launch" / description), *args], tmp_path / "launcher.log",
-                       env=ros_env(ros.domain), cwd=tmp_path)
-    return proc, lambda: (tmp_path / "launcher.log").read_text()
-
-
-def child_pids(read_log, count=2, timeout=30) -> dict[str, int]:
-    end = time.monotonic() + timeout
-    while time.monotonic() < end:
-        found = dict(re.findall(r"started \S*/(\w+) \(pid (\d+)\)", read_log()))
-        if len(found) >= count:
-            return {k: int(v) for k, v in found.items()}
-        time.sleep(0.1)
-    raise AssertionError(read_log())
-
-
-def alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # A zombie is dead for our purpose; the launcher reaps its children.
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split()[2] != "Z"
-    except FileNotFoundError:
-        return False
-
-
-def wait_for(read_log, text, timeout=60):
-    end = time.monotonic() + timeout
-    while text not in read_log():
-        assert time.monotonic() < end, f"{text!r} not in\n{read_log()}"
-        time.sleep(0.2)
 
 
 @pytest.fixture
@@ -72,7 +30,7 @@ def test_runs_the_loop_and_exits_zero_when_it_ends(ros, tmp_path, checkpoint):
 
 def test_sigint_stops_every_node_cleanly(ros, tmp_path, checkpoint):
     proc, read_log = start(ros, tmp_path, "--set", f"policy_node.checkpoint={checkpoint}")
-    pids = child_pids(read_log)
+    pids = wait_for_children(read_log, 2)
     wait_for(read_log, "starting the loop")
     proc.send_signal(signal.SIGINT)
     assert proc.wait(30) == 0, read_log()
@@ -82,13 +40,13 @@ def test_sigint_stops_every_node_cleanly(ros, tmp_path, checkpoint):
 
 def test_a_dying_node_stops_the_rest_and_fails_the_launch(ros, tmp_path, checkpoint):
     proc, read_log = start(ros, tmp_path, "--set", f"policy_node.checkpoint={checkpoint}")
-    pids = child_pids(read_log)
+    pids = wait_for_children(read_log, 2)
     wait_for(read_log, "loaded ")
-    os.kill(pids["policy_node"], signal.SIGKILL)
+    os.kill(pids["/policy_node"], signal.SIGKILL)
     code = proc.wait(30)
     assert code != 0, read_log()
     assert "policy_node exited with signal SIGKILL" in read_log()
-    assert not alive(pids["sim_node"])
+    assert not alive(pids["/sim_node"])
 
 
 @pytest.mark.parametrize("args, text", [

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
 import re
 import shutil
 import subprocess
@@ -16,6 +15,7 @@ import yaml
 
 from ddpg_ros.ddpg.checkpoint import load_policy
 from ddpg_ros.ros.names import ACTOR_TOPIC
+from helpers.launching import alive, launched_pids
 from helpers.recording_support import read_with_mcap
 from helpers.ros_testing import new_domain
 from helpers.ros_testing import ROOT, ros_env
@@ -34,14 +34,6 @@ def _run_demo(out, options: list[str], timeout_s: int) -> subprocess.CompletedPr
         timeout=timeout_s)
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
-
-
 def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
     """Until the noise-free evaluation reaches -400 on Pendulum-v1 (a random policy: about
     -1200; the README's run got there in about 30 s), or 150 s; then every process stops."""
@@ -50,8 +42,8 @@ def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
     assert result.returncode == 0, out + result.stderr
     assert "[demo] all processes stopped cleanly" in out
     (run,) = tmp_path.glob("demo-*")
-    pids = _launched_pids(run)
-    assert len(pids) == 3 and not any(_alive(p) for p in pids), (run / "logs" / "launcher.log").read_text()[-2000:]
+    pids = launched_pids((run / "logs" / "launcher.log").read_text()).values()
+    assert len(pids) == 3 and not any(alive(p) for p in pids), (run / "logs" / "launcher.log").read_text()[-2000:]
 
     # The printed curve is the CSV's, starting with the initial actor.
     with (run / "trainer" / "learning_curve.csv").open() as f:
@@ -78,10 +70,6 @@ def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
     assert (run / "trainer" / "checkpoint.safetensors").exists()
 
 
-def _launched_pids(run) -> list[int]:
-    return [int(p) for p in re.findall(r"started \S+ \(pid (\d+)\)", (run / "logs" / "launcher.log").read_text())]
-
-
 def _versions_in_step_order(actions: list) -> list[int]:
     """The policy_version of a loop's recorded actions, in the order the sim stepped them."""
     return [a.policy_version for a in sorted((m for _, m in actions), key=lambda a: (a.episode, a.step))]
@@ -102,8 +90,8 @@ def test_demo_fleet_of_two_loops_each_stepped_on_the_learners_actors(tmp_path):
     assert result.returncode == 0, out + result.stderr
     assert "[demo] all processes stopped cleanly" in out
     (run,) = tmp_path.glob("demo-*")
-    pids = _launched_pids(run)
-    assert len(pids) == 5 and not any(_alive(p) for p in pids), out[-3000:]
+    pids = launched_pids((run / "logs" / "launcher.log").read_text()).values()
+    assert len(pids) == 5 and not any(alive(p) for p in pids), out[-3000:]
     nodes = yaml.safe_load((run / "loop.yaml").read_text())["nodes"]
     recorder = next(n for n in nodes if n["executable"] == "recorder")
     assert recorder["parameters"]["namespaces"] == ["/robot1", "/robot2"]
