@@ -13,7 +13,7 @@ from ddpg_ros_msgs.msg import Policy as PolicyMessage
 
 from ddpg_ros.ros import loop_qos
 from helpers.recording_support import wait_for_log
-from helpers.ros_testing import make_checkpoint, read_json
+from helpers.ros_testing import Lifecycle, make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(200)
 
@@ -25,14 +25,10 @@ FIRST_ACTOR_AFTER_S = 3.0  # 15 action timeouts of 0.2 s: each one a miss where 
 
 def _configure_and_activate(probe, node_name: str, node) -> None:
     from lifecycle_msgs.msg import Transition
-    from lifecycle_msgs.srv import ChangeState
 
-    client = probe.node.create_client(ChangeState, f"{node_name}/change_state")
-    probe.spin_until(client.service_is_ready, 30, f"{node_name}/change_state")
+    lifecycle = Lifecycle(probe, node_name)
     for transition in (Transition.TRANSITION_CONFIGURE, Transition.TRANSITION_ACTIVATE):
-        future = client.call_async(ChangeState.Request(transition=Transition(id=transition)))
-        probe.spin_until(future.done, 10, "the transition")
-        assert future.result().success, node.log()
+        assert lifecycle.change(transition), node.log()
 
 
 @pytest.mark.parametrize("managed", [False, True], ids=["unmanaged", "managed"])

@@ -20,7 +20,7 @@ from trajectory_msgs.msg import JointTrajectory
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.interface.file import dump_interface
 from ddpg_ros.interface.for_env import interface_for_env
-from helpers.ros_testing import NodeProcess, Probe, RosProcesses, make_checkpoint, new_domain, read_json
+from helpers.ros_testing import Lifecycle, NodeProcess, Probe, RosProcesses, make_checkpoint, new_domain, read_json
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -100,58 +100,76 @@ def skipped(reports: list, reason: str) -> int:
     return 0
 
 
-def test_bad_robot_messages_send_no_command_and_are_counted(tmp_path, ros):
+TRAJECTORY_JOINTS = ["rootz", "rooty", "bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot"]
+TRAJECTORY_ACTUATED = TRAJECTORY_JOINTS[2:]
+
+
+def trajectory_interface(tmp_path) -> str:
     """JointState positions (the trigger) and a Float64MultiArray of velocities in; a
-    JointTrajectory of velocities out."""
-    ckpt = make_checkpoint(tmp_path / "actor.safetensors", "HalfCheetah-v5")
-    joints = ["rootz", "rooty", "bthigh", "bshin", "bfoot", "fthigh", "fshin", "ffoot"]
-    actuated = joints[2:]
-    interface = write_yaml(tmp_path / "i.yaml", {
+    JointTrajectory of velocities out; inputs older than 0.4 s are not acted on."""
+    return write_yaml(tmp_path / "i.yaml", {
         "observation": [
-            {"topic": "joint_states", "type": "sensor_msgs/msg/JointState", "joints": joints, "field": "position"},
+            {"topic": "joint_states", "type": "sensor_msgs/msg/JointState", "joints": TRAJECTORY_JOINTS,
+             "field": "position"},
             {"topic": "velocities", "type": "std_msgs/msg/Float64MultiArray", "indices": list(range(9))}],
         "action": {"topic": "arm_controller/joint_trajectory", "type": "trajectory_msgs/msg/JointTrajectory",
-                   "joints": actuated, "field": "velocities"},
+                   "joints": TRAJECTORY_ACTUATED, "field": "velocities"},
         "max_age": 0.4})
-    node = ros.node("policy_node", {"checkpoint": str(ckpt), "interface": interface,
-                                    "stats_file": str(tmp_path / "policy.json")})
-    probe = ros.probe()
-    js_pub = probe.node.create_publisher(JointState, "joint_states", 10)
-    vel_pub = probe.node.create_publisher(Float64MultiArray, "velocities", 10)
-    trajectories = probe.record(JointTrajectory, "arm_controller/joint_trajectory")
-    reports = probe.record(DiagnosticArray, "/diagnostics")
 
-    def send(positions, names=joints, velocities=[0.1] * 9):
-        vel_pub.publish(Float64MultiArray(data=[float(v) for v in velocities]))
-        probe.spin_for(0.05)
+
+class TwoInputRobot:
+    """A robot publishing trajectory_interface's two inputs: velocities, then the JointState
+    that triggers policy_node's tick."""
+
+    def __init__(self, probe: Probe):
+        self.probe = probe
+        self.joint_states = probe.node.create_publisher(JointState, "joint_states", 10)
+        self.velocities = probe.node.create_publisher(Float64MultiArray, "velocities", 10)
+
+    def send(self, positions, names=TRAJECTORY_JOINTS, velocities=(0.1,) * 9) -> JointState:
+        self.velocities.publish(Float64MultiArray(data=[float(v) for v in velocities]))
+        self.probe.spin_for(0.05)
         msg = JointState(name=list(names), position=[float(p) for p in positions])
-        msg.header.stamp = probe.node.get_clock().now().to_msg()
-        js_pub.publish(msg)
+        msg.header.stamp = self.probe.node.get_clock().now().to_msg()
+        self.joint_states.publish(msg)
         # The tick takes the newest message of every input, waiting ones too: the next state's
         # velocities go out only once this state has been acted on (or counted), as a robot's
         # next cycle comes after this one.
-        probe.spin_for(0.1)
+        self.probe.spin_for(0.1)
         return msg
 
-    until_answered(probe, lambda: send([0.0] * 8), trajectories, "trajectory")
-    sent = send([0.2] * 8)
+    def send_bad_inputs(self) -> None:
+        """One of each BAD_INPUTS, in order."""
+        self.send([0.2] * 7, names=TRAJECTORY_JOINTS[1:])     # a joint missing
+        self.send([math.nan] + [0.2] * 7)                     # NaN
+        self.send([0.2] * 8, velocities=[0.1] * 5)            # an array too short for index 8
+        self.velocities.publish(Float64MultiArray(data=[0.1] * 9))
+        self.probe.spin_for(0.8)                              # velocities older than max_age 0.4 s
+        self.joint_states.publish(JointState(name=TRAJECTORY_JOINTS, position=[0.2] * 8))
+
+
+def test_bad_robot_messages_send_no_command_and_are_counted(tmp_path, ros):
+    ckpt = make_checkpoint(tmp_path / "actor.safetensors", "HalfCheetah-v5")
+    node = ros.node("policy_node", {"checkpoint": str(ckpt), "interface": trajectory_interface(tmp_path),
+                                    "stats_file": str(tmp_path / "policy.json")})
+    probe = ros.probe()
+    robot = TwoInputRobot(probe)
+    trajectories = probe.record(JointTrajectory, "arm_controller/joint_trajectory")
+    reports = probe.record(DiagnosticArray, "/diagnostics")
+
+    until_answered(probe, lambda: robot.send([0.0] * 8), trajectories, "trajectory")
+    sent = robot.send([0.2] * 8)
     wait_for_new(probe, trajectories, 1, "a trajectory")
     first = trajectories[-1][1]
-    assert first.joint_names == actuated and len(first.points) == 1
+    assert first.joint_names == TRAJECTORY_ACTUATED and len(first.points) == 1
     assert len(first.points[0].velocities) == 6 and not first.points[0].positions
     assert first.header.stamp == sent.header.stamp  # the stamp of the input it answers
     count = len(trajectories)
-    send([0.2] * 7, names=joints[1:])                 # a joint missing
-    send([math.nan] + [0.2] * 7)                      # NaN
-    send([0.2] * 8, velocities=[0.1] * 5)             # an array too short for index 8
-    vel_pub.publish(Float64MultiArray(data=[0.1] * 9))
-    probe.spin_for(0.8)                               # velocities older than max_age 0.4 s
-    js = JointState(name=joints, position=[0.2] * 8)
-    js_pub.publish(js)
+    robot.send_bad_inputs()
     # Until policy_node's /diagnostics count all four as skipped: none of them was acted on.
     probe.spin_until(lambda: all(skipped(reports, reason) == 1 for reason in BAD_INPUTS), 15, "the four bad inputs counted")
     assert len(trajectories) == count, "a bad input was acted on"
-    send([0.3] * 8)
+    robot.send([0.3] * 8)
     wait_for_new(probe, trajectories, count, "a trajectory after the bad inputs")
     assert node.stop() == 0, node.log()
     stats = read_json(tmp_path / "policy.json")
@@ -252,9 +270,20 @@ def set_string_parameter(probe: Probe, node: str, name: str, value: str) -> bool
     return probe.call(SetParameters, f"{node}/set_parameters", request=request).results[0].successful
 
 
+def assert_only_the_managed_node_is_a_lifecycle_node(probe: Probe) -> None:
+    """/policy_node (managed) has the lifecycle services and transition_event publisher (rcl
+    makes it with the state machine); /plain/policy_node has a plain node's services only."""
+    # Once discovered: on a loaded machine the unmanaged node's services may show up later.
+    probe.spin_until(lambda: "/plain/policy_node/reload" in dict(probe.node.get_service_names_and_types()),
+                     30, "the unmanaged policy_node's services")
+    services = dict(probe.node.get_service_names_and_types())
+    assert "/policy_node/change_state" in services and "/plain/policy_node/change_state" not in services
+    topics = dict(probe.node.get_topic_names_and_types())
+    assert "/policy_node/transition_event" in topics and "/plain/policy_node/transition_event" not in topics
+
+
 def test_a_managed_policy_commands_only_while_active_and_leaves_a_safe_command(tmp_path, ros):
     from lifecycle_msgs.msg import Transition
-    from lifecycle_msgs.srv import ChangeState, GetState
 
     ckpt = make_checkpoint(tmp_path / "actor.safetensors", "InvertedPendulum-v5")
     interface = write_yaml(tmp_path / "i.yaml", dump_interface(interface_for_env("InvertedPendulum-v5")))
@@ -262,14 +291,7 @@ def test_a_managed_policy_commands_only_while_active_and_leaves_a_safe_command(t
                                     "managed": True, "safe_command": "zero"})
     ros.node("policy_node", {"checkpoint": str(ckpt), "interface": interface}, namespace="/plain")
     probe = ros.probe()
-
-    def state() -> str:
-        return probe.call(GetState, "/policy_node/get_state").current_state.label
-
-    def change(transition_id: int) -> bool:
-        request = ChangeState.Request(transition=Transition(id=transition_id))
-        return probe.call(ChangeState, "/policy_node/change_state", request=request).success
-
+    lifecycle = Lifecycle(probe, "/policy_node")
     js_pub = probe.node.create_publisher(JointState, "joint_states", 10)
     commands = probe.record(Float64MultiArray, "forward_command_controller/commands")
 
@@ -278,33 +300,25 @@ def test_a_managed_policy_commands_only_while_active_and_leaves_a_safe_command(t
             js_pub.publish(JointState(name=["slider", "hinge"], position=[0.1, 0.05], velocity=[0.0, 0.2]))
             probe.spin_for(0.05)
 
-    assert state() == "unconfigured"
+    assert lifecycle.state() == "unconfigured"
     states_for(0.5)
-    assert change(Transition.TRANSITION_CONFIGURE) and state() == "inactive"
+    assert lifecycle.change(Transition.TRANSITION_CONFIGURE) and lifecycle.state() == "inactive"
     states_for(0.5)
     assert not commands, "commands before activate"
-    assert change(Transition.TRANSITION_ACTIVATE) and state() == "active"
+    assert lifecycle.change(Transition.TRANSITION_ACTIVATE) and lifecycle.state() == "active"
     probe.spin_until(lambda: (states_for(0.1), len(commands) >= 5)[1], 20, "commands while active")
     assert all(c.data[0] != 0.0 for _, c in commands)
-    assert change(Transition.TRANSITION_DEACTIVATE) and state() == "inactive"
+    assert lifecycle.change(Transition.TRANSITION_DEACTIVATE) and lifecycle.state() == "inactive"
     probe.spin_for(0.3)
     n = len(commands)
     assert commands[-1][1].data.tolist() == [0.0]  # the one safe command
     states_for(0.5)
     assert len(commands) == n, "commands after deactivate"
-    assert change(Transition.TRANSITION_CLEANUP) and state() == "unconfigured"
+    assert lifecycle.change(Transition.TRANSITION_CLEANUP) and lifecycle.state() == "unconfigured"
     # Configure fails on a missing checkpoint: the node stays unconfigured and running.
     assert set_string_parameter(probe, "/policy_node", "checkpoint", str(tmp_path / "missing.safetensors"))
-    assert not change(Transition.TRANSITION_CONFIGURE) and state() == "unconfigured"
-    # The unmanaged node has a plain node's services, no lifecycle ones (once discovered:
-    # on a loaded machine its services may show up later than the managed node's).
-    probe.spin_until(lambda: "/plain/policy_node/reload" in dict(probe.node.get_service_names_and_types()),
-                     30, "the unmanaged policy_node's services")
-    services = dict(probe.node.get_service_names_and_types())
-    assert "/policy_node/change_state" in services and "/plain/policy_node/change_state" not in services
-    # Nor the lifecycle's transition_event publisher, which rcl makes with the state machine.
-    topics = dict(probe.node.get_topic_names_and_types())
-    assert "/policy_node/transition_event" in topics and "/plain/policy_node/transition_event" not in topics
+    assert not lifecycle.change(Transition.TRANSITION_CONFIGURE) and lifecycle.state() == "unconfigured"
+    assert_only_the_managed_node_is_a_lifecycle_node(probe)
     assert node.stop() == 0, node.log()
     log = node.log()
     assert "configure failed, staying unconfigured" in log and "cannot read checkpoint" in log

@@ -238,6 +238,25 @@ class Probe:
         self.rclpy.shutdown(context=self.context)
 
 
+class Lifecycle:
+    """A managed node's lifecycle services, as `ros2 lifecycle get/set` calls them."""
+
+    def __init__(self, probe: Probe, node: str):
+        self.probe, self.node = probe, node
+
+    def state(self) -> str:
+        from lifecycle_msgs.srv import GetState
+
+        return self.probe.call(GetState, f"{self.node}/get_state").current_state.label
+
+    def change(self, transition_id: int) -> bool:
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        request = ChangeState.Request(transition=Transition(id=transition_id))
+        return self.probe.call(ChangeState, f"{self.node}/change_state", request=request).success
+
+
 def _stop(proc: subprocess.Popen, grace_s: float = 30.0) -> None:
     if proc.poll() is None:
         proc.send_signal(signal.SIGINT)
