@@ -76,7 +76,7 @@ def time_calls(forward, obs: np.ndarray, calls: int, idle_s: float, warm_lead_s:
     return samples.summary(1e-3)  # ns -> us
 
 
-def main() -> int:
+def parse_args() -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--presets", nargs="+", default=["modern", "paper"], choices=sorted(PRESETS))
     parser.add_argument("--calls", type=int, default=20000, help="back-to-back calls per backend")
@@ -89,34 +89,45 @@ def main() -> int:
     parser.add_argument("--obs-dim", type=int, default=17)
     parser.add_argument("--act-dim", type=int, default=6)
     parser.add_argument("--goal-us", type=float, default=50.0)
-    args = parser.parse_args()
-    torch.set_num_threads(1)  # policy_node's setting: one thread, no pool wake-ups
+    return parser.parse_args()
 
+
+def backends_for(preset: str, args) -> dict:
+    """The preset's actor (seed 0) as each backend's forward function; numpy only where it translates."""
+    net = make_config(preset).network
+    torch.manual_seed(0)
+    actor = Actor(args.obs_dim, args.act_dim, net).eval()
+    backends = {"torch": TorchActor(actor, args.obs_dim), "numpy": NumpyActor.compile(actor, args.obs_dim),
+                "onnxruntime": onnxruntime_forward(actor, args.obs_dim, args.act_dim)}
+    if backends["numpy"] is None:
+        print(f"{preset}: no numpy translation of this actor; torch only")
+        del backends["numpy"]
+    print(f"{preset} actor {args.obs_dim}-{'-'.join(map(str, net.hidden))}-{args.act_dim}"
+          f" (batch norm: {net.batch_norm}, layer norm: {net.actor_layer_norm})")
+    return backends
+
+
+def time_backend(name: str, forward, obs: np.ndarray, args) -> dict:
+    """The four regimes of one backend, printed on one line; the hot one returned."""
+    idle_s = args.idle_ms / 1e3
+    hot = time_calls(forward, obs, args.calls, 0.0)
+    idle = time_calls(forward, obs, args.idle_calls, idle_s)
+    warmed = time_calls(forward, obs, args.idle_calls, idle_s, args.warm_lead_ms / 1e3)
+    kept = time_calls(forward, obs, args.idle_calls, idle_s, keep_warm_gap_s=args.keep_warm_gap_ms / 1e3)
+    print(f"  {name:>11}  hot p50 {hot['p50']:6.1f} us  p99 {hot['p99']:6.1f} us  max {hot['max']:7.1f} us"
+          f"   after {args.idle_ms:g} ms idle: p50 {idle['p50']:6.1f} us  p99 {idle['p99']:6.1f} us"
+          f"   warmed {args.warm_lead_ms:g} ms before: p50 {warmed['p50']:6.1f} us  p99 {warmed['p99']:6.1f} us"
+          f"   kept warm every {args.keep_warm_gap_ms:g} ms: p50 {kept['p50']:6.1f} us  p99 {kept['p99']:6.1f} us")
+    return hot
+
+
+def main() -> int:
+    args = parse_args()
+    torch.set_num_threads(1)  # policy_node's setting: one thread, no pool wake-ups
     obs = np.random.default_rng(0).standard_normal(args.obs_dim).astype(np.float32)
     numpy_hot_p99 = {}
     for preset in args.presets:
-        net = make_config(preset).network
-        torch.manual_seed(0)
-        actor = Actor(args.obs_dim, args.act_dim, net).eval()
-        backends = {"torch": TorchActor(actor, args.obs_dim), "numpy": NumpyActor.compile(actor, args.obs_dim),
-                    "onnxruntime": onnxruntime_forward(actor, args.obs_dim, args.act_dim)}
-        if backends["numpy"] is None:
-            print(f"{preset}: no numpy translation of this actor; torch only")
-            del backends["numpy"]
-        print(f"{preset} actor {args.obs_dim}-{'-'.join(map(str, net.hidden))}-{args.act_dim}"
-              f" (batch norm: {net.batch_norm}, layer norm: {net.actor_layer_norm})")
-        results = {}
-        for name, forward in backends.items():
-            hot = time_calls(forward, obs, args.calls, 0.0)
-            idle = time_calls(forward, obs, args.idle_calls, args.idle_ms / 1e3)
-            warmed = time_calls(forward, obs, args.idle_calls, args.idle_ms / 1e3, args.warm_lead_ms / 1e3)
-            kept = time_calls(forward, obs, args.idle_calls, args.idle_ms / 1e3,
-                              keep_warm_gap_s=args.keep_warm_gap_ms / 1e3)
-            results[name] = hot
-            print(f"  {name:>11}  hot p50 {hot['p50']:6.1f} us  p99 {hot['p99']:6.1f} us  max {hot['max']:7.1f} us"
-                  f"   after {args.idle_ms:g} ms idle: p50 {idle['p50']:6.1f} us  p99 {idle['p99']:6.1f} us"
-                  f"   warmed {args.warm_lead_ms:g} ms before: p50 {warmed['p50']:6.1f} us  p99 {warmed['p99']:6.1f} us"
-                  f"   kept warm every {args.keep_warm_gap_ms:g} ms: p50 {kept['p50']:6.1f} us  p99 {kept['p99']:6.1f} us")
+        results = {name: time_backend(name, forward, obs, args) for name, forward in backends_for(preset, args).items()}
         if "numpy" in results:
             numpy_hot_p99[preset] = results["numpy"]["p99"]
             for other in ("torch", "onnxruntime"):

@@ -63,8 +63,12 @@ def test_policy_killed_sim_falls_back_keeps_publishing_and_recovers(tmp_path, ro
     assert recorder.stop() == 0, recorder.log()
     stats = read_json(tmp_path / "sim.json")
     assert stats["non_finite_observations"] == 0 and read_json(tmp_path / "policy2.json")["answered"] >= 100
-    # The recorded bag: every observation the sim published, no gap across the outage.
-    bag = read_with_mcap(tmp_path / "bag")
+    assert_the_bag_holds_the_outage(read_with_mcap(tmp_path / "bag"), stats, sim.log())
+
+
+def assert_the_bag_holds_the_outage(bag: dict, stats: dict, log: str) -> None:
+    """Every observation the sim published, no gap across the outage, each action on the stamp
+    of the observation it answers, and each spell of fallback steps the sim logged flagged so."""
     assert "__errors__" not in bag, bag.get("__errors__")
     keys = [(m.episode, m.step) for _, m in bag["/observation"]]
     assert_contiguous(keys)
@@ -76,9 +80,8 @@ def test_policy_killed_sim_falls_back_keeps_publishing_and_recovers(tmp_path, ro
     assert sum(flagged.values()) == stats["deadline_misses"], stats
     # Each spell the sim said began at (episode, step) and ended after n missed ticks is that in the
     # bag: the n steps from there were the fallback's, the next one the policy's. One spell is the
-    # outage, of 50 ticks at least; a loaded machine may add shorter ones (CI run 29: the second
-    # policy stalled 0.3 s after it took over), and one may still be open when the sim stops.
-    log = sim.log()
+    # outage, of 50 ticks at least; a loaded machine may add shorter ones (the second policy
+    # stalling 0.3 s after it took over), and one may still be open when the sim stops.
     spells = [(int(e), int(s)) for e, s in re.findall(GONE + r", since episode (\d+) step (\d+)", log)]
     missed = [int(n) for n in re.findall(BACK + r" (\d+) missed ticks", log)]
     assert len(missed) <= len(spells) <= len(missed) + 1 and max(missed) >= 50, log[-3000:]

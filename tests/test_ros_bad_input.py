@@ -80,18 +80,7 @@ def test_sim_rejects_bad_actions_and_never_steps_with_them(tmp_path, ros):
     probe.spin_for(1.2)  # one more diagnostics message
     assert sim.stop() == 0, sim.log()
 
-    episode0 = [o for o in observations if o.episode == 0][: reset_at + 1]
-    assert [o.step for o in episode0] == list(range(reset_at + 1))
-    # The steps the fallback made are flagged on the observation they led to: every scripted
-    # hold, and any good answer a loaded machine delivered after the timeout.
-    flagged = {o.step for o in episode0 if o.fallback_action}
-    must_hold = {t + 1 for t, a in BAD_ANSWERS.items() if a[1] is HOLD}
-    applied = [HOLD if t + 1 in flagged | must_hold else BAD_ANSWERS[t][1] if t in BAD_ANSWERS
-               else [GOOD_ACTION] * ACT_DIM for t in range(reset_at)]
-    expected_rewards = assert_replayed("HalfCheetah-v5", episode0, applied)
-    assert np.allclose([o.reward for o in episode0], expected_rewards, atol=1e-4)
-    assert must_hold <= flagged, flagged
-
+    assert_episode0_stepped_only_good_actions(observations, reset_at)
     stats = read_json(tmp_path / "sim.json")
     rejected = stats["rejected"]
     # Exactly the scripted ones; besides them only 'late' may appear (a good answer after the
@@ -107,6 +96,22 @@ def test_sim_rejects_bad_actions_and_never_steps_with_them(tmp_path, ros):
     values = {kv.key: kv.value for _, d in diags[-1:] for s in d.status for kv in s.values}
     assert values.get("rejected_non_finite") == "2", values
     assert "latency_ms_p99" in values and "deadline_misses" in values
+
+
+def assert_episode0_stepped_only_good_actions(observations: list, reset_at: int) -> None:
+    """Episode 0 up to the reset, replayed in-test with the actions the sim should have applied:
+    the held one after each BAD_ANSWERS entry that holds, the clamped one where it clamps."""
+    episode0 = [o for o in observations if o.episode == 0][: reset_at + 1]
+    assert [o.step for o in episode0] == list(range(reset_at + 1))
+    # The steps the fallback made are flagged on the observation they led to: every scripted
+    # hold, and any good answer a loaded machine delivered after the timeout.
+    flagged = {o.step for o in episode0 if o.fallback_action}
+    must_hold = {t + 1 for t, a in BAD_ANSWERS.items() if a[1] is HOLD}
+    applied = [HOLD if t + 1 in flagged | must_hold else BAD_ANSWERS[t][1] if t in BAD_ANSWERS
+               else [GOOD_ACTION] * ACT_DIM for t in range(reset_at)]
+    expected_rewards = assert_replayed("HalfCheetah-v5", episode0, applied)
+    assert np.allclose([o.reward for o in episode0], expected_rewards, atol=1e-4)
+    assert must_hold <= flagged, flagged
 
 
 def test_sim_counts_duplicate_late_and_foreign_answers_and_applies_only_the_first_valid(tmp_path, ros):

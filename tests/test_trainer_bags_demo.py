@@ -80,10 +80,9 @@ def test_demo_fleet_of_two_loops_each_stepped_on_the_learners_actors(tmp_path):
     take the one trainer's actors from ACTOR_TOPIC in increasing versions (one loop from the
     first), are recorded into the one bag, and the report gives each loop's steps, misses and last actor
     version as its nodes' stats files hold them; every process stops cleanly. It stops at an
-    update count, not at a time: CI run 28, on a loaded machine, spent all of a 30 s limit
-    starting the five processes and stepped neither loop. 1000 updates are 11 exports (every
-    100): a loop whose policy_node starts as late as 700 updates after the first still takes
-    three (CI once saw one 200 updates late)."""
+    update count, not at a time: on a loaded machine starting the five processes can take all of
+    a 30 s limit. 1000 updates are 11 exports (every 100): a loop whose policy_node starts as
+    late as 700 updates after the first still takes three."""
     result = _run_demo(tmp_path, ["--robots", "2", "--updates", "1000", "--time-limit", "200", "--eval-episodes", "1"],
                        300)
     out = result.stdout
@@ -98,35 +97,38 @@ def test_demo_fleet_of_two_loops_each_stepped_on_the_learners_actors(tmp_path):
     seeds = {(n["namespace"], n["executable"]): n["parameters"]["seed"] for n in nodes if "seed" in n["parameters"]}
     assert seeds == {("/robot1", "sim_node"): 1, ("/robot1", "policy_node"): 1,
                      ("/robot2", "sim_node"): 2, ("/robot2", "policy_node"): 2}
-
     messages = read_with_mcap(run / "bags" / "loop")
     learned = dict(re.findall(r"^trainer: loop (/robot\d): (\d+) transitions", out, re.MULTILINE))
     total = int(re.search(r"after \d+ updates on (\d+) transitions", out).group(1))
     assert sorted(learned) == ["/robot1", "/robot2"] and total == sum(map(int, learned.values())), out[-3000:]
-    first_versions = []
-    for ns in ("/robot1", "/robot2"):
-        sim = json.loads((run / "logs" / ns.strip("/") / "sim.json").read_text())
-        policy = json.loads((run / "logs" / ns.strip("/") / "policy.json").read_text())
-        assert sim["steps"] > 0 and policy["actor_topic"] == ACTOR_TOPIC and policy["checkpoint"] == "", (sim, policy)
-        assert policy["actors_taken"] >= 3 and policy["actors_refused"] == 0, policy
-        versions = _versions_in_step_order(messages[f"{ns}/action"])
-        # A loop whose policy_node starts late takes the newest actor (transient local, depth 1):
-        # on CI (session 14's stop) one loop's first action was on version 3, the other loop's data having
-        # already paid for 200 updates. So each loop's versions only increase.
-        assert versions == sorted(versions) and len(set(versions)) >= 2, sorted(set(versions))
-        first_versions.append(versions[0])
-        assert policy["policy_version"] >= versions[-1]
-        assert (f"[demo] loop {ns}: {sim['steps']} steps " in out
-                and f" {sim['deadline_misses']} deadline misses, actor version {policy['policy_version']} " in out
-                and f"the trainer learned from {learned[ns]} transitions" in out), out[-3000:]
-        # What the report says was recorded is what the bag holds. Not all that was published, on a
-        # loaded machine: the one recorder of two loops lagged 1.5 s behind /robot1's sim at the stop
-        # once, and the 635 observations of that tail were lost as the nodes stopped together.
-        recorded = len(messages[f"{ns}/observation"])
-        assert f"published {sim['steps'] + sim['episodes']} observations and the recorder has {recorded} " in out
+    first_versions = [_assert_loop_reported(run, ns, out, messages, learned[ns]) for ns in ("/robot1", "/robot2")]
     # The trainer learns from the bag alone, so version 2 exists only once actions on version 1
     # were recorded: some loop's first recorded action is on the first actor.
     assert min(first_versions) == 1, first_versions
+
+
+def _assert_loop_reported(run, ns: str, out: str, messages: dict, learned: str) -> int:
+    """One loop of the demo fleet: it stepped on the trainer's actors in increasing versions, and
+    the report says what its stats files and the bag hold. The version of its first recorded action."""
+    sim = json.loads((run / "logs" / ns.strip("/") / "sim.json").read_text())
+    policy = json.loads((run / "logs" / ns.strip("/") / "policy.json").read_text())
+    assert sim["steps"] > 0 and policy["actor_topic"] == ACTOR_TOPIC and policy["checkpoint"] == "", (sim, policy)
+    assert policy["actors_taken"] >= 3 and policy["actors_refused"] == 0, policy
+    versions = _versions_in_step_order(messages[f"{ns}/action"])
+    # A loop whose policy_node starts late takes the newest actor (transient local, depth 1), and
+    # its first action may be on version 3, the other loop's data having paid for 200 updates
+    # already. So each loop's versions only increase.
+    assert versions == sorted(versions) and len(set(versions)) >= 2, sorted(set(versions))
+    assert policy["policy_version"] >= versions[-1]
+    assert (f"[demo] loop {ns}: {sim['steps']} steps " in out
+            and f" {sim['deadline_misses']} deadline misses, actor version {policy['policy_version']} " in out
+            and f"the trainer learned from {learned} transitions" in out), out[-3000:]
+    # What the report says was recorded is what the bag holds; not all that was published on a
+    # loaded machine, where the one recorder of two loops can lag 1.5 s behind a sim at the stop
+    # and the observations of that tail are lost as the nodes stop together.
+    recorded = len(messages[f"{ns}/observation"])
+    assert f"published {sim['steps'] + sim['episodes']} observations and the recorder has {recorded} " in out
+    return versions[0]
 
 
 def test_demo_runs_a_task_file_named_relative_to_where_it_starts(tmp_path):
