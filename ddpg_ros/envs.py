@@ -48,6 +48,15 @@ def env_dims(env_id: str) -> tuple[int, int]:
         env.close()
 
 
+def env_dt(env: gym.Env) -> float | None:
+    """The env's control period in seconds (`env.unwrapped.dt`: HalfCheetah-v5 0.05 s), or None
+    where it has none (MountainCarContinuous-v0). No default stands in for a missing one: a
+    made-up period would time a delay or a loop rate silently wrong, so each caller says what
+    it does without one (sim_node wants rate_hz, a delay is refused)."""
+    dt = getattr(env.unwrapped, "dt", None)
+    return float(dt) if dt else None
+
+
 def _make_gym_env(env_id: str, max_episode_steps: int | None) -> gym.Env:
     try:
         return gym.make(env_id, max_episode_steps=max_episode_steps) if max_episode_steps else gym.make(env_id)

@@ -25,6 +25,8 @@ import gymnasium as gym
 import mujoco
 import numpy as np
 
+from ddpg_ros.envs import env_dt
+
 
 @dataclass(frozen=True)
 class Perturbation:
@@ -102,7 +104,7 @@ class PerturbedEnv(gym.Wrapper):
         self.p = perturbations.draw(self.rng)
         self.obs_scale = None if obs_scale is None else np.asarray(obs_scale, dtype=np.float64)
         self.running_std = RunningStd(env.observation_space.shape[0]) if obs_scale is None else None
-        self.dt = float(getattr(env.unwrapped, "dt", 1.0))  # no dt (MountainCar): no delay, checked before
+        self.dt = env_dt(env)  # None (MountainCarContinuous): no delay; callers refuse one first, in their terms
         unwrapped = env.unwrapped
         self.substep = float(unwrapped.model.opt.timestep) if hasattr(unwrapped, "_step_mujoco_simulation") else None
         self.commands: deque[np.ndarray] = deque(maxlen=2)  # newest last
@@ -116,7 +118,9 @@ class PerturbedEnv(gym.Wrapper):
 
     def _make_room(self, delay_ms: float) -> None:
         """Keep enough past commands for `delay_ms`, and split MuJoCo's substeps once there is one."""
-        steps_back = math.ceil(delay_ms / 1e3 / self.dt)
+        if delay_ms > 0 and self.dt is None:
+            raise ValueError("an action delay needs an env with a time step (env.dt)")
+        steps_back = math.ceil(delay_ms / 1e3 / self.dt) if delay_ms > 0 else 0
         if steps_back + 2 > self.commands.maxlen:
             self.commands = deque(self.commands, maxlen=steps_back + 2)
         if self.substep is not None and delay_ms > 0:
@@ -156,7 +160,7 @@ class PerturbedEnv(gym.Wrapper):
         return self.commands[-1 - back] if back < len(self.commands) else self.commands[0]
 
     def _whole_step_delayed(self) -> np.ndarray:
-        steps = round(self.p.action_delay_ms / 1e3 / self.dt)
+        steps = round(self.p.action_delay_ms / 1e3 / self.dt) if self.p.action_delay_ms > 0 else 0
         return self._command_at(steps * self.dt) if steps else self.commands[-1]
 
     def _delayed_substeps(self, ctrl, n_frames: int) -> None:

@@ -1,10 +1,12 @@
-"""sim_node's loop without ROS: episodes, the tick, answers, the schedule and statistics.
+"""sim_node's loop without ROS: episodes, the tick, the step it waits on, the schedule and statistics.
 
 As ros2/demos pendulum_control keeps its motor and controller in plain classes and wires them
 to ROS in pendulum_demo.cpp, `SimLoop` steps a gymnasium env and `sim_node/node.py` wires it to
 topics, services and parameters. What the loop hands out goes through a `LoopOutput`: the node
-turns each `ObservationRecord` into messages; a test keeps the records. Its clock is an
-argument (monotonic seconds), so a test can also drive the schedule by hand.
+turns each `ObservationRecord` into messages; a test keeps the records. What comes in reaches
+it through narrow methods (`on_action`, `on_command`, `request_reset`), so the node only wires
+ROS to them. Its clock is an argument (monotonic seconds), so a test can also drive the
+schedule by hand.
 
 A tick applies the valid answer to the current observation (or, with none, the fallback: hold
 the last applied action | zero; drop_rate drops a valid answer the same way), steps the env
@@ -20,13 +22,14 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from ddpg_ros.envs import env_dt
 from ddpg_ros.errors import ConfigError
 from sim_node.action_gate import ActionGate
-from sim_node.answers import Answers
 from sim_node.parameters import SimParameters
+from sim_node.pending_step import Key, PendingStep
 from sim_node.policy_watch import PolicyWatch
 from sim_node.schedule import LockstepSchedule, RealtimeSchedule, loop_timing
-from sim_node.sim_env import env_dt, perturbation_of
+from sim_node.sim_env import perturbation_of
 from sim_node.statistics import LoopStatistics
 
 
@@ -72,7 +75,7 @@ class SimLoop:
         self.timing = loop_timing(params, self.dt)
         self.gate = ActionGate(env.action_space.low, env.action_space.high)
         self.stats = LoopStatistics(params.stats_window)
-        self.answers = Answers(self.gate, self.stats, log)
+        self.pending = PendingStep(self.gate, self.stats, log)
         self.policy_watch = PolicyWatch(log)
         self.schedule = (LockstepSchedule(params, clock) if params.mode == "lockstep"
                          else RealtimeSchedule(self.timing.period, clock, self.stats))
@@ -83,7 +86,7 @@ class SimLoop:
         self.sim_time_ns = 0
         self.episode_return = 0.0
         self.last_action = self.gate.zero()
-        self.reset_requested = False   # ~/reset: the next tick starts a new episode
+        self._reset_requested = False   # ~/reset: the next tick starts a new episode
 
     def set_params(self, new: SimParameters) -> str | None:
         """A live change the parameter checks passed: applied from the next tick, or the reason it is not."""
@@ -99,6 +102,21 @@ class SimLoop:
         self.schedule.retime(timing.period, new)
         return None
 
+    # --- what comes in ------------------------------------------------------------------
+    def on_action(self, answered: Key, values, received: float) -> None:
+        """An Action answering observation `answered` (episode, step, stamp_ns), with `values`,
+        taken at monotonic `received`: the gate checks it against the step the loop waits on."""
+        self.pending.on_action(answered, values, received)
+
+    def on_command(self, values, received: float) -> None:
+        """A ros2_control command (no stamp: the newest answers the current observation)."""
+        self.pending.on_command(values, received)
+
+    def request_reset(self) -> int:
+        """~/reset: the next tick starts a new episode, whose number this returns."""
+        self._reset_requested = True
+        return self.episode + 1
+
     # --- episodes and ticks ---------------------------------------------------------
     def start(self) -> None:
         """The first episode's observation, and the schedule's first tick from now."""
@@ -106,12 +124,12 @@ class SimLoop:
         self.schedule.start(self.clock())
 
     def reset(self) -> None:
-        if self.episode >= 0 and not self.answers.episode_over:  # a reset asked for mid-episode ends it
+        if self.episode >= 0 and not self.pending.episode_over:  # a reset asked for mid-episode ends it
             self.stats.episode_returns.append(self.episode_return)
         self.episode += 1
         self.step_in_episode = 0
         self.episode_return = 0.0
-        self.reset_requested = False
+        self._reset_requested = False
         seeded = self.params.seed_every_episode or self.episode == 0
         obs, _ = self.env.reset(seed=self.params.seed + self.episode if seeded else None)
         self._publish(obs, 0.0, False, False, False)
@@ -120,10 +138,10 @@ class SimLoop:
         """Apply the answer (or the fallback), step, publish; or start the next episode."""
         self.stats.ticks += 1
         self.output.before_step()
-        if self.reset_requested or self.answers.episode_over:
+        if self._reset_requested or self.pending.episode_over:
             self.reset()
             return
-        action = self.answers.answer
+        action = self.pending.answer
         params = self.params
         if action is not None and params.drop_rate > 0 and self.drop_rng.random() < params.drop_rate:
             action = None
@@ -163,7 +181,7 @@ class SimLoop:
         record = ObservationRecord(self.episode, self.step_in_episode, stamp_ns, obs, float(reward),
                                    bool(terminated), bool(truncated), fallback_action)
         composed = self.output.compose(record)
-        self.answers.expect((self.episode, self.step_in_episode, stamp_ns), bool(terminated or truncated),
+        self.pending.expect((self.episode, self.step_in_episode, stamp_ns), bool(terminated or truncated),
                             self.clock())
         self.output.publish(composed)
         self.stats.publish.add(self.clock() - started)
@@ -171,8 +189,8 @@ class SimLoop:
     # --- the schedule ----------------------------------------------------------------
     def settled(self) -> bool:
         """Nothing more to wait for before the next tick: answered, terminal, or a reset asked for."""
-        answers = self.answers
-        return answers.answer is not None or answers.episode_over or self.reset_requested
+        pending = self.pending
+        return pending.answer is not None or pending.episode_over or self._reset_requested
 
     def advance(self, now: float) -> tuple[float, bool] | None:
         """Tick if one is due at `now` (None: look at the new state at once), else (when to wake,
@@ -182,14 +200,30 @@ class SimLoop:
             self.tick()
             self.schedule.ticked(now)
             return None
-        return self.schedule.wake(now, settled, self.answers.published_at)
+        return self.schedule.wake(now, settled, self.pending.published_at)
 
     def done(self) -> bool:
         params = self.params
         return ((params.max_steps > 0 and self.total_steps >= params.max_steps)
                 or (params.max_episodes > 0 and len(self.stats.episode_returns) >= params.max_episodes))
 
+    # --- what goes out: the log, /diagnostics and the files ---------------------------
+    def describe(self) -> str:
+        """The loop's settings, for the node's first log line."""
+        params, space = self.params, self.env.observation_space
+        return (f"{params.env_id}: mode={params.mode} rate={self.timing.rate_hz:.1f} Hz fallback={params.fallback} "
+                f"obs_dim={space.shape[0]} act_dim={self.gate.act_dim}")
+
+    def current_step(self) -> tuple[int, int]:
+        """(episode, step) of the observation out last."""
+        return self.episode, self.step_in_episode
+
+    def latencies(self) -> np.ndarray:
+        """The latencies kept (the last stats_window), in seconds: the latency file's contents."""
+        return self.stats.latency.values()
+
     def statistics(self) -> dict:
+        """The counts and summaries: the stats file's contents, and what /diagnostics shows."""
         first, last = self.schedule.first_tick, self.schedule.last_tick
         elapsed = (last - first) if last and first else 0.0
         return {
@@ -198,3 +232,6 @@ class SimLoop:
             "achieved_rate_hz": (self.stats.ticks / elapsed) if elapsed > 0 else 0.0,
             **self.stats.counts(),
         }
+
+    def close(self) -> None:
+        self.env.close()

@@ -80,9 +80,7 @@ class SimNode(Node):
         self._create_endpoints()
         self.next_diag = self.next_housekeeping = 0.0  # monotonic times, set when the loop starts
         self.get_logger().info(
-            f"{params.env_id}: mode={params.mode} rate={self.loop.timing.rate_hz:.1f} Hz fallback={params.fallback} "
-            f"obs_dim={env.observation_space.shape[0]} act_dim={self.loop.gate.act_dim}"
-            + (f" joints={len(joints.names)}" if joints else "")
+            self.loop.describe() + (f" joints={len(joints.names)}" if joints else "")
             + (f" sensors={len(sensors.outputs)}" if sensors else "") + f"; {discovery.describe()}")
 
     @property
@@ -114,15 +112,14 @@ class SimNode(Node):
     # --- callbacks -----------------------------------------------------------------
     def _on_action(self, msg: Action) -> None:
         received = time.monotonic()
-        self.loop.answers.on_action((msg.episode, msg.step, stamp_ns(msg.header.stamp)), msg.action, received)
+        self.loop.on_action((msg.episode, msg.step, stamp_ns(msg.header.stamp)), msg.action, received)
 
     def _on_command(self, msg: Float64MultiArray) -> None:
-        self.loop.answers.on_command(msg.data, time.monotonic())
+        self.loop.on_command(msg.data, time.monotonic())
 
     def _on_reset(self, request, response):
-        self.loop.reset_requested = True
         response.success = True
-        response.message = f"episode {self.loop.episode + 1} starts at the next step"
+        response.message = f"episode {self.loop.request_reset()} starts at the next step"
         return response
 
     # --- waiting for peers ---------------------------------------------------------
@@ -225,11 +222,10 @@ class SimNode(Node):
         for summary in ("tick_lateness_ms", "physics_us", "publish_us"):
             values.update(diagnostics.flatten(summary, s[summary]))
         values.update(diagnostics.flatten("rejected", s["rejected"]))
-        values["episode"] = self.loop.episode
-        values["step"] = self.loop.step_in_episode
+        values["episode"], values["step"] = self.loop.current_step()
         level = diagnostics.OK
         message = "ok"
-        ticks, misses = self.loop.stats.ticks, self.loop.stats.misses
+        ticks, misses = s["ticks"], s["deadline_misses"]
         if ticks and misses > 0.05 * ticks:
             level, message = diagnostics.WARN, f"{misses} deadline misses in {ticks} ticks"
         status = diagnostics.status(f"{self.get_fully_qualified_name()}: loop", self.params.env_id,
@@ -240,7 +236,7 @@ class SimNode(Node):
         self.gc_control.stop()
         if self.params.latency_file:
             buffer = io.BytesIO()
-            np.save(buffer, self.loop.stats.latency.values())
+            np.save(buffer, self.loop.latencies())
             atomic_write_bytes(self.params.latency_file, buffer.getvalue())
         if self.params.stats_file:
             atomic_write_text(self.params.stats_file, json.dumps(self.statistics(), indent=2))
@@ -249,7 +245,7 @@ class SimNode(Node):
             f"stopped after {s['steps']} steps, {s['episodes']} episodes: rate {s['achieved_rate_hz']:.2f} Hz, "
             f"misses {s['deadline_misses']}" + (f", dropped {s['dropped']}" if s["dropped"] else "")
             + f", rejected {s['rejected']}, latency ms {s['latency_ms']}")
-        self.loop.env.close()
+        self.loop.close()
         # Now, while the context lives: left to the garbage collector after rclpy.shutdown, the
         # executor's __del__ destroys its SIGINT guard condition a second time and prints an
         # InvalidHandle traceback (rclpy 7.1.6; `ros2 launch` then Ctrl-C, 3 of 3 runs).

@@ -1,4 +1,5 @@
-"""The observation the loop published last and the valid answer to it (no rclpy).
+"""The step sim_node's loop waits on (no rclpy): the observation it published last and the
+valid action that arrived for it.
 
 Each incoming action is checked by the action gate against the observation it claims to
 answer; a ros2_control command has no stamp, so the newest one answers. Plain values in
@@ -17,7 +18,11 @@ from sim_node.statistics import LoopStatistics
 Key = tuple[int, int, int]  # (episode, step, stamp_ns) of an observation
 
 
-class Answers:
+class PendingStep:
+    """The observation out last (and the one before, so an answer to it counts as late, not
+    stale), whether it ends the episode, and the valid action for it: an Action's first, a
+    command's newest. What it turns away is counted in the loop's statistics."""
+
     def __init__(self, gate: ActionGate, stats: LoopStatistics, log):
         self.gate = gate
         self.stats = stats

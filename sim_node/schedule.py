@@ -30,19 +30,19 @@ class LoopTiming:
     sim_dt_ns: int    # simulated time per step: env.dt, or the period where the env has none
 
 
-def loop_timing(params, dt: float) -> LoopTiming:
-    """The timing `params` (SimParameters) give an env of time step `dt` (0: none); ConfigError
+def loop_timing(params, dt: float | None) -> LoopTiming:
+    """The timing `params` (SimParameters) give an env of time step `dt` (None: none); ConfigError
     where the env has none and realtime needs one (lockstep only names a time step with it)."""
     if params.rate_hz > 0:
         rate_hz = float(params.rate_hz)
-    elif dt > 0:
+    elif dt is not None:
         rate_hz = 1.0 / dt
     elif params.mode == "realtime":
         raise ConfigError(f"{params.env_id} has no env.dt to take the rate from; set rate_hz")
     else:
         rate_hz = 1.0 / DEFAULT_DT
     period = 1.0 / rate_hz
-    return LoopTiming(rate_hz, period, int(round((dt or period) * 1e9)))
+    return LoopTiming(rate_hz, period, int(round((period if dt is None else dt) * 1e9)))
 
 
 class RealtimeSchedule:

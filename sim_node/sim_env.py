@@ -7,14 +7,9 @@ from __future__ import annotations
 import gymnasium as gym
 import numpy as np
 
-from ddpg_ros.envs import make_env
+from ddpg_ros.envs import env_dt, make_env
 from ddpg_ros.errors import ConfigError
 from ddpg_ros.perturbation import Perturbation, PerturbedEnv
-
-
-def env_dt(env: gym.Env) -> float:
-    """The env's time step in seconds; 0 where it has none (MountainCarContinuous)."""
-    return float(getattr(env.unwrapped, "dt", 0.0) or 0.0)
 
 
 def make_sim_env(params) -> PerturbedEnv:
@@ -23,9 +18,9 @@ def make_sim_env(params) -> PerturbedEnv:
     return PerturbedEnv(env, perturbation_of(params, env_dt(env)), _noise_scale(params, env), params.seed)
 
 
-def perturbation_of(params, dt: float) -> Perturbation:
-    """The obs_noise and inject_delay_ms of `params`, for an env of time step `dt`."""
-    if params.inject_delay_ms > 0 and not dt:
+def perturbation_of(params, dt: float | None) -> Perturbation:
+    """The obs_noise and inject_delay_ms of `params`, for an env of time step `dt` (None: none)."""
+    if params.inject_delay_ms > 0 and dt is None:
         raise ConfigError(f"{params.env_id} has no env.dt, so inject_delay_ms has no step to delay within")
     return Perturbation(obs_noise=params.obs_noise, action_delay_ms=params.inject_delay_ms)
 

@@ -1,4 +1,5 @@
-"""ddpg_ros.envs: the scaling between the agent's [-1, 1] actions and an env's bounds."""
+"""ddpg_ros.envs: the scaling between the agent's [-1, 1] actions and an env's bounds, an env's
+time step, and telling a task's env from a gymnasium one."""
 
 import numpy as np
 
@@ -29,3 +30,21 @@ def test_task_env_of_finds_a_task_under_its_wrappers_and_nothing_in_a_gymnasium_
     # HalfCheetah is a MujocoEnv too (model, data, dt) but no task file's env.
     for env_id in ("Pendulum-v1", "HalfCheetah-v5"):
         assert task_env_of(gym.wrappers.ClipAction(make_env(env_id))) is None
+
+
+def test_env_dt_is_the_control_period_or_none_where_an_env_has_none():
+    import pytest
+
+    from ddpg_ros.envs import env_dt, make_env
+    from ddpg_ros.perturbation import Perturbation, PerturbedEnv
+
+    assert env_dt(make_env("Pendulum-v1")) == pytest.approx(0.05)
+    assert env_dt(make_env("HalfCheetah-v5")) == pytest.approx(0.01 * 5)  # timestep x frame skip
+    no_dt = make_env("MountainCarContinuous-v0")
+    assert env_dt(no_dt) is None
+    # Unperturbed in time it steps as ever; a delay has no step to count in and is refused.
+    env = PerturbedEnv(no_dt, Perturbation(obs_noise=0.1), np.ones(2), seed=0)
+    env.reset(seed=0)
+    env.step(np.array([0.5]))
+    with pytest.raises(ValueError, match="env.dt"):
+        env.set(Perturbation(action_delay_ms=5.0))

@@ -10,9 +10,11 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
+from ddpg_ros.errors import ConfigError
 from sim_node import action_gate as gate
 from sim_node.loop import SimLoop
 from sim_node.parameters import SimParameters
+from sim_node.schedule import DEFAULT_DT
 from sim_node.sim_env import make_sim_env
 
 
@@ -61,13 +63,18 @@ def twin_of(loop: SimLoop):
     return twin, obs
 
 
-def answer(loop: SimLoop, values) -> None:
-    """A policy's answer to the current observation, received now."""
-    loop.answers.on_action(loop.answers.current, values, loop.clock())
-
-
 def last(loop: SimLoop):
     return loop.output.records[-1]
+
+
+def key_of(record) -> tuple[int, int, int]:
+    """What an answer to `record` echoes: its episode, step and stamp."""
+    return record.episode, record.step, record.stamp_ns
+
+
+def answer(loop: SimLoop, values) -> None:
+    """A policy's answer to the current observation, received now."""
+    loop.on_action(key_of(last(loop)), values, loop.clock())
 
 
 @pytest.mark.parametrize("env_id", ["Pendulum-v1", "InvertedPendulum-v5"])
@@ -86,6 +93,7 @@ def test_a_lockstep_tick_with_a_valid_answer_steps_the_env_as_env_step_does(env_
         np.testing.assert_array_equal(record.observation, obs)
         assert (record.reward, record.terminated, record.truncated) == (reward, terminated, truncated)
     assert loop.stats.misses == 0 and loop.stats.latency.count == 5
+    assert len(loop.latencies()) == 5 and loop.current_step() == (0, 5)
 
 
 @pytest.mark.parametrize("fallback, applied", [("hold", 1.5), ("zero", 0.0)])
@@ -118,15 +126,15 @@ def test_drop_rate_drops_valid_answers_and_counts_them_as_dropped_not_missed():
 def test_answers_to_the_current_observation_that_cannot_be_applied_are_counted_by_reason():
     loop = make_loop(mode="lockstep")
     loop.start()
-    episode, step, stamp = loop.answers.current
-    loop.answers.on_action((episode, step, stamp + 1), [0.5], 0.0)
-    loop.answers.on_action((episode, step + 5, stamp), [0.5], 0.0)
+    episode, step, stamp = key_of(last(loop))
+    loop.on_action((episode, step, stamp + 1), [0.5], 0.0)
+    loop.on_action((episode, step + 5, stamp), [0.5], 0.0)
     answer(loop, [0.5, 0.5])
     answer(loop, [float("nan")])
-    assert loop.answers.answer is None
+    assert loop.pending.answer is None
     answer(loop, [5.0])  # clamped into [-2, 2], and applied
     answer(loop, [0.5])  # a second answer to the same step: the first one stands
-    np.testing.assert_array_equal(loop.answers.answer, [2.0])
+    np.testing.assert_array_equal(loop.pending.answer, [2.0])
     assert loop.stats.rejected == {gate.STAMP_MISMATCH: 1, gate.UNKNOWN_STEP: 1, gate.WRONG_LENGTH: 1,
                                    gate.NON_FINITE: 1, gate.CLAMPED: 1, gate.DUPLICATE: 1}
 
@@ -134,13 +142,13 @@ def test_answers_to_the_current_observation_that_cannot_be_applied_are_counted_b
 def test_answers_to_earlier_observations_are_late_or_stale():
     loop = make_loop(mode="lockstep")
     loop.start()
-    first = loop.answers.current
+    first = key_of(last(loop))
     loop.tick()
-    loop.answers.on_action(first, [0.5], 0.0)  # the previous step's answer, after its tick
+    loop.on_action(first, [0.5], 0.0)  # the previous step's answer, after its tick
     assert loop.stats.rejected[gate.LATE] == 1 and loop.stats.latency.count == 1  # late answers are timed
     loop.tick()
-    loop.answers.on_action(first, [0.5], 0.0)
-    assert loop.stats.rejected[gate.STALE] == 1 and loop.answers.answer is None
+    loop.on_action(first, [0.5], 0.0)
+    assert loop.stats.rejected[gate.STALE] == 1 and loop.pending.answer is None
 
 
 def test_an_answer_to_a_terminal_observation_is_counted_and_the_next_tick_resets():
@@ -150,7 +158,7 @@ def test_an_answer_to_a_terminal_observation_is_counted_and_the_next_tick_resets
     loop.tick()
     assert last(loop).truncated
     answer(loop, [0.5])
-    assert loop.stats.rejected[gate.TERMINAL] == 1 and loop.answers.answer is None
+    assert loop.stats.rejected[gate.TERMINAL] == 1 and loop.pending.answer is None
     loop.tick()
     assert (last(loop).episode, last(loop).step) == (1, 0)
 
@@ -159,8 +167,8 @@ def test_commands_apply_the_newest_and_are_timed_from_the_first():
     loop = make_loop(mode="lockstep")
     loop.start()
     twin, _ = twin_of(loop)
-    loop.answers.on_command([0.5], 0.001)
-    loop.answers.on_command([1.0], 0.002)
+    loop.on_command([0.5], 0.001)
+    loop.on_command([1.0], 0.002)
     assert loop.advance(0.002) is None
     obs, *_ = twin.step(np.array([1.0]))
     np.testing.assert_array_equal(last(loop).observation, obs)
@@ -206,7 +214,8 @@ def test_episode_returns_are_recorded_on_termination_and_on_a_reset_asked_for_mi
             loop.tick()  # the reset
             twin.reset()
     assert not loop.done()
-    loop.reset_requested = True
+    assert loop.request_reset() == 2  # the episode it starts
+    assert loop.settled()             # nothing more to wait for: the next tick resets
     loop.tick()
     assert loop.stats.episode_returns == pytest.approx(returns) and last(loop).episode == 2
     assert loop.done()
@@ -230,6 +239,15 @@ def test_a_live_change_the_env_cannot_take_is_refused_and_changes_nothing():
     assert "has no env.dt to take the rate from" in loop.set_params(dataclasses.replace(before, rate_hz=0.0))
     assert "inject_delay_ms has no step" in loop.set_params(dataclasses.replace(before, inject_delay_ms=5.0))
     assert loop.params is before and loop.timing.rate_hz == 50.0
+
+
+def test_an_env_with_no_dt_steps_lockstep_at_the_default_period_and_needs_a_rate_for_realtime():
+    loop = make_loop(env_id="MountainCarContinuous-v0", mode="lockstep")
+    loop.start()
+    loop.tick()
+    assert last(loop).stamp_ns == round(DEFAULT_DT * 1e9) and "rate=50.0 Hz" in loop.describe()
+    with pytest.raises(ConfigError, match="set rate_hz"):
+        make_loop(env_id="MountainCarContinuous-v0", mode="realtime")
 
 
 @pytest.mark.parametrize("seed_every_episode", [True, False])

@@ -11,7 +11,7 @@ import gymnasium as gym
 import numpy as np
 from tqdm import tqdm
 
-from ddpg_ros.envs import env_for_actor, make_env
+from ddpg_ros.envs import env_dt, env_for_actor, make_env
 from ddpg_ros.errors import OptionError
 from ddpg_ros.perturbation import Perturbation, PerturbedEnv
 from trainer.evaluation import episode_returns
@@ -27,7 +27,7 @@ def check_grid(env: gym.Env, noises: list[float], delays_ms: list[float], drops:
     if any(not 0 <= p <= 1 for p in drops):
         raise OptionError(f"--drop-rate must be in [0, 1], got {drops}")
     longest = max(delays_ms, default=0)
-    dt = getattr(env.unwrapped, "dt", None)
+    dt = env_dt(env)
     if longest > 0 and dt is None:
         raise OptionError(f"{env.spec.id} has no control period (no dt), so --action-delay-ms has no meaning there")
     limit = env.spec.max_episode_steps if env.spec else None
