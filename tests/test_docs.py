@@ -12,7 +12,7 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 DOC_PAGES = sorted((ROOT / "docs").glob("*.md"))
 LINKING_FILES = [README, *DOC_PAGES, ROOT / "launch" / "README.md"]
-MAX_README_BYTES = 10_000  # issue 21: a front page of about 8 KB, under 10 KB
+MAX_README_BYTES = 9_000  # a front page of about 8 KB (issue 21), with room under issue 33's 9 KB
 
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 FENCE = re.compile(r"^\s*(```|~~~)")
