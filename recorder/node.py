@@ -309,8 +309,8 @@ def make_executor(context, events: bool):
 def _drain(executor, node: Recorder, quiet_s: float = 0.2, limit_s: float = 4.0) -> None:
     """Take what the queues still hold: spin until nothing arrived for `quiet_s`, for at most
     `limit_s` (a publisher that goes on would keep it forever). 4 s is below the 5 s ros2 launch
-    waits between SIGINT and SIGTERM; 2 s, before, drained only 2711 of a 3000-message backlog on
-    CI run 28's loaded machine."""
+    waits between SIGINT and SIGTERM; 2 s drained only 2711 of a 3000-message backlog on a
+    loaded 2-core machine."""
     end = time.monotonic() + limit_s
     last_total, quiet_since = -1, time.monotonic()
     while time.monotonic() < end:

@@ -126,9 +126,9 @@ def pytest_runtest_makereport(item, call):
 
 # Every process a test module starts carries this variable (children inherit the environment,
 # and ros_env copies it), so that one still running after the module ends is found even when
-# its parent died and it was re-parented. In CI run 28, programs left running by one module
-# shared a later module's ROS domain (101 domains for ~460 tests) and its CPU: eight tests of
-# later modules failed on states "the sim never had" and twice their usual time.
+# its parent died and it was re-parented. Programs left running by one module share a later
+# module's ROS domain (101 domains for ~460 tests) and its CPU: tests of later modules then
+# fail on states "the sim never had", in twice their usual time.
 _MODULE_MARK = "DDPG_ROS_TEST_MODULE"
 
 

@@ -67,7 +67,7 @@ def test_the_recorder_the_sim_waits_for_has_the_first_message(tmp_path, ros):
     assert observations[0] == (0, 0)
     assert len(observations) == stats["steps"] + stats["episodes"]  # every observation published
     # The policy's answers too: the recorder said it had matched the action publisher before the
-    # sim started (a CI run without that handshake lost the first 170 of 301 actions).
+    # sim started (without that handshake a loaded machine lost the first 170 of 301 actions).
     actions = {(m.episode, m.step) for _, m in recorded["/action"]}
     assert {(0, step) for step in range(10)} <= actions, sorted(actions)[:10]
 

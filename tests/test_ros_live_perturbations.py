@@ -70,8 +70,8 @@ def run_phases(probe, params: Parameters, observations: list) -> None:
                    {"obs_noise": 0.2}):
         assert not change or all(r.successful for r in params.set(**change)), change
         # Stamped (wall clock) after the answer came, so published once the change was applied:
-        # counting what arrived instead took the ones still in flight, 2600 a second (a phase
-        # 3 observations short in one run).
+        # counting what arrived instead takes the ones still in flight, 2600 a second, and a
+        # phase can come out 3 observations short.
         answered_ns = time.time_ns()
         probe.spin_until(lambda: stamped_after(observations, answered_ns) >= PHASE, 60,
                          f"{PHASE} observations after {change}")

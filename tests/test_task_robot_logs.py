@@ -68,7 +68,7 @@ def run_logged_loop(ros: RosProcesses, tmp: Path, actor: Path, interface: Path) 
     recorder (which finds the gyro beside it: the sim makes that publisher first) and the sim's
     recorder. That one records joint_states only so that the sim waits for it: it subscribes to
     an extra topic once it has found the sim, so the sim that sees this subscription has seen the
-    recorder's /observation subscription announced before it. Without it, CI run 28's loaded
+    recorder's /observation subscription announced before it. Without it, a loaded 2-core
     machine lost the first 194 of 428 observations to a late match."""
     policy = ros.node("policy_node", {"checkpoint": str(actor), "interface": str(interface), "exploration": "gaussian",
                                       "exploration_sigma": 0.3, "seed": 2})

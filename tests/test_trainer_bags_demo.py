@@ -135,7 +135,7 @@ def test_demo_runs_a_task_file_named_relative_to_where_it_starts(tmp_path):
     """--env cart_pole/task.yaml from the folder that holds it: the trainer (run in the repository)
     and the loop's nodes (run in the run folder) both find the task, and everything stops cleanly.
     It stops after 20 updates (from 200 transitions), not at a time a loaded machine may spend
-    starting the nodes (CI run 28: 0 steps in a 20 s limit)."""
+    starting the nodes (0 steps in a 20 s limit, beside other test modules)."""
     task = shutil.copytree(ROOT / "examples" / "cart_pole", tmp_path / "cart_pole") / "task.yaml"
     result = subprocess.run(
         [sys.executable, "-m", "demo", "--env", "cart_pole/task.yaml", "--out", str(tmp_path / "runs"),
