@@ -5,7 +5,8 @@ and measure the round trip. Inference runs in the subscription callback on one t
 (Policy preallocates its input), and its compute time is measured and published.
 The actor is swapped only between two callbacks: a reload (file change or the ~/reload
 service) runs on the same thread, so no observation is ever answered by half of each.
-What is answered and how is policy_node.answering's (no rclpy); this module wires it to ROS.
+The actor in use is policy_node.actor_keeper's and the reply to each input
+policy_node.responder's (neither imports rclpy); this module wires them to ROS.
 
 With an interface file (`-p interface:=FILE.yaml`) it reads standard topics instead and
 publishes a standard command (policy_node.standard_topics). With `managed:=true` it is a
@@ -30,7 +31,6 @@ observation came for a while.
 from __future__ import annotations
 
 import json
-import math
 import time
 
 import numpy as np
@@ -46,12 +46,14 @@ from std_srvs.srv import Trigger
 from ddpg_ros.atomic import atomic_write_text
 from ddpg_ros.errors import ConfigError, UserInputError
 from ddpg_ros.ros import diagnostics, loop_qos, names
-from ddpg_ros.interface.file import check_against_actor, load_interface
-from ddpg_ros.ros.lean import GcControl, LeanWait
+from ddpg_ros.ros.lean import GcControl
 from ddpg_ros.ros.node_main import run_node
 from ddpg_ros.ros.parameters import NodeParameters
-from policy_node.answering import Answering
+from policy_node.actor_keeper import Actor, ActorKeeper
+from policy_node.inputs import Inputs
 from policy_node.parameters import PolicyParameters
+from policy_node.responder import Responder
+from policy_node.slack import SlackWork
 from policy_node.standard_topics import StandardTopics
 
 
@@ -68,14 +70,11 @@ class PolicyNode(LifecycleNodeMixin, Node):
         self.parameters = NodeParameters(self, PolicyParameters, apply=self._apply_live)
         if self.params.managed:  # unmanaged, no state machine at all: rcl would advertise its transition_event
             LifecycleNodeMixin.__init__(self, enable_communication_interface=True)
-        torch.set_num_threads(1)  # a 256-256 actor gains nothing from more; they would compete with the sim
-        self.answering = Answering(self.params, self.get_logger(), lambda: self.get_clock().now().nanoseconds)
+        self.actor_keeper = ActorKeeper(self.params, self.get_logger())
+        self.responder = Responder(self.actor_keeper, self.get_logger(), lambda: self.get_clock().now().nanoseconds)
         self.standard_topics: StandardTopics | None = None  # while configured with an interface
         self.action_pub = None  # while configured without one
-        self.subscriptions_: list = []  # the inputs, while active with an actor
-        self.lean: LeanWait | None = None  # while active, with lean_wait
-        self.rate_timer = None
-        self.tick_period, self.next_tick = 0.0, math.inf  # the interface's rate_hz, while active
+        self.inputs = Inputs(self, self.params.lean_wait)  # subscribed while active with an actor
         self.actor_topic = _resolved(self, self.params.actor_topic)  # "" when off
         self.actor_subscription = None  # while configured, with actor_topic
         self.configured = self.active = False
@@ -84,7 +83,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
         self.create_service(Trigger, names.RELOAD, self._on_reload)
         if not self.params.lean_wait:
             if self.params.watch_checkpoint:
-                self.create_timer(self.params.watch_period, self.answering.poll_checkpoint)
+                self.create_timer(self.params.watch_period, self.actor_keeper.poll_checkpoint)
             self.create_timer(self.params.diagnostics_period, self._publish_diagnostics)
         if not self.params.managed:
             self._configure()  # a bad checkpoint or interface at start-up is fatal: exit 2
@@ -99,16 +98,17 @@ class PolicyNode(LifecycleNodeMixin, Node):
     def _apply_live(self, values: PolicyParameters) -> str | None:
         """A `ros2 param set` the checks passed: the reason it is refused, or None (then it is
         `params`). Unconfigured, the values are what the next configure uses."""
-        return self.answering.change(values)
+        return self.actor_keeper.change(values)
 
     # --- the lifecycle ---------------------------------------------------------------
     def _configure(self) -> None:
         """Load the checkpoint, build the exploration and the standard topics (a UserInputError if
         any fails); subscribe to actor_topic."""
-        actor = self.answering.load()
+        actor = self.actor_keeper.load()
         interface = self.params.interface
-        topics = self._make_standard_topics(actor.policy if actor else None) if interface else None
-        self.answering.use(actor)
+        topics = StandardTopics.from_file(self, interface, actor.policy if actor else None,
+                                          self.responder) if interface else None
+        self.actor_keeper.use(actor)
         self.standard_topics = topics
         if not topics:
             self.action_pub = self.create_publisher(Action, names.ACTION, loop_qos.STREAM_PUBLISHER)
@@ -116,60 +116,25 @@ class PolicyNode(LifecycleNodeMixin, Node):
             self.actor_subscription = self.create_subscription(PolicyMessage, self.actor_topic, self._on_actor,
                                                                loop_qos.ACTOR_QOS)
         self.configured = True
-        described = f"; interface {interface}: {_described(topics.interface)}" if topics else ""
-        if actor is None:
-            self.get_logger().info(f"no checkpoint: waiting for an actor on {self.actor_topic}, answering nothing "
-                                   f"until the first valid one comes{described}")
-            return
-        meta = actor.policy.meta
-        self.get_logger().info(
-            f"loaded {actor.source} (env {meta.env_id}, obs_dim {meta.obs_dim}, act_dim {meta.act_dim},"
-            f" trained {meta.step} steps), exploration={self.params.exploration},"
-            f" inference={actor.exploration.backend}" + described
-            + (f"; taking actors on {self.actor_topic}" if self.actor_topic else ""))
-
-    def _make_standard_topics(self, policy) -> StandardTopics:
-        """The standard topics of the interface file, checked against the actor where there is one
-        (InterfaceError; an actor that comes on actor_topic is checked against it as it comes)."""
-        interface = load_interface(self.params.interface)
-        if policy is not None:
-            check_against_actor(interface, policy.meta.obs_dim, policy.meta.act_dim)
-        return StandardTopics(self, interface, self.answering)
+        self.get_logger().info(_configured(actor, self.params, topics, self.actor_topic))
 
     def _activate(self) -> None:
         """Answer from now on: subscribe to the inputs now, or, with no actor yet, as the first comes."""
         self.active = True
-        if self.answering.actor is not None:
-            self._subscribe_inputs()
-
-    def _subscribe_inputs(self) -> None:
-        """Subscribe (last, right before answering: with a depth-1 queue, what arrives before
-        would be dropped unanswered)."""
-        topics = self.standard_topics
-        self.subscriptions_ = topics.subscribe() if topics else [self.create_subscription(
-            Observation, names.OBSERVATION, self._on_observation, loop_qos.CONTROL_SUBSCRIBER)]
-        self.tick_period = topics.period_s if topics and not topics.interface.trigger else 0.0
-        if self.params.lean_wait:
-            self.lean = LeanWait(self.context, self.subscriptions_)
-            self.next_tick = time.monotonic() + self.tick_period if self.tick_period else math.inf
-        elif self.tick_period:
-            self.rate_timer = self.create_timer(self.tick_period, topics.tick)
+        if self.actor_keeper.actor is not None:
+            self.inputs.subscribe(self.standard_topics, self._on_observation)
 
     def _deactivate(self) -> str:
         """Stop answering; with an interface, send one safe command. What was done, in words."""
-        for subscription in self.subscriptions_:
-            self.destroy_subscription(subscription)
-        self.subscriptions_, self.lean, self.next_tick, self.active = [], None, math.inf, False
-        if self.rate_timer is not None:
-            self.destroy_timer(self.rate_timer)
-            self.rate_timer = None
+        self.inputs.unsubscribe()
+        self.active = False
         topics = self.standard_topics
         if not topics:
             return "no longer answering observations (the sim's fallback applies)"
-        if self.answering.actor is None:
+        if self.actor_keeper.actor is None:
             return "no actor came, so no command was ever sent; none is sent now"
         safe_command = self.params.safe_command
-        action = topics.send_safe(safe_command, self.answering.actor.policy.scaler)
+        action = topics.send_safe(safe_command, self.actor_keeper.actor.policy.scaler)
         return f"sent one {safe_command} command {np.round(action, 4).tolist()} on {topics.interface.action.topic}"
 
     def _cleanup(self) -> None:
@@ -179,7 +144,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
             self.destroy_publisher(self.action_pub)
         if self.actor_subscription:
             self.destroy_subscription(self.actor_subscription)
-        self.answering.use(None)
+        self.actor_keeper.use(None)
         self.standard_topics = self.action_pub = self.actor_subscription = None
         self.configured = False
 
@@ -194,7 +159,7 @@ class PolicyNode(LifecycleNodeMixin, Node):
     def on_activate(self, state) -> TransitionCallbackReturn:
         self._activate()
         self.get_logger().info("active: " + ("commanding" if self.standard_topics else "answering observations")
-                               + ("" if self.subscriptions_ else f" once an actor comes on {self.actor_topic}"))
+                               + ("" if self.inputs.listening else f" once an actor comes on {self.actor_topic}"))
         return TransitionCallbackReturn.SUCCESS
 
     def on_deactivate(self, state) -> TransitionCallbackReturn:
@@ -215,44 +180,38 @@ class PolicyNode(LifecycleNodeMixin, Node):
 
     # --- the hot path --------------------------------------------------------------
     def _on_observation(self, msg: Observation) -> None:
-        t0 = time.perf_counter()
-        answering = self.answering
-        action = answering.answer(msg)
-        if action is None:
+        reply = self.responder.respond(msg)
+        if reply is None:
             return
         out = Action()
         out.header = msg.header  # echo stamp (the latency key) and frame_id
-        out.episode = msg.episode
-        out.step = msg.step
-        out.action = action.astype(np.float32).tolist()
-        out.policy_version = answering.policy_version
-        out.exploratory = answering.actor.exploration.exploratory
-        answering.compute.add(time.perf_counter() - t0)
+        out.episode, out.step = msg.episode, msg.step
+        out.action = reply.action.astype(np.float32).tolist()
+        out.policy_version, out.exploratory = reply.version, reply.exploratory
         self.action_pub.publish(out)
-        answering.answered += 1
 
     def _on_actor(self, msg: PolicyMessage) -> None:
         """An actor on actor_topic, served in slack time: in use from the next answer once checked."""
-        taken = self.answering.take(msg, self.standard_topics.interface if self.standard_topics else None)
-        if taken and self.active and not self.subscriptions_:  # the first: the inputs can be answered now
-            self._subscribe_inputs()
+        taken = self.actor_keeper.take(msg, self.standard_topics.interface if self.standard_topics else None)
+        if taken and self.active and not self.inputs.listening:  # the first: the inputs can be answered now
+            self.inputs.subscribe(self.standard_topics, self._on_observation)
             self.get_logger().info("answering from now on: subscribed to "
-                                   + ", ".join(s.topic_name for s in self.subscriptions_))
+                                   + ", ".join(s.topic_name for s in self.inputs.subscriptions))
 
     def _on_reload(self, request, response):
-        response.success, response.message = self.answering.reload()
+        response.success, response.message = self.actor_keeper.reload()
         return response
 
     # --- statistics ----------------------------------------------------------------
     def statistics(self) -> dict:
-        return {"state": self._state(), **self.answering.statistics(),
+        return {"state": self._state(), **self.actor_keeper.statistics(), **self.responder.statistics(),
                 "gc_collections": self.gc_control.collections, "gc_max_ms": self.gc_control.max_collect_s * 1e3}
 
     def _publish_diagnostics(self) -> None:
-        answering = self.answering
-        silent = answering.check_stale(time.monotonic()) if self.subscriptions_ else None
+        responder = self.responder
+        silent = responder.check_stale(time.monotonic()) if self.inputs.listening else None
         s = self.statistics()
-        level, message = _condition(s, answering, silent)
+        level, message = _condition(s, responder, self.actor_keeper.actor is not None, silent)
         status = diagnostics.status(f"{self.get_fully_qualified_name()}: policy", s["env_id"],
                                     _status_values(s, silent), level, message)
         self.diag_pub.publish(diagnostics.array(self, [status]))
@@ -270,35 +229,18 @@ class PolicyNode(LifecycleNodeMixin, Node):
                 executor.spin_once(timeout_sec=housekeeping_period)
             return
         self.gc_control.start()
-        now = time.monotonic()
-        due = {"housekeeping": now, "watch": now + self.params.watch_period,
-               "diagnostics": now + self.params.diagnostics_period}
+        slack = SlackWork(self.params, executor, self.actor_keeper, self._publish_diagnostics, self.gc_control,
+                          time.monotonic())
+        inputs = self.inputs
         while not stop:
-            if self.lean is None:  # not answering: services, parameters, lifecycle transitions, actor_topic
+            if inputs.lean is None:  # not answering: services, parameters, lifecycle transitions, actor_topic
                 executor.spin_once(timeout_sec=housekeeping_period)
             else:
                 # Wake at least every housekeeping period, so slack work runs while nothing comes.
-                self.lean.wait(min(housekeeping_period, max(0.0, self.next_tick - time.monotonic())))
+                inputs.wait(housekeeping_period)
             now = time.monotonic()
-            if now >= self.next_tick:  # the interface's rate_hz timer
-                self.standard_topics.tick()
-                self.next_tick = max(self.next_tick + self.tick_period, now)
-            self._slack(executor, now, due)
-
-    def _slack(self, executor, now: float, due: dict) -> None:
-        """An answer just went out (or nothing came); the next input is a period away. Each
-        item runs only when due."""
-        params = self.params
-        if now >= due["housekeeping"]:
-            executor.spin_once(timeout_sec=0.0)  # services, parameters
-            due["housekeeping"] = now + params.housekeeping_period
-        if params.watch_checkpoint and now >= due["watch"]:
-            self.answering.poll_checkpoint()
-            due["watch"] = now + params.watch_period
-        if now >= due["diagnostics"]:
-            self._publish_diagnostics()
-            due["diagnostics"] = now + params.diagnostics_period
-        self.gc_control.slack(now)
+            inputs.tick_if_due(now)
+            slack.run(now)
 
     def close(self) -> None:
         self.gc_control.stop()
@@ -312,6 +254,20 @@ def _resolved(node: Node, topic: str) -> str:
         return node.resolve_topic_name(topic) if topic else ""
     except Exception as exc:  # rclpy raises its own InvalidTopicNameException types
         raise ConfigError(f"actor_topic {topic!r} is not a topic name: {str(exc).splitlines()[0]}") from None
+
+
+def _configured(actor: Actor | None, params: PolicyParameters, topics: StandardTopics | None,
+                actor_topic: str) -> str:
+    """The configure line: the actor loaded (or the wait for one), the interface and actor_topic."""
+    described = f"; interface {params.interface}: {_described(topics.interface)}" if topics else ""
+    if actor is None:
+        return (f"no checkpoint: waiting for an actor on {actor_topic}, answering nothing "
+                f"until the first valid one comes{described}")
+    meta = actor.policy.meta
+    return (f"loaded {actor.source} (env {meta.env_id}, obs_dim {meta.obs_dim}, act_dim {meta.act_dim},"
+            f" trained {meta.step} steps), exploration={params.exploration},"
+            f" inference={actor.exploration.backend}" + described
+            + (f"; taking actors on {actor_topic}" if actor_topic else ""))
 
 
 def _described(interface) -> str:
@@ -330,23 +286,24 @@ def _status_values(s: dict, silent: float | None) -> dict:
     return values
 
 
-def _condition(s: dict, answering: Answering, silent: float | None) -> tuple[int, str]:
+def _condition(s: dict, responder: Responder, has_actor: bool, silent: float | None) -> tuple[int, str]:
     """The /diagnostics level and message of statistics `s`, `silent` seconds after the last input."""
     if s["state"] != "active":
         return diagnostics.OK, s["state"] + (f", waiting for an actor on {s['actor_topic']}"
-                                             if s["state"] == "inactive" and answering.actor is None else "")
-    if answering.actor is None:
+                                             if s["state"] == "inactive" and not has_actor else "")
+    if not has_actor:
         return diagnostics.WARN, f"waiting for an actor on {s['actor_topic']}: answering nothing"
-    if answering.stale:
+    if responder.stale:
         return diagnostics.WARN, f"stale input: no observation for {silent:.1f} s"
     if s["last_reload_error"]:
         return diagnostics.WARN, "last reload failed: " + s["last_reload_error"]
     if s["last_actor_error"]:
         return diagnostics.WARN, "last actor refused: " + s["last_actor_error"]
-    if answering.not_answered:
-        return diagnostics.WARN, f"{answering.not_answered} observations not answered"
+    if responder.not_answered:
+        return diagnostics.WARN, f"{responder.not_answered} observations not answered"
     return diagnostics.OK, "ok"
 
 
 def main(args: list[str] | None = None) -> int:
+    torch.set_num_threads(1)  # a 256-256 actor gains nothing from more; they would compete with the sim
     return run_node(PolicyNode, args)

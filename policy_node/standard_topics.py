@@ -7,7 +7,7 @@ each topic (on a trigger, messages still waiting in another input's queue are ta
 runs the actor and publishes one command. A tick that cannot be acted on (a missing joint,
 NaN, a wrong size, an input older than max_age) sends nothing; the reason is counted and
 logged once a second. What is acted on, counted and timed is the node's
-policy_node.answering.Answering, as for Observation messages.
+policy_node.responder.Responder, as for Observation messages.
 """
 
 from __future__ import annotations
@@ -18,11 +18,12 @@ import numpy as np
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ddpg_ros.ddpg.action_scaler import ActionScaler
+from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.interface.message_types import import_message
-from ddpg_ros.interface.file import Interface
+from ddpg_ros.interface.file import Interface, check_against_actor, load_interface
 from ddpg_ros.ros.lean import LeanWait
-from ddpg_ros.interface.messages import CommandBuilder, Composer, Rejected
-from policy_node.answering import Answering
+from ddpg_ros.interface.messages import CommandBuilder, Composer
+from policy_node.responder import Responder
 
 INPUT_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
                        durability=DurabilityPolicy.VOLATILE)
@@ -31,11 +32,11 @@ COMMAND_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=
 
 
 class StandardTopics:
-    """`answering` acts on each composed observation, counts what is not acted on and what is
-    (its `compute` takes each tick's time from composing to publishing), and notes each input's arrival."""
+    """`responder` replies to each composed observation, counting what is not acted on and what
+    is, and hears of each input's arrival."""
 
-    def __init__(self, node, interface: Interface, answering: Answering):
-        self.node, self.interface, self.answering = node, interface, answering
+    def __init__(self, node, interface: Interface, responder: Responder):
+        self.node, self.interface, self.responder = node, interface, responder
         self.composer = Composer(interface)
         self.builder = CommandBuilder(interface.action)
         sink = interface.action
@@ -45,6 +46,15 @@ class StandardTopics:
         self.last_trigger_at: float | None = None
         self.last_action: np.ndarray | None = None
         self.before_trigger: list = []  # the other inputs' subscriptions, taken from before each trigger
+
+    @classmethod
+    def from_file(cls, node, path: str, policy: Policy | None, responder: Responder) -> StandardTopics:
+        """The standard topics of interface file `path`, checked against the actor where there is
+        one (InterfaceError; an actor that comes on actor_topic is checked against it as it comes)."""
+        interface = load_interface(path)
+        if policy is not None:
+            check_against_actor(interface, policy.meta.obs_dim, policy.meta.act_dim)
+        return cls(node, interface, responder)
 
     def subscribe(self) -> list:
         """One subscription per input topic (made last, right before the node spins), the trigger's
@@ -61,7 +71,7 @@ class StandardTopics:
 
     def _on_input(self, topic: str, msg) -> None:
         now = time.monotonic()
-        self.answering.last_input_at = now
+        self.responder.note_input(now)
         self.composer.receive(topic, msg, now)
         if topic == self.interface.trigger:
             # Order alone is not enough: the executor's slack spin_once(0) goes on serving the ready
@@ -78,20 +88,10 @@ class StandardTopics:
             self.tick(getattr(getattr(msg, "header", None), "stamp", None))
 
     def tick(self, stamp=None) -> None:
-        """Compose, act, publish (or count why not)."""
-        t0 = time.perf_counter()
-        answering = self.answering
-        if answering.waiting():  # for a first actor on actor_topic
-            return
-        try:
-            obs = self.composer.compose(time.monotonic())
-        except Rejected as exc:
-            answering.skip(exc.reason, str(exc))
-            return
-        action = answering.act(obs, self.scaler)
-        self._publish(action, stamp)
-        answering.answered += 1
-        answering.compute.add(time.perf_counter() - t0)
+        """Compose, act, publish (or, counted by the responder, not)."""
+        reply = self.responder.respond_composed(self.composer, self.scaler)
+        if reply is not None:
+            self._publish(reply.action, stamp)
 
     def send_safe(self, kind: str, checkpoint_scaler: ActionScaler) -> np.ndarray:
         """One command that leaves the robot safe: `zero` (moved into the bounds), or `hold` the last one."""

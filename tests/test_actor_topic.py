@@ -8,6 +8,7 @@ killed leaves the loops their actors, a resumed one publishing the next."""
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import io
 import signal
@@ -68,14 +69,13 @@ def _trainer(ros, tmp: Path, log_name: str, *args: str):
     return ros.process([sys.executable, "-m", "trainer.cli", *args], tmp / log_name, cwd=ROOT, env=env)
 
 
-def test_bad_actor_messages_are_refused_counted_and_the_loop_keeps_its_actor(tmp_path, ros):
-    running = make_checkpoint(tmp_path / "actor.safetensors", ENV, seed=1)
-    good = make_checkpoint(tmp_path / "good.safetensors", ENV, seed=2).read_bytes()
+def _bad_messages(tmp_path: Path, running: Path, good: bytes) -> list[tuple[PolicyMessage, str]]:
+    """Policy messages policy_node refuses while it runs `running`, each with what its one log line says."""
     other_env = make_checkpoint(tmp_path / "car.safetensors", "MountainCarContinuous-v0").read_bytes()
     wider = make_checkpoint(tmp_path / "wider.safetensors", ENV, last_action_in_observation=True).read_bytes()
     pickled = io.BytesIO()
     torch.save(Policy.load(running).actor.state_dict(), pickled)
-    bad = [  # (message, what its one log line says)
+    return [
         (_message(good, 2, sha256=hashlib.sha256(b"another file").hexdigest()), "has sha256"),
         (_message(good[:len(good) // 2], 3), "truncated or corrupt safetensors"),
         (_message(other_env, 4, env_id="MountainCarContinuous-v0"),
@@ -85,6 +85,24 @@ def test_bad_actor_messages_are_refused_counted_and_the_loop_keeps_its_actor(tmp
         (_message(good, 7, env_id="MountainCarContinuous-v0"),
          "the message says env 'MountainCarContinuous-v0', its actor is for 'Pendulum-v1'"),
     ]
+
+
+def _assert_each_answer_is_its_versions_action(actions: list, observations: list, actors: dict[int, Policy]) -> int:
+    """Each recorded Action is the action of its policy_version's actor on the observation it
+    answers; how many answers the newest version gave."""
+    sent = {(o.episode, o.step): np.array(o.observation, dtype=np.float32) for _, o in observations}
+    newest, checked = max(actors), 0
+    for _, a in actions:
+        if (a.episode, a.step) in sent:
+            assert np.allclose(a.action, actors[a.policy_version](sent[(a.episode, a.step)]), atol=1e-5)
+            checked += a.policy_version == newest
+    return checked
+
+
+def test_bad_actor_messages_are_refused_counted_and_the_loop_keeps_its_actor(tmp_path, ros):
+    running = make_checkpoint(tmp_path / "actor.safetensors", ENV, seed=1)
+    good = make_checkpoint(tmp_path / "good.safetensors", ENV, seed=2).read_bytes()
+    bad = _bad_messages(tmp_path, running, good)
     probe = ros.probe()
     actions = probe.record(Action, "action")
     observations = probe.record(Observation, "observation")
@@ -113,15 +131,8 @@ def test_bad_actor_messages_are_refused_counted_and_the_loop_keeps_its_actor(tmp
                      "actors_taken on /diagnostics")
     values = _diagnostics_values(diagnostics, "/policy_node")
     assert values["actors_refused"] == str(len(bad)) and values["last_actor_error"] == "", values
-    # Each answer is its version's actor's action on the observation it answers.
     actors = {1: Policy.load(running), 9: Policy(*load_policy_bytes(good, "test"))}
-    sent = {(o.episode, o.step): np.array(o.observation, dtype=np.float32) for _, o in observations}
-    checked = 0
-    for _, a in actions:
-        if (a.episode, a.step) in sent:
-            assert np.allclose(a.action, actors[a.policy_version](sent[(a.episode, a.step)]), atol=1e-5)
-            checked += a.policy_version == 9
-    assert checked > 0
+    assert _assert_each_answer_is_its_versions_action(actions, observations, actors) > 0
     assert "Traceback" not in policy.log()
 
 
@@ -181,6 +192,16 @@ def _configure_and_activate(probe: Probe, managed: NodeProcess) -> None:
         assert future.result().success, managed.log()
 
 
+def _observe(probe: Probe, publishers: list, seconds: float) -> None:
+    """The same observation on each of `publishers` at 20 Hz for `seconds`."""
+    for step in range(int(seconds * 20)):
+        for pub in publishers:
+            msg = Observation(observation=[1.0, 0.0, 0.0], step=step, episode=0)
+            msg.header.frame_id = ENV
+            pub.publish(msg)
+        probe.spin_for(0.05)
+
+
 def test_trainer_gym_publishes_each_export_to_policy_nodes_started_without_a_checkpoint(tmp_path, ros):
     """Unmanaged and managed (configure succeeds without a checkpoint) policy_nodes answer nothing
     until the first actor, then answer with its version; each message is the file's bytes."""
@@ -197,15 +218,7 @@ def test_trainer_gym_publishes_each_export_to_policy_nodes_started_without_a_che
     # An answer would reach the probe: each node's action publisher (made as it configured) matched.
     for ns in answers:
         probe.spin_until(lambda: probe.matched_publishers(f"{ns}/action") == 1, 30, f"{ns}/action matched")
-
-    def observe(seconds: float) -> None:
-        for step in range(int(seconds * 20)):
-            for pub in observation_pubs.values():
-                msg = Observation(observation=[1.0, 0.0, 0.0], step=step, episode=0)
-                msg.header.frame_id = ENV
-                pub.publish(msg)
-            probe.spin_for(0.05)
-
+    observe = functools.partial(_observe, probe, list(observation_pubs.values()))
     observe(1.0)
     assert not answers[""] and not answers["/managed"], "answers before any actor came"
     # None was asked for: a node subscribes to its observations only once an actor came (below).

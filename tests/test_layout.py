@@ -36,7 +36,7 @@ def _imported_after(statement: str) -> set[str]:
      {"torch", "rclpy"}),                                    # trainer interface, trainer bags --interface
     ("import sim_node.node", {"torch"}),                     # the sim writes its files without torch
     ("import sim_node.loop", {"rclpy", "torch"}),           # the sim's loop, driven in-process
-    ("import policy_node.answering", {"rclpy"}),            # the policy's answering, driven in-process
+    ("import policy_node.actor_keeper, policy_node.responder", {"rclpy"}),  # the policy's core, driven in-process
     ("import sim_node.parameters, policy_node.parameters, recorder.parameters", {"rclpy", "torch"}),  # the cores' types
     ("import ddpg_ros.ros.launch_description, launcher.cli, ddpg_ros.processes", {"rclpy", "torch"}),
 ])
