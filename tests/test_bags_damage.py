@@ -1,6 +1,7 @@
 """Bad bags: truncated, corrupt, garbage, foreign, stale metadata, and a writer killed with SIGKILL.
 
-Each is skipped with a clear message (logged and in the stats) and the valid data around it kept.
+Each is skipped with a clear message in the stats (not logged: the caller shows them) and the valid
+data around it kept.
 """
 
 from __future__ import annotations
@@ -55,12 +56,12 @@ def test_truncated_file_keeps_the_chunks_before_the_cut(tmp_path, caplog):
     mcap.write_bytes(data[: len(data) * 2 // 3])
     expected_messages, chunks = _count_messages_in_whole_chunks(mcap)
     assert chunks >= 3
-    with caplog.at_level(logging.WARNING, logger="ddpg_ros.bags"):
+    with caplog.at_level(logging.DEBUG):
         transitions, stats = load_transitions([path])
     assert stats.observations + stats.actions == expected_messages
     assert 0 < len(transitions) < len(loop.expected)
     assert any("truncated at byte" in p and "data before it is kept" in p for p in stats.problems)
-    assert any("truncated at byte" in r.getMessage() for r in caplog.records)
+    assert not caplog.records  # reported once, in the stats: the caller decides how to show it
 
 
 def test_corrupt_chunk_is_skipped_and_the_others_kept(tmp_path):
@@ -95,7 +96,7 @@ def test_garbage_and_empty_files_beside_a_good_bag(tmp_path, caplog):
     (path / "zz_garbage.mcap").write_bytes(os.urandom(5000))
     (path / "zz_empty.mcap").write_bytes(b"")
     (path / "zz_magic_only.mcap").write_bytes(b"\x89MCAP0\r\n\x01\xff\xff")
-    with caplog.at_level(logging.WARNING, logger="ddpg_ros.bags"):
+    with caplog.at_level(logging.DEBUG):
         transitions, stats = load_transitions([path, tmp_path / "does_not_exist"])
     assert len(transitions) == len(loop.expected)
     skipped = stats.files_skipped
@@ -103,7 +104,7 @@ def test_garbage_and_empty_files_beside_a_good_bag(tmp_path, caplog):
     assert "empty" in skipped[str(path / "zz_empty.mcap")]
     assert any("zz_magic_only.mcap: truncated" in p for p in stats.problems)
     assert any("does_not_exist: no such file" in p for p in stats.problems)
-    assert any("bad magic" in r.getMessage() for r in caplog.records)
+    assert not caplog.records
 
 
 def test_foreign_bag_is_skipped_and_named(tmp_path):

@@ -68,7 +68,7 @@ def test_schema_text_has_dependencies_appended_as_rosbag2_writes_them(recorded):
     with open(next(path.glob("*.mcap")), "rb") as f:
         schemas = {s.name: s.data.decode() for s in make_reader(f).get_summary().schemas.values()}
     text = schemas[OBS]
-    own = (Path(__file__).resolve().parents[1] / "ddpg_ros_msgs" / "msg" / "Observation.msg").read_text()
+    own = (Path(__file__).resolve().parents[1] / "msgs_schema" / "ddpg_ros_msgs" / "msg" / "Observation.msg").read_text()
     assert text.startswith(own)
     assert f"\n{SEPARATOR}\nMSG: std_msgs/Header\n" in text
     assert f"\n{SEPARATOR}\nMSG: builtin_interfaces/Time\n" in text

@@ -161,15 +161,23 @@ def decode_bulk(
         order, max_align = _ENCAPSULATIONS[int(groups[0])]
         return _decode_group(ops, buf, data_start, data_length, order, max_align, wanted)
     # Mixed or unknown encapsulations (rare): decode each known kind apart, then put back in order.
-    out = Decoded(np.zeros(n, dtype=bool))
-    parts = []
+    parts, unsupported = [], 0
     for enc in groups.tolist():
         rows = np.flatnonzero(encapsulation == enc)
         if enc not in _ENCAPSULATIONS:
-            out.unsupported_encapsulation += len(rows)
+            unsupported += len(rows)
             continue
         order, max_align = _ENCAPSULATIONS[enc]
         parts.append((rows, _decode_group(ops, buf, data_start[rows], data_length[rows], order, max_align, wanted)))
+    out = _in_message_order(parts, n, buf)
+    out.unsupported_encapsulation = unsupported
+    return out
+
+
+def _in_message_order(parts: list[tuple[np.ndarray, Decoded]], n: int, buf: np.ndarray) -> Decoded:
+    """Parts decoded apart ((rows among the n messages, what they decoded to)) as one Decoded of
+    the n messages in their order; a message in no part is not valid."""
+    out = Decoded(np.zeros(n, dtype=bool))
     for rows, part in parts:
         out.valid[rows] = part.valid
         for name, column in part.columns.items():
@@ -180,17 +188,20 @@ def decode_bulk(
             full_refs.start[rows] = refs.start
             full_refs.length[rows] = refs.length
     for name in {name for _, part in parts for name in part.sequences}:
-        counts = np.zeros(n, dtype=np.int64)
-        pieces: list[np.ndarray] = [np.zeros(0)] * n
-        for rows, part in parts:
-            seq = part.sequences[name]
-            counts[rows] = seq.counts
-            flat = seq.values.reshape(-1) if seq.uniform else seq.values
-            for row, piece in zip(rows.tolist(), np.split(flat, np.cumsum(seq.counts)[:-1])):
-                pieces[row] = piece
-        dtype = next(part.sequences[name].values.dtype for _, part in parts)
-        out.sequences[name] = Sequence(np.concatenate([p.astype(dtype) for p in pieces]), counts, False)
+        out.sequences[name] = _sequence_in_message_order([(rows, part.sequences[name]) for rows, part in parts], n)
     return out
+
+
+def _sequence_in_message_order(parts: list[tuple[np.ndarray, Sequence]], n: int) -> Sequence:
+    counts = np.zeros(n, dtype=np.int64)
+    pieces: list[np.ndarray] = [np.zeros(0)] * n
+    for rows, seq in parts:
+        counts[rows] = seq.counts
+        flat = seq.values.reshape(-1) if seq.uniform else seq.values
+        for row, piece in zip(rows.tolist(), np.split(flat, np.cumsum(seq.counts)[:-1])):
+            pieces[row] = piece
+    dtype = parts[0][1].values.dtype
+    return Sequence(np.concatenate([p.astype(dtype) for p in pieces]), counts, False)
 
 
 def _decode_group(
@@ -202,55 +213,91 @@ def _decode_group(
     max_align: int,
     wanted: set[str] | None,
 ) -> Decoded:
-    body = data_start.astype(np.int64) + 4
-    body_length = data_length.astype(np.int64) - 4
-    valid = body_length >= 0
-    pos = np.zeros(len(body), dtype=np.int64)
-    out = Decoded(valid)
-    u32 = np.dtype(order + "u4")
+    """Decodes messages of one encapsulation (`order`: its byte order, `max_align`: its largest
+    alignment), walking all of them field by field."""
+    walk = _Walk(buf, data_start, data_length, order, max_align)
+    out = Decoded(walk.valid)
     for op in ops:
-        want = wanted is None or op.path in wanted
+        read = wanted is None or op.path in wanted
         if op.kind in ("scalar", "array"):
-            dtype = np.dtype(order + op.code)
-            pos = _align(pos, min(dtype.itemsize, max_align))
-            size = dtype.itemsize * op.count
-            valid &= pos + size <= body_length
-            if want:
-                values = gather(buf, body + pos, dtype, op.count if op.kind == "array" else 1)
-                out.columns[op.path] = values.astype(bool) if op.is_bool else values.astype(dtype.newbyteorder("="))
-            pos = pos + size
+            values = walk.fixed(op, read)
+            if read:
+                out.columns[op.path] = values
         elif op.kind == "string":
-            pos = _align(pos, 4)
-            valid &= pos + 4 <= body_length
-            length = np.where(valid, gather(buf, body + pos, u32).astype(np.int64), 0)
-            valid &= pos + 4 + length <= body_length
-            length = np.where(valid, length, 0)
-            if want:
-                out.strings[op.path] = StringRefs(buf, body + pos + 4, np.maximum(length - 1, 0))
-            pos = pos + 4 + length
+            refs = walk.string(read)
+            if read:
+                out.strings[op.path] = refs
         else:  # sequence of primitives
-            dtype = np.dtype(order + op.code)
-            pos = _align(pos, 4)
-            valid &= pos + 4 <= body_length
-            count = np.where(valid, gather(buf, body + pos, u32).astype(np.int64), 0)
-            pos = pos + 4
-            alignment = min(dtype.itemsize, max_align)
-            if alignment > 1:
-                pos = np.where(count > 0, _align(pos, alignment), pos)
-            valid &= pos + count * dtype.itemsize <= body_length
-            count = np.where(valid, count, 0)
-            if want:
-                native = dtype.newbyteorder("=")
-                first = int(count[0])
-                if np.all(count == first):
-                    values = gather(buf, body + pos, dtype, first).reshape(len(count), first)
-                    out.sequences[op.path] = Sequence(_cast(values, native, op.is_bool), count, True)
-                else:
-                    flat = gather_ragged(buf, body + pos, count, dtype)
-                    out.sequences[op.path] = Sequence(_cast(flat, native, op.is_bool), count, False)
-            pos = pos + count * dtype.itemsize
-    out.valid = valid
+            sequence = walk.sequence(op, read)
+            if read:
+                out.sequences[op.path] = sequence
+    out.valid = walk.valid
     return out
+
+
+class _Walk:
+    """n messages' bodies walked together, one field at a time: where each message is (`pos`,
+    from the end of its encapsulation header), and whether it has held every field so far."""
+
+    def __init__(self, buf: np.ndarray, data_start: np.ndarray, data_length: np.ndarray, order: str, max_align: int):
+        self.buf, self.order, self.max_align = buf, order, max_align
+        self.body = data_start.astype(np.int64) + 4
+        self.body_length = data_length.astype(np.int64) - 4
+        self.valid = self.body_length >= 0
+        self.pos = np.zeros(len(self.body), dtype=np.int64)
+
+    def fixed(self, op: FieldOp, read: bool) -> np.ndarray | None:
+        """Past a scalar or fixed array; its values (native byte order), if `read`."""
+        dtype = np.dtype(self.order + op.code)
+        self.pos = _align(self.pos, min(dtype.itemsize, self.max_align))
+        size = dtype.itemsize * op.count
+        self.valid &= self.pos + size <= self.body_length
+        values = None
+        if read:
+            values = gather(self.buf, self.body + self.pos, dtype, op.count if op.kind == "array" else 1)
+            values = values.astype(bool) if op.is_bool else values.astype(dtype.newbyteorder("="))
+        self.pos = self.pos + size
+        return values
+
+    def string(self, read: bool) -> StringRefs | None:
+        """Past a string; where its bytes are, if `read`."""
+        length = self._count()
+        self.valid &= self.pos + length <= self.body_length
+        length = np.where(self.valid, length, 0)
+        refs = StringRefs(self.buf, self.body + self.pos, np.maximum(length - 1, 0)) if read else None
+        self.pos = self.pos + length
+        return refs
+
+    def sequence(self, op: FieldOp, read: bool) -> Sequence | None:
+        """Past a sequence of primitives; its values, if `read`."""
+        dtype = np.dtype(self.order + op.code)
+        count = self._count()
+        alignment = min(dtype.itemsize, self.max_align)
+        if alignment > 1:  # an empty sequence is not padded
+            self.pos = np.where(count > 0, _align(self.pos, alignment), self.pos)
+        self.valid &= self.pos + count * dtype.itemsize <= self.body_length
+        count = np.where(self.valid, count, 0)
+        sequence = self._gather_sequence(dtype, count, op.is_bool) if read else None
+        self.pos = self.pos + count * dtype.itemsize
+        return sequence
+
+    def _count(self) -> np.ndarray:
+        """Past the uint32 count of a string or sequence: the counts (0 in a message cut short before it)."""
+        self.pos = _align(self.pos, 4)
+        self.valid &= self.pos + 4 <= self.body_length
+        stored = gather(self.buf, self.body + self.pos, np.dtype(self.order + "u4"))
+        count = np.where(self.valid, stored.astype(np.int64), 0)
+        self.pos = self.pos + 4
+        return count
+
+    def _gather_sequence(self, dtype: np.dtype, count: np.ndarray, is_bool: bool) -> Sequence:
+        native = dtype.newbyteorder("=")
+        first = int(count[0])
+        if np.all(count == first):
+            values = gather(self.buf, self.body + self.pos, dtype, first).reshape(len(count), first)
+            return Sequence(_cast(values, native, is_bool), count, True)
+        flat = gather_ragged(self.buf, self.body + self.pos, count, dtype)
+        return Sequence(_cast(flat, native, is_bool), count, False)
 
 
 def _cast(values: np.ndarray, native: np.dtype, is_bool: bool) -> np.ndarray:

@@ -15,15 +15,13 @@ two loops whose (episode, step) keys are the same numbers); `loop_summaries` giv
 loop's transitions and losses.
 
 Nothing here raises on bad input: unreadable, truncated or foreign files and chunks are
-skipped with a logged warning and a line in `IngestStats.problems`, and everything valid
-around them is kept.
+skipped with a line in `IngestStats.problems` (nothing is logged: the caller shows them, as
+`trainer bags` prints each new one after a poll), and everything valid around them is kept.
 """
 
 from __future__ import annotations
 
-import logging
 import os
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterable
@@ -31,7 +29,9 @@ from typing import Iterable
 import numpy as np
 
 from .mcap_scan import MessageBlock, McapScanner, concat_blocks
-from .reader import ChannelRole, DecodedTables, classify_channel, decode_block, discover_files, unsupported_storage
+from .reader import (
+    ChannelRole, DecodedTables, classify_channel, decode_block, discover_files, natural_key, unsupported_storage,
+)
 from .transitions import (
     ActionTable,
     JoinStats,
@@ -40,8 +40,6 @@ from .transitions import (
     concat_tables,
     join_transitions,
 )
-
-logger = logging.getLogger("ddpg_ros.bags")
 
 
 @dataclass
@@ -53,8 +51,6 @@ class StreamInfo:
     env_id: str = ""  # header.frame_id of its observations (the gymnasium env id)
     obs_dim: int | None = None
     act_dim: int | None = None
-    observations: int = 0
-    actions: int = 0
     transitions: int = 0
     skipped: str = ""  # why its transitions were not returned, if so
     join: JoinStats = field(default_factory=JoinStats)  # its own share of IngestStats.join
@@ -106,13 +102,32 @@ class _FileState:
 
 
 @dataclass
+class _Queue:
+    """A stream's rows of one kind (its observations, or its actions) on their way to the join:
+    those read since the last one, and those it held back for a later one."""
+
+    table_type: type[ObservationTable] | type[ActionTable]
+    new: list = field(default_factory=list)
+    pending: ObservationTable | ActionTable | None = None
+    width: int | None = None  # of the vector, once a table has been read
+
+    def add(self, table: ObservationTable | ActionTable) -> None:
+        self.new.append(table)
+        self.width = table.width
+
+    def take(self) -> ObservationTable | ActionTable:
+        """What waits (held back, then new) as one table; an empty one where nothing does."""
+        table = concat_tables([self.pending, *self.new])
+        self.new = []
+        return table if table is not None else self.table_type.empty(self.width or 0)
+
+
+@dataclass
 class _StreamState:
     info: StreamInfo
     number: int  # Transitions.stream of its transitions: the order streams were first read in
-    new_observations: list[ObservationTable] = field(default_factory=list)
-    new_actions: list[ActionTable] = field(default_factory=list)
-    pending_observations: ObservationTable | None = None
-    pending_actions: ActionTable | None = None
+    observations: _Queue = field(default_factory=lambda: _Queue(ObservationTable))
+    actions: _Queue = field(default_factory=lambda: _Queue(ActionTable))
 
 
 class BagIngestor:
@@ -135,7 +150,6 @@ class BagIngestor:
         if message not in self._reported:
             self._reported.add(message)
             self.stats.problems.append(message)
-            logger.warning("%s", message)
 
     def _skip_file(self, path: Path, reason: str) -> None:
         if str(path) not in self.stats.files_skipped:
@@ -210,20 +224,15 @@ class BagIngestor:
         self.stats.malformed_messages += tables.malformed
         for label, count in tables.ignored.items():
             self.stats.ignored_topics[label] = self.stats.ignored_topics.get(label, 0) + count
-        for ns, obs in tables.observations.items():
-            stream = self._stream(state.bag, ns)
-            stream.new_observations.append(obs)
-            stream.info.observations += len(obs)
-            stream.info.obs_dim = obs.observation.shape[1]
-            self.stats.observations += len(obs)
-            if not stream.info.env_id and ns in tables.env_ids:
-                stream.info.env_id = tables.env_ids[ns]
-        for ns, act in tables.actions.items():
-            stream = self._stream(state.bag, ns)
-            stream.new_actions.append(act)
-            stream.info.actions += len(act)
-            stream.info.act_dim = act.action.shape[1]
-            self.stats.actions += len(act)
+        for ns, table in tables.observations.items():
+            self._stream(state.bag, ns).observations.add(table)
+        for ns, table in tables.actions.items():
+            self._stream(state.bag, ns).actions.add(table)
+        self.stats.observations += sum(map(len, tables.observations.values()))
+        self.stats.actions += sum(map(len, tables.actions.values()))
+        for ns, env_id in tables.env_ids.items():
+            info = self._stream(state.bag, ns).info
+            info.env_id = info.env_id or env_id
 
     def _stream(self, bag: str, namespace: str) -> _StreamState:
         key = (bag, namespace)
@@ -235,19 +244,13 @@ class BagIngestor:
     def _join(self, final: bool) -> Transitions:
         parts: list[Transitions] = []
         for stream in self._streams.values():
-            if not (stream.new_observations or stream.new_actions or (final and stream.pending_observations is not None)):
+            if not (stream.observations.new or stream.actions.new or (final and stream.observations.pending is not None)):
                 continue
             info = stream.info
-            observations = concat_tables([stream.pending_observations, *stream.new_observations])
-            actions = concat_tables([stream.pending_actions, *stream.new_actions])
-            stream.new_observations, stream.new_actions = [], []
-            if observations is None:
-                observations = _empty_observations(info.obs_dim or 0)
-            if actions is None:
-                actions = _empty_actions(info.act_dim or 0)
-            result = join_transitions(observations, actions, final=final)
-            stream.pending_observations = result.pending_observations
-            stream.pending_actions = result.pending_actions
+            info.obs_dim, info.act_dim = stream.observations.width, stream.actions.width
+            result = join_transitions(stream.observations.take(), stream.actions.take(), final=final)
+            stream.observations.pending = result.pending_observations
+            stream.actions.pending = result.pending_actions
             self.stats.join.add(result.stats)
             info.join.add(result.stats)
             if not len(result.transitions):
@@ -275,8 +278,7 @@ def loop_summaries(streams: dict[str, StreamInfo]) -> list[str]:
     loops: dict[str, JoinStats] = {}
     for info in streams.values():
         loops.setdefault(info.namespace or "/", JoinStats()).add(info.join)
-    order = sorted(loops, key=lambda ns: [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", ns)])
-    return [f"loop {ns}: {loops[ns].outcome()}; {loops[ns].losses()}" for ns in order]  # /robot2 before /robot10
+    return [f"loop {ns}: {loops[ns].outcome()}; {loops[ns].losses()}" for ns in sorted(loops, key=natural_key)]
 
 
 def has_bag_data(path: str | os.PathLike[str]) -> bool:
@@ -304,24 +306,6 @@ def bags_under(path: Path) -> list[Path]:
         if bags:
             return bags
     return [path]
-
-
-def _empty_observations(dim: int) -> ObservationTable:
-    import numpy as np
-
-    return ObservationTable(
-        np.zeros(0, np.uint32), np.zeros(0, np.uint32), np.zeros((0, dim), np.float32), np.zeros(0, np.float32),
-        np.zeros(0, bool), np.zeros(0, bool), np.zeros(0, bool), np.zeros(0, np.int64),
-    )
-
-
-def _empty_actions(dim: int) -> ActionTable:
-    import numpy as np
-
-    return ActionTable(
-        np.zeros(0, np.uint32), np.zeros(0, np.uint32), np.zeros((0, dim), np.float32), np.zeros(0, np.uint32),
-        np.zeros(0, bool), np.zeros(0, np.int64),
-    )
 
 
 def load_transitions(paths: Iterable[str | os.PathLike[str]]) -> tuple[Transitions, IngestStats]:

@@ -21,17 +21,21 @@ from .cdr import Decoded, FieldOp, Sequence, UnsupportedLayout, compile_layout, 
 from .mcap_scan import Channel, MessageBlock, McapScanner
 from .metadata import read_listed_files
 from .msgdef import ACTION_TYPE, OBSERVATION_TYPE, MsgDefError, normalize_type_name, resolve_definitions
-from .transitions import ActionTable, ObservationTable
+from .transitions import ActionTable, ObservationTable, concat_tables
 
-OBSERVATION_FIELDS = ("episode", "step", "observation", "reward", "terminated", "truncated")
-ACTION_FIELDS = ("episode", "step", "action")
+# Each kind of message ("observation", "action": also the name of its vector field), the table it is
+# read into and the fields a channel's schema must have for that.
+TABLES = {"observation": ObservationTable, "action": ActionTable}
+REQUIRED_FIELDS = {"observation": ("episode", "step", "observation", "reward", "terminated", "truncated"),
+                   "action": ("episode", "step", "action")}
 # Absent from older or foreign field lists: defaults apply (no fallback, version 0, not exploratory).
 _OPTIONAL_FIELDS = ("header.stamp.sec", "header.stamp.nanosec", "header.frame_id", "fallback_action",
                     "policy_version", "exploratory")
 
 
-def _natural_key(path: Path) -> tuple:
-    return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path.name))
+def natural_key(name: str) -> tuple:
+    """Sorts names with numbers by their value: robot2 before robot10, bag_2.mcap before bag_10.mcap."""
+    return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", name))
 
 
 def unsupported_storage(path: Path) -> bool:
@@ -56,7 +60,7 @@ def discover_files(path: Path) -> tuple[list[Path], list[str]]:
             files.append(candidate)
         elif not (path / (name + ".zstd")).exists():
             notes.append(f"{candidate}: listed in metadata.yaml but missing; skipped")
-    for candidate in sorted(path.glob("*.mcap"), key=_natural_key):
+    for candidate in sorted(path.glob("*.mcap"), key=lambda p: natural_key(p.name)):
         if candidate not in files:
             files.append(candidate)
     unsupported = sorted({p.name for p in path.iterdir() if unsupported_storage(p)}
@@ -108,12 +112,10 @@ def classify_channel(channel: Channel, scanner: McapScanner) -> tuple[ChannelRol
     except (MsgDefError, UnsupportedLayout) as exc:
         return ChannelRole("ignored", reason=channel.topic), f"{where}: schema not usable ({exc}); skipped"
     paths = {op.path: op for op in ops}
-    required = OBSERVATION_FIELDS if kind == "observation" else ACTION_FIELDS
-    vector = "observation" if kind == "observation" else "action"
-    missing = [f for f in required if f not in paths]
-    if missing or paths[vector].kind != "sequence":
+    missing = [f for f in REQUIRED_FIELDS[kind] if f not in paths]
+    if missing or paths[kind].kind != "sequence":
         return ChannelRole("ignored", reason=channel.topic), (
-            f"{where}: schema lacks {missing or [vector + ' as a sequence']}; skipped"
+            f"{where}: schema lacks {missing or [kind + ' as a sequence']}; skipped"
         )
     return ChannelRole(kind, _namespace(channel.topic), tuple(ops)), note
 
@@ -164,17 +166,11 @@ def decode_block(
             continue
         decoded, index, values = _decode_channel(block, rows, role, widths)
         out.malformed += len(decoded.valid) - len(index)
-        if role.kind == "observation":
-            table = _observation_table(decoded, index, values)
-            previous = out.observations.get(role.namespace)
-            out.observations[role.namespace] = table if previous is None else _concat(previous, table)
-            frame_ids = decoded.strings.get("header.frame_id")
-            if frame_ids is not None and len(index) and role.namespace not in out.env_ids:
-                out.env_ids[role.namespace] = frame_ids.get(int(index[0]))
-        else:
-            table = _action_table(decoded, index, values)
-            previous = out.actions.get(role.namespace)
-            out.actions[role.namespace] = table if previous is None else _concat(previous, table)
+        tables = out.observations if role.kind == "observation" else out.actions
+        tables[role.namespace] = concat_tables([tables.get(role.namespace), _table(role.kind, decoded, index, values)])
+        frame_ids = decoded.strings.get("header.frame_id")
+        if role.kind == "observation" and role.namespace not in out.env_ids and frame_ids is not None and len(index):
+            out.env_ids[role.namespace] = frame_ids.get(int(index[0]))
     return out
 
 
@@ -186,11 +182,10 @@ def _decode_channel(
 ) -> tuple[Decoded, np.ndarray, np.ndarray]:
     """Decodes one channel's messages: (all of them decoded, the rows kept, their vectors). Rows
     cut short or with a vector of another width than the stream's are not kept."""
-    vector = "observation" if role.kind == "observation" else "action"
-    wanted = set((OBSERVATION_FIELDS if role.kind == "observation" else ACTION_FIELDS) + _OPTIONAL_FIELDS)
+    wanted = set(REQUIRED_FIELDS[role.kind] + _OPTIONAL_FIELDS)
     decoded = decode_bulk(list(role.ops), block.buffer, block.data_start[rows], block.data_length[rows], wanted)
     key = (role.kind, role.namespace)
-    mask, values, width = _vector(decoded.sequences[vector], widths.get(key))
+    mask, values, width = _vector(decoded.sequences[role.kind], widths.get(key))
     widths.setdefault(key, width)
     keep = decoded.valid & mask
     index = np.flatnonzero(keep)
@@ -200,33 +195,15 @@ def _decode_channel(
     return decoded, index, values
 
 
-def _observation_table(decoded: Decoded, index: np.ndarray, values: np.ndarray) -> ObservationTable:
-    c, n = decoded.columns, len(decoded.valid)
-    return ObservationTable(
-        episode=c["episode"][index].astype(np.uint32),
-        step=c["step"][index].astype(np.uint32),
-        observation=values,
-        reward=c["reward"][index].astype(np.float32),
-        terminated=c["terminated"][index].astype(bool),
-        truncated=c["truncated"][index].astype(bool),
-        fallback_action=c.get("fallback_action", np.zeros(n, bool))[index].astype(bool),
-        stamp_ns=_stamp_ns(decoded, n)[index],
-    )
-
-
-def _action_table(decoded: Decoded, index: np.ndarray, values: np.ndarray) -> ActionTable:
-    c, n = decoded.columns, len(decoded.valid)
-    return ActionTable(
-        episode=c["episode"][index].astype(np.uint32),
-        step=c["step"][index].astype(np.uint32),
-        action=values,
-        policy_version=c.get("policy_version", np.zeros(n, np.uint32))[index].astype(np.uint32),
-        exploratory=c.get("exploratory", np.zeros(n, bool))[index].astype(bool),
-        stamp_ns=_stamp_ns(decoded, n)[index],
-    )
-
-
-def _concat(a, b):
-    from .transitions import concat_tables
-
-    return concat_tables([a, b])
+def _table(kind: str, decoded: Decoded, index: np.ndarray, values: np.ndarray) -> ObservationTable | ActionTable:
+    """The kept rows (`index`) of one channel's decoded messages as the table of their `kind`: its
+    vector `values`, its stamp, and each other column from the field of that name (zeros where
+    an optional field is not in the channel's schema)."""
+    table_type = TABLES[kind]
+    n = len(decoded.valid)
+    columns = {kind: values, "stamp_ns": _stamp_ns(decoded, n)[index]}
+    for name, dtype in table_type.DTYPES.items():
+        if name not in columns:
+            column = decoded.columns.get(name)
+            columns[name] = (column[index] if column is not None else np.zeros(len(index))).astype(dtype)
+    return table_type(**columns)

@@ -19,6 +19,7 @@ not counted: episode tails, and rows waiting for a partner the recorder wrote la
 from __future__ import annotations
 
 from dataclasses import dataclass, fields
+from typing import ClassVar
 
 import numpy as np
 
@@ -32,32 +33,58 @@ import numpy as np
 REORDER_WINDOW = 4096
 
 
-@dataclass
-class ObservationTable:
-    episode: np.ndarray  # uint32
-    step: np.ndarray  # uint32
-    observation: np.ndarray  # float32 (n, obs_dim)
-    reward: np.ndarray  # float32
-    terminated: np.ndarray  # bool
-    truncated: np.ndarray  # bool
-    fallback_action: np.ndarray  # bool: the sim's fallback, not an answer, led here
-    stamp_ns: np.ndarray  # int64, header.stamp
+class _Table:
+    """Rows of one kind of message, a column per field; its vector field (`VECTOR`, the
+    observation or the action) is 2-D, (rows, width)."""
+
+    VECTOR: ClassVar[str]
+    DTYPES: ClassVar[dict[str, type]]  # each column's
 
     def __len__(self) -> int:
         return len(self.episode)
 
+    @property
+    def width(self) -> int:
+        return getattr(self, self.VECTOR).shape[1]
+
+    @classmethod
+    def empty(cls, width: int):
+        return cls(**{name: np.zeros((0, width) if name == cls.VECTOR else 0, dtype)
+                      for name, dtype in cls.DTYPES.items()})
+
 
 @dataclass
-class ActionTable:
+class ObservationTable(_Table):
     episode: np.ndarray
     step: np.ndarray
-    action: np.ndarray  # float32 (n, act_dim), env units
-    policy_version: np.ndarray  # uint32
-    exploratory: np.ndarray  # bool
+    observation: np.ndarray  # (n, obs_dim)
+    reward: np.ndarray
+    terminated: np.ndarray
+    truncated: np.ndarray
+    fallback_action: np.ndarray  # the sim's fallback, not an answer, led here
+    stamp_ns: np.ndarray  # header.stamp
+
+    VECTOR: ClassVar[str] = "observation"
+    DTYPES: ClassVar[dict[str, type]] = {
+        "episode": np.uint32, "step": np.uint32, "observation": np.float32, "reward": np.float32,
+        "terminated": bool, "truncated": bool, "fallback_action": bool, "stamp_ns": np.int64,
+    }
+
+
+@dataclass
+class ActionTable(_Table):
+    episode: np.ndarray
+    step: np.ndarray
+    action: np.ndarray  # (n, act_dim), env units
+    policy_version: np.ndarray
+    exploratory: np.ndarray
     stamp_ns: np.ndarray
 
-    def __len__(self) -> int:
-        return len(self.episode)
+    VECTOR: ClassVar[str] = "action"
+    DTYPES: ClassVar[dict[str, type]] = {
+        "episode": np.uint32, "step": np.uint32, "action": np.float32, "policy_version": np.uint32,
+        "exploratory": bool, "stamp_ns": np.int64,
+    }
 
 
 def take_rows(table, rows: np.ndarray):

@@ -107,6 +107,7 @@ def _observation_scale(m: ObservationScale, width: int):
 
 
 def _translate(m: nn.Module, width: int):
+    """The numpy op of one layer of `width` inputs, or None where it is not translated."""
     if isinstance(m, nn.Identity):
         return lambda x: x
     if isinstance(m, nn.ReLU):
@@ -116,47 +117,59 @@ def _translate(m: nn.Module, width: int):
     if isinstance(m, ObservationScale):
         return _observation_scale(m, width)
     if isinstance(m, nn.Linear):
-        weight = _view(m.weight)
-        bias = _view(m.bias) if m.bias is not None else np.zeros(m.out_features, np.float32)
-        if weight is None or bias is None:
-            return None
-        out = np.zeros(m.out_features, dtype=np.float32)
-
-        def linear(x):
-            np.dot(weight, x, out=out)
-            return np.add(out, bias, out=out)
-        return linear
+        return _linear(m)
     if isinstance(m, nn.BatchNorm1d) and m.track_running_stats:
-        # Eval-mode batch norm: (x - running mean) / sqrt(running var + eps), then the affine map.
-        mean, var = _view(m.running_mean), _view(m.running_var)
-        w = _view(m.weight) if m.affine else np.ones(width, np.float32)
-        b = _view(m.bias) if m.affine else np.zeros(width, np.float32)
-        if any(v is None for v in (mean, var, w, b)):
-            return None
-        eps = np.float32(m.eps)
-        out = np.zeros(width, dtype=np.float32)
-        std = np.zeros(width, dtype=np.float32)
-
-        def batch_norm(x):
-            np.add(var, eps, out=std)
-            np.sqrt(std, out=std)
-            np.subtract(x, mean, out=out)
-            np.divide(out, std, out=out)
-            np.multiply(out, w, out=out)
-            return np.add(out, b, out=out)
-        return batch_norm
+        return _batch_norm(m, width)
     if isinstance(m, nn.LayerNorm) and len(m.normalized_shape) == 1:
-        w = _view(m.weight) if m.elementwise_affine else np.ones(width, np.float32)
-        b = _view(m.bias) if m.elementwise_affine and m.bias is not None else np.zeros(width, np.float32)
-        if w is None or b is None:
-            return None
-        eps = np.float32(m.eps)
-        out = np.zeros(width, dtype=np.float32)
-
-        def layer_norm(x):
-            np.subtract(x, x.mean(), out=out)
-            np.divide(out, np.sqrt(np.dot(out, out) / width + eps), out=out)
-            np.multiply(out, w, out=out)
-            return np.add(out, b, out=out)
-        return layer_norm
+        return _layer_norm(m, width)
     return None
+
+
+def _linear(m: nn.Linear):
+    weight = _view(m.weight)
+    bias = _view(m.bias) if m.bias is not None else np.zeros(m.out_features, np.float32)
+    if weight is None or bias is None:
+        return None
+    out = np.zeros(m.out_features, dtype=np.float32)
+
+    def linear(x):
+        np.dot(weight, x, out=out)
+        return np.add(out, bias, out=out)
+    return linear
+
+
+def _batch_norm(m: nn.BatchNorm1d, width: int):
+    """Eval-mode batch norm: (x - running mean) / sqrt(running var + eps), then the affine map."""
+    mean, var = _view(m.running_mean), _view(m.running_var)
+    w = _view(m.weight) if m.affine else np.ones(width, np.float32)
+    b = _view(m.bias) if m.affine else np.zeros(width, np.float32)
+    if any(v is None for v in (mean, var, w, b)):
+        return None
+    eps = np.float32(m.eps)
+    out = np.zeros(width, dtype=np.float32)
+    std = np.zeros(width, dtype=np.float32)
+
+    def batch_norm(x):
+        np.add(var, eps, out=std)
+        np.sqrt(std, out=std)
+        np.subtract(x, mean, out=out)
+        np.divide(out, std, out=out)
+        np.multiply(out, w, out=out)
+        return np.add(out, b, out=out)
+    return batch_norm
+
+
+def _layer_norm(m: nn.LayerNorm, width: int):
+    w = _view(m.weight) if m.elementwise_affine else np.ones(width, np.float32)
+    b = _view(m.bias) if m.elementwise_affine and m.bias is not None else np.zeros(width, np.float32)
+    if w is None or b is None:
+        return None
+    eps = np.float32(m.eps)
+    out = np.zeros(width, dtype=np.float32)
+
+    def layer_norm(x):
+        np.subtract(x, x.mean(), out=out)
+        np.divide(out, np.sqrt(np.dot(out, out) / width + eps), out=out)
+        np.multiply(out, w, out=out)
+        return np.add(out, b, out=out)
+    return layer_norm
