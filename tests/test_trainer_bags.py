@@ -152,6 +152,7 @@ def test_bad_bags_are_skipped_with_a_message_and_the_valid_ones_used(tmp_path, t
     assert any(str(foreign) in line and "no ddpg_ros_msgs Observation/Action topics" in line for line in skipped)
     assert any(str(cut) in line and "truncated" in line for line in skipped), skipped
     assert any(str(flipped) in line and "chunk skipped" in line for line in skipped), skipped
+    assert not any(str(bad) in result.stderr for bad in (cut, flipped, garbage, foreign))  # once, on stdout
     used = int(re.search(r"(\d+) transitions; episodes", result.stdout).group(1))
     assert 1200 < used < 1800  # all of the good bag, the chunks before the cut, all chunks but one
     assert "after 40 updates on" in result.stdout
@@ -177,6 +178,17 @@ def test_resume_continues_updates_and_statistics(tmp_path, trainer):
     assert result.returncode == 0, result.stderr
     assert [int(r["update"]) for r in _stats(out)] == [25, 50, 75, 100]
     assert load_policy(out / "actor.safetensors")[1].step == 100
+
+
+def test_output_that_is_not_a_terminal_gets_the_statistics_as_lines_and_no_progress_bar(tmp_path, trainer):
+    # No --no-progress: the output goes into strings, not a terminal, as into a log file.
+    bag = reacher_bag(tmp_path / "good", episodes=1, length=100)
+    result = trainer("bags", str(bag), "--env", "Reacher-v5", "--updates", "50", "--log-every", "25",
+                     "--batch-size", "32", "--hidden", "32", "32", "--threads", "1", "--out", str(tmp_path / "run"))
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "\r" not in result.stdout + result.stderr
+    logged = [line.split()[1] for line in result.stdout.splitlines() if line.startswith("update ")]
+    assert logged == ["25", "50"], result.stdout
 
 
 def test_resume_from_a_bad_or_mis_shaped_checkpoint_fails_clearly_and_keeps_the_run(tmp_path, trainer):

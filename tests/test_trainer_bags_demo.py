@@ -91,12 +91,7 @@ def test_demo_fleet_of_two_loops_each_stepped_on_the_learners_actors(tmp_path):
     (run,) = tmp_path.glob("demo-*")
     pids = launched_pids((run / "logs" / "launcher.log").read_text()).values()
     assert len(pids) == 5 and not any(alive(p) for p in pids), out[-3000:]
-    nodes = yaml.safe_load((run / "loop.yaml").read_text())["nodes"]
-    recorder = next(n for n in nodes if n["executable"] == "recorder")
-    assert recorder["parameters"]["namespaces"] == ["/robot1", "/robot2"]
-    seeds = {(n["namespace"], n["executable"]): n["parameters"]["seed"] for n in nodes if "seed" in n["parameters"]}
-    assert seeds == {("/robot1", "sim_node"): 1, ("/robot1", "policy_node"): 1,
-                     ("/robot2", "sim_node"): 2, ("/robot2", "policy_node"): 2}
+    _assert_two_loops_launched(run)
     messages = read_with_mcap(run / "bags" / "loop")
     learned = dict(re.findall(r"^trainer: loop (/robot\d): (\d+) transitions", out, re.MULTILINE))
     total = int(re.search(r"after \d+ updates on (\d+) transitions", out).group(1))
@@ -105,6 +100,16 @@ def test_demo_fleet_of_two_loops_each_stepped_on_the_learners_actors(tmp_path):
     # The trainer learns from the bag alone, so version 2 exists only once actions on version 1
     # were recorded: some loop's first recorded action is on the first actor.
     assert min(first_versions) == 1, first_versions
+
+
+def _assert_two_loops_launched(run) -> None:
+    """The demo's loop.yaml: one recorder of both namespaces, and each loop's nodes seeded with its number."""
+    nodes = yaml.safe_load((run / "loop.yaml").read_text())["nodes"]
+    recorder = next(n for n in nodes if n["executable"] == "recorder")
+    assert recorder["parameters"]["namespaces"] == ["/robot1", "/robot2"]
+    seeds = {(n["namespace"], n["executable"]): n["parameters"]["seed"] for n in nodes if "seed" in n["parameters"]}
+    assert seeds == {("/robot1", "sim_node"): 1, ("/robot1", "policy_node"): 1,
+                     ("/robot2", "sim_node"): 2, ("/robot2", "policy_node"): 2}
 
 
 def _assert_loop_reported(run, ns: str, out: str, messages: dict, learned: str) -> int:

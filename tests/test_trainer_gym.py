@@ -52,6 +52,15 @@ def test_resume_continues_the_curve(tmp_path, trainer):
     assert [int(r["step"]) for r in _curve(out)] == [300, 600, 900]
 
 
+def test_output_that_is_not_a_terminal_gets_the_evaluation_lines_and_no_progress_bar(tmp_path, trainer):
+    # No --no-progress: the output goes into strings, not a terminal, as into a log file.
+    result = trainer("gym", *[a for a in SHORT if a != "--no-progress"], "--out", str(tmp_path / "run"))
+    assert result.returncode == 0, result.stderr
+    assert "\r" not in result.stdout + result.stderr
+    evaluated = [line.split()[1] for line in result.stdout.splitlines() if "eval return" in line]
+    assert evaluated == ["300", "600"], result.stdout
+
+
 @pytest.mark.parametrize("env_id, message", [
     ("NoSuchEnv-v0", "cannot make gymnasium env 'NoSuchEnv-v0'"),
     ("CartPole-v1", "Discrete action space; DDPG needs a continuous Box"),

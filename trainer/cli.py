@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 from types import ModuleType
+from typing import NoReturn
 
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.malloc_tuning import keep_freed_memory
@@ -21,8 +22,6 @@ COMMANDS: dict[str, ModuleType] = {
     "gym": gym, "bags": bags, "eval": evaluate, "export": export, "interface": interface,
     "check-task": check_task, "robustness": robustness, "compare": compare,
 }
-# Options that count something: below 1 is an error of whichever command has them.
-COUNTS = ("steps", "eval_every", "eval_episodes", "episodes", "updates", "export_every", "log_every", "check_samples")
 
 
 def first_paragraph(docstring: str) -> str:
@@ -30,8 +29,17 @@ def first_paragraph(docstring: str) -> str:
     return " ".join(docstring.split("\n\n")[0].split())
 
 
+class TrainerParser(argparse.ArgumentParser):
+    """argparse's errors (an option refused as it is parsed included) in the form of every other
+    bad input: the usage line of the command they are in, then `trainer: error: ...`, exit 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.print_usage(sys.stderr)
+        self.exit(2, f"trainer: error: {message}\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="trainer", description=first_paragraph(__doc__))
+    parser = TrainerParser(prog="trainer", description=first_paragraph(__doc__))
     sub = parser.add_subparsers(dest="command", required=True)
     for name, command in COMMANDS.items():
         command_parser = sub.add_parser(name, help=first_paragraph(command.__doc__))
@@ -44,9 +52,6 @@ def main(argv: list[str] | None = None) -> int:
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
-        for name in COUNTS:
-            if getattr(args, name, 1) is not None and getattr(args, name, 1) < 1:
-                parser.error(f"--{name.replace('_', '-')} must be at least 1")
         keep_freed_memory()
         return args.main(args)
     # Only the user's mistakes are one line and exit 2; any other error (a ValueError of

@@ -25,7 +25,6 @@ a reward that fails, is a UserInputError before anything is written.
 from __future__ import annotations
 
 import heapq
-import logging
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,7 +41,6 @@ from ddpg_ros.interface.file import Interface
 from ddpg_ros.interface.message_types import import_message
 from ddpg_ros.interface.messages import CommandReader, Composer, Rejected
 
-logger = logging.getLogger("ddpg_ros.bags")
 REWARD_TYPES = ("std_msgs/msg/Float64", "std_msgs/msg/Float32")
 NO_REWARD = "no_reward"          # no reward message between two commands
 UNDECODABLE = "undecodable"      # the bytes did not deserialize as the channel's type

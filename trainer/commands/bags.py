@@ -9,7 +9,6 @@ them reported, before anything is written.
 from __future__ import annotations
 
 import argparse
-import logging
 from pathlib import Path
 
 from ddpg_ros.ddpg.checkpoint import CheckpointError, load_training
@@ -18,8 +17,8 @@ from ddpg_ros.envs import make_env, same_env
 from ddpg_ros.errors import OptionError
 from ddpg_ros.interface.file import check_against_actor, load_interface
 from trainer.commands.options import (
-    actor_publisher, add_algorithm_options, add_run_options, check_out_dir, check_resumed_precision, config_from_args,
-    resumed_perturbation, use_threads,
+    Count, actor_publisher, add_algorithm_options, add_run_options, check_out_dir, check_resumed_precision,
+    config_from_args, resumed_perturbation, show_progress, use_threads,
 )
 
 
@@ -36,11 +35,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--obs-noise", type=float, default=0.0, metavar="S",
                         help="robust training: Gaussian noise on each batch's states, S x each dimension's std "
                              "over the data (a delay has to be in the data: sim_node's inject_delay_ms)")
-    parser.add_argument("--updates", type=int, default=10_000, help="total gradient updates")
-    parser.add_argument("--export-every", type=int, default=1000, help="updates between actor exports")
-    parser.add_argument("--eval-every", type=int, help="updates between noise-free evaluations (default: none)")
-    parser.add_argument("--eval-episodes", type=int, default=5)
-    parser.add_argument("--log-every", type=int, default=500, help="updates between learning statistics")
+    parser.add_argument("--updates", type=int, action=Count, default=10_000, help="total gradient updates")
+    parser.add_argument("--export-every", type=int, action=Count, default=1000, help="updates between actor exports")
+    parser.add_argument("--eval-every", type=int, action=Count,
+                        help="updates between noise-free evaluations (default: none)")
+    parser.add_argument("--eval-episodes", type=int, action=Count, default=5)
+    parser.add_argument("--log-every", type=int, action=Count, default=500, help="updates between learning statistics")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--poll-every", type=float, default=1.0, help="--watch: seconds between looks for new data")
     parser.add_argument("--max-updates-per-transition", type=float,
@@ -94,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
         updates=args.updates, export_every=args.export_every, eval_every=args.eval_every or 0,
         eval_episodes=args.eval_episodes, log_every=args.log_every, seed=args.seed, watch=args.watch is not None,
         poll_every_s=args.poll_every, max_updates_per_transition=args.max_updates_per_transition,
-        target_return=args.target_return, time_limit_s=args.time_limit, progress=not args.no_progress,
+        target_return=args.target_return, time_limit_s=args.time_limit, progress=show_progress(args),
         tensorboard=args.tensorboard, perturbation=perturbation, device=device,
     )
     with actor_publisher(args) as publisher:
@@ -152,7 +152,6 @@ def _read_bags_first(args: argparse.Namespace, paths: list[Path]):
     from ddpg_ros.bags import BagIngestor, Transitions, has_bag_data  # lazy: see main
     from trainer.bags_data import NoDataError, env_id_of
 
-    logging.getLogger("ddpg_ros.bags").addHandler(logging.NullHandler())  # problems are printed by the loop
     ingestor = BagIngestor(paths)
     watching = args.watch is not None
     data = ingestor.poll(final=not watching) if not watching or any(map(has_bag_data, paths)) else Transitions.empty()

@@ -14,14 +14,14 @@ import numpy as np
 from ddpg_ros.ddpg.checkpoint import load_policy
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.envs import env_for_actor, make_env
-from trainer.commands.options import check_actor_fits
+from trainer.commands.options import Count, check_actor_fits
 from trainer.evaluation import episode_returns
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("checkpoint", type=Path)
     parser.add_argument("--env", help="default: the env id in the checkpoint")
-    parser.add_argument("--episodes", type=int, default=10)
+    parser.add_argument("--episodes", type=int, action=Count, default=10)
     parser.add_argument("--seed", type=int, default=0)
 
 

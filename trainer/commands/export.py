@@ -9,13 +9,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from trainer.commands.options import Count
 from trainer.export import export_onnx
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("checkpoint", type=Path, help="a policy file (actor.safetensors)")
     parser.add_argument("--onnx", type=Path, required=True, metavar="FILE", help="the .onnx file to write")
-    parser.add_argument("--check-samples", type=int, default=1000, help="random observations to compare on")
+    parser.add_argument("--check-samples", type=int, action=Count, default=1000,
+                        help="random observations to compare on")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -14,18 +14,19 @@ from ddpg_ros.ddpg.device import resolve_device
 from ddpg_ros.envs import make_env, same_env
 from ddpg_ros.errors import OptionError
 from trainer.commands.options import (
-    actor_publisher, add_algorithm_options, add_run_options, check_out_dir, check_resumed_precision, config_from_args,
-    resumed_perturbation, use_threads,
+    Count, actor_publisher, add_algorithm_options, add_run_options, check_out_dir, check_resumed_precision,
+    config_from_args, resumed_perturbation, show_progress, use_threads,
 )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--env", default="Pendulum-v1",
                         help="gymnasium id with a Box action space, or a task file (.yaml: docs/tasks.md)")
-    parser.add_argument("--steps", type=int, default=20_000, help="total environment steps")
+    parser.add_argument("--steps", type=int, action=Count, default=20_000, help="total environment steps")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--eval-every", type=int, default=5000, help="steps between noise-free evaluations")
-    parser.add_argument("--eval-episodes", type=int, default=10)
+    parser.add_argument("--eval-every", type=int, action=Count, default=5000,
+                        help="steps between noise-free evaluations")
+    parser.add_argument("--eval-episodes", type=int, action=Count, default=10)
     robust = parser.add_argument_group("robust training (the evaluations stay unperturbed; "
                                        "see trainer robustness)")
     robust.add_argument("--obs-noise", type=float, default=0.0, metavar="S",
@@ -53,7 +54,7 @@ def main(args: argparse.Namespace) -> int:
     check_out_dir(args.out, args.overwrite, resuming=args.resume is not None)
     options = GymRunOptions(
         steps=args.steps, seed=args.seed, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
-        progress=not args.no_progress, tensorboard=args.tensorboard, perturbation=perturbation, device=device,
+        progress=show_progress(args), tensorboard=args.tensorboard, perturbation=perturbation, device=device,
     )
     with actor_publisher(args) as publisher:
         result = train_gym(args.env, config, args.out, options, agent=agent, start_step=start_step,

@@ -18,6 +18,18 @@ from ddpg_ros.errors import OptionError
 from ddpg_ros.run_files import CURVE_CSV, POLICY_FILE, TRAINING_FILE
 
 
+class Count(argparse.Action):
+    """`action=Count` (with `type=int`): an option that counts something (steps, episodes,
+    updates, samples), refused below 1 as it is parsed, in the command's usage and one line
+    `trainer: error: --NAME must be at least 1` (trainer.cli.TrainerParser.error)."""
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace, value: int,
+                 option_string: str | None = None) -> None:
+        if value < 1:
+            parser.error(f"{option_string} must be at least 1")
+        setattr(namespace, self.dest, value)
+
+
 def add_algorithm_options(parser: argparse.ArgumentParser) -> None:
     """DDPG options shared by every training subcommand; unset ones take the preset's value."""
     g = parser.add_argument_group("algorithm (defaults: the preset's)")
@@ -74,6 +86,13 @@ def use_threads(args: argparse.Namespace) -> None:
         raise OptionError(f"--threads must be at least 1, got {args.threads}")
     if args.threads:
         torch.set_num_threads(args.threads)
+
+
+def show_progress(args: argparse.Namespace) -> bool:
+    """The progress bar: unless --no-progress, and only where tqdm draws it (stderr) is a terminal:
+    in a log its carriage-return updates pile up on one line (17 kB in an 8000-step trainer gym
+    log). What it would show is printed as lines either way (evaluations; trainer bags' statistics)."""
+    return not args.no_progress and sys.stderr.isatty()
 
 
 def add_run_options(parser: argparse.ArgumentParser, default_out: Path, progress_help: str) -> None:

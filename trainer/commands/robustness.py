@@ -16,7 +16,7 @@ from ddpg_ros.atomic import atomic_write_text
 from ddpg_ros.ddpg.checkpoint import load_policy
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.envs import make_env
-from trainer.commands.options import check_actor_fits
+from trainer.commands.options import Count, check_actor_fits, show_progress
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -30,7 +30,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the previous action holds for the first D ms of each step")
     parser.add_argument("--drop-rate", type=float, nargs="+", default=[0.0], metavar="P",
                         help="probability that a step holds the last applied action instead (a deadline miss)")
-    parser.add_argument("--episodes", type=int, default=10, help="episodes per cell (the same seeds in every cell)")
+    parser.add_argument("--episodes", type=int, action=Count, default=10,
+                        help="episodes per cell (the same seeds in every cell)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", type=Path, default=Path("robustness.json"))
     parser.add_argument("--plot", type=Path, default=Path("robustness.png"))
@@ -60,7 +61,7 @@ def main(args: argparse.Namespace) -> int:
     if args.live is not None:
         live = LiveLoop(args.actor, env_id, args.episodes, args.seed, args.live, episode_steps)
     result = run_grid(Policy(actor, meta), args.actor, env_id, cells, args.episodes, args.seed,
-                      args.obs_noise_absolute, progress=not args.no_progress, live=live)
+                      args.obs_noise_absolute, progress=show_progress(args), live=live)
     atomic_write_text(args.json, json.dumps(result, indent=2) + "\n")
     plot_grid(result, args.plot)
     _print_grid(env_id, result, live is not None)
