@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pytest
 import yaml
 
-from helpers.bags_support import ACT, OBS, Episode, make_loop, obs_value, write_loop
+from helpers.bags_support import ACT, MSGS_DIR, OBS, Episode, make_loop, obs_value, write_loop
 from ddpg_ros.bags import BagWriter, BagWriterError, QosProfile, load_transitions
 from ddpg_ros.bags.offered_qos import qos_list_from_yaml
 
@@ -68,7 +67,7 @@ def test_schema_text_has_dependencies_appended_as_rosbag2_writes_them(recorded):
     with open(next(path.glob("*.mcap")), "rb") as f:
         schemas = {s.name: s.data.decode() for s in make_reader(f).get_summary().schemas.values()}
     text = schemas[OBS]
-    own = (Path(__file__).resolve().parents[1] / "msgs_schema" / "ddpg_ros_msgs" / "msg" / "Observation.msg").read_text()
+    own = (MSGS_DIR / "Observation.msg").read_text()
     assert text.startswith(own)
     assert f"\n{SEPARATOR}\nMSG: std_msgs/Header\n" in text
     assert f"\n{SEPARATOR}\nMSG: builtin_interfaces/Time\n" in text

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 from ddpg_ros.envs import make_env
+from helpers.bags_support import MSGS_DIR
 from helpers.ros_testing import ROOT, make_checkpoint, read_json
 
 PREFIX = Path(sys.prefix)
@@ -36,8 +37,7 @@ def test_message_package_is_installed_with_its_definitions(ament_prefix):
 
     share = Path(get_package_share_directory("ddpg_ros_msgs"))
     for name in ("Observation", "Action"):
-        source = ROOT / "msgs_schema" / "ddpg_ros_msgs" / "msg" / f"{name}.msg"
-        assert (share / "msg" / f"{name}.msg").read_text() == source.read_text()
+        assert (share / "msg" / f"{name}.msg").read_text() == (MSGS_DIR / f"{name}.msg").read_text()
     assert (share / "package.xml").is_file()
 
 

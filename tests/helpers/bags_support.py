@@ -17,7 +17,7 @@ import numpy as np
 
 from ddpg_ros.bags import rosbags_typestore
 
-MSGS_DIR = Path(__file__).resolve().parents[2] / "ddpg_ros_msgs" / "msg"
+MSGS_DIR = Path(__file__).resolve().parents[2] / "msgs_schema" / "ddpg_ros_msgs" / "msg"  # the repository's own
 OBS = "ddpg_ros_msgs/msg/Observation"
 ACT = "ddpg_ros_msgs/msg/Action"
 OBS_DIM = 3
