@@ -13,8 +13,11 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PROGRAMS = ("sim_node", "policy_node", "recorder", "launcher", "latency", "demo", "trainer")
-MAX_FUNCTION_LINES = 60
-MAX_CLASS_LINES = 250
+MAX_FUNCTION_LINES = 50
+MAX_CLASS_LINES = 220
+# Each node's logic without rclpy (docs/architecture.md, "Each node: a core without rclpy").
+CORES = ("sim_node.loop", "policy_node.actor_keeper", "policy_node.responder",
+         "sim_node.parameters", "policy_node.parameters", "recorder.parameters")
 CODE_FOLDERS = ("ddpg_ros", *PROGRAMS, "tests", "benchmarks")
 
 
@@ -75,7 +78,7 @@ def test_no_function_is_longer_than_a_screen():
     assert not long, "split these by step:\n" + "\n".join(long)
 
 
-def test_no_class_is_longer_than_250_lines():
+def test_no_class_is_longer_than_220_lines():
     long = _longer_than((ast.ClassDef,), MAX_CLASS_LINES, CODE_FOLDERS)
     assert not long, "give these a core or helpers of their own:\n" + "\n".join(long)
 
@@ -129,6 +132,34 @@ def test_no_two_library_subpackages_import_each_other_both_ways():
              for target in targets if target.startswith("ddpg_ros.")}
     both_ways = sorted(f"{a} <-> {b}" for a, b in edges if a < b and (b, a) in edges)
     assert not both_ways, "these subpackages import each other:\n" + "\n".join(both_ways)
+
+
+def _imports_rclpy(path: Path) -> bool:
+    """Whether `path` imports rclpy anywhere, a function's lazy import included."""
+    for node in ast.walk(ast.parse(path.read_text())):
+        names = ([alias.name for alias in node.names] if isinstance(node, ast.Import)
+                 else [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+        if any(name.split(".")[0] == "rclpy" for name in names):
+            return True
+    return False
+
+
+def test_no_library_module_the_cores_import_imports_rclpy():
+    """Every library module a core reaches through its imports, lazy ones too: stricter than
+    importing the core (test_layers_import_only_what_they_may), which runs no function. (The
+    recorder's namespace check imports rclpy's own validator when a node checks a value.)"""
+    graph = _library_graph()
+    paths = {_module_name(path): path for path in _python_files("ddpg_ros", *PROGRAMS)}
+    reached, pending = set(), list(CORES)
+    while pending:
+        module = pending.pop()
+        if module not in reached:
+            reached.add(module)
+            pending += graph[module]
+    assert set(CORES) <= set(paths), set(CORES) - set(paths)
+    library = sorted(m for m in reached if m.startswith("ddpg_ros."))
+    assert library, "the cores import no library module: the graph is not read right"
+    assert not [m for m in library if _imports_rclpy(paths[m])], "the cores reach rclpy through these"
 
 
 def test_no_first_party_modules_import_each_other_in_a_circle():
