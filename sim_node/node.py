@@ -248,7 +248,7 @@ class SimNode(Node):
         self.loop.close()
         # Now, while the context lives: left to the garbage collector after rclpy.shutdown, the
         # executor's __del__ destroys its SIGINT guard condition a second time and prints an
-        # InvalidHandle traceback (rclpy 7.1.6; `ros2 launch` then Ctrl-C, 3 of 3 runs).
+        # InvalidHandle traceback (rclpy 7.1.6, on a Ctrl-C under `ros2 launch`).
         self.executor_.shutdown(timeout_sec=0)
 
 

@@ -231,8 +231,8 @@ def test_trainer_gym_publishes_each_export_to_policy_nodes_started_without_a_che
     assert trainer.returncode == 0, (tmp_path / "trainer.log").read_text()
     observe(1.0)
     assert [pub.get_subscription_count() for pub in observation_pubs.values()] == [1, 1]  # the same publishers
-    # Every export from the one the probe matched on: a subscriber matched late (CI's loaded machine
-    # found the trainer after its first two exports, 150 ms apart) gets the newest at once
+    # Every export from the one the probe matched on: a subscriber matched late (a loaded machine
+    # can find the trainer after its first two exports, 150 ms apart) gets the newest at once
     # (transient local, depth 1), then each one after.
     versions = [m.version for _, m in published]
     assert versions and versions == list(range(versions[0], 4)), versions
