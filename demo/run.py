@@ -233,7 +233,9 @@ class Demo:
 
 
 def prepare_run_folder(args) -> Path:
-    run = args.out / datetime.now().strftime("demo-%Y%m%d-%H%M%S")
+    # Absolute: the trainer runs in the repository and the launcher in the run folder, so a
+    # relative --out would name two other folders (and the launcher would find no loop.yaml).
+    run = args.out.expanduser().resolve() / datetime.now().strftime("demo-%Y%m%d-%H%M%S")
     (run / "bags").mkdir(parents=True)
     (run / "logs").mkdir()
     for loop in loops(args, run):

@@ -137,13 +137,14 @@ def _assert_loop_reported(run, ns: str, out: str, messages: dict, learned: str) 
 
 
 def test_demo_runs_a_task_file_named_relative_to_where_it_starts(tmp_path):
-    """--env cart_pole/task.yaml from the folder that holds it: the trainer (run in the repository)
-    and the loop's nodes (run in the run folder) both find the task, and everything stops cleanly.
+    """--env cart_pole/task.yaml and --out runs from the folder that holds them: the trainer (run in
+    the repository) and the loop's nodes (run in the run folder) both find the task and the run
+    folder, and everything stops cleanly.
     It stops after 20 updates (from 200 transitions), not at a time a loaded machine may spend
     starting the nodes (0 steps in a 20 s limit, beside other test modules)."""
     task = shutil.copytree(ROOT / "examples" / "cart_pole", tmp_path / "cart_pole") / "task.yaml"
     result = subprocess.run(
-        [sys.executable, "-m", "demo", "--env", "cart_pole/task.yaml", "--out", str(tmp_path / "runs"),
+        [sys.executable, "-m", "demo", "--env", "cart_pole/task.yaml", "--out", "runs",
          "--updates", "20", "--time-limit", "200", "--eval-every", "500", "--eval-episodes", "1",
          "--export-every", "10", "--", "--learning-starts", "200"],
         cwd=tmp_path, env={**ros_env(new_domain()), "PYTHONPATH": str(ROOT)}, capture_output=True, text=True,
