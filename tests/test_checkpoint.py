@@ -122,8 +122,8 @@ def _rewrite_metadata(path, edit) -> None:
 @pytest.mark.parametrize("edit, message", [
     (lambda m: json.dumps({**m, "format_version": 2}), "has format version 2, this ddpg_ros reads 1"),
     (lambda m: json.dumps({k: v for k, v in m.items() if k != "format_version"}), "has format version None"),
-    (lambda m: json.dumps({k: v for k, v in m.items() if k != "obs_dim"}), "incomplete or malformed: KeyError('obs_dim')"),
-    (lambda m: json.dumps({**m, "act_dim": "one"}), "incomplete or malformed"),
+    (lambda m: json.dumps({k: v for k, v in m.items() if k != "obs_dim"}), "checkpoint metadata is malformed: no 'obs_dim'"),
+    (lambda m: json.dumps({**m, "act_dim": "one"}), "act_dim must be an integer in [1, 1024], got 'one'"),
     (lambda m: json.dumps({**m, "action_low": [-2.0, -2.0]}), "action bounds do not have act_dim=1 entries"),
     (lambda m: json.dumps({**m, "config": {"network": "wide"}}), "malformed"),
     (lambda m: "{not json", "truncated or corrupt"),

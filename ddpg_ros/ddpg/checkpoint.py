@@ -9,6 +9,12 @@ Two kinds share one format:
 
 safetensors holds raw tensors and a JSON header only, so loading never unpickles,
 and a torch pickle or zip handed to the loader is refused by name.
+
+A policy can come from anyone on the ROS domain (policy_node's actor_topic), so nothing is
+built from its metadata before it is checked: a JSON object of the right fields and types with
+finite numbers, a config `check_config` takes, sizes within ddpg_ros.ddpg.limits, and the
+header's tensors (dtype and shape) equal to what that metadata builds, read before any tensor
+is; finite weights. Every refusal is a CheckpointError with its reason on one line.
 """
 
 from __future__ import annotations
@@ -23,13 +29,19 @@ from safetensors.torch import load as load_bytes
 from safetensors.torch import save as save_bytes
 
 from ddpg_ros.atomic import atomic_write_bytes
-from ddpg_ros.ddpg.config import DDPGConfig
-from ddpg_ros.errors import UserInputError
+from ddpg_ros.ddpg.config import DDPGConfig, check_config
+from ddpg_ros.ddpg.limits import (MAX_ACT_DIM, MAX_ACTOR_PARAMETERS, MAX_ENV_ID_CHARS, MAX_OBS_DIM, MAX_POLICY_BYTES,
+                                  MAX_TRAINING_BYTES)
+from ddpg_ros.ddpg.safetensors_header import mismatch, parse_json, read_header
+from ddpg_ros.errors import ConfigError, UserInputError
+from ddpg_ros.user_files import UserFileError, read_regular_file, user_path
 
 FORMAT_VERSION = 1
 POLICY_KIND = "ddpg_ros.policy"
 TRAINING_KIND = "ddpg_ros.training"
 _META_KEY = "ddpg_ros"
+_MAX_COUNT = 2**63 - 1  # step and policy_version: a Policy message's version is an int64
+_DTYPE_NAMES = {torch.float32: "F32", torch.int64: "I64"}  # what an actor's state holds, as safetensors names them
 
 
 class CheckpointError(UserInputError):
@@ -64,22 +76,74 @@ class PolicyMeta:
         }
 
     @classmethod
-    def from_dict(cls, d: dict) -> "PolicyMeta":
+    def from_dict(cls, d) -> "PolicyMeta":
+        """The metadata `to_dict` gave, checked field by field before anything is built from it;
+        CheckpointError names the first field missing, of another type, not finite or beyond its limit."""
+        if not isinstance(d, dict):
+            raise CheckpointError(f"checkpoint metadata is malformed: a JSON {type(d).__name__}, not an object")
         try:
+            act_dim = _whole(d, "act_dim", 1, MAX_ACT_DIM)
             meta = cls(
-                env_id=str(d["env_id"]), obs_dim=int(d["obs_dim"]), act_dim=int(d["act_dim"]),
-                action_low=[float(x) for x in d["action_low"]],
-                action_high=[float(x) for x in d["action_high"]],
-                config=DDPGConfig.from_dict(d["config"]),
-                step=int(d.get("step", 0)), policy_version=int(d.get("policy_version", 0)),
-                eval_return=float(d["eval_return"]) if d.get("eval_return") is not None else None,
-                task_digest=str(d.get("task_digest", "")),
+                env_id=_env_id(d), obs_dim=_whole(d, "obs_dim", 1, MAX_OBS_DIM), act_dim=act_dim,
+                action_low=_bounds(d, "action_low", act_dim), action_high=_bounds(d, "action_high", act_dim),
+                config=DDPGConfig.from_dict(_field(d, "config")),
+                step=_whole(d, "step", 0, _MAX_COUNT, 0), policy_version=_whole(d, "policy_version", 0, _MAX_COUNT, 0),
+                eval_return=_optional_number(d, "eval_return"), task_digest=_text(d, "task_digest", 128, ""),
             )
-        except (KeyError, TypeError, ValueError) as exc:
-            raise CheckpointError(f"checkpoint metadata is incomplete or malformed: {exc!r}") from exc
-        if len(meta.action_low) != meta.act_dim or len(meta.action_high) != meta.act_dim:
-            raise CheckpointError(f"action bounds do not have act_dim={meta.act_dim} entries")
+            check_config(meta.config)
+        except ConfigError as exc:
+            raise CheckpointError(f"checkpoint metadata is malformed: {exc}") from None
+        if not all(low <= high for low, high in zip(meta.action_low, meta.action_high)):
+            raise CheckpointError("checkpoint metadata is malformed: an action_low above its action_high")
         return meta
+
+
+def _field(d: dict, key: str, default=None):
+    if key not in d and default is None:
+        raise ConfigError(f"no {key!r} (incomplete)")
+    return d.get(key, default)
+
+
+def _whole(d: dict, key: str, low: int, high: int, default: int | None = None) -> int:
+    value = _field(d, key, default)
+    if type(value) is not int or not low <= value <= high:
+        raise ConfigError(f"{key} must be an integer in [{low}, {high}], got {repr(value)[:60]}")
+    return value
+
+
+def _bounds(d: dict, key: str, act_dim: int) -> list[float]:
+    values = _field(d, key)
+    if not isinstance(values, list) or len(values) != act_dim:
+        raise ConfigError(f"action bounds do not have act_dim={act_dim} entries ({key})")
+    if not all(type(v) in (int, float) for v in values):  # parse_json already refused non-finite ones
+        raise ConfigError(f"{key} must hold numbers, got {repr(values)[:60]}")
+    return [float(v) for v in values]
+
+
+def _optional_number(d: dict, key: str) -> float | None:
+    value = d.get(key)
+    if value is not None and type(value) not in (int, float):
+        raise ConfigError(f"{key} must be a number, got {repr(value)[:60]}")
+    return None if value is None else float(value)
+
+
+def _text(d: dict, key: str, most_chars: int, default: str | None = None) -> str:
+    value = _field(d, key, default)
+    if not isinstance(value, str) or not 0 < len(value) <= most_chars and value != default:
+        raise ConfigError(f"{key} must be a string of 1 to {most_chars} characters, got {repr(value)[:60]}")
+    if not value.isprintable():  # a newline or NUL: a log line broken, an embedded null byte in a path
+        raise ConfigError(f"{key} holds a control character: {value[:60]!r}")
+    return value
+
+
+def _env_id(d: dict) -> str:
+    """A gymnasium id or a task file's path; a `~user` there must have a home (or pathlib raises RuntimeError)."""
+    env_id = _text(d, "env_id", MAX_ENV_ID_CHARS)
+    try:
+        user_path(env_id, "env id")
+    except UserFileError as exc:
+        raise ConfigError(str(exc)) from None
+    return env_id
 
 
 def _write(path: Path, tensors: dict[str, torch.Tensor], kind: str, meta: dict) -> None:
@@ -99,38 +163,56 @@ def _is_pickle(data: bytes) -> bool:
     return data[:1] == b"\x80" and data[1:2] in (b"\x02", b"\x03", b"\x04", b"\x05") and data[8:9] != b"{"
 
 
-def _read(path: Path, kind: str) -> tuple[dict[str, torch.Tensor], dict]:
-    path = Path(path)
+def _read(path: Path | str, max_bytes: int) -> bytes:
+    """A checkpoint file's bytes: a regular file of at most `max_bytes` (not /dev/zero, a FIFO, a
+    folder or a `~user` with no home: ddpg_ros.user_files)."""
     try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise CheckpointError(f"cannot read checkpoint {path}: {exc.strerror}") from exc
-    return _parse(data, str(path), kind)
+        return read_regular_file(path, "checkpoint", max_bytes)
+    except UserFileError as exc:
+        raise CheckpointError(f"cannot read {exc}") from None
 
 
-def _parse(data: bytes, source: str, kind: str) -> tuple[dict[str, torch.Tensor], dict]:
-    """The tensors and metadata of a checkpoint's bytes; `source` names them in errors (a file, a topic)."""
+def _parse(data: bytes, source: str, kind: str) -> tuple[dict, dict]:
+    """The header's tensor entries and the ddpg_ros metadata of a checkpoint's bytes, no tensor
+    loaded; `source` names them in errors (a file, a topic)."""
     if _is_pickle(data):
         raise CheckpointError(
             f"{source} is a pickle/torch.save file; ddpg_ros refuses to unpickle checkpoints "
             "(code in a pickle runs on load). Export it as safetensors."
         )
     try:
-        tensors = load_bytes(data)
-        header_len = int.from_bytes(data[:8], "little")
-        header = json.loads(data[8:8 + header_len])
-        meta = json.loads(header["__metadata__"][_META_KEY])
-    except (SafetensorError, ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
-        raise CheckpointError(
-            f"{source} is not a valid ddpg_ros checkpoint (truncated or corrupt safetensors: {exc})"
-        ) from exc
+        entries, metadata = read_header(data)
+        if not isinstance(metadata.get(_META_KEY), str):
+            raise ValueError(f"no {_META_KEY!r} metadata")
+        meta = parse_json(metadata[_META_KEY], "its metadata")
+    except ValueError as exc:
+        raise CheckpointError(f"{source} is not a valid ddpg_ros checkpoint (truncated or corrupt safetensors: "
+                              f"{exc})") from None
+    if not isinstance(meta, dict):
+        raise CheckpointError(f"{source}: checkpoint metadata is malformed: a JSON {type(meta).__name__}, "
+                              "not an object")
     if meta.get("kind") != kind:
-        raise CheckpointError(f"{source} holds a {meta.get('kind')!r} checkpoint, expected {kind!r}")
+        raise CheckpointError(f"{source} holds a {repr(meta.get('kind'))[:60]} checkpoint, expected {kind!r}")
     if meta.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(
-            f"{source} has format version {meta.get('format_version')}, this ddpg_ros reads {FORMAT_VERSION}"
-        )
-    return tensors, meta
+        raise CheckpointError(f"{source} has format version {repr(meta.get('format_version'))[:60]}, "
+                              f"this ddpg_ros reads {FORMAT_VERSION}")
+    return entries, meta
+
+
+def _tensors(data: bytes, source: str) -> dict[str, torch.Tensor]:
+    """The tensors of a checkpoint whose header was checked: safetensors checks each byte range."""
+    try:
+        return load_bytes(data)
+    except SafetensorError as exc:
+        raise CheckpointError(f"{source} is not a valid ddpg_ros checkpoint (truncated or corrupt safetensors: "
+                              f"{exc})") from None
+
+
+def _meta(raw: dict, source: str) -> PolicyMeta:
+    try:
+        return PolicyMeta.from_dict(raw)
+    except CheckpointError as exc:
+        raise CheckpointError(f"{source}: {exc}") from None
 
 
 def _load_module(module: torch.nn.Module, tensors: dict[str, torch.Tensor], prefix: str, path: Path | str) -> None:
@@ -174,24 +256,58 @@ def save_policy(path: Path, actor: torch.nn.Module, meta: PolicyMeta) -> None:
     _write(path, {f"actor.{k}": v for k, v in actor.state_dict().items()}, POLICY_KIND, meta.to_dict())
 
 
-def load_policy(path: Path):
-    """(actor in eval mode, PolicyMeta) from a policy file, or CheckpointError."""
-    return _policy(*_read(path, POLICY_KIND), str(path))
+def load_policy(path: Path | str, expected: tuple[int, int] | None = None):
+    """(actor in eval mode, PolicyMeta) from a policy file (at most MAX_POLICY_BYTES), or
+    CheckpointError; `expected` as load_policy_bytes takes it."""
+    return load_policy_bytes(_read(path, MAX_POLICY_BYTES), str(path), expected)
 
 
-def load_policy_bytes(data: bytes, source: str):
-    """(actor in eval mode, PolicyMeta) from a policy file's bytes, checked as load_policy checks a
-    file (pickles refused by name), with no file written; `source` names them in errors."""
-    return _policy(*_parse(data, source, POLICY_KIND), source)
-
-
-def _policy(tensors: dict[str, torch.Tensor], raw: dict, source: str):
+def load_policy_bytes(data: bytes, source: str, expected: tuple[int, int] | None = None):
+    """(actor in eval mode, PolicyMeta) from a policy file's bytes, with no file written; `source`
+    names them in errors. `expected` = (obs_dim, act_dim): an actor of other sizes is refused
+    before any tensor is built. Everything the module docstring lists is checked first."""
+    entries, raw = _parse(data, source, POLICY_KIND)
+    meta = _meta(raw, source)
+    if expected is not None and (meta.obs_dim, meta.act_dim) != tuple(expected):
+        raise CheckpointError(f"{source}: an actor for obs_dim={meta.obs_dim}, act_dim={meta.act_dim}; "
+                              f"expected obs_dim={expected[0]}, act_dim={expected[1]}")
     from ddpg_ros.ddpg.networks import Actor
 
-    meta = PolicyMeta.from_dict(raw)
+    state = _actor_blueprint(meta, source)
+    reason = mismatch(entries, {f"actor.{k}": (_DTYPE_NAMES[t.dtype], list(t.shape)) for k, t in state.items()})
+    if reason:
+        raise CheckpointError(f"{source}: tensors of 'actor' do not match the architecture in its metadata ({reason})")
+    tensors = _tensors(data, source)
+    _check_weights(tensors, source)
     actor = Actor(meta.input_dim, meta.act_dim, meta.config.network)
     _load_module(actor, tensors, "actor.", source)
     return actor.eval(), meta
+
+
+def _actor_blueprint(meta: PolicyMeta, source: str) -> dict[str, torch.Tensor]:
+    """The state of the actor `meta` describes, built on torch's meta device (shapes and dtypes, no
+    memory); CheckpointError when it holds more than MAX_ACTOR_PARAMETERS values."""
+    from ddpg_ros.ddpg.networks import Actor
+
+    with torch.device("meta"):
+        state = Actor(meta.input_dim, meta.act_dim, meta.config.network).state_dict()
+    size = sum(t.numel() for t in state.values())
+    if size > MAX_ACTOR_PARAMETERS:
+        raise CheckpointError(f"{source}: its metadata describes an actor of {size} values, more than the "
+                              f"{MAX_ACTOR_PARAMETERS} a policy file holds")
+    return state
+
+
+def _check_weights(tensors: dict[str, torch.Tensor], source: str) -> None:
+    """CheckpointError for a weight that would make the actions NaN or infinite: one not finite, a
+    batch-norm variance below 0 or an observation scale's std not above 0 (both divide)."""
+    for name, tensor in tensors.items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise CheckpointError(f"{source}: tensor {name} holds NaN or infinite values")
+        if name.endswith(".running_var") and bool((tensor < 0).any()):
+            raise CheckpointError(f"{source}: tensor {name} holds a negative variance")
+        if name.endswith("obs_scale.std") and not bool((tensor > 0).all()):
+            raise CheckpointError(f"{source}: tensor {name} holds a standard deviation that is not above 0")
 
 
 # --- training files -------------------------------------------------------------------
@@ -212,8 +328,11 @@ def load_training(path: Path, device: torch.device = torch.device("cpu")):
     from ddpg_ros.ddpg.agent import DDPGAgent
 
     path = Path(path)
-    tensors, raw = _read(path, TRAINING_KIND)
-    meta = PolicyMeta.from_dict(raw)
+    data = _read(path, MAX_TRAINING_BYTES)
+    _, raw = _parse(data, str(path), TRAINING_KIND)
+    meta = _meta(raw, str(path))
+    _actor_blueprint(meta, str(path))  # the critic is about the actor's size: both bounded before either is built
+    tensors = _tensors(data, str(path))
     agent = DDPGAgent(meta.input_dim, meta.act_dim, meta.config, device=device)
     for name, module in agent.modules().items():
         _load_module(module, tensors, f"{name}.", path)

@@ -8,8 +8,10 @@ tau 1e-3, batch 64. "modern" is what CleanRL and Stable-Baselines3 use today.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 
+from ddpg_ros.ddpg.limits import MAX_HIDDEN_LAYERS, MAX_HIDDEN_WIDTH
 from ddpg_ros.errors import ConfigError
 
 NOISE_KINDS = ("ou", "gaussian", "param", "none")
@@ -85,12 +87,12 @@ class DDPGConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "DDPGConfig":
-        data = dict(data)
-        net = dict(data.pop("network", {}))
-        if "hidden" in net:
-            net["hidden"] = tuple(net["hidden"])
-        return cls(network=NetworkConfig(**net), **data)
+    def from_dict(cls, data) -> "DDPGConfig":
+        """The config `to_dict` gave (a checkpoint's); ConfigError for anything but a dict of its
+        fields, each of its type (integers for floats too), with any field left out at its default."""
+        values = _typed_fields(cls, data, "config")
+        network = _typed_fields(NetworkConfig, values.pop("network", {}), "config.network")
+        return cls(network=NetworkConfig(**network), **values)
 
 
 PRESETS: dict[str, DDPGConfig] = {
@@ -126,25 +128,74 @@ def make_config(preset: str = "modern", **overrides) -> DDPGConfig:
 
 def check_config(config: DDPGConfig) -> None:
     """ConfigError naming the option of the first value that torch, numpy or the replay buffer
-    would refuse deeper down (a negative learning rate, an empty batch, ...)."""
+    would refuse deeper down (a negative learning rate, an empty batch, a network too large, ...)."""
     if config.noise not in NOISE_KINDS:
         raise ConfigError(f"unknown noise {config.noise!r}; choose one of {NOISE_KINDS}")
     if config.algo not in ALGORITHMS:
         raise ConfigError(f"unknown algorithm {config.algo!r}; choose one of {ALGORITHMS}")
     if config.precision not in PRECISIONS:
         raise ConfigError(f"unknown precision {config.precision!r}; choose one of {PRECISIONS}")
+    _check_numbers(config)
+    _check_network(config)
+
+
+def _check_numbers(config: DDPGConfig) -> None:
+    for owner in (config, config.network):
+        for f in dataclasses.fields(owner):
+            value = getattr(owner, f.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ConfigError(f"--{f.name.replace('_', '-')} must be a finite number, got {value}")
     not_negative = {"--bc-alpha": config.bc_alpha, "--actor-lr": config.actor_lr, "--critic-lr": config.critic_lr,
-                    "--critic-weight-decay": config.critic_weight_decay, "--noise-sigma": config.noise_sigma}
+                    "--critic-weight-decay": config.critic_weight_decay, "--noise-sigma": config.noise_sigma,
+                    "--learning-starts": config.learning_starts}
     for option, value in not_negative.items():
         if not value >= 0:
             raise ConfigError(f"{option} must be >= 0, got {value:g}")
-    for option, value in {"--batch-size": config.batch_size, "--buffer-size": config.buffer_size}.items():
+    # policy_delay and param_noise_adapt_every count updates and steps modulo themselves.
+    at_least_one = {"--batch-size": config.batch_size, "--buffer-size": config.buffer_size,
+                    "--policy-delay": config.policy_delay, "--param-noise-adapt-every": config.param_noise_adapt_every}
+    for option, value in at_least_one.items():
         if value < 1:
             raise ConfigError(f"{option} must be at least 1, got {value}")
+
+
+def _check_network(config: DDPGConfig) -> None:
     hidden = config.network.hidden
-    if not hidden or min(hidden) < 1:
-        raise ConfigError(f"--hidden needs at least one layer, each at least 1 wide, got {list(hidden)}")
-    if not config.network.critic_action_layer < len(hidden):
+    if not 1 <= len(hidden) <= MAX_HIDDEN_LAYERS or not all(1 <= units <= MAX_HIDDEN_WIDTH for units in hidden):
+        raise ConfigError(f"--hidden needs 1 to {MAX_HIDDEN_LAYERS} layers, each 1 to {MAX_HIDDEN_WIDTH} wide, "
+                          f"got {list(hidden)[:MAX_HIDDEN_LAYERS + 1]}")
+    if not 0 <= config.network.critic_action_layer < len(hidden):
         raise ConfigError(f"--preset {config.preset} joins the action at the critic's hidden layer "
                           f"{config.network.critic_action_layer + 1}; --hidden {' '.join(map(str, hidden))} "
                           f"has {len(hidden)}")
+
+
+def _typed_fields(cls: type, data, where: str) -> dict:
+    """The fields of dataclass `cls` in `data` (a dict), each checked against its annotation."""
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where} must be a JSON object, got {type(data).__name__}")
+    annotations = {f.name: f.type for f in dataclasses.fields(cls)}  # strings: `from __future__ import annotations`
+    unknown = sorted(str(name) for name in data if name not in annotations)
+    if unknown:
+        raise ConfigError(f"{where} has unknown fields {unknown[:3]}")
+    return {name: _typed(annotations[name], value, f"{where}.{name}") for name, value in data.items()}
+
+
+def _typed(annotation: str, value, where: str):
+    """`value` as the field annotated `annotation` holds it, or ConfigError."""
+    shown = repr(value)[:60]
+    if annotation == "NetworkConfig":
+        return value  # its own fields are checked by the caller
+    if annotation == "tuple[int, ...]":
+        if not isinstance(value, (list, tuple)) or not all(type(v) is int for v in value):
+            raise ConfigError(f"{where} must be a list of integers, got {shown}")
+        return tuple(value)
+    if annotation == "float | None" and value is None:
+        return None
+    if annotation in ("float", "float | None"):
+        if type(value) not in (int, float) or not math.isfinite(value):
+            raise ConfigError(f"{where} must be a finite number, got {shown}")
+        return float(value)
+    if type(value) is not {"bool": bool, "int": int, "str": str}[annotation]:
+        raise ConfigError(f"{where} must be {'an' if annotation == 'int' else 'a'} {annotation}, got {shown}")
+    return value
