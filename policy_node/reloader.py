@@ -10,6 +10,11 @@ a task, model or reward changed since training, or a task that no longer loads, 
 warning, and the actor is used all the same. The check compiles the model (7 ms for the
 cart-pole example, more for a model with meshes) between two answers, so it runs once per task
 and digest, not on every reload of the file trainer bags --watch exports every few seconds.
+
+An actor that replaces a running one takes and gives what it does and has its action bounds
+(check_fits): the bounds the node's commands are clipped to are this machine's
+(policy_node.action_bounds), first those of the checkpoint file it loaded (`Reloader.bounds`),
+and an actor from a file or a message whose metadata names others is refused.
 """
 
 from __future__ import annotations
@@ -18,6 +23,8 @@ import os
 import time
 from pathlib import Path
 from typing import Callable
+
+import numpy as np
 
 from ddpg_ros.ddpg.checkpoint import CheckpointError, PolicyMeta
 from ddpg_ros.ddpg.policy import Policy
@@ -50,11 +57,33 @@ def task_warning(meta: PolicyMeta) -> str:
 
 def check_fits(source: str, running: PolicyMeta, new: PolicyMeta) -> None:
     """CheckpointError unless the new actor (from `source`) takes and gives what the running one
-    does: obs_dim, act_dim and input width (the observation, and the last action where it takes it)."""
+    does: obs_dim, act_dim and input width (the observation, and the last action where it takes it),
+    and its action bounds are the running one's."""
     if (running.obs_dim, running.act_dim, running.input_dim) != (new.obs_dim, new.act_dim, new.input_dim):
         raise CheckpointError(
             f"{source}: new actor has obs_dim={new.obs_dim}, act_dim={new.act_dim}, input {new.input_dim}; "
             f"the running one has obs_dim={running.obs_dim}, act_dim={running.act_dim}, input {running.input_dim}")
+    if not same_bounds(new, *bounds_of(running)):
+        raise CheckpointError(f"{source}: new actor has action bounds {described_bounds(*bounds_of(new))}; "
+                              f"the running one has {described_bounds(*bounds_of(running))}")
+
+
+def bounds_of(meta: PolicyMeta) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) of an actor's metadata as float32, the dtype of the action spaces they were taken from."""
+    return np.asarray(meta.action_low, np.float32), np.asarray(meta.action_high, np.float32)
+
+
+def same_bounds(meta: PolicyMeta, low: np.ndarray, high: np.ndarray) -> bool:
+    """Whether the actor of `meta` has action bounds `low`, `high` (NaN equals nothing)."""
+    own_low, own_high = bounds_of(meta)
+    return np.array_equal(own_low, low) and np.array_equal(own_high, high)
+
+
+def described_bounds(low: np.ndarray, high: np.ndarray) -> str:
+    """Bounds in words, for a refusal: low [-2] high [2]."""
+    def values(array):
+        return "[" + ", ".join(f"{float(v):g}" for v in array) + "]"
+    return f"low {values(low)} high {values(high)}"
 
 
 class TaskCheck:
@@ -78,6 +107,7 @@ class Reloader:
     def __init__(self, path: Path, warn: Callable[[str], None] | None = None):
         """`warn` hears the task check of each actor loaded (task_warning)."""
         self.path = Path(path)
+        self.bounds: tuple[np.ndarray, np.ndarray] | None = None  # the file's first actor's: the local ones
         self.task_check = TaskCheck(warn)
         self.loaded_signature = None
         self.failed_signature = None
@@ -102,6 +132,8 @@ class Reloader:
         self.last_load_ms = (time.perf_counter() - t0) * 1e3
         self.loads += 1
         self.loaded_signature = signature
+        if self.bounds is None:
+            self.bounds = bounds_of(policy.meta)
         self.failed_signature = None
         self.last_error = ""
         self.task_check(policy.meta)

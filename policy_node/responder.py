@@ -6,8 +6,11 @@ use (policy_node.actor_keeper) and its exploration (an actor that takes its last
 the one sent last in its episode, zero at its start, as envs.LastActionInObservation composes
 it in training), and keeps what /diagnostics and the stats file show of it: the counts, the
 compute and inference times, and whether the input went stale. Before the first actor comes
-on actor_topic an input is not answered (counted as no_actor). The node (policy_node.node)
-and the standard topics (policy_node.standard_topics) wire it to ROS.
+on actor_topic an input is not answered (counted as no_actor). Actions are scaled to the
+interface's bounds or the local ones (policy_node.action_bounds), never to a message's: an actor
+whose own bounds differ from the local ones is not answered with (actor_bounds), and an action
+the actor gives as NaN/inf is not sent (non_finite_action). The node (policy_node.node) and the
+standard topics (policy_node.standard_topics) wire it to ROS.
 """
 
 from __future__ import annotations
@@ -25,9 +28,12 @@ from ddpg_ros.interface.messages import NON_FINITE, TERMINAL, TOO_OLD, WRONG_SIZ
 from ddpg_ros.ros.reason_log import ReasonLog
 from ddpg_ros.ros.stamps import stamp_ns
 from ddpg_ros.ros.stats import Samples
+from policy_node.action_bounds import LocalBounds
 from policy_node.actor_keeper import ActorKeeper
 
 NO_ACTOR = "no_actor"  # actor_topic set and no actor came yet: not answered, counted, not a fault
+ACTOR_BOUNDS = "actor_bounds"  # the actor's action bounds are not the local ones: not answered with
+NON_FINITE_ACTION = "non_finite_action"  # the actor gave NaN/inf: nothing sent
 
 
 @dataclass(frozen=True)
@@ -50,6 +56,7 @@ class Responder:
         self.actors, self.logger, self.clock_ns = actors, logger, clock_ns
         self.last_sent, self.last_sent_episode = None, None  # the last action, for actors that take it
         self.warned_env: set[str] = set()
+        self.bounds = LocalBounds()
         self.answered = 0
         self.skipped = Counter()
         self.skip_log = ReasonLog()
@@ -61,15 +68,15 @@ class Responder:
 
     # --- the hot path --------------------------------------------------------------
     def respond(self, msg) -> Reply | None:
-        """The reply to an Observation message, in the checkpoint's bounds, or None when it is
-        not to be answered (counted by reason)."""
+        """The reply to an Observation message, in the local bounds, or None when it is not to be
+        answered (counted by reason)."""
         t0 = time.perf_counter()
         obs = self._checked(msg)
         return None if obs is None else self._reply(obs, None, msg.episode, t0)
 
     def respond_composed(self, composer: Composer, scaler: ActionScaler | None) -> Reply | None:
         """The reply to the observation `composer` makes now of the standard topics' newest
-        inputs, in `scaler`'s bounds (an interface's; None: the checkpoint's), or None when it
+        inputs, in `scaler`'s bounds (an interface's; None: the local ones), or None when it
         cannot be acted on (counted by reason)."""
         t0 = time.perf_counter()
         if self._waiting():
@@ -81,13 +88,25 @@ class Responder:
             return None
         return self._reply(obs, scaler, 0, t0)
 
+    def local_scaler(self) -> ActionScaler | None:
+        """The local bounds of the actor in use (None where there are none to be had); the first call
+        for an actor with no checkpoint file makes its env (policy_node.action_bounds)."""
+        self.bounds.check(self.actors.actor)
+        return self.bounds.scaler
+
     def note_input(self, now: float) -> None:
         """An input came at monotonic `now` (any standard topic; an Observation notes itself)."""
         self.last_input_at = now
 
-    def _reply(self, obs: np.ndarray, scaler: ActionScaler | None, episode: int, t0: float) -> Reply:
+    def _reply(self, obs: np.ndarray, scaler: ActionScaler | None, episode: int, t0: float) -> Reply | None:
         actor = self.actors.actor
-        action = self._act(obs, scaler, episode)
+        if not self.bounds.check(actor):
+            self._skip(ACTOR_BOUNDS, f"actor {actor.source} not answered with: {self.bounds.refusal}")
+            return None
+        normalised = self._act(obs, episode)
+        if normalised is None:
+            return None
+        action = (scaler or self.bounds.scaler).to_env(normalised)
         self.answered += 1
         self.compute.add(time.perf_counter() - t0)
         return Reply(action, actor.version, actor.exploration.exploratory)
@@ -133,8 +152,9 @@ class Responder:
                    f"(max_observation_age {max_age} s): not answered{hint}")
         return True
 
-    def _act(self, obs: np.ndarray, scaler: ActionScaler | None, episode: int) -> np.ndarray:
-        """The action for `obs` in env units: the checkpoint's bounds, or `scaler`'s (an interface's)."""
+    def _act(self, obs: np.ndarray, episode: int) -> np.ndarray | None:
+        """The actor's action for `obs` in [-1, 1] (its exploration's), or None where it is not
+        finite (counted, and not the last action an actor that takes it is given)."""
         t0 = time.perf_counter()
         actor = self.actors.actor
         if actor.takes_last_action:
@@ -142,10 +162,13 @@ class Responder:
                 self.last_sent, self.last_sent_episode = np.zeros(actor.policy.meta.act_dim), episode
             obs = np.concatenate([obs, self.last_sent]).astype(np.float32)
         normalised = actor.exploration(obs, episode)
-        self.last_sent = np.clip(normalised, -1.0, 1.0)
-        action = (scaler or actor.policy.scaler).to_env(normalised)
         self.inference.add(time.perf_counter() - t0)
-        return action
+        if not np.all(np.isfinite(normalised)):
+            self._skip(NON_FINITE_ACTION, f"actor {actor.source} gave the action {normalised.tolist()} in episode "
+                       f"{episode}: nothing sent")
+            return None
+        self.last_sent = np.clip(normalised, -1.0, 1.0)
+        return normalised
 
     def _waiting(self) -> bool:
         """True while no actor came on actor_topic (policy_node started without a checkpoint):

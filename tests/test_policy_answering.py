@@ -21,7 +21,9 @@ from ddpg_ros.task.env import current_digest
 from policy_node.actor_keeper import ActorKeeper
 from policy_node.exploration import Exploration
 from policy_node.parameters import PolicyParameters
-from policy_node.responder import NO_ACTOR, Responder
+from policy_node.action_bounds import LocalBounds
+from policy_node.responder import ACTOR_BOUNDS, NO_ACTOR, NON_FINITE_ACTION, Responder
+from tests.helpers.odd_actors import nan_prone, policy_message, with_bounds
 from tests.helpers.ros_testing import ROOT, make_checkpoint
 
 ENV = "Pendulum-v1"  # obs_dim 3, act_dim 1, actions in [-2, 2]
@@ -264,3 +266,55 @@ def test_a_changed_task_is_one_warning_per_actor_however_often_it_reloads(actor_
     assert [r.getMessage() for r in caplog.records] == [
         f"{task} has changed since the actor was trained (task digest then {trained_on[:16]}, now "
         f"{current_digest(task)[:16]}): the model, task file or reward is not what it learnt"]
+
+
+def test_an_action_the_actor_gives_as_nan_is_not_sent_and_counted(actor_file, tmp_path, caplog):
+    path = nan_prone(actor_file, tmp_path / "nan_prone.safetensors")
+    _, responder = _configured(path)
+    caplog.set_level(logging.INFO)
+    good, bad = np.array([0.0, 0.2, 0.3], np.float32), np.array([2.0, 0.2, 0.3], np.float32)
+    np.testing.assert_allclose(_action(responder, _observation(good)), Policy.load(path)(good), atol=1e-6)
+    assert responder.respond(_observation(bad, step=1)) is None
+    assert responder.skipped == {NON_FINITE_ACTION: 1} and responder.not_answered == 1 and responder.answered == 1
+    assert responder.statistics()["skipped"] == {NON_FINITE_ACTION: 1}
+    (error,) = _errors(caplog)
+    assert error.startswith(f"actor {path} gave the action [nan] in episode 0: nothing sent")
+
+
+def test_an_actor_with_other_bounds_than_the_checkpoint_files_is_refused(actor_file, tmp_path):
+    actors, responder = _configured(actor_file, actor_topic="/actors")  # Pendulum-v1: [-2, 2]
+    wide = with_bounds(actor_file, tmp_path / "wide.safetensors", [-1e9], [1e9])
+    assert not actors.take(policy_message(wide, 2))
+    statistics = actors.statistics()
+    assert statistics["actors_refused"] == 1 and statistics["policy_version"] == 1
+    assert ("/actors version 2: new actor has action bounds low [-1e+09] high [1e+09]; the running one has "
+            "low [-2] high [2]") in statistics["last_actor_error"]
+    with_bounds(actor_file, actor_file, [-3.0], [3.0])  # the file itself, rewritten with other bounds
+    ok, text = actors.reload()
+    assert not ok and "new actor has action bounds low [-3] high [3]" in text
+    obs = np.array([0.5, -0.5, 8.0], np.float32)
+    reply = responder.respond(_observation(obs))
+    assert reply.version == 1 and abs(float(reply.action[0])) <= 2.0
+    np.testing.assert_allclose(reply.action, Policy.load(wide)(obs) / 5e8, atol=1e-6)  # the +-2 actor's
+
+
+def test_without_a_checkpoint_the_bounds_are_the_action_space_of_the_env_made_here(actor_file, tmp_path, caplog):
+    actors, responder = _core(PolicyParameters.defaults(actor_topic="/actors"))
+    actors.use(actors.load())
+    caplog.set_level(logging.INFO)
+    assert actors.take(policy_message(actor_file, 1))
+    obs = np.array([0.5, -0.5, 8.0], np.float32)
+    np.testing.assert_allclose(responder.respond(_observation(obs)).action, Policy.load(actor_file)(obs), atol=1e-6)
+    wide = with_bounds(actor_file, tmp_path / "wide.safetensors", [-1e9], [1e9])
+    assert not actors.take(policy_message(wide, 2)) and actors.actor.version == 1
+    # An actor in use whose bounds are not its env's (the first taken: no running one checked it)
+    # is never answered with.
+    actors.use(dataclasses.replace(actors.actor, policy=Policy.load(wide), version=3, source="/actors version 3"))
+    assert responder.respond(_observation(obs, step=1)) is None and responder.skipped == {ACTOR_BOUNDS: 1}
+    assert (f"actor /actors version 3 not answered with: its action bounds are low [-1e+09] high [1e+09]; the local "
+            f"ones, the action space of {ENV} made here, are low [-2] high [2]") in _errors(caplog)[-1]
+    unknown = _as_trained_on(actor_file, tmp_path, "os:getcwd")  # gym.make would import `os` for it
+    bounds = LocalBounds()
+    assert not bounds.check(dataclasses.replace(actors.actor, policy=Policy.load(unknown)))
+    assert bounds.scaler is None
+    assert bounds.refusal == "no local action bounds for 'os:getcwd': 'os:getcwd' is no gymnasium env registered here"

@@ -3,6 +3,7 @@ sensor_msgs/JointState and takes ros2_control or Twist commands, real processes 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 import yaml
 from ddpg_ros_msgs.msg import Action, Observation
+from ddpg_ros_msgs.msg import Policy as PolicyMessage
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Twist
 from nav_msgs.msg import Odometry
@@ -20,6 +22,8 @@ from trajectory_msgs.msg import JointTrajectory
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.interface.file import dump_interface
 from ddpg_ros.interface.for_env import interface_for_env
+from ddpg_ros.ros import loop_qos
+from helpers.odd_actors import nan_prone, policy_message, with_bounds
 from helpers.ros_testing import Lifecycle, NodeProcess, Probe, RosProcesses, make_checkpoint, new_domain, read_json
 
 pytestmark = pytest.mark.timeout(180)
@@ -93,10 +97,15 @@ BAD_INPUTS = ("missing_joint", "non_finite", "wrong_size", "too_old")
 
 def skipped(reports: list, reason: str) -> int:
     """policy_node's count of inputs skipped for `reason` in its last of `reports` (/diagnostics)."""
+    return policy_count(reports, f"skipped_{reason}")
+
+
+def policy_count(reports: list, key: str) -> int:
+    """policy_node's count `key` in its last of `reports` (/diagnostics; 0 before the first)."""
     for _, report in reversed(reports):
         for status in report.status:
             if status.name.endswith("policy_node: policy"):
-                return int(float({kv.key: kv.value for kv in status.values}.get(f"skipped_{reason}", 0)))
+                return int(float({kv.key: kv.value for kv in status.values}.get(key, 0)))
     return 0
 
 
@@ -207,6 +216,52 @@ def test_imu_and_odometry_in_twist_out_on_a_timer(tmp_path, ros):
     expected = 0.5 * np.clip(normalised, -1, 1)  # scaled to the file's bounds, not the actor's +-3
     assert twists[-1][1].angular.z == pytest.approx(float(expected[0]), abs=1e-6)
     assert twists[-1][1].linear.x == 0.0
+
+
+def joint_state(slider: float) -> JointState:
+    """InvertedPendulum's joints with the cart at `slider`."""
+    return JointState(name=["slider", "hinge"], position=[slider, 0.05], velocity=[0.0, 0.2])
+
+
+def test_commands_stay_in_the_local_bounds_and_an_actors_nan_is_never_sent(tmp_path, ros):
+    # The interface's low/high (+-0.5) are tighter than the actor's (+-3): commands within them; an
+    # actor message whose metadata claims +-1e9 is refused; a state the actor answers with NaN sends nothing.
+    plain = make_checkpoint(tmp_path / "plain.safetensors", "InvertedPendulum-v5", seed=6)
+    ckpt = nan_prone(plain, tmp_path / "actor.safetensors")  # NaN where the cart is at >= 2
+    interface = interface_for_env("InvertedPendulum-v5")
+    tight = dataclasses.replace(interface, action=dataclasses.replace(interface.action, low=(-0.5,), high=(0.5,)))
+    node = ros.node("policy_node", {
+        "checkpoint": str(ckpt), "interface": write_yaml(tmp_path / "i.yaml", dump_interface(tight)),
+        "actor_topic": "actors", "diagnostics_period": 0.2, "stats_file": str(tmp_path / "policy.json")})
+    probe = ros.probe()
+    js_pub = probe.node.create_publisher(JointState, "joint_states", 10)
+    commands = probe.record(Float64MultiArray, "forward_command_controller/commands")
+    reports = probe.record(DiagnosticArray, "/diagnostics")
+    policy = Policy.load(ckpt)
+
+    def command_for(slider: float) -> list[float]:  # the actor's [-1, 1] scaled to the interface's +-0.5
+        return (0.5 * policy.normalised_action(np.array([slider, 0.05, 0.0, 0.2], np.float32))).tolist()
+
+    until_answered(probe, lambda: js_pub.publish(joint_state(0.0)), commands, "command")
+    assert commands[-1][1].data.tolist() == pytest.approx(command_for(0.0), abs=1e-6)
+    count = len(commands)
+    js_pub.publish(joint_state(5.0))
+    probe.spin_until(lambda: skipped(reports, "non_finite_action") == 1, 15, "the NaN action counted")
+    wide = with_bounds(plain, tmp_path / "wide.safetensors", [-1e9], [1e9])
+    probe.node.create_publisher(PolicyMessage, "actors", loop_qos.ACTOR_QOS).publish(policy_message(wide, 2))
+    probe.spin_until(lambda: policy_count(reports, "actors_refused") == 1, 30, "the actor with other bounds refused")
+    assert len(commands) == count, "the NaN action was sent"
+    js_pub.publish(joint_state(-0.3))
+    wait_for_new(probe, commands, count, "a command after the refusal")
+    assert commands[-1][1].data.tolist() == pytest.approx(command_for(-0.3), abs=1e-6)
+    assert all(abs(value) <= 0.5 for _, command in commands for value in command.data)
+    assert node.stop() == 0, node.log()
+    stats = read_json(tmp_path / "policy.json")
+    assert stats["skipped"].get("non_finite_action") == 1 and stats["actors_refused"] == 1, stats
+    assert stats["policy_version"] == 1
+    log = node.log()
+    assert "new actor has action bounds low [-1e+09] high [1e+09]; the running one has low [-3] high [3]" in log
+    assert "gave the action [nan]" in log and "Traceback" not in log
 
 
 def test_bad_interface_files_exit_with_one_line(tmp_path, ros):
