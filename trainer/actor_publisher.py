@@ -4,7 +4,9 @@ The only trainer module that imports rclpy, and only `--publish-actor` imports i
 runs without ROS otherwise). It has its own rclpy context and node, so it stays apart from
 anything else in the process; discovery is this host's unless the user set a range, as for
 every ddpg_ros executable. The message is the file's bytes exactly as written, with their
-sha256: policy_node (actor_topic) checks both before it loads the actor. QoS reliable,
+sha256 and, with --signing-key, the key id and the Ed25519 signature over version, env id and
+sha256 (ddpg_ros.signing): policy_node (actor_topic, trusted_keys) checks them before it loads
+the actor. QoS reliable,
 transient local, depth 1 (ddpg_ros.ros.loop_qos.ACTOR_QOS): DDS replays the newest actor to a
 policy_node that subscribes later from its own threads, so the trainer never spins this node.
 """
@@ -25,6 +27,7 @@ from ddpg_ros.ddpg.checkpoint import PolicyMeta
 from ddpg_ros.errors import OptionError
 from ddpg_ros.ros import loop_qos
 from ddpg_ros.ros.discovery import localhost_by_default
+from ddpg_ros.signing import SigningKey
 
 # At the end of a run, how long the last actor may take to be acknowledged by every policy_node
 # matched: a reliable sample still in flight is lost when the writer goes. Bounded, because a
@@ -33,12 +36,13 @@ ACKNOWLEDGE_TIMEOUT_S = 3.0
 
 
 class ActorPublisher:
-    """A Policy message on `topic` for each policy file written (publish_file), until close()."""
+    """A Policy message on `topic` for each policy file written (publish_file), signed with
+    `signing_key` (None: unsigned), until close()."""
 
-    def __init__(self, topic: str):
+    def __init__(self, topic: str, signing_key: SigningKey | None = None):
         """OptionError for a topic name ROS refuses."""
         localhost_by_default()
-        self.topic = topic
+        self.topic, self.signing_key = topic, signing_key
         self.publisher = None
         self.published = 0
         self.context = Context()
@@ -55,10 +59,14 @@ class ActorPublisher:
 
     def publish_file(self, path: Path, meta: PolicyMeta) -> None:
         """The policy file at `path` (just written, described by `meta`) as a Policy message:
-        version = meta.policy_version, env_id = meta.env_id, data = the file's bytes."""
+        version = meta.policy_version, env_id = meta.env_id, data = the file's bytes, and with a
+        signing key its key_id and signature over those."""
         data = Path(path).read_bytes()
         msg = PolicyMessage(version=meta.policy_version, env_id=meta.env_id, sha256=hashlib.sha256(data).hexdigest())
         msg.data = data
+        if self.signing_key is not None:
+            msg.key_id = self.signing_key.key_id
+            msg.signature = self.signing_key.sign(msg.version, msg.env_id, msg.sha256)
         msg.header.stamp = self.node.get_clock().now().to_msg()
         msg.header.frame_id = meta.env_id
         self.publisher.publish(msg)

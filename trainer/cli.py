@@ -1,7 +1,7 @@
 """`trainer`: train DDPG in-process on gymnasium (`gym`) or offline from bags (`bags`), evaluate
 a policy file (`eval`), export it to ONNX (`export`), write an env's policy_node interface file
 (`interface`), check a task file (`check-task`), measure a policy's robustness to noise, delay
-and drops (`robustness`), or compare runs (`compare`).
+and drops (`robustness`), compare runs (`compare`), or make a key pair for signed actors (`keys`).
 
 Each command is one module of trainer/commands/, its docstring its help. Every bad input is
 reported as `trainer: error: ...` with exit status 2, before anything on disk is touched.
@@ -16,11 +16,11 @@ from typing import NoReturn
 
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.malloc_tuning import keep_freed_memory
-from trainer.commands import bags, check_task, compare, evaluate, export, gym, interface, robustness
+from trainer.commands import bags, check_task, compare, evaluate, export, gym, interface, keys, robustness
 
 COMMANDS: dict[str, ModuleType] = {
     "gym": gym, "bags": bags, "eval": evaluate, "export": export, "interface": interface,
-    "check-task": check_task, "robustness": robustness, "compare": compare,
+    "check-task": check_task, "robustness": robustness, "compare": compare, "keys": keys,
 }
 
 

@@ -16,6 +16,7 @@ from ddpg_ros.ddpg.device import DEVICES
 from ddpg_ros.envs import task_change
 from ddpg_ros.errors import OptionError
 from ddpg_ros.run_files import CURVE_CSV, POLICY_FILE, TRAINING_FILE
+from ddpg_ros.signing import KeyFileError, load_signing_key
 
 
 class Count(argparse.Action):
@@ -107,20 +108,38 @@ def add_run_options(parser: argparse.ArgumentParser, default_out: Path, progress
     parser.add_argument("--publish-actor", metavar="TOPIC",
                         help="also publish each actor exported as a ddpg_ros_msgs/Policy on TOPIC (reliable, transient "
                              "local: a policy_node with -p actor_topic:=TOPIC takes it, started late too); needs ROS 2")
+    parser.add_argument("--signing-key", type=_signing_key, metavar="FILE",
+                        help="--publish-actor: sign each actor with this private key (NAME.key of `trainer keys`), for "
+                             "a policy_node whose trusted_keys holds NAME.pub; without it actors go out unsigned")
+
+
+def _signing_key(path: str):
+    """--signing-key's ddpg_ros.signing.SigningKey, read as the option is parsed: a bad key file is
+    one line and exit 2 before anything runs (argparse keeps an ArgumentTypeError's message)."""
+    try:
+        return load_signing_key(path)
+    except KeyFileError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def actor_publisher(args: argparse.Namespace) -> contextlib.AbstractContextManager:
     """The run's trainer.actor_publisher.ActorPublisher with --publish-actor (closed as the `with`
     ends), else None; rclpy is imported only here, only then."""
     if not args.publish_actor:
+        if args.signing_key is not None:
+            raise OptionError("--signing-key signs what --publish-actor publishes: give --publish-actor TOPIC too")
         return contextlib.nullcontext()
     try:
         from trainer.actor_publisher import ActorPublisher
     except ImportError as exc:
         raise OptionError(f"--publish-actor needs ROS 2 (rclpy and ddpg_ros_msgs), which this Python lacks: {exc}") \
             from None
-    publisher = ActorPublisher(args.publish_actor)
-    print(f"trainer: publishing each exported actor on {publisher.resolved_topic} (ddpg_ros_msgs/Policy)", flush=True)
+    signing_key = args.signing_key
+    publisher = ActorPublisher(args.publish_actor, signing_key)
+    signed = (f"signed by key {signing_key.key_id}" if signing_key else "unsigned (no --signing-key), which a "
+              "policy_node with trusted_keys refuses (trainer keys makes a key pair)")
+    print(f"trainer: publishing each exported actor on {publisher.resolved_topic} (ddpg_ros_msgs/Policy), {signed}",
+          flush=True)
     return publisher
 
 
