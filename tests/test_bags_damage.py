@@ -9,6 +9,7 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import struct
 import subprocess
 import sys
 import textwrap
@@ -228,3 +229,95 @@ def test_a_sqlite3_bag_is_named_once_with_what_to_do(tmp_path):
     assert len(transitions) == 0
     assert len(stats.problems) == 1, stats.problems
     assert "sqlite_bag_0.db3" in stats.problems[0] and "ros2 bag convert" in stats.problems[0]
+
+
+GIB = 1 << 30
+
+
+def _zeros_compressed(compression: str, size: int) -> bytes:
+    """A frame of `size` zero bytes, compressed as it streams (never `size` bytes in memory): zstd
+    gives 32 kB for 1 GiB, with the size in its frame header; lz4 4.4 MB."""
+    zeros = bytes(1 << 20)
+    if compression == "zstd":
+        import zstandard
+
+        compressor = zstandard.ZstdCompressor(level=1).compressobj(size=size)
+        return b"".join([compressor.compress(zeros) for _ in range(size >> 20)] + [compressor.flush()])
+    import lz4.frame
+
+    compressor = lz4.frame.LZ4FrameCompressor()
+    return b"".join([compressor.begin()] + [compressor.compress(zeros) for _ in range(size >> 20)] + [compressor.flush()])
+
+
+def _chunk_record(compression: str, data: bytes, claimed: int) -> bytes:
+    """An MCAP Chunk record (opcode 6) of `data` that says its records are `claimed` bytes."""
+    name = compression.encode()
+    content = (struct.pack("<QQQI", 0, 0, claimed, 0) + struct.pack("<I", len(name)) + name
+               + struct.pack("<Q", len(data)) + data)
+    return bytes([6]) + struct.pack("<Q", len(content)) + content
+
+
+def _chunks(data: bytes) -> list[tuple[int, int]]:
+    """(offset, end) of each top-level Chunk record of an MCAP file's bytes."""
+    found, pos = [], 8
+    while pos + 9 <= len(data) and data[pos] != 0x0F:
+        end = pos + 9 + int.from_bytes(data[pos + 1:pos + 9], "little")
+        if data[pos] == 6:
+            found.append((pos, end))
+        pos = end
+    return found
+
+
+_READ_AND_MEASURE = textwrap.dedent(
+    """
+    import json, resource, sys
+    sys.path[:0] = [{repo!r}]
+    from ddpg_ros.bags import load_transitions
+
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    transitions, stats = load_transitions([{bag!r}])
+    grew = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - before
+    print(json.dumps({{"messages": stats.observations + stats.actions, "transitions": len(transitions),
+                      "skipped": stats.chunks_skipped, "problems": stats.problems, "grew_mib": grew / 1024}}))
+    """
+)
+
+
+def test_chunks_that_decompress_to_gigabytes_are_refused_without_the_memory(tmp_path):
+    import json
+
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    path, _ = _bag(tmp_path, "bombs", [Episode(200, "truncated")])
+    mcap = next(path.glob("*.mcap"))
+    data = mcap.read_bytes()
+    with open(mcap, "rb") as f:
+        per_chunk = [sum(isinstance(m, Message) for m in breakup_chunk(r))
+                     for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    bombs = {1: _chunk_record("zstd", _zeros_compressed("zstd", GIB), 4096),  # its frame says 1 GiB
+             2: _chunk_record("lz4", _zeros_compressed("lz4", GIB), 4096),
+             3: _chunk_record("zstd", _zeros_compressed("zstd", 1 << 20), GIB)}  # claims 1 GiB itself
+    spans = _chunks(data)
+    crafted, pos = [], 0
+    for index, (start, end) in enumerate(spans):
+        if index in bombs:
+            crafted += [data[pos:start], bombs[index]]
+            pos = end
+    mcap.write_bytes(b"".join(crafted + [data[pos:]]))
+    assert mcap.stat().st_size < 6 << 20  # a small file holding 3 GiB of zeros
+    script = _READ_AND_MEASURE.format(repo=str(REPO), bag=str(path))
+    read = json.loads(subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True,
+                                     timeout=120).stdout)
+    assert read["grew_mib"] < 100, read  # not the GiB any of them decompresses to
+    assert read["skipped"] == 3 and read["messages"] == sum(per_chunk) - sum(per_chunk[i] for i in bombs)
+    starts = [start for start, _ in _chunks(mcap.read_bytes())]
+    problems = [p for p in read["problems"] if "chunk at byte" in p]
+    assert problems == [
+        f"{mcap}: chunk at byte {starts[1]}: unreadable (ChunkSizeError: decompresses to more than the 4096 bytes it "
+        "claims); chunk skipped, the rest kept",
+        f"{mcap}: chunk at byte {starts[2]}: unreadable (ChunkSizeError: decompresses to more than the 4096 bytes it "
+        "claims); chunk skipped, the rest kept",
+        f"{mcap}: chunk at byte {starts[3]}: unreadable (ChunkSizeError: claims {GIB} bytes decompressed, more than the "
+        "268435456 read); chunk skipped, the rest kept"], read["problems"]
+    assert read["transitions"] > 100

@@ -63,8 +63,9 @@ def robot_rollout(episodes: int, steps: int, seed: int = 0, behaviour=random_com
     return rows
 
 
-def write_robot_bag(path, rows, reward_topic=False, extra=()):
-    """joint_states and forward_command_controller/commands as ros2_control publishes them, by rosbags."""
+def write_robot_bag(path, rows, reward_topic=False, extra=(), rewards: dict[int, float] | None = None):
+    """joint_states and forward_command_controller/commands as ros2_control publishes them, by rosbags;
+    with `reward_topic`, 0.5 on /reward after each command (`rewards[i]` after row i's)."""
     from rosbags.rosbag2 import StoragePlugin, Writer
 
     store = rosbags_store()
@@ -77,7 +78,7 @@ def write_robot_bag(path, rows, reward_topic=False, extra=()):
         cmd = writer.add_connection("/forward_command_controller/commands", "std_msgs/msg/Float64MultiArray",
                                     typestore=store)
         rew = writer.add_connection("/reward", "std_msgs/msg/Float64", typestore=store) if reward_topic else None
-        for now, names, positions, velocities, action, _ in rows:
+        for i, (now, names, positions, velocities, action, _) in enumerate(rows):
             order = names[::-1]  # the robot lists its joints in its own order
             by_name = dict(zip(names, zip(positions, velocities)))
             msg = JointState(header=Header(stamp=Time(sec=now // 10**9, nanosec=now % 10**9), frame_id=""),
@@ -88,7 +89,8 @@ def write_robot_bag(path, rows, reward_topic=False, extra=()):
                 command = Array(layout=Layout(dim=[], data_offset=0), data=np.asarray(action, float))
                 writer.write(cmd, now + 1_000_000, store.serialize_cdr(command, "std_msgs/msg/Float64MultiArray"))
                 if rew is not None:
-                    writer.write(rew, now + PERIOD_NS - 1000, store.serialize_cdr(Float64(data=0.5), "std_msgs/msg/Float64"))
+                    reward = Float64(data=(rewards or {}).get(i, 0.5))
+                    writer.write(rew, now + PERIOD_NS - 1000, store.serialize_cdr(reward, "std_msgs/msg/Float64"))
         connections = {"/joint_states": js}
         for topic, type_name, time_ns, message in extra:
             if topic not in connections:
@@ -145,6 +147,20 @@ def test_a_reward_topic_and_bad_messages_inside_good_data(tmp_path, interface_fi
     commanded = sum(1 for r in rows if r[4] is not None)
     # One episode's commands make commanded - 1 transitions; the bad step breaks the chain: two fewer.
     assert len(transitions) == commanded - 1 - 2
+
+
+def test_transitions_with_nan_inf_or_extreme_values_are_dropped_and_counted(tmp_path, interface_file):
+    rows = robot_rollout(episodes=1, steps=40, seed=2, behaviour=noisy_controller)  # 40 commands, none terminal
+    now, names, positions, velocities, action, obs = rows[25]
+    rows[25] = (now, names, np.array([1e30, positions[1]]), velocities, action, obs)  # a cart 1e30 m away
+    write_robot_bag(tmp_path / "bag", rows, reward_topic=True, rewards={5: math.nan, 12: -math.inf, 20: 1e12})
+    transitions, stats = ingest(tmp_path / "bag", interface_file, reward_topic="/reward")
+    # Three rewards spoil the transition they end, the state the two it starts and ends.
+    assert stats.skipped == {"unusable_values": 5} and stats.transitions == len(transitions)
+    commanded = sum(1 for r in rows if r[4] is not None)
+    assert len(transitions) == commanded - 1 - 5 and set(transitions.rewards.tolist()) == {0.5}
+    assert np.all(np.abs(transitions.obs) < 1e9) and np.all(np.abs(transitions.next_obs) < 1e9)
+    assert "skipped {'unusable_values': 5}" in stats.summary()
 
 
 def run_trainer(tmp_path, *args, updates: int = 60, batch_size: int = 32):

@@ -18,8 +18,11 @@ the bag's /joint_states: a bag holds names resolved, and a relative name resolve
 node in the root namespace, as policy_node runs with that interface file unless remapped.
 
 Bad messages inside good data (a missing joint, NaN, a wrong size, one that does not
-deserialize) are skipped and counted by reason; a bag without a topic the interface needs, or
-a reward that fails, is a UserInputError before anything is written.
+deserialize) are skipped and counted by reason, and so are transitions with a NaN, an inf or a
+value past ddpg_ros.bags.transitions.MAX_MAGNITUDE (a reward topic's, say); a bag without a
+topic the interface needs, or a reward that fails, is a UserInputError before anything is
+written. The files are read as the loop's own bags are (ddpg_ros.bags.mcap_scan: chunk by chunk,
+each decompressed no larger than a fixed limit, damaged parts skipped with their problem).
 """
 
 from __future__ import annotations
@@ -30,10 +33,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from mcap.reader import make_reader
 
 from ddpg_ros.bags import Transitions
 from ddpg_ros.bags.ingest import bags_under
+from ddpg_ros.bags.mcap_scan import MessageBlock, McapScanner
 from ddpg_ros.bags.reader import discover_files
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.reward_function import RewardError, checked_reward, load_reward
@@ -44,6 +47,10 @@ from ddpg_ros.interface.messages import CommandReader, Composer, Rejected
 REWARD_TYPES = ("std_msgs/msg/Float64", "std_msgs/msg/Float32")
 NO_REWARD = "no_reward"          # no reward message between two commands
 UNDECODABLE = "undecodable"      # the bytes did not deserialize as the channel's type
+UNUSABLE_VALUES = "unusable_values"  # a transition with NaN, inf or a value past MAX_MAGNITUDE (Transitions.usable)
+# What one scan of a file holds (and one chunk more): 4 MiB keeps a 100k-step log's peak at the 184 MB
+# the mcap library's reader had (32 MiB: 202 MB), and reads it in 3.3 s instead of its 5.4 s.
+SCAN_BYTES = 4 << 20
 # Only a message logged after one sent this long after it comes out of place: the recorder's queues
 # hold 10 s of a 1 kHz topic (qos_depth 10000), and a message that waited longer would be dropped.
 REORDER_WINDOW_NS = 10 * 10**9
@@ -102,24 +109,38 @@ def _in_send_order(messages, window_ns: int = REORDER_WINDOW_NS):
 def _log_messages(paths: list[Path], topics: set[str], stats: RobotLogStats):
     """(send time ns, log time ns, topic, type name, CDR bytes) of `topics` from every file, in
     send-time order."""
-    def one_file(path: Path):
-        try:
-            with open(path, "rb") as stream:
-                reader = make_reader(stream)
-                for schema, channel, message in reader.iter_messages(topics=sorted(topics), log_time_order=True):
-                    yield (message.publish_time or message.log_time, message.log_time, channel.topic,
-                           schema.name if schema else "", message.data)
-        except Exception as exc:  # mcap raises its own types for truncated or corrupt files
-            stats.problems.append(f"{path}: unreadable after this point ({type(exc).__name__}: {exc}); "
-                                  "what came before is kept")
-
     files = []
     for root in (bag for path in paths for bag in bags_under(Path(path))):
         found, notes = discover_files(root)
         stats.problems.extend(notes)
         files.extend(found)
     stats.files_read.extend(map(str, files))
-    return _in_send_order(heapq.merge(*(one_file(f) for f in files), key=lambda item: item[1]))
+    return _in_send_order(heapq.merge(*(_file_messages(f, topics, stats) for f in files), key=lambda item: item[1]))
+
+
+def _file_messages(path: Path, topics: set[str], stats: RobotLogStats):
+    """The messages of `topics` in one file, as _log_messages gives them, in log-time order within
+    each chunk (a writer's chunks follow each other in time), SCAN_BYTES of chunks at a time."""
+    scanner = McapScanner(path)
+    while not (scanner.finished or scanner.broken):
+        result = scanner.scan(max_bytes=SCAN_BYTES)
+        stats.problems.extend(result.problems)
+        for block in result.blocks:
+            yield from _block_messages(block, scanner, topics)
+        if not result.more:
+            break
+
+
+def _block_messages(block: MessageBlock, scanner: McapScanner, topics: set[str]):
+    for i in np.argsort(block.log_time, kind="stable").tolist():
+        channel = scanner.channels.get(int(block.channel_id[i]))
+        if channel is None or channel.topic not in topics:
+            continue
+        schema = scanner.schemas.get(channel.schema_id)
+        start = int(block.data_start[i])
+        data = block.buffer[start:start + int(block.data_length[i])].tobytes()
+        log_time, publish_time = int(block.log_time[i]), int(block.publish_time[i])
+        yield publish_time or log_time, log_time, channel.topic, schema.name if schema else "", data
 
 
 class RobotLogIngestor:
@@ -233,9 +254,14 @@ class RobotLogIngestor:
                     if row[4]:  # terminated: nothing continues from a terminal state
                         episode, step_in_episode, current = episode + 1, 0, None
             previous = current
-        self.stats.episodes = len({r[5] for r in rows})
-        self.stats.transitions = len(rows)
-        return _transitions(rows, self.obs_dim, self.act_dim)
+        transitions = _transitions(rows, self.obs_dim, self.act_dim)
+        usable = transitions.usable()
+        if not usable.all():
+            self.stats.skipped[UNUSABLE_VALUES] += int((~usable).sum())
+            transitions = transitions.rows(usable)
+        self.stats.episodes = len(set(transitions.episode.tolist()))
+        self.stats.transitions = len(transitions)
+        return transitions
 
     def _transition(self, index: int, before: _Step, after: _Step, reward_times, reward_values):
         """(obs, action, reward, next_obs, terminated), or None (counted) without a reward."""

@@ -28,7 +28,7 @@ from typing import Iterable
 
 import numpy as np
 
-from .mcap_scan import MessageBlock, McapScanner, concat_blocks
+from .mcap_scan import MessageBlock, McapScanner, ScanResult, concat_blocks
 from .reader import (
     ChannelRole, DecodedTables, classify_channel, decode_block, discover_files, natural_key, unsupported_storage,
 )
@@ -178,10 +178,24 @@ class BagIngestor:
         return self.poll(final=True)
 
     def _read_file(self, state: _FileState, live: bool) -> None:
+        """What is new in one file, scanned and decoded `batch_bytes` of blocks at a time."""
         scanner = state.scanner
-        if scanner.finished or scanner.broken:
-            return
-        result = scanner.scan(live=live)
+        while not (scanner.finished or scanner.broken):
+            result = scanner.scan(live=live, max_bytes=self.batch_bytes)
+            self._take_scan(state, result)
+            if not result.more:
+                break
+        done = scanner.finished or not live
+        if done and not scanner.broken and not state.used and not state.reported_foreign:
+            state.reported_foreign = True
+            topics = ", ".join(sorted({c.topic for c in scanner.channels.values()})) or "none"
+            self._skip_file(scanner.path, f"{scanner.path}: no ddpg_ros_msgs Observation/Action topics (topics: {topics}); skipped")
+            if str(scanner.path) in self.stats.files_read:
+                self.stats.files_read.remove(str(scanner.path))
+
+    def _take_scan(self, state: _FileState, result: ScanResult) -> None:
+        """One scan's counts, problems and channels into the stats, and its blocks decoded."""
+        scanner = state.scanner
         self.stats.chunks_read += result.chunks_read
         self.stats.chunks_skipped += result.chunks_skipped
         for problem in result.problems:
@@ -196,25 +210,10 @@ class BagIngestor:
                 state.used |= role.kind != "ignored"
                 if note:
                     self._problem(note)
-        if result.blocks and str(scanner.path) not in self.stats.files_read:
-            self.stats.files_read.append(str(scanner.path))
-        batch: list[MessageBlock] = []
-        size = 0
-        for block in result.blocks:
-            batch.append(block)
-            size += len(block.buffer)
-            if size >= self.batch_bytes:
-                self._decode(state, batch)
-                batch, size = [], 0
-        if batch:
-            self._decode(state, batch)
-        done = scanner.finished or not live
-        if done and not state.used and not state.reported_foreign:
-            state.reported_foreign = True
-            topics = ", ".join(sorted({c.topic for c in scanner.channels.values()})) or "none"
-            self._skip_file(scanner.path, f"{scanner.path}: no ddpg_ros_msgs Observation/Action topics (topics: {topics}); skipped")
-            if str(scanner.path) in self.stats.files_read:
-                self.stats.files_read.remove(str(scanner.path))
+        if result.blocks:
+            if str(scanner.path) not in self.stats.files_read:
+                self.stats.files_read.append(str(scanner.path))
+            self._decode(state, result.blocks)
 
     def _decode(self, state: _FileState, blocks: list[MessageBlock]) -> None:
         widths = {(k, ns): w for (bag, k, ns), w in self._widths.items() if bag == state.bag}

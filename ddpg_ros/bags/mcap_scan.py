@@ -8,11 +8,15 @@ we hand whole decompressed chunks on as numpy buffers with the positions of the 
 taken from the chunk's MessageIndex records with vectorised arithmetic (a record-by-record
 walk is the fallback when the indexes are missing, e.g. after a crash, or disagree).
 
-Only the data section is read front to back; the summary section is not needed.
+Only the data section is read front to back, one record at a time at its offset (the file is
+never held whole); the summary section, attachments and metadata records are not read. A
+chunk's records are decompressed no larger than ddpg_ros.bags.decompress allows, whatever the
+file claims, and a record larger than a chunk may be is skipped with its problem.
 """
 
 from __future__ import annotations
 
+import os
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -20,6 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .decompress import MAX_CHUNK_BYTES, decompress_chunk
 from .gather import gather
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -35,6 +40,10 @@ _U16 = struct.Struct("<H")
 _U32 = struct.Struct("<I")
 _U64 = struct.Struct("<Q")
 _CHUNK_FIXED = struct.Struct("<QQQI")
+# A record's content is read only for these; a chunk's holds its fixed fields and compression name
+# besides its records, and a compressor may add to incompressible data: 64 KiB above the chunk cap.
+_READ_OPS = (OP_HEADER, OP_SCHEMA, OP_CHANNEL, OP_MESSAGE, OP_CHUNK, OP_MESSAGE_INDEX)
+MAX_RECORD_BYTES = MAX_CHUNK_BYTES + (1 << 16)
 
 
 class McapFormatError(ValueError):
@@ -65,6 +74,7 @@ class MessageBlock:
     buffer: np.ndarray  # uint8
     channel_id: np.ndarray  # uint16 (n,)
     log_time: np.ndarray  # uint64 (n,)
+    publish_time: np.ndarray  # uint64 (n,)
     data_start: np.ndarray  # int64 (n,)
     data_length: np.ndarray  # int64 (n,)
 
@@ -78,6 +88,8 @@ class ScanResult:
     problems: list[str] = field(default_factory=list)
     chunks_read: int = 0
     chunks_skipped: int = 0
+    block_bytes: int = 0  # the blocks' buffers, together
+    more: bool = False  # stopped at max_bytes: the next scan goes on from there
 
 
 class _Cursor:
@@ -215,30 +227,19 @@ def _block_from_offsets(buf_bytes: bytes, offsets: np.ndarray) -> MessageBlock:
         buffer=buf,
         channel_id=gather(buf, offsets + RECORD_PREFIX, np.dtype("<u2")),
         log_time=gather(buf, offsets + RECORD_PREFIX + 6, np.dtype("<u8")),
+        publish_time=gather(buf, offsets + RECORD_PREFIX + 14, np.dtype("<u8")),
         data_start=offsets + RECORD_PREFIX + MESSAGE_HEADER_SIZE,
         data_length=lengths - MESSAGE_HEADER_SIZE,
     )
-
-
-def _decompress(compression: str, data: bytes, size: int) -> bytes:
-    if compression == "":
-        return data
-    if compression == "zstd":
-        import zstandard
-
-        return zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-    if compression == "lz4":
-        import lz4.frame
-
-        return lz4.frame.decompress(data)
-    raise McapFormatError(f"unsupported chunk compression {compression!r}")
 
 
 class McapScanner:
     """Reads one .mcap file front to back, resumably: each `scan()` returns what is new since the last.
 
     `live=True` is for a file still being written: a record cut off at the end is left for the
-    next scan instead of being reported as truncation.
+    next scan instead of being reported as truncation. `max_bytes` bounds what one scan holds:
+    it stops once its blocks reach that many bytes (`ScanResult.more`), and the next scan goes on.
+    Records are read one at a time at their offsets, so the file is never held whole.
     """
 
     def __init__(self, path: str | Path):
@@ -250,107 +251,87 @@ class McapScanner:
         self.finished = False  # DataEnd or Footer seen: nothing more will come
         self.broken = False  # unreadable from here on (bad magic, corrupt framing)
 
-    def scan(self, live: bool = False) -> ScanResult:
+    def scan(self, live: bool = False, max_bytes: int | None = None) -> ScanResult:
         result = ScanResult()
         if self.finished or self.broken:
             return result
-        data = self._read_new_bytes(result)
-        if data is None:
+        try:
+            with open(self.path, "rb") as f:
+                size = os.fstat(f.fileno()).st_size  # a live file grows: what is there now
+                if self.offset == 0 and not self._skip_magic(f, size, live, result):
+                    return result
+                self.offset = self._read_records(_Records(f, size, self.path), live, max_bytes, result)
+        except OSError as exc:
+            self.broken = True
+            result.problems.append(f"{self.path}: cannot read ({exc.strerror}); skipped")
             return result
-        pos = 0
-        if self.offset == 0:
-            pos = self._skip_magic(data, live, result)
-            if pos is None:
-                return result
-        self.offset += self._read_records(data, pos, live, result)
-        if not live and not self.finished and not any("truncated at byte" in p for p in result.problems):
+        if not (live or self.finished or result.more or any("truncated at byte" in p for p in result.problems)):
             # Cut off between two records (a killed writer's last flush): nothing is broken,
             # but the file is unfinished, which a reader of a finished bag is told.
             result.problems.append(f"{self.path}: truncated at byte {self.offset} (no data end or footer: "
                                    f"the writer stopped mid-file); the data before it is kept")
         return self._merge_unchunked(result)
 
-    def _read_new_bytes(self, result: ScanResult) -> bytes | None:
-        """The file from `self.offset` on, or None (the file marked broken) if it cannot be read."""
-        try:
-            with open(self.path, "rb") as f:
-                return f.read() if self.offset == 0 else (f.seek(self.offset), f.read())[1]
-        except OSError as exc:
-            self.broken = True
-            result.problems.append(f"{self.path}: cannot read ({exc.strerror}); skipped")
-            return None
-
-    def _skip_magic(self, data: bytes, live: bool, result: ScanResult) -> int | None:
-        """Where the first record starts, or None if the file does not (yet) begin with the magic."""
-        if len(data) < len(MAGIC):
+    def _skip_magic(self, f, size: int, live: bool, result: ScanResult) -> bool:
+        """Whether the file begins with the MCAP magic (then the first record is next); a file
+        not (yet) that long is marked broken unless live."""
+        if size < len(MAGIC):
             if not live:
                 self.broken = True
                 result.problems.append(f"{self.path}: empty or shorter than the MCAP magic; skipped")
-            return None
-        if data[:len(MAGIC)] != MAGIC:
+            return False
+        if f.read(len(MAGIC)) != MAGIC:
             self.broken = True
             result.problems.append(f"{self.path}: not an MCAP file (bad magic); skipped")
-            return None
-        return len(MAGIC)
+            return False
+        self.offset = len(MAGIC)
+        return True
 
-    def _read_records(self, data: bytes, pos: int, live: bool, result: ScanResult) -> int:
-        """Reads the whole records of `data` (the file from `self.offset` on) from `pos`; returns
-        where the first record not read starts."""
-        base = self.offset
-        view = memoryview(data)
+    def _read_records(self, records: _Records, live: bool, max_bytes: int | None, result: ScanResult) -> int:
+        """Reads the whole records from `self.offset` on; returns where the first record not read starts."""
+        pos = self.offset
         # A chunk is decoded once the MessageIndex records that follow it have been collected.
         pending_chunk: tuple[int, bytes] | None = None
         pending_indexes: list[bytes] = []
         while not self.finished:
-            end = self._record_end(data, pos, live, result)
-            if end is None:
+            header = records.header(pos, live, result)
+            if header is None:
                 break
-            op = data[pos]  # the record's first byte
-            content = view[pos + RECORD_PREFIX:end]
+            op, end = header
             if op != OP_MESSAGE_INDEX and pending_chunk is not None:
                 self._emit_chunk(pending_chunk, pending_indexes, result)
                 pending_chunk, pending_indexes = None, []
+            if max_bytes is not None and result.block_bytes >= max_bytes:
+                result.more = True  # this record is the next scan's first
+                break
+            content = records.content(op, pos, end, result)
             try:
-                if op == OP_CHUNK:
-                    pending_chunk = (base + pos, bytes(content))
-                elif op == OP_MESSAGE_INDEX:
-                    if pending_chunk is not None:
-                        pending_indexes.append(bytes(content))
-                elif op == OP_MESSAGE:
-                    # An unchunked file: wrap the single record as a tiny block of its own.
-                    record = bytes(view[pos:end])
-                    result.blocks.append(_block_from_offsets(record, np.zeros(1, dtype=np.int64)))
-                elif op == OP_HEADER:
-                    self.profile = _Cursor(bytes(content)).string()
-                elif op in (OP_SCHEMA, OP_CHANNEL):
-                    self._learn_definition(op, bytes(content))
-                elif op in (OP_DATA_END, OP_FOOTER):
-                    self.finished = True
+                if op == OP_CHUNK and content is not None:
+                    pending_chunk = (pos, content)
+                elif op == OP_MESSAGE_INDEX and pending_chunk is not None and content is not None:
+                    pending_indexes.append(content)
+                elif content is not None or op in (OP_DATA_END, OP_FOOTER):
+                    self._take_record(op, content, result)
             except (McapFormatError, struct.error) as exc:
-                result.problems.append(f"{self.path}: bad record (opcode {op}) at byte {base + pos}: {exc}; skipped it")
+                result.problems.append(f"{self.path}: bad record (opcode {op}) at byte {pos}: {exc}; skipped it")
             pos = end
         if pending_chunk is not None:
             self._emit_chunk(pending_chunk, pending_indexes, result)
         return pos
 
-    def _record_end(self, data: bytes, pos: int, live: bool, result: ScanResult) -> int | None:
-        """End of the record at `pos`, or None if it is not all there (a truncation, unless live)."""
-        if pos + RECORD_PREFIX > len(data):
-            if pos < len(data) and not live:
-                result.problems.append(
-                    f"{self.path}: truncated at byte {self.offset + pos} (a record header cut off); the data before it is kept"
-                )
-            return None
-        _op, length = _RECORD_PREFIX.unpack_from(data, pos)
-        end = pos + RECORD_PREFIX + length
-        if end > len(data):
-            if not live:
-                result.problems.append(
-                    f"{self.path}: truncated at byte {self.offset + pos} (record of {length} bytes, "
-                    f"{len(data) - pos - RECORD_PREFIX} present); the data before it is kept"
-                )
-            return None
-        return end
+    def _take_record(self, op: int, content: bytes | None, result: ScanResult) -> None:
+        """A top-level record other than a chunk and its indexes."""
+        if op == OP_MESSAGE:
+            # An unchunked file: wrap the single record as a tiny block of its own.
+            record = _RECORD_PREFIX.pack(op, len(content)) + content
+            result.blocks.append(_block_from_offsets(record, np.zeros(1, dtype=np.int64)))
+            result.block_bytes += len(record)
+        elif op == OP_HEADER:
+            self.profile = _Cursor(content).string()
+        elif op in (OP_SCHEMA, OP_CHANNEL):
+            self._learn_definition(op, content)
+        elif op in (OP_DATA_END, OP_FOOTER):
+            self.finished = True
 
     def _learn_definition(self, op: int, body: bytes) -> None:
         """Keeps a Schema or Channel record (other opcodes carry nothing we use)."""
@@ -368,8 +349,7 @@ class McapScanner:
             _start, _end, size, crc = _CHUNK_FIXED.unpack_from(content, 0)
             c = _Cursor(content, _CHUNK_FIXED.size)
             compression = c.string()
-            records = c.raw(c.u64())
-            raw = _decompress(compression, records, size)
+            raw = decompress_chunk(compression, c.raw(c.u64()), size)
             if len(raw) != size:
                 raise McapFormatError(f"decompressed to {len(raw)} bytes, header says {size}")
             if crc and zlib.crc32(raw) != crc:
@@ -390,6 +370,7 @@ class McapScanner:
         result.chunks_read += 1
         if len(offsets):
             result.blocks.append(_block_from_offsets(raw, offsets))
+            result.block_bytes += len(raw)
 
     @staticmethod
     def _merge_unchunked(result: ScanResult) -> ScanResult:
@@ -401,6 +382,49 @@ class McapScanner:
         return result
 
 
+class _Records:
+    """The records of an open MCAP file of `size` bytes, each read at its offset: the 9-byte
+    prefix first, the content only where it is wanted and no larger than a chunk may be."""
+
+    def __init__(self, f, size: int, path: Path):
+        self.f, self.size, self.path = f, size, path
+
+    def header(self, pos: int, live: bool, result: ScanResult) -> tuple[int, int] | None:
+        """(opcode, end) of the record at `pos`, or None if it is not all there (a truncation, unless live)."""
+        if pos + RECORD_PREFIX > self.size:
+            if pos < self.size and not live:
+                result.problems.append(f"{self.path}: truncated at byte {pos} (a record header cut off); "
+                                       "the data before it is kept")
+            return None
+        self.f.seek(pos)
+        op, length = _RECORD_PREFIX.unpack(self.f.read(RECORD_PREFIX))
+        end = pos + RECORD_PREFIX + length
+        if end > self.size:
+            if not live:
+                result.problems.append(f"{self.path}: truncated at byte {pos} (record of {length} bytes, "
+                                       f"{self.size - pos - RECORD_PREFIX} present); the data before it is kept")
+            return None
+        return op, end
+
+    def content(self, op: int, pos: int, end: int, result: ScanResult) -> bytes | None:
+        """The content of the record at `pos`: None for one nothing here uses (attachments,
+        metadata, the summary: never read) and for one too large (a problem, a chunk counted skipped)."""
+        if op not in _READ_OPS:
+            return None
+        length = end - pos - RECORD_PREFIX
+        if length > MAX_RECORD_BYTES:
+            if op == OP_CHUNK:
+                result.chunks_skipped += 1
+            result.problems.append(f"{self.path}: record (opcode {op}) at byte {pos} has {length} bytes, more than "
+                                   f"the {MAX_RECORD_BYTES} read; skipped, the rest kept")
+            return None
+        self.f.seek(pos + RECORD_PREFIX)
+        content = self.f.read(length)
+        if len(content) != length:  # the file shrank while we read
+            raise OSError(0, "shorter than when the scan began")
+        return content
+
+
 def concat_blocks(blocks: list[MessageBlock]) -> MessageBlock:
     """One block over the concatenated buffers (positions shifted), so many chunks decode in one go."""
     if len(blocks) == 1:
@@ -410,6 +434,7 @@ def concat_blocks(blocks: list[MessageBlock]) -> MessageBlock:
         buffer=np.concatenate([b.buffer for b in blocks]),
         channel_id=np.concatenate([b.channel_id for b in blocks]),
         log_time=np.concatenate([b.log_time for b in blocks]),
+        publish_time=np.concatenate([b.publish_time for b in blocks]),
         data_start=np.concatenate([b.data_start + s for b, s in zip(blocks, shifts)]),
         data_length=np.concatenate([b.data_length for b in blocks]),
     )

@@ -11,7 +11,10 @@ action recorded for that step, if one came late, is not the action that was appl
 
 Whatever cannot be joined is counted: observation steps missing inside an episode
 (dropped), observations with no answering action, steps the fallback drove, actions with no
-observation, duplicates and episode tails left open when the recording ended. In incremental
+observation, duplicates and episode tails left open when the recording ended. A transition
+whose observation, action, reward or next observation holds a NaN, an inf or a value past
+MAX_MAGNITUDE is dropped and counted too: anyone on the ROS domain can publish observations,
+and one such value is enough to turn the critic's loss, and every actor after it, into NaN. In incremental
 use (a growing bag) rows that may still be joined by later data are handed back as pending,
 not counted: episode tails, and rows waiting for a partner the recorder wrote late.
 """
@@ -31,6 +34,12 @@ import numpy as np
 # both topics: ~500-1000 of the loop's steps) after the observation they answer. 4096 is
 # twice the worst; it bounds what a poll holds, and a truly lost action is counted 4096 steps on.
 REORDER_WINDOW = 4096
+
+# The largest magnitude of a recorded value trained on. A reading of a joint, a sensor or a reward
+# is far below it (MuJoCo velocities clipped at 10 in Hopper-v5, rewards of tens a step), and a
+# reward far above it poisons the critic: Q ~ r / (1 - gamma) is 100 r at gamma 0.99, and its
+# squared TD error overflows float32 (3.4e38) from r ~ 1.8e17, making the loss and every update inf/NaN.
+MAX_MAGNITUDE = 1e9
 
 
 class _Table:
@@ -142,6 +151,17 @@ class Transitions:
             return parts[0]
         return cls(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(cls)})
 
+    def rows(self, index: np.ndarray) -> "Transitions":
+        """The transitions at `index` (indices or a mask)."""
+        return type(self)(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
+
+    def usable(self) -> np.ndarray:
+        """Which transitions hold only finite values within MAX_MAGNITUDE (s, a, r and s')."""
+        def within(values: np.ndarray) -> np.ndarray:
+            return np.abs(values) <= MAX_MAGNITUDE  # False for NaN and inf
+        return (within(self.rewards) & within(self.obs).all(axis=1) & within(self.next_obs).all(axis=1)
+                & within(self.actions).all(axis=1))
+
     def replay_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(obs, actions, rewards, next_obs, terminated as float32), ReplayBuffer.add_batch's order.
 
@@ -162,6 +182,7 @@ class JoinStats:
     duplicate_observations: int = 0
     duplicate_actions: int = 0
     open_episode_tails: int = 0  # last observation of an episode cut off by the end of the recording
+    unusable_values: int = 0  # transitions dropped for a NaN, inf or value past MAX_MAGNITUDE (Transitions.usable)
 
     def add(self, other: "JoinStats") -> None:
         for f in fields(self):
@@ -175,7 +196,8 @@ class JoinStats:
         return (f"losses: {self.dropped_observations} dropped observations, {self.observations_without_action} "
                 f"observations without action, {self.fallback_steps} steps the sim's fallback drove, "
                 f"{self.actions_without_observation} actions without observation, "
-                f"{self.duplicate_observations + self.duplicate_actions} duplicates")
+                f"{self.duplicate_observations + self.duplicate_actions} duplicates, "
+                f"{self.unusable_values} transitions with NaN, inf or values past {MAX_MAGNITUDE:g}")
 
 
 @dataclass
@@ -250,6 +272,10 @@ def join_transitions(
             act_for_pending |= ~act_has_obs & (act_keys >= cut)
     _count_observation_outcomes(obs, links, ~pending_obs, stats)
     transitions = _transitions_made(obs, act, links, ~pending_obs)
+    usable = transitions.usable()
+    stats.unusable_values = int((~usable).sum())
+    if stats.unusable_values:
+        transitions = transitions.rows(usable)
     stats.transitions = len(transitions)
 
     # Actions: matched to a settled observation are used up (or counted with it); an action whose
