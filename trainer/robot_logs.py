@@ -48,9 +48,10 @@ REWARD_TYPES = ("std_msgs/msg/Float64", "std_msgs/msg/Float32")
 NO_REWARD = "no_reward"          # no reward message between two commands
 UNDECODABLE = "undecodable"      # the bytes did not deserialize as the channel's type
 UNUSABLE_VALUES = "unusable_values"  # a transition with NaN, inf or a value past MAX_MAGNITUDE (Transitions.usable)
-# What one scan of a file holds (and one chunk more): 4 MiB keeps a 100k-step log's peak at the 184 MB
-# the mcap library's reader had (32 MiB: 202 MB), and reads it in 3.3 s instead of its 5.4 s.
-SCAN_BYTES = 4 << 20
+# What one scan of a file holds (and one chunk more): every file of a split bag is open at once in
+# the merge by time, so about one chunk each, as the mcap library's reader held; a 100k-step log reads
+# in 3.2 s (that reader: 5.4 s) at the same 182 MB peak.
+SCAN_BYTES = 1 << 20
 # Only a message logged after one sent this long after it comes out of place: the recorder's queues
 # hold 10 s of a 1 kHz topic (qos_depth 10000), and a message that waited longer would be dropped.
 REORDER_WINDOW_NS = 10 * 10**9
