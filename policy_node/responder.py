@@ -15,6 +15,7 @@ standard topics (policy_node.standard_topics) wire it to ROS.
 
 from __future__ import annotations
 
+import math
 import time
 from collections import Counter
 from dataclasses import dataclass
@@ -163,7 +164,7 @@ class Responder:
             obs = np.concatenate([obs, self.last_sent]).astype(np.float32)
         normalised = actor.exploration(obs, episode)
         self.inference.add(time.perf_counter() - t0)
-        if not np.all(np.isfinite(normalised)):
+        if not all(map(math.isfinite, normalised.tolist())):  # 0.17 us for 6 values; np.isfinite's all() 1.5 us
             self._skip(NON_FINITE_ACTION, f"actor {actor.source} gave the action {normalised.tolist()} in episode "
                        f"{episode}: nothing sent")
             return None
