@@ -12,16 +12,29 @@ Each field's annotation is its value's type, so editors and mypy see them; `spec
 fields into `ParameterSpec`s, in their order, which ddpg_ros.ros.parameters declares on a node
 and `usage` prints for `--help`; `defaults(**changes)` is an instance for a test. The cores take
 these classes, so their tests build parameters without ROS.
+
+Anyone on the ROS domain can set a live parameter (these wheels have no DDS-Security), so each
+check refuses what would break the node rather than trusting the caller: NaN and inf where a
+finite number is meant, values past an upper bound where a huge one overflows a wait or a
+buffer, and paths whose `~user` has no home or that hold a NUL.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from functools import cache
 from typing import Any, Callable, Self
 
+from ddpg_ros.user_files import UserFileError, user_path
+
 Check = Callable[[Any], "str | None"]  # why a value is refused, or None
+
+# The longest period, timeout or wait a parameter may give, in seconds: nothing in a loop waits
+# an hour for anything, and rcl takes waits and timers in int64 nanoseconds (292 years), which
+# 1e300 or inf overflow (OverflowError in the wait).
+LONGEST_WAIT_S = 3600.0
 
 
 @dataclass(frozen=True)
@@ -84,16 +97,71 @@ def _specs(params_class: type) -> tuple[ParameterSpec, ...]:
                  for field in dataclasses.fields(params_class))
 
 
+def _shown(value) -> str:
+    """A refused value as a reason quotes it: one line, at most 80 characters."""
+    text = repr(value)
+    return text if len(text) <= 80 else text[:77] + "..."
+
+
 def one_of(*choices: str) -> Check:
-    return lambda v: None if v in choices else f"must be one of {', '.join(choices)}, got {v!r}"
+    return lambda v: None if v in choices else f"must be one of {', '.join(choices)}, got {_shown(v)}"
 
 
-def at_least(low: float) -> Check:
-    return lambda v: None if v >= low else f"must be >= {low:g}, got {v:g}"
+def finite(v) -> str | None:
+    """A number that is not NaN or infinite (the other checks of numbers start here)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return f"must be a number, got {_shown(v)}"
+    return None if math.isfinite(v) else f"must be a finite number, got {v}"
 
 
-def positive(v) -> str | None:
-    return None if v > 0 else f"must be > 0, got {v:g}"
+def at_least(low: float, at_most: float | None = None) -> Check:
+    """A finite number >= `low` (and <= `at_most`)."""
+    def check(v) -> str | None:
+        if finite(v):
+            return finite(v)
+        if not v >= low:
+            return f"must be >= {low:g}, got {v:g}"
+        return f"must be <= {at_most:g}, got {v:g}" if at_most is not None and v > at_most else None
+    return check
+
+
+def above(low: float, at_most: float | None = None) -> Check:
+    """A finite number > `low` (and <= `at_most`)."""
+    def check(v) -> str | None:
+        if finite(v):
+            return finite(v)
+        if not v > low:
+            return f"must be > {low:g}, got {v:g}"
+        return f"must be <= {at_most:g}, got {v:g}" if at_most is not None and v > at_most else None
+    return check
+
+
+positive = above(0.0)
+
+
+def every(each: Check) -> Check:
+    """An array whose every value passes `each`."""
+    def check(values) -> str | None:
+        for index, value in enumerate(values):
+            reason = each(value)
+            if reason:
+                return f"{reason} (value {index})"
+        return None
+    return check
+
+
+def user_path_text(v) -> str | None:
+    """A path someone else set: '' (none), or text with no NUL whose `~user` has a home (pathlib
+    raises RuntimeError for one that has none; os calls raise ValueError for a NUL)."""
+    if not isinstance(v, str):
+        return f"must be a path, got {_shown(v)}"
+    if "\0" in v:
+        return f"must not hold a NUL character, got {_shown(v)}"
+    try:
+        user_path(v, "")
+    except UserFileError:
+        return f"names a user with no home folder: {_shown(v)}"
+    return None
 
 
 def usage(prog: str, summary: str, specs: tuple[ParameterSpec, ...]) -> str:

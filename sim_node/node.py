@@ -213,7 +213,8 @@ class SimNode(Node):
     # --- statistics ----------------------------------------------------------------
     def statistics(self) -> dict:
         return {**self.loop.statistics(),
-                "gc_collections": self.gc_control.collections, "gc_max_ms": self.gc_control.max_collect_s * 1e3}
+                "gc_collections": self.gc_control.collections, "gc_max_ms": self.gc_control.max_collect_s * 1e3,
+                "parameter_changes_refused": self.parameters.refused}
 
     def _publish_diagnostics(self) -> None:
         s = self.statistics()

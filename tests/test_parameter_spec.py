@@ -4,6 +4,7 @@ type its spec declares, and `defaults` gives every default."""
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 
 import pytest
@@ -47,3 +48,47 @@ def test_defaults_are_the_specs_defaults_with_changes(params_class):
         params_class.defaults(no_such_parameter=1)
     with pytest.raises(dataclasses.FrozenInstanceError):
         setattr(defaults, first, "y")
+
+
+def _numeric_specs():
+    return [(c.__name__, spec) for c in (SimParameters, RecorderParameters) for spec in c.specs()
+            if type(spec.default) in (int, float) or (isinstance(spec.default, list) and spec.name != "namespaces"
+                                                       and spec.default and type(spec.default[0]) is float)]
+
+
+@pytest.mark.parametrize("owner, spec", _numeric_specs(), ids=lambda x: x if isinstance(x, str) else x.name)
+def test_every_number_parameter_refuses_what_is_not_a_finite_number(owner, spec):
+    """Anyone on the domain can set a live parameter: NaN, inf and text are refused with a reason."""
+    assert spec.check is not None, f"{owner}.{spec.name} has no check"
+    wrap = (lambda v: [v]) if isinstance(spec.default, list) else (lambda v: v)
+    for value in (math.nan, math.inf, -math.inf, "1.0", True):
+        reason = spec.check(wrap(value))
+        assert reason and "\n" not in reason, (spec.name, value)
+    assert spec.check(wrap(spec.default[0] if isinstance(spec.default, list) else spec.default)) is None
+
+
+@pytest.mark.parametrize("name", ["rate_hz", "action_timeout", "obs_noise", "inject_delay_ms", "diagnostics_period",
+                                  "housekeeping_period", "stats_window"])
+def test_sim_node_bounds_what_a_huge_value_breaks(name):
+    check = {s.name: s.check for s in SimParameters.specs()}[name]
+    assert "must be <=" in check(10**300 if name == "stats_window" else 1e300)
+
+
+@pytest.mark.parametrize("params_class, name, value, reason", [
+    (RecorderParameters, "qos_depth", 2**31, "must be <= 1e+06"),
+    (RecorderParameters, "flush_period", 1e300, "must be <= 3600"),
+    (RecorderParameters, "output", "~nosuchuser_ddpg/bag", "names a user with no home folder"),
+    (SimParameters, "env_id", "~nosuchuser_ddpg/task.yaml", "names a user with no home folder"),
+    (SimParameters, "obs_noise_scale", [1.0, -1.0], "must be >= 0, got -1 (value 1)"),
+    (SimParameters, "drop_rate", math.nan, "must be a finite number"),
+])
+def test_hostile_values_are_refused_with_their_reason(params_class, name, value, reason):
+    got = {s.name: s.check for s in params_class.specs()}[name](value)
+    assert got and reason in got and len(got) < 200, got
+
+
+def test_ordinary_values_pass():
+    checks = {s.name: s.check for s in SimParameters.specs()}
+    assert checks["env_id"]("Pendulum-v1") is None and checks["env_id"]("~/task.yaml") is None
+    assert checks["rate_hz"](100_000.0) is None and checks["inject_delay_ms"](10_000) is None
+    assert checks["obs_noise_scale"]([0.0, 1e9]) is None

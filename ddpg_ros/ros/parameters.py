@@ -11,7 +11,10 @@ default, description, whether it is applied while running (`live`) and what valu
 - checks every start-up value and every live change, refusing a bad one with its reason;
 - hands accepted live changes to the node's `apply`, as a new instance, on the node's own
   thread (the parameter services run in its slack time); `apply` may still refuse it, else
-  the new instance replaces the current one whole.
+  the new instance replaces the current one whole;
+- turns whatever a check or `apply` still raises into a refusal with its reason: anyone on the
+  domain can call the parameter services, and an exception there would end the node's spin.
+Each refusal is one logged line and is counted (`refused`, in the nodes' statistics).
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ class NodeParameters:
         self.node = node
         self.specs = {s.name: s for s in params_class.specs()}
         self.apply = apply
+        self.refused = 0  # live changes refused (the set-parameters result carries each reason)
         values = {spec.name: self._declare(spec) for spec in params_class.specs()}
         for name, value in values.items():
             reason = self._refusal(name, value)
@@ -75,7 +79,12 @@ class NodeParameters:
 
     def _refusal(self, name: str, value) -> str | None:
         check = self.specs[name].check
-        return check(value) if check is not None and value is not None else None
+        if check is None or value is None:
+            return None
+        try:
+            return check(value)
+        except Exception as exc:  # a check that cannot judge a value refuses it
+            return f"cannot be checked: {_one_line(exc)}"
 
     def _as_declared_types(self, params: list[Parameter]) -> list[Parameter]:
         """Live changes as `_as_declared_type` makes them (`ros2 param set ... rate_hz 50`)."""
@@ -90,7 +99,10 @@ class NodeParameters:
         if not changes:
             return SetParametersResult(successful=True)
         new = dataclasses.replace(self.current, **changes)
-        reason = self.apply(new) if self.apply is not None else None
+        try:
+            reason = self.apply(new) if self.apply is not None else None
+        except Exception as exc:  # the change is not taken; the node goes on with what it had
+            reason = f"{', '.join(changes)} not applied: {_one_line(exc)}"
         if reason:
             return self._refuse(reason)
         for name, value in changes.items():
@@ -100,5 +112,11 @@ class NodeParameters:
         return SetParametersResult(successful=True)
 
     def _refuse(self, reason: str) -> SetParametersResult:
+        reason = " ".join(reason.split())  # one line, in the log and in the result
+        self.refused += 1
         self.node.get_logger().warning(f"parameter change refused: {reason}")
         return SetParametersResult(successful=False, reason=reason)
+
+
+def _one_line(exc: Exception) -> str:
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"[:300]

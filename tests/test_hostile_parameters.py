@@ -1,0 +1,133 @@
+"""Live parameters set by anyone on the domain (these wheels have no DDS-Security): through the
+real parameter services, every hostile value of every live parameter is refused with its reason,
+one log line each, counted, the value kept, and the node goes on answering. One process per node
+kind, every value sent to it in one set_parameters request."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import pytest
+
+from ddpg_ros.parameter_spec import NodeParameterSet, parameter, positive
+from helpers.ros_testing import read_json
+from test_ros_parameters import Parameters
+
+pytestmark = pytest.mark.timeout(180)
+
+# (parameter, value, what the reason says), for sim_node's live parameters.
+SIM_HOSTILE = [
+    *[("rate_hz", v, "rate_hz must be a finite number") for v in (math.nan, math.inf, -math.inf)],
+    ("rate_hz", 1e300, "rate_hz must be <= 100000"), ("rate_hz", 2**62, "rate_hz must be <= 100000"),
+    ("rate_hz", -1.0, "rate_hz must be >= 0"), ("rate_hz", "fast", "Wrong parameter type"),
+    ("rate_hz", True, "Wrong parameter type"), ("rate_hz", [50.0], "Wrong parameter type"),
+    *[("action_timeout", v, "action_timeout must be a finite number") for v in (math.nan, math.inf)],
+    ("action_timeout", 1e300, "action_timeout must be <= 3600"), ("action_timeout", 0.0, "action_timeout must be > 0"),
+    ("action_timeout", -1, "action_timeout must be > 0"),
+    ("fallback", "bogus", "fallback must be one of hold, zero"), ("fallback", "", "must be one of"),
+    ("fallback", "x" * 100_000, "fallback must be one of hold, zero, got 'xxx"),
+    ("fallback", 1, "Wrong parameter type"),
+    *[("obs_noise", v, "obs_noise must be a finite number") for v in (math.nan, math.inf)],
+    ("obs_noise", 1e300, "obs_noise must be <= 1000"), ("obs_noise", -0.1, "obs_noise must be >= 0"),
+    *[("inject_delay_ms", v, "inject_delay_ms must be a finite number") for v in (math.nan, math.inf)],
+    ("inject_delay_ms", 1e300, "inject_delay_ms must be <= 10000"), ("inject_delay_ms", -5.0, "must be >= 0"),
+    *[("drop_rate", v, "drop_rate must be a finite number") for v in (math.nan, math.inf)],
+    ("drop_rate", 1.5, "drop_rate must be in [0, 1]"), ("drop_rate", -0.1, "drop_rate must be in [0, 1]"),
+    *[("diagnostics_period", v, "diagnostics_period must be a finite number") for v in (math.nan, math.inf)],
+    ("diagnostics_period", 1e300, "diagnostics_period must be <= 3600"), ("diagnostics_period", 0, "must be > 0"),
+    ("rate_hz", None, "Static parameter cannot be undeclared"),  # `ros2 param delete`
+    ("env_id", "~nosuchuser_ddpg/x.yaml", "read-only"), ("stats_window", 2**62, "read-only"),
+]
+
+
+def set_each(params: Parameters, hostile: list[tuple]) -> list:
+    """One set_parameters request with each (name, value): one result each, as `ros2 param set` gets."""
+    from rclpy.parameter import Parameter
+
+    future = params.client.set_parameters([Parameter(name, value=value) for name, value, _ in hostile])
+    params.probe.spin_until(future.done, 30, "the set_parameters answer")
+    return future.result().results
+
+
+def assert_refused_with_reasons(results: list, hostile: list[tuple]) -> None:
+    wrong = [f"{name}={str(value)[:20]}: {r.successful} {r.reason!r}"
+             for (name, value, reason), r in zip(hostile, results)
+             if r.successful or reason not in r.reason or "\n" in r.reason]
+    assert len(results) == len(hostile) and not wrong, "\n".join(wrong)
+
+
+def test_sim_node_refuses_every_hostile_live_value_and_keeps_stepping(tmp_path, ros):
+    stats = tmp_path / "sim.json"
+    sim = ros.node("sim_node", {"env_id": "Pendulum-v1", "rate_hz": 20.0, "wait_for_policy": False,
+                                "stats_file": str(stats)})
+    params = Parameters(ros.probe(), "/sim_node")
+    assert_refused_with_reasons(set_each(params, SIM_HOSTILE), SIM_HOSTILE)
+    names = ["rate_hz", "action_timeout", "fallback", "obs_noise", "inject_delay_ms", "drop_rate", "diagnostics_period"]
+    assert params.get(*names) == [20.0, 0.1, "hold", 0.0, 0.0, 0.0, 1.0]
+    (good,) = params.set(inject_delay_ms=10_000.0)  # the bound itself is taken
+    assert good.successful, good.reason
+    assert sim.proc.poll() is None, sim.log()
+    assert sim.stop() == 0, sim.log()
+    assert_logged_and_counted(sim.log(), read_json(stats), SIM_HOSTILE)
+    assert read_json(stats)["steps"] > 0
+
+
+RCLPY_REFUSALS = ("Wrong parameter type", "read-only", "Static parameter cannot be undeclared")  # before our checks
+
+
+def assert_logged_and_counted(log: str, stats: dict, hostile: list[tuple]) -> None:
+    """One log line and one count for each value the node's own checks refused (rclpy refuses a
+    wrong type or a read-only parameter before they run, and logs nothing)."""
+    ours = sum(1 for *_, reason in hostile if reason not in RCLPY_REFUSALS)
+    assert log.count("parameter change refused: ") == ours and "Traceback" not in log, log
+    assert stats["parameter_changes_refused"] == ours
+
+
+def test_the_recorder_takes_no_live_value_and_keeps_recording(tmp_path, ros):
+    recorder = ros.node("recorder", {"output": str(tmp_path / "bag"), "stats_file": str(tmp_path / "rec.json")})
+    params = Parameters(ros.probe(), "/recorder")
+    hostile = [("flush_period", math.inf, "read-only"), ("qos_depth", 2**40, "read-only"),
+               ("output", "~nosuchuser_ddpg/bag", "read-only"), ("compression", "x" * 100_000, "read-only")]
+    assert_refused_with_reasons(set_each(params, hostile), hostile)
+    assert params.get("flush_period", "qos_depth") == [0.5, 10000]
+    assert recorder.stop() == 0, recorder.log()
+    assert "Traceback" not in recorder.log() and (tmp_path / "bag" / "metadata.yaml").is_file()
+
+
+def test_hostile_start_up_values_are_one_line_and_exit_2(ros):
+    cases = [
+        ("sim_node", {"stats_window": 2**62}, "stats_window must be <= 1e+07, got 4.61169e+18"),
+        ("sim_node", {"env_id": "~nosuchuser_ddpg/task.yaml"}, "env_id names a user with no home folder"),
+        ("recorder", {"flush_period": "inf", "output": "bag"}, "flush_period must be a finite number, got inf"),
+        ("recorder", {"output": "~nosuchuser_ddpg/bag"}, "output names a user with no home folder"),
+        ("recorder", {"qos_depth": 2**32, "output": "bag2"}, "qos_depth must be <= 1e+06"),
+    ]
+    nodes = [ros.node(exe, params) for exe, params, _ in cases]
+    for node, (exe, params, message) in zip(nodes, cases):
+        code, log = node.wait(60), node.log()
+        assert code == 2 and message in log and "Traceback" not in log, f"{exe} {params}: exit {code}\n{log}"
+
+
+@dataclass(frozen=True)
+class _Fragile(NodeParameterSet):
+    """Parameters whose apply and check raise: what the safety net of NodeParameters turns into refusals."""
+
+    period: float = parameter(1.0, "seconds", live=True, check=positive)
+    label: str = parameter("a", "text", live=True,
+                           check=lambda v: None if v == "a" else v.decode())  # str has no decode: AttributeError
+
+
+def test_whatever_an_apply_or_a_check_raises_is_a_refusal_and_the_node_goes_on(ros):
+    from rclpy.parameter import Parameter
+
+    from ddpg_ros.ros.parameters import NodeParameters
+
+    node = ros.probe(name="fragile").node
+    declared = NodeParameters(node, _Fragile, apply=lambda new: 1 / 0 if new.period == 2.0 else None)
+    raised, unchecked, taken = (node.set_parameters([Parameter(name, value=value)])[0] for name, value in
+                                (("period", 2.0), ("label", "b"), ("period", 3.0)))
+    assert not raised.successful and raised.reason == "period not applied: ZeroDivisionError: division by zero"
+    assert not unchecked.successful and "label cannot be checked: AttributeError" in unchecked.reason
+    assert taken.successful and declared.current.period == 3.0 and declared.current.label == "a"
+    assert declared.refused == 2
