@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
+import stat
 from dataclasses import dataclass
 from functools import cache
 from typing import Any, Callable, Self
@@ -162,6 +164,19 @@ def user_path_text(v) -> str | None:
     except UserFileError:
         return f"names a user with no home folder: {_shown(v)}"
     return None
+
+
+def user_file_path(v) -> str | None:
+    """`user_path_text`, and a regular file where the path exists: reading /dev/zero never ends, a
+    FIFO blocks the reader, a folder is no file. (One not there yet is its reader's to report.)"""
+    reason = user_path_text(v)
+    if reason or not v:
+        return reason
+    try:
+        mode = os.stat(user_path(v, "")).st_mode
+    except OSError:
+        return None
+    return None if stat.S_ISREG(mode) else f"must name a regular file, got {_shown(v)}"
 
 
 def usage(prog: str, summary: str, specs: tuple[ParameterSpec, ...]) -> str:

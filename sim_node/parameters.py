@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from ddpg_ros.parameter_spec import (LONGEST_WAIT_S, NodeParameterSet, above, at_least, every, finite, one_of,
-                                     parameter, user_path_text)
+                                     parameter, user_file_path, user_path_text)
 from ddpg_ros.task.task_file import is_task_path
 
 
@@ -19,7 +19,7 @@ def _probability(v) -> str | None:
 
 def _env_id(v) -> str | None:
     """A gymnasium id, or a task file's path (which ~ expands)."""
-    return user_path_text(v) if is_task_path(v) else None
+    return user_file_path(v) if is_task_path(v) else None
 
 
 MODES = ("realtime", "lockstep")

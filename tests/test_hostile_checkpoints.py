@@ -230,9 +230,9 @@ def test_any_damaged_policy_loads_or_is_a_checkpoint_error(tmp_path, data):
         damaged = good[:data.draw(st.integers(0, len(good) - 1))]
     else:
         key = data.draw(st.sampled_from(["env_id", "obs_dim", "act_dim", "action_low", "config", "step", "kind"]))
-        json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8),
-                                   lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=4), inner,
-                                                                                               max_size=4), max_leaves=8)
+        leaves = st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=8)
+        json_values = st.recursive(leaves, lambda inner: st.lists(inner, max_size=4)
+                                   | st.dictionaries(st.text(max_size=4), inner, max_size=4), max_leaves=8)
         value = data.draw(json_values)
         damaged = with_metadata(good, lambda m: json.dumps({**m, key: value}))
     with memory_ceiling():

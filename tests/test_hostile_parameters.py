@@ -6,6 +6,7 @@ kind, every value sent to it in one set_parameters request."""
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import pytest
@@ -95,8 +96,10 @@ def test_the_recorder_takes_no_live_value_and_keeps_recording(tmp_path, ros):
     assert "Traceback" not in recorder.log() and (tmp_path / "bag" / "metadata.yaml").is_file()
 
 
-def test_hostile_start_up_values_are_one_line_and_exit_2(ros):
+def test_hostile_start_up_values_are_one_line_and_exit_2(tmp_path, ros):
+    os.mkfifo(tmp_path / "fifo.yaml")  # a reader of it would block forever
     cases = [
+        ("sim_node", {"env_id": str(tmp_path / "fifo.yaml")}, "env_id must name a regular file"),
         ("sim_node", {"stats_window": 2**62}, "stats_window must be <= 1e+07, got 4.61169e+18"),
         ("sim_node", {"env_id": "~nosuchuser_ddpg/task.yaml"}, "env_id names a user with no home folder"),
         ("recorder", {"flush_period": "inf", "output": "bag"}, "flush_period must be a finite number, got inf"),

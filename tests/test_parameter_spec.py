@@ -92,3 +92,15 @@ def test_ordinary_values_pass():
     assert checks["env_id"]("Pendulum-v1") is None and checks["env_id"]("~/task.yaml") is None
     assert checks["rate_hz"](100_000.0) is None and checks["inject_delay_ms"](10_000) is None
     assert checks["obs_noise_scale"]([0.0, 1e9]) is None
+
+
+def test_a_task_file_must_be_a_regular_file_where_it_exists(tmp_path):
+    import os
+
+    check = {s.name: s.check for s in SimParameters.specs()}["env_id"]
+    os.mkfifo(tmp_path / "task.yaml")
+    assert "must name a regular file" in check(str(tmp_path / "task.yaml"))  # a reader would block on it
+    (tmp_path / "folder.yaml").mkdir()
+    assert "must name a regular file" in check(str(tmp_path / "folder.yaml"))
+    (tmp_path / "real.yaml").write_text("{}")
+    assert check(str(tmp_path / "real.yaml")) is None and check(str(tmp_path / "not_yet.yaml")) is None
