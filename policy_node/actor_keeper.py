@@ -18,6 +18,7 @@ from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.errors import ConfigError
 from ddpg_ros.interface.file import Interface
 from policy_node.actor_messages import ActorMessages
+from policy_node.actor_trust import ActorTrust, trust_from_parameters
 from policy_node.exploration import Exploration
 from policy_node.parameters import PolicyParameters
 from policy_node.reloader import Reloader
@@ -44,6 +45,18 @@ def _noise(params: PolicyParameters) -> tuple[str, float, float]:
     return params.exploration, params.exploration_sigma, params.ou_theta
 
 
+def _say_whose_actors(params: PolicyParameters, trust: ActorTrust, logger) -> None:
+    """One line at start: whose actors actor_topic takes (a warning where it is anyone's, or where
+    trusted_keys checks none)."""
+    if params.actor_topic and trust.signed_only:
+        logger.info(f"actor_topic {params.actor_topic}: taking actors {trust.described()}")
+    elif params.actor_topic:
+        logger.warning(f"actor_topic {params.actor_topic} without trusted_keys: actors are taken from anyone on "
+                       f"the domain (trainer keys makes a key pair; docs/fleet.md, signed actors)")
+    elif trust.signed_only:
+        logger.warning("trusted_keys is set but actor_topic is not: no actor comes to be checked")
+
+
 class ActorKeeper:
     """`params` are the parameters in force (a live change replaces them whole once the actor it
     asks for is built; the responder reads its limits there too); `logger` has info/warning/error
@@ -52,7 +65,10 @@ class ActorKeeper:
     def __init__(self, params: PolicyParameters, logger):
         self.params, self.logger = params, logger
         self.actor: Actor | None = None  # while configured (and, with actor_topic, once one came)
-        self.delivered = ActorMessages(params.actor_topic, logger.warning)
+        self.delivered = ActorMessages(params.actor_topic, logger.warning,
+                                       trust_from_parameters(params.trusted_keys, params.actor_state),
+                                       params.max_actor_bytes)
+        _say_whose_actors(params, self.delivered.trust, logger)
         self.policy_version = 0  # of the last actor used; a new one is the next
 
     def load(self) -> Actor | None:
@@ -108,20 +124,23 @@ class ActorKeeper:
 
     def take(self, msg, interface: Interface | None = None) -> bool:
         """An actor that came on actor_topic (a ddpg_ros_msgs/Policy), in use from the next answer
-        once checked, with the message's version; refused in one logged line, the running actor
-        kept, otherwise. Whether it is in use."""
+        once checked (policy_node.actor_messages), with the message's version; refused in one
+        logged line, the running actor kept, otherwise. Whether it is in use."""
         actor, delivered = self.actor, self.delivered
         try:
-            policy = delivered.check(msg, actor.policy if actor else None, interface)
+            policy, signer = delivered.check(msg, actor.policy if actor else None, interface)
             new = self._actor(actor.reloader if actor else None, policy, msg.version, self.params,
                               delivered.source(msg))
-        except (CheckpointError, ValueError) as exc:
+            delivered.took(policy, signer, msg.version)
+        # Anything a message makes fail is a refusal: the actor writer's transient-local history
+        # hands the same message to every restart, so one that ended the node would end it again.
+        except Exception as exc:
             keeping = f"keeping policy version {actor.version}" if actor else "still no actor: answering nothing"
-            self.logger.error(f"actor refused, {keeping}: {delivered.refuse(exc)}")
+            self.logger.error(f"actor refused, {keeping}: {delivered.refuse(msg, exc)}")
             return False
-        delivered.took(policy)
         self.use(new)
-        self.logger.info(f"policy version {new.version} from {delivered.topic} (env {policy.meta.env_id}, "
+        signed = f", signed by key {signer}" if signer else ""
+        self.logger.info(f"policy version {new.version} from {delivered.topic} (env {policy.meta.env_id}{signed}, "
                          f"trained {policy.meta.step} steps, checked and loaded in {delivered.last_load_ms:.1f} ms)")
         return True
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import io
+import json
 import signal
 import sys
 from pathlib import Path
@@ -69,17 +70,27 @@ def _trainer(ros, tmp: Path, log_name: str, *args: str):
     return ros.process([sys.executable, "-m", "trainer.cli", *args], tmp / log_name, cwd=ROOT, env=env)
 
 
+def _crafted(meta: object) -> bytes:
+    """A policy file of no tensors whose ddpg_ros metadata is `meta`: a message of well under 1 kB."""
+    header = json.dumps({"__metadata__": {"ddpg_ros": json.dumps(meta)}}).encode()
+    return len(header).to_bytes(8, "little") + header
+
+
 def _bad_messages(tmp_path: Path, running: Path, good: bytes) -> list[tuple[PolicyMessage, str]]:
-    """Policy messages policy_node refuses while it runs `running`, each with what its one log line says."""
+    """Policy messages policy_node refuses while it runs `running`, each with what its one log line says
+    (a crafted file's reason is the parser's: only that it is refused, with its version, is asserted)."""
     other_env = make_checkpoint(tmp_path / "car.safetensors", "MountainCarContinuous-v0").read_bytes()
     wider = make_checkpoint(tmp_path / "wider.safetensors", ENV, last_action_in_observation=True).read_bytes()
     pickled = io.BytesIO()
     torch.save(Policy.load(running).actor.state_dict(), pickled)
     return [
+        (_message(_crafted([1, 2, 3]), 1), f"{ACTOR_TOPIC} version 1"),  # metadata that is a JSON list
+        (_message(_crafted({"kind": "ddpg_ros.policy", "format_version": 1, "env_id": ENV, "obs_dim": float("inf")}),
+                  1), f"{ACTOR_TOPIC} version 1"),
         (_message(good, 2, sha256=hashlib.sha256(b"another file").hexdigest()), "has sha256"),
         (_message(good[:len(good) // 2], 3), "truncated or corrupt safetensors"),
-        (_message(other_env, 4, env_id="MountainCarContinuous-v0"),
-         "an actor for 'MountainCarContinuous-v0'; the running one is for 'Pendulum-v1'"),
+        (_message(other_env, 4, env_id="MountainCarContinuous-v0"),  # refused before a tensor is built
+         "an actor for obs_dim=2, act_dim=1; expected obs_dim=3, act_dim=1"),
         (_message(wider, 5), "new actor has obs_dim=3, act_dim=1, input 4"),
         (_message(pickled.getvalue(), 6), "is a pickle/torch.save file; ddpg_ros refuses to unpickle"),
         (_message(good, 7, env_id="MountainCarContinuous-v0"),
@@ -123,6 +134,8 @@ def test_bad_actor_messages_are_refused_counted_and_the_loop_keeps_its_actor(tmp
         assert {a.policy_version for _, a in actions[answered:]} == {1}, "the running actor stays"
     refusals = [line for line in policy.log().splitlines() if REFUSED in line]
     assert len(refusals) == len(bad) and all(r in line for (_, r), line in zip(bad, refusals)), refusals
+    # Without trusted_keys the node says once, at start, that it takes actors from anyone.
+    assert policy.log().count("without trusted_keys: actors are taken from anyone on the domain") == 1
     assert "last actor refused" in _diagnostics_values(diagnostics, "/policy_node")["message"]
     # A good actor after them is taken, with the message's version, and answers from the next observation.
     actor_pub.publish(_message(good, 9))
@@ -158,9 +171,8 @@ def test_a_node_with_an_interface_and_no_actor_refuses_bad_and_misfit_actors_and
     wait_for_log(node, f"waiting for an actor on {ACTOR_TOPIC}", 60)
     probe.spin_until(lambda: actor_pub.get_subscription_count() > 0, 30, "policy_node on the actor topic")
     refusals = [(_message(good.read_bytes()[:100], 2), "truncated or corrupt safetensors"),
-                (_message(misfit, 3, env_id="MountainCarContinuous-v0"),
-                 "does not fit the interface file: the observation composed from the interface has 3 (features) "
-                 "= 3 values; the actor expects 2")]
+                (_message(misfit, 3, env_id="MountainCarContinuous-v0"),  # the interface's sizes, before parsing
+                 "an actor for obs_dim=2, act_dim=1; expected obs_dim=3, act_dim=1")]
     for n, (msg, reason) in enumerate(refusals, start=1):
         actor_pub.publish(msg)
         probe.spin_until(lambda: node.log().count(REFUSED) == n, 30, f"refusal {n} ({reason})")
@@ -243,7 +255,9 @@ def test_trainer_gym_publishes_each_export_to_policy_nodes_started_without_a_che
         assert _versions_taken(node)[-1] == 3, node.log()
         assert answers[ns] and answers[ns][-1][1].policy_version == 3
         assert "Traceback" not in node.log()
-    assert f"publishing each exported actor on {ACTOR_TOPIC}" in (tmp_path / "trainer.log").read_text()
+    trainer_log = (tmp_path / "trainer.log").read_text()
+    assert f"publishing each exported actor on {ACTOR_TOPIC}" in trainer_log
+    assert trainer_log.count("unsigned (no --signing-key)") == 1, trainer_log  # said once, not per export
 
 
 def test_bad_actor_topic_names_are_one_line_and_exit_2(tmp_path, ros, trainer):
