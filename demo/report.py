@@ -54,6 +54,11 @@ class LoopFiles:
     def policy_stats(self) -> Path:
         return self.logs / "policy.json"
 
+    @property
+    def actor_state(self) -> Path:
+        """policy_node's actor_state: the newest version it took of the run's key."""
+        return self.logs / "actor_state.json"
+
 
 def trainer_transitions(trainer_log: Path) -> dict[str, int]:
     """The transitions the trainer learned from per loop, from its closing 'trainer: loop NS: N

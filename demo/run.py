@@ -7,11 +7,14 @@ Four processes, the mission's data path end to end:
                          they grow, exports a new actor every --export-every updates and
                          evaluates it noise-free every --eval-every updates (the printed
                          learning curve); each export is also published on ACTOR_TOPIC
-                         (--publish-actor);
+                         (--publish-actor), signed with the run's own key (--signing-key
+                         RUN/keys/learner.key, made at the start as `trainer keys` makes one);
   recorder               records observation and action into RUN/bags/loop (split by time);
   policy_node            answers each observation with the current actor plus exploration
-                         noise, and takes every actor the trainer publishes (actor_topic):
-                         trainer and loop share no file, only the ROS domain;
+                         noise, and takes every actor the trainer publishes (actor_topic),
+                         signed by the run's key (trusted_keys RUN/keys/learner.pub; the newest
+                         version in its actor_state file): trainer and loop share the ROS
+                         domain and the run's public key, no other file;
   sim_node               steps the env as soon as each answer arrives (lockstep), or at a
                          fixed --rate (realtime), so that the data comes no faster than the
                          learner's updates: lockstep HalfCheetah makes ~1000 steps/s, the
@@ -47,10 +50,13 @@ import yaml
 from ddpg_ros.processes import carry_nice_into_session, stop_processes
 from ddpg_ros.ros.names import ACTOR_TOPIC
 from ddpg_ros.run_files import POLICY_FILE
+from ddpg_ros.signing import generate_keys
 from ddpg_ros.task.task_file import is_task_path
 from demo.report import LoopFiles, report
 
 ROOT = Path(__file__).resolve().parents[1]
+
+KEY_NAME = "learner"  # RUN/keys/learner.key signs the run's actors, RUN/keys/learner.pub is trusted
 
 # Stop targets per env: a run counts as learned well past the untrained return.
 TARGETS = {"Pendulum-v1": -200.0, "MountainCarContinuous-v0": 90.0, "HalfCheetah-v5": 3000.0,
@@ -92,7 +98,8 @@ def launch_description(args, run: Path) -> dict:
         {"executable": "recorder", "namespace": args.namespace if args.robots is None else "",
          "parameters": recorder},
         *({"executable": "policy_node", "namespace": loop.namespace, "parameters": {
-            "actor_topic": ACTOR_TOPIC, "exploration": args.exploration,
+            "actor_topic": ACTOR_TOPIC, "trusted_keys": [str(run / "keys" / f"{KEY_NAME}.pub")],
+            "actor_state": str(loop.actor_state), "exploration": args.exploration,
             "exploration_sigma": float(args.exploration_sigma), "seed": loop.seed,
             "stats_file": str(loop.policy_stats)}} for loop in fleet),
     ]}
@@ -104,7 +111,7 @@ def trainer_command(args, run: Path) -> list[str]:
            "--eval-every", str(args.eval_every), "--eval-episodes", str(args.eval_episodes),
            "--log-every", str(args.eval_every), "--seed", str(args.seed), "--threads", "1",
            "--time-limit", str(args.time_limit), "--no-progress", "--poll-every", "0.5",
-           "--publish-actor", ACTOR_TOPIC]
+           "--publish-actor", ACTOR_TOPIC, "--signing-key", str(run / "keys" / f"{KEY_NAME}.key")]
     if args.target_return is not None:
         cmd += ["--target-return", str(args.target_return)]
     if args.max_updates_per_transition:
@@ -238,6 +245,7 @@ def prepare_run_folder(args) -> Path:
     run = args.out.expanduser().resolve() / datetime.now().strftime("demo-%Y%m%d-%H%M%S")
     (run / "bags").mkdir(parents=True)
     (run / "logs").mkdir()
+    generate_keys(run / "keys", KEY_NAME)  # the run's own: a fresh folder holds none
     for loop in loops(args, run):
         loop.logs.mkdir(exist_ok=True)
     (run / "loop.yaml").write_text(yaml.safe_dump(launch_description(args, run), sort_keys=False))

@@ -6,7 +6,8 @@ whose actors every policy_node takes from /ddpg_ros/actor.
     ros2 launch ddpg_ros fleet.launch.py robots:=2 namespace:=/lab2 trainer:=false   # the learner elsewhere
 
 It runs launch/fleet.yaml, beside it, as `launcher launch/fleet.yaml --robots N --set ...` does
-(ddpg_ros.ros.fleet_description.fleet_specs: each argument is a --set), so both start the same.
+(ddpg_ros.ros.fleet_description.fleet_specs: each argument is a --set), so both start the same,
+signed alike: the learner's key pair is made first where it does not exist.
 When a robot's node exits, that robot's other node is stopped and the other robots go on; when
 the last robot's, the recorder or the trainer exits, the launch stops, non-zero after an error.
 """
@@ -22,7 +23,7 @@ from launch.events import matches_action
 from launch.events.process import ShutdownProcess
 from launch_ros.actions import Node
 
-from ddpg_ros.ros.fleet_description import fleet_specs, launch_arguments
+from ddpg_ros.ros.fleet_description import fleet_specs, launch_arguments, make_missing_signing_keys
 from ddpg_ros.ros.launch_actions import declare, performed, stop_the_launch
 from ddpg_ros.ros.launch_description import parse_description, process_arguments
 
@@ -69,12 +70,13 @@ def _fleet(context):
     arg = performed(context, ARGUMENTS)
     files = [arg["params_file"]] if arg["params_file"] else []
     specs = fleet_specs(_description(), arg)
+    made = [LogInfo(msg=line) for line in make_missing_signing_keys(specs)]  # before any node starts
     actions = [_action(spec, files) for spec in specs]
     robots_left = {spec.group for spec in specs if spec.group}
     handlers = [RegisterEventHandler(OnProcessExit(target_action=action, on_exit=_on_exit(
         spec, [a for s, a in zip(specs, actions) if spec.group and s.group == spec.group and a is not action],
         robots_left))) for spec, action in zip(specs, actions)]
-    return [*actions, *handlers]
+    return [*made, *actions, *handlers]
 
 
 def generate_launch_description():

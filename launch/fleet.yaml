@@ -4,7 +4,9 @@
 #   launcher launch/fleet.yaml --robots 4 --set sim_node.env_id=HalfCheetah-v5 --set sim_node.rate_hz=100
 # ros2 launch ddpg_ros fleet.launch.py robots:=4 env_id:=HalfCheetah-v5 runs this file too.
 # Parameters are those of `sim_node --ros-args` / `policy_node --ros-args`, options those of
-# `trainer bags`; see launch/README.md.
+# `trainer bags`; see launch/README.md. Signed: the trainer signs each actor with
+# fleet/keys/learner.key (made at launch where it does not exist, with learner.pub beside it) and
+# every policy_node takes only actors that key signed, newer than the last it took.
 robots: 2                       # --robots N; robot k's seeds are seed + k
 robot_nodes:
   - executable: sim_node
@@ -20,6 +22,8 @@ robot_nodes:
     parameters:
       checkpoint: ""            # none: it answers from the first actor the trainer publishes
       actor_topic: /ddpg_ros/actor
+      trusted_keys: [fleet/keys/learner.pub]   # the learner's public key
+      actor_state: fleet/$(robot)/actor_state.json   # the newest version taken, robot by robot
       exploration: gaussian     # none | gaussian | ou | param
       exploration_sigma: 0.2
       seed: 0
@@ -36,6 +40,7 @@ processes:
       env: $(sim_node.env_id)
       out: fleet/trainer        # must not exist yet
       publish_actor: $(policy_node.actor_topic)
+      signing_key: fleet/keys/learner.key      # made at launch where it does not exist
       seed: 0
       updates: 1000000
       export_every: 250

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import yaml
 
-from ddpg_ros.ros.fleet_description import expand, robots_only
+from ddpg_ros.ros.fleet_description import expand, make_missing_signing_keys, robots_only
 from ddpg_ros.ros.launch_description import LaunchError, NodeSpec, find_executable, parse_description
 from launcher.supervisor import Supervisor
 
@@ -52,7 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         specs = read_specs(args)
+        made = make_missing_signing_keys(specs)
     except (OSError, yaml.YAMLError, LaunchError) as exc:
         print(f"launcher: error: {exc}", file=sys.stderr)
         return 2
+    for line in made:
+        print(f"[launcher] {line}", flush=True)
     return Supervisor(specs, grace_s=args.grace, log=lambda m: print(m, flush=True)).run()

@@ -3,13 +3,16 @@ one trainer bags --watch whose actors both policy_nodes take from /ddpg_ros/acto
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
 import time
+from pathlib import Path
 
 import pytest
 
+from ddpg_ros.signing import load_signing_key
 from helpers.recording_support import joinable_steps, read_with_mcap
 from helpers.launching import alive, start_launcher, wait_for, wait_for_children
 
@@ -66,6 +69,23 @@ def test_the_fleet_learns_from_both_loops_into_one_bag_and_ctrl_c_stops_it(ros, 
         versions = {m.policy_version for _, m in messages[f"{robot}/action"]}
         assert max(versions) > 1  # each loop acted with the trainer's actors, a learnt one (a late one takes the newest)
     assert (tmp_path / "fleet" / "trainer" / "actor.safetensors").is_file()
+    assert_signed(log, tmp_path / "fleet")
+
+
+def assert_signed(log: str, fleet: Path) -> None:
+    """The fleet ran signed: the launcher made the learner's key pair in the run folder, the trainer
+    signed with it, and each robot's policy_node took that key's actors only, refusing none, the
+    newest version it took in its own actor_state file."""
+    key_id = load_signing_key(fleet / "keys" / "learner.key").key_id
+    assert "[launcher] made the key pair fleet/keys/learner.key and fleet/keys/learner.pub" in log
+    assert f"(ddpg_ros_msgs/Policy), signed by key {key_id}" in log
+    for robot in ROBOTS:
+        signers = re.findall(rf"\[{robot.strip('/')}.policy_node\]: policy version \d+ from /ddpg_ros/actor "
+                             rf"\(env Pendulum-v1, signed by key (\w+)", log)
+        assert signers and set(signers) == {key_id}, (robot, signers)
+        newest = json.loads((fleet / robot.strip("/") / "actor_state.json").read_text())["newest"]
+        assert newest == {key_id: max(versions_taken(log, robot))}, newest
+    assert "actor refused" not in log and "actors are taken from anyone" not in log
 
 
 def wait_for_recorded(bag, what: str, found, timeout: float = 200) -> None:

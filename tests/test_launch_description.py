@@ -8,7 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ddpg_ros.ros.fleet_description import expand, fleet_specs, launch_arguments, robots_only
+from ddpg_ros.ros.fleet_description import (expand, fleet_specs, launch_arguments, make_missing_signing_keys,
+                                            robots_only)
 from ddpg_ros.ros.launch_description import LaunchError, apply_overrides, command, parse_description
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -52,14 +53,16 @@ def test_the_fleet_expands_into_robots_with_their_own_namespaces_and_seeds(tmp_p
         assert sim.parameters["mode"] == "lockstep" and sim.parameters["seed"] == k
         assert policy.parameters["seed"] == 10 + k and policy.parameters["checkpoint"] == ""
         assert policy.parameters["actor_topic"] == "/ddpg_ros/actor"
+        assert policy.parameters["trusted_keys"] == ["fleet/keys/learner.pub"]
+        assert policy.parameters["actor_state"] == f"fleet/robot{k}/actor_state.json"  # $(robot): each its own
     recorder, trainer = by_label["/recorder"], by_label["trainer"]
     assert recorder.group == trainer.group == ""
     assert recorder.parameters["namespaces"] == ["/robot1", "/robot2", "/robot3"]
     # The trainer's options follow the entries they name, after --set.
     assert command(trainer, tmp_path)[1:] == [
         "bags", "--watch", "run/bag", "--env", "Pendulum-v1", "--out", "fleet/trainer",
-        "--publish-actor", "/ddpg_ros/actor", "--seed", "0", "--updates", "300", "--export-every", "250",
-        "--no-progress"]
+        "--publish-actor", "/ddpg_ros/actor", "--signing-key", "fleet/keys/learner.key", "--seed", "0",
+        "--updates", "300", "--export-every", "250", "--no-progress"]
     # Each robot's node its own parameters file: the same name in every robot's namespace.
     files = {s.label: command(s, tmp_path)[-1] for s in specs if not s.process}
     assert len(set(files.values())) == 7
@@ -115,3 +118,26 @@ def test_fleet_launch_arguments_are_the_description_and_start_what_the_launcher_
         fleet_specs(fleet(), {**given, "robots": "0"})
     with pytest.raises(LaunchError, match="trainer must be true or false"):
         fleet_specs(fleet(), {**given, "trainer": "maybe"})
+
+
+def test_the_learners_key_pair_is_made_where_none_exists_and_never_overwritten(tmp_path):
+    """The fleet's trainer signs with fleet/keys/learner.key: a launcher makes the pair before it
+    starts anything where neither file exists, uses one that exists, and refuses to overwrite a
+    .pub without its .key (a robots-only host's copy of the learner's); robots-only, it makes none."""
+    from ddpg_ros.signing import load_signing_key, load_trusted_keys
+
+    key = tmp_path / "keys" / "learner.key"
+    specs = expand(fleet(), [f"trainer.signing_key={key}"], "/lab1")
+    assert [s.parameters["actor_state"] for s in specs if s.name == "policy_node"] == [
+        "fleet/lab1/robot1/actor_state.json", "fleet/lab1/robot2/actor_state.json"]
+    assert make_missing_signing_keys(robots_only(specs)) == [] and not key.parent.exists()
+    (made,) = make_missing_signing_keys(specs)
+    key_id = load_signing_key(key).key_id
+    assert f"made the key pair {key} and {key.with_suffix('.pub')} (key id {key_id})" in made
+    assert list(load_trusted_keys([str(key.with_suffix(".pub"))])) == [key_id]
+    assert make_missing_signing_keys(specs) == [] and load_signing_key(key).key_id == key_id  # kept as it is
+    key.unlink()
+    with pytest.raises(LaunchError, match="learner.pub exists; not overwriting"):
+        make_missing_signing_keys(specs)
+    with pytest.raises(LaunchError, match="name a NAME.key file"):
+        make_missing_signing_keys(expand(fleet(), [f"trainer.signing_key={tmp_path / 'learner.pem'}"]))

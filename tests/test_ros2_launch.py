@@ -19,6 +19,7 @@ import pytest
 from ddpg_ros_msgs.msg import Observation
 
 from ddpg_ros.ddpg.checkpoint import load_policy
+from ddpg_ros.signing import load_signing_key
 from helpers.launching import alive
 from helpers.recording_support import read_with_mcap
 from helpers.ros_testing import BIN, Probe, make_checkpoint, new_domain, ros_env
@@ -159,6 +160,12 @@ def test_the_fleet_launch_stops_a_killed_robots_partner_runs_the_other_on_and_it
     for name in ("actor.safetensors", "checkpoint.safetensors"):
         assert (tmp_path / "trainer" / name).is_file(), name
     assert load_policy(tmp_path / "trainer" / "actor.safetensors")[1].step == 600
+    # Signed, as the pip launcher runs it: the learner's key pair made in the run folder first,
+    # and every actor taken signed by it.
+    key_id = load_signing_key(tmp_path / "fleet" / "keys" / "learner.key").key_id
+    assert "made the key pair fleet/keys/learner.key and fleet/keys/learner.pub" in output
+    assert re.search(rf"policy version \d+ from /ddpg_ros/actor \(env Pendulum-v1, signed by key {key_id}", output)
+    assert "actor refused" not in output, output[-4000:]
 
 
 def test_on_simulated_time_every_nodes_stamps_come_from_clock(tmp_path):

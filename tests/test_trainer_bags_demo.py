@@ -6,6 +6,7 @@ import csv
 import json
 import re
 import shutil
+import stat
 import subprocess
 import sys
 
@@ -15,6 +16,7 @@ import yaml
 
 from ddpg_ros.ddpg.checkpoint import load_policy
 from ddpg_ros.ros.names import ACTOR_TOPIC
+from ddpg_ros.signing import load_signing_key, load_trusted_keys
 from helpers.launching import alive, launched_pids
 from helpers.recording_support import read_with_mcap
 from helpers.ros_testing import new_domain
@@ -61,6 +63,7 @@ def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
     policy = json.loads((run / "logs" / "policy.json").read_text())
     assert policy["checkpoint"] == "" and policy["actor_topic"] == ACTOR_TOPIC
     assert policy["actors_taken"] >= 3 and policy["actors_refused"] == 0, policy
+    _assert_signed(run, out, [(policy, run / "logs" / "actor_state.json")])
     assert "the recorder has" in out
     published, recorded = map(int, re.search(r"published (\d+) observations .* the recorder has (\d+)", out).groups())
     assert published > 1000 and recorded >= published - 1
@@ -68,6 +71,20 @@ def test_demo_learns_in_the_closed_loop_and_stops_every_process(tmp_path):
     actor, meta = load_policy(run / "trainer" / "actor.safetensors")
     assert meta.env_id == "Pendulum-v1" and meta.step > 0
     assert (run / "trainer" / "checkpoint.safetensors").exists()
+
+
+def _assert_signed(run, out: str, loops: list[tuple[dict, object]]) -> None:
+    """The run was signed: its own key pair in RUN/keys (the private key 0600), the trainer signed
+    with it, and each loop's policy_node (its stats, its actor_state file) took its actors by that
+    key only, never saying it takes them from anyone."""
+    key_id = load_signing_key(run / "keys" / "learner.key").key_id
+    assert stat.S_IMODE((run / "keys" / "learner.key").stat().st_mode) == 0o600
+    assert list(load_trusted_keys([str(run / "keys" / "learner.pub")])) == [key_id]
+    assert f"(ddpg_ros_msgs/Policy), signed by key {key_id}" in out
+    for policy, actor_state in loops:
+        assert policy["last_actor_key_id"] == key_id, policy
+        assert json.loads(actor_state.read_text())["newest"] == {key_id: policy["policy_version"]}
+    assert "actors are taken from anyone" not in (run / "logs" / "launcher.log").read_text()
 
 
 def _versions_in_step_order(actions: list) -> list[int]:
@@ -97,6 +114,8 @@ def test_demo_fleet_of_two_loops_each_stepped_on_the_learners_actors(tmp_path):
     total = int(re.search(r"after \d+ updates on (\d+) transitions", out).group(1))
     assert sorted(learned) == ["/robot1", "/robot2"] and total == sum(map(int, learned.values())), out[-3000:]
     first_versions = [_assert_loop_reported(run, ns, out, messages, learned[ns]) for ns in ("/robot1", "/robot2")]
+    _assert_signed(run, out, [(json.loads((run / "logs" / ns / "policy.json").read_text()),
+                               run / "logs" / ns / "actor_state.json") for ns in ("robot1", "robot2")])
     # The trainer learns from the bag alone, so version 2 exists only once actions on version 1
     # were recorded: some loop's first recorded action is on the first actor.
     assert min(first_versions) == 1, first_versions

@@ -11,8 +11,14 @@
       - executable: trainer
         options: {env: $(sim_node.env_id)}               # another entry's value, after --set
 
-A value that is exactly `$(robot_namespaces)` or `$(NAME.KEY)` is replaced. A robot's nodes stop
-together when one of them exits (the other robots go on); the fleet's own stop everything.
+A value that is exactly `$(robot_namespaces)` or `$(NAME.KEY)` is replaced, and `$(robot)` in a
+robot node's text value is its namespace without the leading '/' (`fleet/$(robot)/state.json`:
+fleet/robot1/state.json), for what each robot keeps apart. A robot's nodes stop together when one
+of them exits (the other robots go on); the fleet's own stop everything.
+
+Signed actors: a `trainer` process whose `signing_key` names a key that does not exist yet gets a
+new pair made there before anything starts (make_missing_signing_keys, as `trainer keys` makes
+it: NAME.key and NAME.pub beside it), which the robots' policy_nodes name in `trusted_keys`.
 `launcher launch/fleet.yaml` and `ros2 launch ddpg_ros fleet.launch.py` both run launch/fleet.yaml
 through `fleet_specs`, so the two start the same processes.
 """
@@ -22,9 +28,13 @@ from __future__ import annotations
 import copy
 import re
 
+from pathlib import Path
+
 from ddpg_ros.ros.launch_description import Description, LaunchError, NodeSpec, apply_overrides
+from ddpg_ros.signing import KeyFileError, generate_keys, load_signing_key
 
 ROBOT_NAMESPACES = "$(robot_namespaces)"
+ROBOT = "$(robot)"
 REFERENCE = re.compile(r"\$\((\w+)\.(\w+)\)")
 
 # fleet.launch.py's arguments beside robots, trainer, namespace and params_file: what each sets in
@@ -39,6 +49,10 @@ LAUNCH_ARGUMENTS = {
     "exploration_sigma": (["policy_node.exploration_sigma"], "exploration noise scale"),
     "actor_topic": (["policy_node.actor_topic", "trainer.publish_actor"],
                     "the learner's actors (ddpg_ros_msgs/Policy)"),
+    "signing_key": (["trainer.signing_key"], "the learner's private key, NAME.key, which signs its actors (made "
+                                             "at launch, with NAME.pub, where it does not exist)"),
+    "trusted_keys": (["policy_node.trusted_keys"], "the public keys whose actors the robots take: the learner's "
+                                                   "NAME.pub (copied to a robots-only host)"),
     "bag": (["recorder.output"], "the fleet's bag, every robot's loop in it (the trainer watches it)"),
     "trainer_out": (["trainer.out"], "the trainer's output folder (checkpoint, actor, learning curve)"),
     "updates": (["trainer.updates"], "gradient updates before the trainer, and the fleet, stop"),
@@ -60,6 +74,8 @@ def robot_namespace(parent: str, k: int) -> str:
 def _robot_copy(template: NodeSpec, namespace: str, k: int) -> NodeSpec:
     spec = copy.deepcopy(template)
     spec.namespace, spec.group = namespace, namespace
+    spec.parameters = {key: value.replace(ROBOT, namespace.lstrip("/")) if isinstance(value, str) else value
+                       for key, value in spec.parameters.items()}
     if "seed" in spec.parameters:
         seed = spec.parameters["seed"]
         if isinstance(seed, bool) or not isinstance(seed, int):
@@ -132,3 +148,25 @@ def robots_only(specs: list[NodeSpec]) -> list[NodeSpec]:
     """Without the fleet's own nodes and processes (recorder, trainer): the robots of a host whose
     learner runs on another."""
     return [s for s in specs if s.group]
+
+
+def make_missing_signing_keys(specs: list[NodeSpec]) -> list[str]:
+    """A new key pair for each `trainer` process whose `signing_key` option names a NAME.key that
+    does not exist (NAME.pub beside it, never overwritten); what was made, in words. Called by the
+    launchers before they start anything, so the policy_nodes find the NAME.pub they trust."""
+    made = []
+    for spec in specs:
+        key = spec.options.get("signing_key") if spec.process and spec.executable == "trainer" else None
+        if not key or Path(str(key)).exists():
+            continue
+        path = Path(str(key))
+        if path.suffix != ".key":
+            raise LaunchError(f"{spec.name}.signing_key {str(key)!r}: name a NAME.key file (made with NAME.pub "
+                              f"beside it where it does not exist)")
+        try:
+            key_path, pub_path = generate_keys(path.parent, path.stem)
+        except (KeyFileError, OSError) as exc:
+            raise LaunchError(f"{spec.name}.signing_key: cannot make a key pair: {exc}") from None
+        made.append(f"made the key pair {key_path} and {pub_path} (key id {load_signing_key(key_path).key_id}): "
+                    f"{spec.name} signs its actors with it, the policy_nodes that trust {pub_path} take them")
+    return made
