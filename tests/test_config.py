@@ -83,7 +83,7 @@ NOT_RECORDED = {
     "--env": "run", "--steps": "run", "--seed": "run", "--eval-every": "run", "--eval-episodes": "run",
     # Where and how the run writes.
     "--out": "output", "--overwrite": "output", "--resume": "output", "--no-progress": "output",
-    "--tensorboard": "output", "--publish-actor": "output",
+    "--tensorboard": "output", "--publish-actor": "output", "--signing-key": "output",
     # Where the same arithmetic runs: a checkpoint holds CPU tensors either way (test_device).
     "--threads": "compute", "--device": "compute",
 }

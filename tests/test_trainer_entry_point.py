@@ -29,6 +29,7 @@ def commands(tmp: Path) -> dict[str, list[str]]:
         "check-task": ["check-task", str(ROOT / "examples" / "cart_pole" / "task.yaml")],
         "robustness": ["robustness", str(actor), "--obs-noise", "0", "0.1", "--episodes", "1", "--no-progress",
                        "--json", str(tmp / "grid.json")],
+        "keys": ["keys", "--out", str(tmp / "keys")],
     }
 
 
@@ -54,6 +55,7 @@ def test_every_command_runs_through_the_console_script(tmp_path):
     assert (tmp_path / "gym" / "actor.safetensors").is_file() and (tmp_path / "bags_run" / "actor.safetensors").is_file()
     assert (tmp_path / "actor.onnx").is_file() and (tmp_path / "interface.yaml").is_file()
     assert (tmp_path / "grid.json").is_file()
+    assert (tmp_path / "keys" / "learner.key").is_file() and (tmp_path / "keys" / "learner.pub").is_file()
     assert "Pendulum-v1: return" in done["eval"].stdout
     assert "observation: 7 values" in done["check-task"].stdout
 
