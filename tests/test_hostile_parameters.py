@@ -5,6 +5,7 @@ kind, every value sent to it in one set_parameters request."""
 
 from __future__ import annotations
 
+import json
 import math
 import os
 from dataclasses import dataclass
@@ -12,7 +13,7 @@ from dataclasses import dataclass
 import pytest
 
 from ddpg_ros.parameter_spec import NodeParameterSet, parameter, positive
-from helpers.ros_testing import read_json
+from helpers.ros_testing import make_checkpoint, read_json
 from test_ros_parameters import Parameters
 
 pytestmark = pytest.mark.timeout(180)
@@ -70,19 +71,85 @@ def test_sim_node_refuses_every_hostile_live_value_and_keeps_stepping(tmp_path, 
     assert good.successful, good.reason
     assert sim.proc.poll() is None, sim.log()
     assert sim.stop() == 0, sim.log()
-    assert_logged_and_counted(sim.log(), read_json(stats), SIM_HOSTILE)
-    assert read_json(stats)["steps"] > 0
+    refused = assert_logged(sim.log(), SIM_HOSTILE)
+    assert read_json(stats)["parameter_changes_refused"] == refused and read_json(stats)["steps"] > 0
 
 
 RCLPY_REFUSALS = ("Wrong parameter type", "read-only", "Static parameter cannot be undeclared")  # before our checks
 
 
-def assert_logged_and_counted(log: str, stats: dict, hostile: list[tuple]) -> None:
-    """One log line and one count for each value the node's own checks refused (rclpy refuses a
-    wrong type or a read-only parameter before they run, and logs nothing)."""
+def assert_logged(log: str, hostile: list[tuple]) -> int:
+    """One log line for each value the node's own checks refused (rclpy refuses a wrong type or a
+    read-only parameter before they run, and logs nothing), and no traceback; how many."""
     ours = sum(1 for *_, reason in hostile if reason not in RCLPY_REFUSALS)
     assert log.count("parameter change refused: ") == ours and "Traceback" not in log, log
-    assert stats["parameter_changes_refused"] == ours
+    return ours
+
+
+def _crafted_checkpoints(tmp_path) -> dict[str, str]:
+    """Actor files that must not load: a network of 1e10 weights, NaN weights, one too large to read."""
+    good = make_checkpoint(tmp_path / "good.safetensors", "Pendulum-v1").read_bytes()
+    length = int.from_bytes(good[:8], "little")
+    header = json.loads(good[8:8 + length])
+    meta = json.loads(header["__metadata__"]["ddpg_ros"])
+    meta["config"]["network"]["hidden"] = [100000, 100000]
+    header["__metadata__"]["ddpg_ros"] = json.dumps(meta)
+    text = json.dumps(header).encode()
+    (tmp_path / "huge.safetensors").write_bytes(len(text).to_bytes(8, "little") + text + good[8 + length:])
+    nan = good[:-4] + b"\x00\x00\xc0\x7f"  # the last weight (a float32 of the final bias) NaN
+    (tmp_path / "nan.safetensors").write_bytes(nan)
+    with open(tmp_path / "large.safetensors", "wb") as f:
+        f.truncate(16 * 1024 * 1024 + 1)
+    os.mkfifo(tmp_path / "fifo")
+    return {name: str(tmp_path / f"{name}.safetensors") for name in ("huge", "nan", "large")}
+
+
+def _policy_hostile(tmp_path) -> list[tuple]:
+    files = _crafted_checkpoints(tmp_path)
+    not_loaded = "checkpoint not loaded, keeping"
+    return [
+        ("checkpoint", "/dev/zero", "not a regular file (a character device)"),
+        ("checkpoint", str(tmp_path), "not a regular file (a directory)"),
+        ("checkpoint", str(tmp_path / "fifo"), "not a regular file (a FIFO)"),
+        ("checkpoint", "~nosuchuser_ddpg/actor.safetensors", "checkpoint names a user with no home folder"),
+        ("checkpoint", files["large"], "16777217 bytes, more than the 16777216 allowed"),
+        ("checkpoint", files["huge"], f"{not_loaded} "), ("checkpoint", files["huge"], "each 1 to 16384 wide"),
+        ("checkpoint", files["nan"], "holds NaN or infinite values"), ("checkpoint", "", "must name an actor file"),
+        ("checkpoint", 5, "Wrong parameter type"),
+        ("checkpoint", "/tmp/a\0b", "cannot read checkpoint '/tmp/a'"),  # rcl's strings end at a NUL
+        ("exploration", "brownian", "exploration must be one of"), ("exploration", "", "exploration must be one of"),
+        *[("exploration_sigma", v, "exploration_sigma must be a finite number") for v in (math.nan, math.inf)],
+        ("exploration_sigma", 1e300, "exploration_sigma must be <= 10"), ("exploration_sigma", -1.0, "must be >= 0"),
+        *[("ou_theta", v, "ou_theta must be a finite number") for v in (math.nan, -math.inf)],
+        ("ou_theta", 3.0, "ou_theta must be <= 2"), ("ou_theta", -0.5, "ou_theta must be >= 0"),
+        *[("max_observation_age", v, "max_observation_age must be a finite number") for v in (math.nan, math.inf)],
+        ("max_observation_age", -1.0, "max_observation_age must be >= 0"),
+        *[("stale_after", v, "stale_after must be a finite number") for v in (math.nan, math.inf)],
+        ("stale_after", 0.0, "stale_after must be > 0"), ("safe_command", "boom", "safe_command must be one of"),
+        ("seed", -1, "read-only"), ("interface", "~nosuchuser_ddpg/x.yaml", "read-only"),
+    ]
+
+
+def test_policy_node_refuses_every_hostile_live_value_and_keeps_answering(tmp_path, ros):
+    from ddpg_ros_msgs.msg import Action, Observation
+
+    checkpoint = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
+    policy = ros.node("policy_node", {"checkpoint": str(checkpoint), "max_observation_age": 0.0})
+    probe = ros.probe()
+    answers: list = []
+    probe.subscribe(Action, "action", answers.append)
+    pub = probe.publisher(Observation, "observation")
+    params = Parameters(probe, "/policy_node")
+    hostile = _policy_hostile(tmp_path)
+    assert_refused_with_reasons(set_each(params, hostile), hostile)
+    assert params.get("checkpoint", "exploration", "exploration_sigma", "ou_theta") == [str(checkpoint), "none",
+                                                                                         0.1, 0.15]
+    probe.spin_until(lambda: pub.get_subscription_count() > 0, 30, "policy_node's subscription")
+    pub.publish(Observation(episode=0, step=0, observation=[1.0, 0.0, 0.5]))
+    probe.spin_until(lambda: answers, 10, "an answer after the hostile values")
+    assert answers[-1].policy_version == 1 and all(math.isfinite(a) for a in answers[-1].action)
+    assert policy.stop() == 0, policy.log()
+    assert_logged(policy.log(), hostile)
 
 
 def test_the_recorder_takes_no_live_value_and_keeps_recording(tmp_path, ros):
@@ -100,11 +167,13 @@ def test_hostile_start_up_values_are_one_line_and_exit_2(tmp_path, ros):
     os.mkfifo(tmp_path / "fifo.yaml")  # a reader of it would block forever
     cases = [
         ("sim_node", {"env_id": str(tmp_path / "fifo.yaml")}, "env_id must name a regular file"),
+        ("policy_node", {"interface": str(tmp_path / "fifo.yaml"), "checkpoint": "x"}, "interface must name a regular"),
         ("sim_node", {"stats_window": 2**62}, "stats_window must be <= 1e+07, got 4.61169e+18"),
         ("sim_node", {"env_id": "~nosuchuser_ddpg/task.yaml"}, "env_id names a user with no home folder"),
         ("recorder", {"flush_period": "inf", "output": "bag"}, "flush_period must be a finite number, got inf"),
         ("recorder", {"output": "~nosuchuser_ddpg/bag"}, "output names a user with no home folder"),
         ("recorder", {"qos_depth": 2**32, "output": "bag2"}, "qos_depth must be <= 1e+06"),
+        ("policy_node", {"checkpoint": "~nosuchuser_ddpg/actor.safetensors"}, "checkpoint names a user with no home"),
     ]
     nodes = [ros.node(exe, params) for exe, params, _ in cases]
     for node, (exe, params, message) in zip(nodes, cases):

@@ -51,7 +51,7 @@ def test_defaults_are_the_specs_defaults_with_changes(params_class):
 
 
 def _numeric_specs():
-    return [(c.__name__, spec) for c in (SimParameters, RecorderParameters) for spec in c.specs()
+    return [(c.__name__, spec) for c in CLASSES for spec in c.specs()
             if type(spec.default) in (int, float) or (isinstance(spec.default, list) and spec.name != "namespaces"
                                                        and spec.default and type(spec.default[0]) is float)]
 
@@ -75,6 +75,15 @@ def test_sim_node_bounds_what_a_huge_value_breaks(name):
 
 
 @pytest.mark.parametrize("params_class, name, value, reason", [
+    (PolicyParameters, "exploration_sigma", 1e300, "must be <= 10"),
+    (PolicyParameters, "ou_theta", 3.0, "must be <= 2"),
+    (PolicyParameters, "watch_period", math.inf, "must be a finite number"),
+    (PolicyParameters, "seed", -1, "must be >= 0"),
+    (PolicyParameters, "checkpoint", "~nosuchuser_ddpg/actor.safetensors", "names a user with no home folder"),
+    (PolicyParameters, "checkpoint", "/tmp/a\0b", "must not hold a NUL character"),
+    (PolicyParameters, "exploration", "x" * 10000, "got 'xxxxxxx"),
+    (PolicyParameters, "interface", "/dev/zero", "must name a regular file, got '/dev/zero'"),
+    (PolicyParameters, "interface", "/", "must name a regular file"),
     (RecorderParameters, "qos_depth", 2**31, "must be <= 1e+06"),
     (RecorderParameters, "flush_period", 1e300, "must be <= 3600"),
     (RecorderParameters, "output", "~nosuchuser_ddpg/bag", "names a user with no home folder"),
