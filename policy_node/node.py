@@ -134,7 +134,8 @@ class PolicyNode(LifecycleNodeMixin, Node):
         if self.actor_keeper.actor is None:
             return "no actor came, so no command was ever sent; none is sent now"
         safe_command = self.params.safe_command
-        action = topics.send_safe(safe_command, self.actor_keeper.actor.policy.scaler)
+        act_dim = self.actor_keeper.actor.policy.meta.act_dim
+        action = topics.send_safe(safe_command, self.responder.local_scaler(), act_dim)
         return f"sent one {safe_command} command {np.round(action, 4).tolist()} on {topics.interface.action.topic}"
 
     def _cleanup(self) -> None:
@@ -193,6 +194,8 @@ class PolicyNode(LifecycleNodeMixin, Node):
     def _on_actor(self, msg: PolicyMessage) -> None:
         """An actor on actor_topic, served in slack time: in use from the next answer once checked."""
         taken = self.actor_keeper.take(msg, self.standard_topics.interface if self.standard_topics else None)
+        if taken:
+            self.responder.local_scaler()  # its bounds checked (an env made) in slack time, not in the next answer
         if taken and self.active and not self.inputs.listening:  # the first: the inputs can be answered now
             self.inputs.subscribe(self.standard_topics, self._on_observation)
             self.get_logger().info("answering from now on: subscribed to "
@@ -205,7 +208,8 @@ class PolicyNode(LifecycleNodeMixin, Node):
     # --- statistics ----------------------------------------------------------------
     def statistics(self) -> dict:
         return {"state": self._state(), **self.actor_keeper.statistics(), **self.responder.statistics(),
-                "gc_collections": self.gc_control.collections, "gc_max_ms": self.gc_control.max_collect_s * 1e3}
+                "gc_collections": self.gc_control.collections, "gc_max_ms": self.gc_control.max_collect_s * 1e3,
+                "parameter_changes_refused": self.parameters.refused}
 
     def _publish_diagnostics(self) -> None:
         responder = self.responder

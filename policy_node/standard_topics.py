@@ -93,12 +93,14 @@ class StandardTopics:
         if reply is not None:
             self._publish(reply.action, stamp)
 
-    def send_safe(self, kind: str, checkpoint_scaler: ActionScaler) -> np.ndarray:
-        """One command that leaves the robot safe: `zero` (moved into the bounds), or `hold` the last one."""
-        scaler = self.scaler or checkpoint_scaler
+    def send_safe(self, kind: str, local: ActionScaler | None, act_dim: int) -> np.ndarray:
+        """One command that leaves the robot safe: `zero` (moved into the interface's bounds, else
+        the `local` ones where there are any), or `hold` the last one."""
+        scaler = self.scaler or local
         action = self.last_action
         if kind == "zero" or action is None:
-            action = np.clip(np.zeros_like(scaler.low), scaler.low, scaler.high)
+            zero = np.zeros(act_dim)
+            action = zero if scaler is None else np.clip(zero, scaler.low, scaler.high)
         self._publish(action, None)
         return action
 
