@@ -134,7 +134,9 @@ def test_policy_node_refuses_every_hostile_live_value_and_keeps_answering(tmp_pa
     from ddpg_ros_msgs.msg import Action, Observation
 
     checkpoint = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
-    policy = ros.node("policy_node", {"checkpoint": str(checkpoint), "max_observation_age": 0.0})
+    stats = tmp_path / "policy.json"
+    policy = ros.node("policy_node", {"checkpoint": str(checkpoint), "max_observation_age": 0.0,
+                                      "stats_file": str(stats)})
     probe = ros.probe()
     answers: list = []
     probe.subscribe(Action, "action", answers.append)
@@ -149,7 +151,7 @@ def test_policy_node_refuses_every_hostile_live_value_and_keeps_answering(tmp_pa
     probe.spin_until(lambda: answers, 10, "an answer after the hostile values")
     assert answers[-1].policy_version == 1 and all(math.isfinite(a) for a in answers[-1].action)
     assert policy.stop() == 0, policy.log()
-    assert_logged(policy.log(), hostile)
+    assert read_json(stats)["parameter_changes_refused"] == assert_logged(policy.log(), hostile)
 
 
 def test_the_recorder_takes_no_live_value_and_keeps_recording(tmp_path, ros):
