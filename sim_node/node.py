@@ -164,7 +164,10 @@ class SimNode(Node):
 
     # --- the loop ------------------------------------------------------------------
     def _wait(self, timeout: float) -> None:
-        """Wait for an action (or anything else, without the lean wait) up to `timeout` s."""
+        """Wait for an action (or anything else, without the lean wait) up to `timeout` s, and never
+        past the next housekeeping: services and parameters are served then, however far off the
+        next tick is."""
+        timeout = min(timeout, self.params.housekeeping_period)
         if self.params.lean_wait:
             self.lean.wait(timeout)
         else:

@@ -27,6 +27,15 @@ FALLBACKS = ("hold", "zero")
 # 1 kHz is already beyond this loop on 2 cores (docs/latency.md: a 0.6 ms round trip); at 100 kHz
 # every tick is late before it starts, whatever the machine, and 1e300 makes the period 0.
 MAX_RATE_HZ = 100_000.0
+
+
+def _rate(value) -> str | None:
+    """0 (the env's own rate), or a rate whose period is at most LONGEST_WAIT_S: 6.6e-201 Hz passed
+    a check of >= 0 and made a period the lean wait could not hold in 64 bits."""
+    refused = at_least(0.0, MAX_RATE_HZ)(value)
+    if refused is None and 0.0 < value < 1.0 / LONGEST_WAIT_S:
+        return f"must be 0 (the env's rate) or at least {1.0 / LONGEST_WAIT_S:.3g} Hz (a tick an hour), got {value:g}"
+    return refused
 # A delay past 10 s is a stopped loop, not a delay, and PerturbedEnv keeps delay / dt past commands
 # (1e300 ms or inf overflows that count).
 MAX_DELAY_MS = 10_000.0
@@ -50,8 +59,7 @@ class SimParameters(NodeParameterSet):
                                          "robustness do (false: only the first reset is seeded)")
     mode: str = parameter("realtime", "realtime (fixed rate) | lockstep (step on each answer)",
                           check=one_of(*MODES))
-    rate_hz: float = parameter(0.0, "loop rate in realtime mode; 0 = 1/env.dt", live=True,
-                             check=at_least(0.0, MAX_RATE_HZ))
+    rate_hz: float = parameter(0.0, "loop rate in realtime mode; 0 = 1/env.dt", live=True, check=_rate)
     action_timeout: float = parameter(0.1, "lockstep: seconds to wait for an answer before the fallback",
                                       live=True, check=above(0.0, LONGEST_WAIT_S))
     fallback: str = parameter("hold", "action when none valid arrived: hold (last applied) | zero",

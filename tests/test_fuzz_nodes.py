@@ -177,3 +177,56 @@ def test_policy_node_refuses_every_fuzzed_actor_and_keeps_answering_with_its_own
     log = fuzzer.node.log()
     assert "Traceback" not in log and log.count("actor refused") == fuzzer.sent
     assert resident_mb(fuzzer.node.proc.pid) - rss_before < MAX_GROWTH_MB
+
+
+def hostile_values(type_name: str):
+    """Values of a parameter's own type that someone on the domain might send, and of others."""
+    numbers = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([1e300, -1e300, 5e-324]))
+    paths = st.sampled_from(["/dev/zero", "/", "~nosuchuser_ddpg/x", "/proc/self/fd/0", "x" * 5000, "../../etc"])
+    own = {"double": numbers, "string": st.one_of(TEXT, paths), "integer": st.integers(-2 ** 63, 2 ** 63 - 1),
+           "bool": st.booleans()}.get(type_name, st.lists(TEXT, max_size=3))
+    return st.one_of(own, st.integers(-2 ** 63, 2 ** 63 - 1), st.booleans(), st.lists(st.floats(), max_size=3), TEXT)
+
+
+def live_specs(params_class) -> dict:
+    return {spec.name: spec for spec in params_class.specs() if spec.live}
+
+
+def test_every_live_parameter_takes_hostile_values_and_the_loop_answers_after(tmp_path, ros):
+    from policy_node.parameters import PolicyParameters
+    from recorder.parameters import RecorderParameters
+    from sim_node.parameters import SimParameters
+    from test_ros_parameters import Parameters
+
+    checkpoint = make_checkpoint(tmp_path / "actor.safetensors", ENV)
+    nodes = {"/sim_node": ros.node("sim_node", {"env_id": ENV, "mode": "realtime", "rate_hz": 50.0}),
+             "/policy_node": ros.node("policy_node", {"checkpoint": str(checkpoint), "housekeeping_period": 0.005}),
+             "/recorder": ros.node("recorder", {"output": str(tmp_path / "bag")})}
+    probe = ros.probe()
+    clients = {name: Parameters(probe, name) for name in nodes}
+    specs = {"/sim_node": live_specs(SimParameters), "/policy_node": live_specs(PolicyParameters),
+             "/recorder": {spec.name: spec for spec in RecorderParameters.specs()}}  # none live: all refused
+    before = {name: dict(zip(specs[name], clients[name].get(*specs[name]))) for name in nodes}
+    tried = []
+
+    @settings(max_examples=300, deadline=None, database=None,
+              suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+    @given(st.data())
+    def one_change(data):
+        node = data.draw(st.sampled_from(sorted(nodes)))
+        name = data.draw(st.sampled_from(sorted(specs[node])))
+        value = data.draw(hostile_values(specs[node][name].type_name))
+        clients[node].set(**{name: value})
+        tried.append((node, name, value))
+        assert all(process.proc.poll() is None for process in nodes.values()), (node, name, value)
+
+    one_change()
+    for name, values in before.items():  # back to working values: what runs after is the node's own
+        if name != "/recorder":
+            assert all(r.successful for r in clients[name].set(**{k: v for k, v in values.items() if v is not None}))
+    answers, observations = probe.record(Action, "action"), probe.record(Observation, "observation")
+    probe.spin_until(lambda: len(answers) >= 20 and len(observations) >= 20, 30, "the loop stepping after the fuzz")
+    assert len(tried) >= 300
+    for process in nodes.values():
+        assert process.stop() == 0, process.log()[-3000:]
+        assert "Traceback" not in process.log()
