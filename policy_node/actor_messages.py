@@ -26,6 +26,7 @@ from ddpg_ros.ddpg.limits import MAX_POLICY_BYTES
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.envs import same_env
 from ddpg_ros.interface.file import Interface, InterfaceError, check_against_actor
+from policy_node.action_bounds import env_bounds_of
 from policy_node.actor_trust import ActorRefused, ActorTrust
 from policy_node.reloader import TaskCheck, check_fits
 
@@ -80,7 +81,11 @@ class ActorMessages:
         meta = policy.meta
         if not same_env(msg.env_id, meta.env_id):
             raise CheckpointError(f"{source}: the message says env {msg.env_id!r}, its actor is for {meta.env_id!r}")
-        if running is not None:
+        if running is None:  # the first actor: its bounds against its env's as made here, never its own word
+            refusal = env_bounds_of(meta)[1]
+            if refusal:
+                raise CheckpointError(f"{source}: {refusal}")
+        else:
             if not same_env(meta.env_id, running.meta.env_id):
                 raise CheckpointError(f"{source}: an actor for {meta.env_id!r}; the running one is for "
                                       f"{running.meta.env_id!r}")

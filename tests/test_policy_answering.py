@@ -302,13 +302,14 @@ def test_without_a_checkpoint_the_bounds_are_the_action_space_of_the_env_made_he
     actors, responder = _core(PolicyParameters.defaults(actor_topic="/actors"))
     actors.use(actors.load())
     caplog.set_level(logging.INFO)
+    wide = with_bounds(actor_file, tmp_path / "wide.safetensors", [-1e9], [1e9])
+    assert not actors.take(policy_message(wide, 1)) and actors.actor is None  # the first actor is checked too
     assert actors.take(policy_message(actor_file, 1))
     obs = np.array([0.5, -0.5, 8.0], np.float32)
     np.testing.assert_allclose(responder.respond(_observation(obs)).action, Policy.load(actor_file)(obs), atol=1e-6)
-    wide = with_bounds(actor_file, tmp_path / "wide.safetensors", [-1e9], [1e9])
     assert not actors.take(policy_message(wide, 2)) and actors.actor.version == 1
-    # An actor in use whose bounds are not its env's (the first taken: no running one checked it)
-    # is never answered with.
+    # An actor in use whose bounds are not its env's (one put in use past the checks) is never
+    # answered with.
     actors.use(dataclasses.replace(actors.actor, policy=Policy.load(wide), version=3, source="/actors version 3"))
     assert responder.respond(_observation(obs, step=1)) is None and responder.skipped == {ACTOR_BOUNDS: 1}
     assert (f"actor /actors version 3 not answered with: its action bounds are low [-1e+09] high [1e+09]; the local "
