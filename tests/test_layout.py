@@ -31,6 +31,7 @@ def _imported_after(statement: str) -> set[str]:
 @pytest.mark.parametrize("statement, forbidden", [
     ("import ddpg_ros.bags", {"torch", "rclpy"}),          # bags tools run without either
     ("import ddpg_ros.signing, ddpg_ros.user_files", {"torch", "rclpy"}),  # the trainer's keys, every node's files
+    ("import ddpg_ros.ddpg.limits, ddpg_ros.ddpg.safetensors_header", {"torch", "rclpy"}),  # checked before torch builds
     ("import ddpg_ros.errors, ddpg_ros.atomic, ddpg_ros.processes, ddpg_ros.run_files, ddpg_ros.ddpg.config, "
      "ddpg_ros.envs, ddpg_ros.perturbation, ddpg_ros.parameter_spec, ddpg_ros.ros.names, ddpg_ros.ros.stats, "
      "ddpg_ros.ros.discovery, ddpg_ros.ros.scheduling",

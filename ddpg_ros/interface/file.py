@@ -11,7 +11,7 @@
       joints: [slider]      # JointTrajectory joint_names; documents the order otherwise
       field: positions      # JointTrajectory: positions | velocities | effort
       fields: [linear.x, angular.z]          # Twist: one field per action value
-      low: [-3.0]           # env units; default: the checkpoint's action bounds
+      low: [-3.0]           # env units; default: the local action bounds (the checkpoint file's, or the env's made here)
       high: [3.0]
     trigger: /joint_states  # act once per message of this topic (default: the first input's)
     rate_hz: 100            # or act on a timer with the latest inputs
