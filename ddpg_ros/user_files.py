@@ -14,6 +14,9 @@ from pathlib import Path
 from ddpg_ros.errors import UserInputError
 
 
+MAX_TEXT_FILE_BYTES = 1 << 20  # a task or interface file is a few kB; 1 MiB is far from what /dev/zero gives
+
+
 class UserFileError(UserInputError):
     """A path that names no readable regular file of a sensible size."""
 

@@ -92,7 +92,7 @@ def test_sizes_must_be_the_actors(tmp_path):
     broken.write_text("observation: [unclosed\n")
     with pytest.raises(InterfaceError, match="not YAML"):
         load_interface(broken)
-    with pytest.raises(InterfaceError, match="No such file"):
+    with pytest.raises(InterfaceError, match="(?i)no such file"):
         load_interface(tmp_path / "missing.yaml")
 
 

@@ -39,3 +39,25 @@ def _refusal(path: str) -> str:
 
 def test_user_path_expands_the_home_folder():
     assert user_path("~/x", "file") == user_path(os.path.expanduser("~/x"), "file")
+
+
+def test_task_and_interface_files_that_are_fifos_are_refused_without_blocking(tmp_path):
+    """A path an actor's metadata names (its env id) reaches read_task_file on a node that takes
+    actors from anyone: a FIFO there must be an error, not a read that never returns."""
+    from ddpg_ros.interface.file import InterfaceError, load_interface
+    from ddpg_ros.task.task_file import TaskError, read_task_file
+
+    fifo = tmp_path / "task.yaml"
+    os.mkfifo(fifo)
+    for read, error in ((read_task_file, TaskError), (load_interface, InterfaceError)):
+        done = []
+
+        def refuse(read=read, error=error):
+            with pytest.raises(error, match="a FIFO"):
+                read(fifo)
+            done.append(True)
+
+        reader = threading.Thread(target=refuse, daemon=True)
+        reader.start()
+        reader.join(5)
+        assert done, f"{read.__name__} blocked on a FIFO"
