@@ -23,7 +23,7 @@ from hypothesis import strategies as st
 from ddpg_ros.ddpg.checkpoint import CheckpointError, load_policy_bytes
 from ddpg_ros.ros import loop_qos
 from ddpg_ros.signing import generate_keys, load_signing_key
-from helpers.ros_testing import Probe, make_checkpoint
+from helpers.ros_testing import Parameters, Probe, make_checkpoint
 
 pytestmark = pytest.mark.timeout(300)
 ENV = "Pendulum-v1"
@@ -196,7 +196,6 @@ def test_every_live_parameter_takes_hostile_values_and_the_loop_answers_after(tm
     from policy_node.parameters import PolicyParameters
     from recorder.parameters import RecorderParameters
     from sim_node.parameters import SimParameters
-    from test_ros_parameters import Parameters
 
     checkpoint = make_checkpoint(tmp_path / "actor.safetensors", ENV)
     nodes = {"/sim_node": ros.node("sim_node", {"env_id": ENV, "mode": "realtime", "rate_hz": 50.0}),

@@ -13,8 +13,7 @@ from dataclasses import dataclass
 import pytest
 
 from ddpg_ros.parameter_spec import NodeParameterSet, parameter, positive
-from helpers.ros_testing import make_checkpoint, read_json
-from test_ros_parameters import Parameters
+from helpers.ros_testing import Parameters, make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(180)
 

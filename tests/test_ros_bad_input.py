@@ -295,7 +295,7 @@ def test_a_live_max_observation_age_decides_what_is_answered(tmp_path, ros):
     """The same 5 s old observation, asked under each max_observation_age set live: refused
     at 0.5 s (the default), answered at 10 s and at 0 (answer all), refused again at 1 s; a
     negative age is refused and the running one kept."""
-    from test_ros_parameters import Parameters
+    from helpers.ros_testing import Parameters
 
     h = PolicyHarness(ros, tmp_path)
     params = Parameters(h.probe, "/policy_node")

@@ -17,8 +17,7 @@ import pytest
 from ddpg_ros_msgs.msg import Action, Observation
 
 from ddpg_ros.perturbation import Perturbation, PerturbedEnv
-from helpers.ros_testing import make_checkpoint, read_json
-from test_ros_parameters import Parameters
+from helpers.ros_testing import Parameters, make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(180)
 PHASE = 40  # observations each setting runs for, at least

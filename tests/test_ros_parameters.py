@@ -5,52 +5,13 @@ through -p and params files, `--help`, and lean_wait:=false (the executor's wait
 from __future__ import annotations
 
 import subprocess
-import time
 
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 
-from helpers.ros_testing import BIN, Probe, make_checkpoint, new_domain, read_json, ros_env
+from helpers.ros_testing import BIN, Parameters, Probe, make_checkpoint, new_domain, read_json, ros_env
 
 pytestmark = pytest.mark.timeout(180)
-
-
-class Parameters:
-    """rclpy's parameter client on a probe: the services `ros2 param set/get` call."""
-
-    def __init__(self, probe: Probe, node_name: str):
-        from rclpy.parameter_client import AsyncParameterClient
-
-        self.probe = probe
-        self.client = AsyncParameterClient(probe.node, node_name)
-        probe.spin_until(lambda: self.client.services_are_ready(), 60, f"parameter services of {node_name}")
-        # "Ready" means our requests reach the node, not that its answers reach us yet: the server
-        # gives an answer 100 ms to find our reader, then drops it (ros2/ros2#1253, "failed to
-        # send response (timeout)"), which lost the first set of a node just started in one CI
-        # run. An empty get and set change nothing; sent until each is answered, both paths are known.
-        for call in (self.client.get_parameters, self.client.set_parameters):
-            probe.spin_until(lambda call=call: self._answered(call([]), 2.0), 60, f"{node_name}'s first answer")
-
-    def _answered(self, future, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while not future.done() and time.monotonic() < end:
-            self.probe.executor.spin_once(timeout_sec=0.05)
-        return future.done()
-
-    def _wait(self, future):
-        self.probe.spin_until(future.done, 10, "a parameter service answer")
-        return future.result()
-
-    def set(self, **values):
-        """The SetParametersResult of each value, set one by one as `ros2 param set` does."""
-        from rclpy.parameter import Parameter
-
-        return self._wait(self.client.set_parameters([Parameter(k, value=v) for k, v in values.items()])).results
-
-    def get(self, *names):
-        from rclpy.parameter import parameter_value_to_python
-
-        return [parameter_value_to_python(v) for v in self._wait(self.client.get_parameters(list(names))).values]
 
 
 def diagnostics_values(probe: Probe, hardware_part: str, timeout: float = 10.0) -> dict:
