@@ -82,8 +82,11 @@ def test_existing_run_is_not_overwritten_unasked(tmp_path, trainer):
     assert (out / "learning_curve.csv").read_text() == "precious\n"
 
 
-def _bad_checkpoints(tmp_path, good_dir):
-    good = (good_dir / "checkpoint.safetensors").read_bytes()
+def _bad_checkpoints(tmp_path, good_file):
+    """Damaged copies of `good_file` (a training checkpoint for --resume, an actor for eval: each
+    command checks its header names the kind it reads) and two pickles, by what refuses them."""
+    good = good_file.read_bytes()
+    tmp_path.mkdir(exist_ok=True)
     truncated = tmp_path / "truncated.safetensors"
     truncated.write_bytes(good[: len(good) // 3])
     pickled = tmp_path / "pickled.pt"
@@ -97,9 +100,10 @@ def test_bad_checkpoints_fail_clearly_and_leave_the_run_untouched(tmp_path, trai
     good_dir = tmp_path / "good"
     assert trainer("gym", *SHORT, "--out", str(good_dir)).returncode == 0
     before = {p.name: p.read_bytes() for p in good_dir.iterdir()}
-    for message, path in _bad_checkpoints(tmp_path, good_dir).items():
+    for message, path in _bad_checkpoints(tmp_path / "training", good_dir / "checkpoint.safetensors").items():
         resumed = trainer("gym", *SHORT, "--out", str(good_dir), "--resume", str(path))
         assert resumed.returncode == 2 and message.strip() in resumed.stderr, resumed.stderr
+    for message, path in _bad_checkpoints(tmp_path / "policy", good_dir / "actor.safetensors").items():
         evaluated = trainer("eval", str(path))
         assert evaluated.returncode == 2 and message.strip() in evaluated.stderr, evaluated.stderr
     assert {p.name: p.read_bytes() for p in good_dir.iterdir()} == before
