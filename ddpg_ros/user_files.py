@@ -11,6 +11,8 @@ import os
 import stat
 from pathlib import Path
 
+import yaml
+
 from ddpg_ros.errors import UserInputError
 
 
@@ -53,6 +55,16 @@ def read_regular_file(path: str | os.PathLike[str], what: str, max_bytes: int) -
     if len(data) > max_bytes:  # grew since fstat
         raise UserFileError(f"{what} {str(path)!r}: more than the {max_bytes} bytes allowed")
     return data
+
+
+def read_yaml_file(path: str | os.PathLike[str], what: str):
+    """The YAML document in the regular file at `path` (a task or interface file: at most
+    MAX_TEXT_FILE_BYTES); UserFileError for a file that is none, or text that is not YAML."""
+    text = read_regular_file(path, what, MAX_TEXT_FILE_BYTES).decode("utf-8", "replace")
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:  # its lines point at the place: kept, on one line
+        raise UserFileError(f"{what} {path}: not YAML: {' '.join(str(exc).split())}") from None
 
 
 def _kind(mode: int) -> str:

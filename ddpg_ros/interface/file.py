@@ -29,7 +29,7 @@ from pathlib import Path
 import yaml
 
 from ddpg_ros.errors import UserInputError
-from ddpg_ros.user_files import MAX_TEXT_FILE_BYTES, UserFileError, read_regular_file
+from ddpg_ros.user_files import UserFileError, read_yaml_file
 from ddpg_ros.interface.message_types import float_paths, import_message
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
@@ -94,11 +94,9 @@ class Interface:
 
 def load_interface(path: str | Path) -> Interface:
     try:
-        data = yaml.safe_load(read_regular_file(path, "interface", MAX_TEXT_FILE_BYTES).decode("utf-8", "replace"))
+        data = read_yaml_file(path, "interface")
     except UserFileError as exc:
         raise InterfaceError(str(exc)) from None
-    except yaml.YAMLError as exc:
-        raise InterfaceError(f"interface {path}: not YAML: {str(exc).splitlines()[0]}") from exc
     try:
         return parse_interface(data)
     except InterfaceError as exc:

@@ -23,10 +23,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-import yaml
-
 from ddpg_ros.errors import UserInputError
-from ddpg_ros.user_files import MAX_TEXT_FILE_BYTES, UserFileError, read_regular_file, user_path
+from ddpg_ros.user_files import UserFileError, read_yaml_file, user_path
 
 REQUIRED_KEYS = ("model", "control_period", "observation", "reward", "episode_steps")
 OPTIONAL_KEYS = ("action", "reset", "seed_offset")
@@ -67,11 +65,9 @@ def is_task_path(env_id: str) -> bool:
 def read_task_file(path: str | Path) -> TaskFile:
     try:  # a path from an actor's metadata may name a FIFO or /dev/zero: refused before reading
         path = user_path(path, "task").resolve()
-        data = yaml.safe_load(read_regular_file(path, "task", MAX_TEXT_FILE_BYTES).decode("utf-8", "replace"))
+        data = read_yaml_file(path, "task")
     except UserFileError as exc:
         raise TaskError(str(exc)) from None
-    except yaml.YAMLError as exc:
-        raise TaskError(f"task {path}: not YAML: {' '.join(str(exc).split())}") from exc
     try:
         return parse_task(data, path)
     except TaskError as exc:
