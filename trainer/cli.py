@@ -58,11 +58,6 @@ def main(argv: list[str] | None = None) -> int:
     # torch or of this code included) is a bug and keeps its traceback.
     except UserInputError as exc:
         parser.exit(2, f"trainer: error: {exc}\n")
-    # Outside a run's own stop (building and parsing the options, a command's lazy imports, its
-    # set-up): the same 130.
-    except KeyboardInterrupt:
-        print("trainer: interrupted", file=sys.stderr)
-        return 130
 
 
 if __name__ == "__main__":
