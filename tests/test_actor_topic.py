@@ -30,6 +30,7 @@ from ddpg_ros.ddpg.checkpoint import load_policy, load_policy_bytes
 from ddpg_ros.ddpg.policy import Policy
 from ddpg_ros.ros import loop_qos
 from ddpg_ros.ros.names import ACTOR_TOPIC  # global: one learner's actors for every loop of the fleet
+from helpers.policy_messages import message, policy_file
 from helpers.recording_support import wait_for_log
 from helpers.ros_testing import ROOT, NodeProcess, Probe, make_checkpoint, read_json, ros_env
 
@@ -38,12 +39,6 @@ pytestmark = pytest.mark.timeout(400)
 ENV = "Pendulum-v1"  # obs_dim 3, act_dim 1
 TAKEN = f"from {ACTOR_TOPIC} (env"  # policy_node's line for an actor taken from the topic
 REFUSED = "actor refused"
-
-
-def _message(data: bytes, version: int, env_id: str = ENV, sha256: str | None = None) -> PolicyMessage:
-    msg = PolicyMessage(version=version, env_id=env_id, sha256=sha256 or hashlib.sha256(data).hexdigest())
-    msg.data = data
-    return msg
 
 
 def _versions_taken(node: NodeProcess) -> list[int]:
@@ -70,12 +65,6 @@ def _trainer(ros, tmp: Path, log_name: str, *args: str):
     return ros.process([sys.executable, "-m", "trainer.cli", *args], tmp / log_name, cwd=ROOT, env=env)
 
 
-def _crafted(meta: object) -> bytes:
-    """A policy file of no tensors whose ddpg_ros metadata is `meta`: a message of well under 1 kB."""
-    header = json.dumps({"__metadata__": {"ddpg_ros": json.dumps(meta)}}).encode()
-    return len(header).to_bytes(8, "little") + header
-
-
 def _bad_messages(tmp_path: Path, running: Path, good: bytes) -> list[tuple[PolicyMessage, str]]:
     """Policy messages policy_node refuses while it runs `running`, each with what its one log line says
     (a crafted file's reason is the parser's: only that it is refused, with its version, is asserted)."""
@@ -84,16 +73,16 @@ def _bad_messages(tmp_path: Path, running: Path, good: bytes) -> list[tuple[Poli
     pickled = io.BytesIO()
     torch.save(Policy.load(running).actor.state_dict(), pickled)
     return [
-        (_message(_crafted([1, 2, 3]), 1), f"{ACTOR_TOPIC} version 1"),  # metadata that is a JSON list
-        (_message(_crafted({"kind": "ddpg_ros.policy", "format_version": 1, "env_id": ENV, "obs_dim": float("inf")}),
+        (message(policy_file([1, 2, 3]), 1), f"{ACTOR_TOPIC} version 1"),  # metadata that is a JSON list
+        (message(policy_file({"kind": "ddpg_ros.policy", "format_version": 1, "env_id": ENV, "obs_dim": float("inf")}),
                   1), f"{ACTOR_TOPIC} version 1"),
-        (_message(good, 2, sha256=hashlib.sha256(b"another file").hexdigest()), "has sha256"),
-        (_message(good[:len(good) // 2], 3), "truncated or corrupt safetensors"),
-        (_message(other_env, 4, env_id="MountainCarContinuous-v0"),  # refused before a tensor is built
+        (message(good, 2, sha256=hashlib.sha256(b"another file").hexdigest()), "has sha256"),
+        (message(good[:len(good) // 2], 3), "truncated or corrupt safetensors"),
+        (message(other_env, 4, env_id="MountainCarContinuous-v0"),  # refused before a tensor is built
          "an actor for obs_dim=2, act_dim=1; expected obs_dim=3, act_dim=1"),
-        (_message(wider, 5), "new actor has obs_dim=3, act_dim=1, input 4"),
-        (_message(pickled.getvalue(), 6), "is a pickle/torch.save file; ddpg_ros refuses to unpickle"),
-        (_message(good, 7, env_id="MountainCarContinuous-v0"),
+        (message(wider, 5), "new actor has obs_dim=3, act_dim=1, input 4"),
+        (message(pickled.getvalue(), 6), "is a pickle/torch.save file; ddpg_ros refuses to unpickle"),
+        (message(good, 7, env_id="MountainCarContinuous-v0"),
          "the message says env 'MountainCarContinuous-v0', its actor is for 'Pendulum-v1'"),
     ]
 
@@ -138,7 +127,7 @@ def test_bad_actor_messages_are_refused_counted_and_the_loop_keeps_its_actor(tmp
     assert policy.log().count("without trusted_keys: actors are taken from anyone on the domain") == 1
     assert "last actor refused" in _diagnostics_values(diagnostics, "/policy_node")["message"]
     # A good actor after them is taken, with the message's version, and answers from the next observation.
-    actor_pub.publish(_message(good, 9))
+    actor_pub.publish(message(good, 9))
     probe.spin_until(lambda: any(a.policy_version == 9 for _, a in actions[-5:]), 30, "answers of version 9")
     probe.spin_until(lambda: _diagnostics_values(diagnostics, "/policy_node").get("actors_taken") == "1", 30,
                      "actors_taken on /diagnostics")
@@ -170,8 +159,8 @@ def test_a_node_with_an_interface_and_no_actor_refuses_bad_and_misfit_actors_and
     twists = probe.record(Twist, "cmd_vel")
     wait_for_log(node, f"waiting for an actor on {ACTOR_TOPIC}", 60)
     probe.spin_until(lambda: actor_pub.get_subscription_count() > 0, 30, "policy_node on the actor topic")
-    refusals = [(_message(good.read_bytes()[:100], 2), "truncated or corrupt safetensors"),
-                (_message(misfit, 3, env_id="MountainCarContinuous-v0"),  # the interface's sizes, before parsing
+    refusals = [(message(good.read_bytes()[:100], 2), "truncated or corrupt safetensors"),
+                (message(misfit, 3, env_id="MountainCarContinuous-v0"),  # the interface's sizes, before parsing
                  "an actor for obs_dim=2, act_dim=1; expected obs_dim=3, act_dim=1")]
     for n, (msg, reason) in enumerate(refusals, start=1):
         actor_pub.publish(msg)
@@ -180,7 +169,7 @@ def test_a_node_with_an_interface_and_no_actor_refuses_bad_and_misfit_actors_and
     assert len(errors) == 2 and all(f"{REFUSED}, still no actor: answering nothing" in e and r in e
                                     for e, (_, r) in zip(errors, refusals)), errors
     assert node.proc.poll() is None and not twists
-    actor_pub.publish(_message(good.read_bytes(), 4))
+    actor_pub.publish(message(good.read_bytes(), 4))
     probe.spin_until(lambda: (features.publish(Float64MultiArray(data=[0.3, -0.2, 0.1])), len(twists) >= 3)[1], 30,
                      "commands of the fitting actor")
     normalised = Policy.load(good).normalised_action(np.array([0.3, -0.2, 0.1], dtype=np.float32))

@@ -5,13 +5,13 @@ and misses nothing, where before it stepped on the fallback and counted every ti
 
 from __future__ import annotations
 
-import hashlib
 
 import pytest
 from ddpg_ros_msgs.msg import Action, Observation
 from ddpg_ros_msgs.msg import Policy as PolicyMessage
 
 from ddpg_ros.ros import loop_qos
+from helpers.policy_messages import message
 from helpers.recording_support import wait_for_log
 from helpers.ros_testing import Lifecycle, make_checkpoint, read_json
 
@@ -50,9 +50,7 @@ def test_the_sim_waits_for_the_first_actor_and_misses_nothing(tmp_path, ros, man
     assert not observations, "the sim started stepping before the policy had an actor"
 
     data = make_checkpoint(tmp_path / "actor.safetensors", ENV, seed=3).read_bytes()
-    msg = PolicyMessage(version=1, env_id=ENV, sha256=hashlib.sha256(data).hexdigest())
-    msg.data = data
-    actor_pub.publish(msg)
+    actor_pub.publish(message(data, 1, env_id=ENV))
     assert sim.wait(120) == 0, sim.log()
     probe.spin_for(0.5)  # the last answers in flight
     stats = read_json(tmp_path / "sim.json")

@@ -7,7 +7,6 @@ The examples are drawn afresh each run (no database, no fixed seed): a failure n
 
 from __future__ import annotations
 
-import hashlib
 import json
 import struct
 import time
@@ -23,6 +22,7 @@ from hypothesis import strategies as st
 from ddpg_ros.ddpg.checkpoint import CheckpointError, load_policy_bytes
 from ddpg_ros.ros import loop_qos
 from ddpg_ros.signing import generate_keys, load_signing_key
+from helpers.policy_messages import message
 from helpers.ros_testing import Parameters, Probe, make_checkpoint
 
 pytestmark = pytest.mark.timeout(300)
@@ -54,12 +54,7 @@ class ActorFuzzer:
 
     def message(self, data: bytes, sign: bool) -> PolicyMessage:
         self.version += 1
-        msg = PolicyMessage(version=self.version, env_id=ENV, sha256=hashlib.sha256(data).hexdigest())
-        msg.data = data
-        if sign:
-            msg.key_id = self.key.key_id
-            msg.signature = self.key.sign(msg.version, msg.env_id, msg.sha256)
-        return msg
+        return message(data, self.version, self.key if sign else None, ENV)
 
     def send(self, msg: PolicyMessage) -> None:
         self.publisher.publish(msg)  # the probe need not spin: DDS's threads deliver it

@@ -8,7 +8,6 @@ stop the node at start in one line; hostile state files are refused by the core 
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import re
@@ -25,8 +24,9 @@ from ddpg_ros.errors import ConfigError, UserInputError
 from ddpg_ros.ros import loop_qos
 from ddpg_ros.ros.names import ACTOR_TOPIC
 from ddpg_ros.signing import SigningKey, generate_keys, load_signing_key
+from helpers.policy_messages import changed_weights, copy, crafted, message
 from helpers.recording_support import wait_for_log
-from helpers.ros_testing import ROOT, NodeProcess, Probe, make_checkpoint, read_json, ros_env
+from helpers.ros_testing import ROOT, NodeProcess, Probe, read_json, ros_env
 from policy_node.actor_trust import STATE_FORMAT, trust_from_parameters
 
 pytestmark = pytest.mark.timeout(400)
@@ -34,40 +34,6 @@ pytestmark = pytest.mark.timeout(400)
 ENV = "Pendulum-v1"  # obs_dim 3, act_dim 1
 REFUSED = "actor refused"
 MAX_ACTOR_BYTES = 1_000_000  # a 256-256 Pendulum actor is 270 kB; the 768-768 one below 2.4 MB
-
-
-def _message(data: bytes, version: int, key: SigningKey | None = None, env_id: str = ENV, sha256: str | None = None,
-             key_id: str | None = None) -> PolicyMessage:
-    """A Policy message of `data`, signed by `key` (None: unsigned), claiming `key_id` (default: the key's)."""
-    msg = PolicyMessage(version=version, env_id=env_id, sha256=sha256 or hashlib.sha256(data).hexdigest())
-    msg.data = data
-    if key is not None:
-        msg.key_id = key.key_id if key_id is None else key_id
-        msg.signature = key.sign(version, env_id, msg.sha256)
-    return msg
-
-
-def _copy(msg: PolicyMessage, **changes) -> PolicyMessage:
-    """`msg` field for field, but `changes`."""
-    fields = {name: getattr(msg, name) for name in ("version", "env_id", "sha256", "key_id")}
-    copy = PolicyMessage(**{**fields, **{k: v for k, v in changes.items() if k in fields}})
-    copy.data, copy.signature = changes.get("data", msg.data), changes.get("signature", msg.signature)
-    return copy
-
-
-def _policy_file(meta: object) -> bytes:
-    """A safetensors file with no tensors and `meta` as its ddpg_ros metadata: what a crafted message holds."""
-    header = json.dumps({"__metadata__": {"ddpg_ros": json.dumps(meta)}}).encode()
-    return len(header).to_bytes(8, "little") + header
-
-
-def _crafted(real: bytes) -> list[bytes]:
-    """Policy files of about 1 kB, each made to break the parser: an actor whose hidden layers are
-    100000 wide (40 GB of weights), metadata that is a JSON list, and an obs_dim of Infinity."""
-    length = int.from_bytes(real[:8], "little")
-    meta = json.loads(json.loads(real[8:8 + length])["__metadata__"]["ddpg_ros"])
-    wide = {**meta, "config": {**meta["config"], "network": {**meta["config"]["network"], "hidden": [100000, 100000]}}}
-    return [_policy_file(wide), _policy_file([1, 2, 3]), _policy_file({**meta, "obs_dim": float("inf")})]
 
 
 def _wide_actor(path: Path) -> bytes:
@@ -172,20 +138,18 @@ def _signed_run(ros, tmp: Path, probe: Probe, key_path: Path, node: NodeProcess)
 def _forgeries(tmp: Path, last: PolicyMessage, learner: SigningKey, other: SigningKey):
     """(message, the reason it is refused) for each way of sending an actor the learner did not."""
     data = bytes(last.data)
-    changed = bytearray(data)
-    changed[-8:] = b"\x00\x00\x80\x7f" * 2  # the last weight's bytes: another actor, the same size
-    changed = bytes(changed)
+    changed = changed_weights(data)
     newer = last.version + 1
     flipped = bytearray(last.signature)
     flipped[0] ^= 1
     return [
-        (_message(data, newer), "unsigned, and trusted_keys is set"),
-        (_message(data, newer, other), f"signed by key {other.key_id}, which is not one of trusted_keys"),
-        (_message(changed, newer, other, key_id=learner.key_id), f"bad signature for key {learner.key_id}"),
-        (_copy(last, version=newer), f"bad signature for key {learner.key_id}"),  # its version changed
-        (_copy(last, signature=bytes(flipped)), f"bad signature for key {learner.key_id}"),
-        (_copy(last, data=changed), "has sha256"),  # the signature holds: the data is not what it covers
-        (_message(_wide_actor(tmp / "wide.safetensors"), newer, learner),
+        (message(data, newer), "unsigned, and trusted_keys is set"),
+        (message(data, newer, other), f"signed by key {other.key_id}, which is not one of trusted_keys"),
+        (message(changed, newer, other, key_id=learner.key_id), f"bad signature for key {learner.key_id}"),
+        (copy(last, version=newer), f"bad signature for key {learner.key_id}"),  # its version changed
+        (copy(last, signature=bytes(flipped)), f"bad signature for key {learner.key_id}"),
+        (copy(last, data=changed), "has sha256"),  # the signature holds: the data is not what it covers
+        (message(_wide_actor(tmp / "wide.safetensors"), newer, learner),
          f"bytes of data, more than max_actor_bytes ({MAX_ACTOR_BYTES})"),
     ]
 
@@ -211,10 +175,10 @@ def test_a_signed_trainers_actors_are_taken_and_forged_replayed_oversize_and_cra
         signed.assert_refused(older, f"is not newer than version {last.version}, the newest taken from key "
                                      f"{learner.key_id}", last.version)
     # A learner's key does not make a crafted policy file safe: each is refused, never the node's end.
-    for n, crafted in enumerate(_crafted(bytes(last.data)), start=last.version + 2):
-        assert len(crafted) < 1500
-        signed.assert_refused(_message(crafted, n, learner), "", last.version)
-    good = _message(bytes(last.data), last.version + 10, learner)
+    for n, policy in enumerate(crafted(bytes(last.data)), start=last.version + 2):
+        assert len(policy) < 1500
+        signed.assert_refused(message(policy, n, learner), "", last.version)
+    good = message(bytes(last.data), last.version + 10, learner)
     signed.assert_taken(good)
     refused = len(signed.refusals())
     assert signed.node.stop() == 0, signed.node.log()
@@ -236,7 +200,7 @@ def _assert_the_newest_version_outlives_a_restart(ros, probe, tmp: Path, pub: Pa
     probe.spin_until(lambda: len(restarted.refusals()) == 1, 60, "the newest refused again after the restart")
     assert reason in restarted.refusals()[0] and "still no actor: answering nothing" in restarted.refusals()[0]
     restarted.assert_refused(older, reason, None)
-    restarted.assert_taken(_message(bytes(newest.data), newest.version + 1, learner))
+    restarted.assert_taken(message(bytes(newest.data), newest.version + 1, learner))
     assert "Traceback" not in restarted.node.log()
 
 
