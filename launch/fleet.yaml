@@ -45,3 +45,4 @@ processes:
       updates: 1000000
       export_every: 250
       no_progress: true
+      stop_status: 0            # stopped by the launch (Ctrl-C, another process's end), outputs saved: a clean finish

@@ -84,6 +84,7 @@ NOT_RECORDED = {
     # Where and how the run writes.
     "--out": "output", "--overwrite": "output", "--resume": "output", "--no-progress": "output",
     "--tensorboard": "output", "--publish-actor": "output", "--signing-key": "output",
+    "--stop-status": "output",
     # Where the same arithmetic runs: a checkpoint holds CPU tensors either way (test_device).
     "--threads": "compute", "--device": "compute",
 }

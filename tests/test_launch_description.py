@@ -62,7 +62,8 @@ def test_the_fleet_expands_into_robots_with_their_own_namespaces_and_seeds(tmp_p
     assert command(trainer, tmp_path)[1:] == [
         "bags", "--watch", "run/bag", "--env", "Pendulum-v1", "--out", "fleet/trainer",
         "--publish-actor", "/ddpg_ros/actor", "--signing-key", "fleet/keys/learner.key", "--seed", "0",
-        "--updates", "300", "--export-every", "250", "--no-progress"]
+        "--updates", "300", "--export-every", "250", "--no-progress",
+        "--stop-status", "0"]
     # Each robot's node its own parameters file: the same name in every robot's namespace.
     files = {s.label: command(s, tmp_path)[-1] for s in specs if not s.process}
     assert len(set(files.values())) == 7

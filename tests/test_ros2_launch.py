@@ -213,3 +213,33 @@ def test_on_simulated_time_every_nodes_stamps_come_from_clock(tmp_path):
 
 def stamp_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
+
+
+@pytest.mark.timeout(240)
+@pytest.mark.parametrize("stop", ["ctrl-c", "a sim's end"])
+def test_a_fleet_trainer_stopped_by_the_launch_saves_says_each_loops_share_and_finishes_cleanly(tmp_path, stop):
+    """Before, the trainer exited 130, `[ERROR] [trainer-6]: process has died [... exit code 130
+    ...]`, and when the launch's SIGINT came after the terminal's, in its final export, it printed
+    only `trainer: interrupted`: no loop's share, no last export (1 of 2 Ctrl-Cs)."""
+    arguments = ["fleet.launch.py", "robots:=1", "mode:=lockstep"]
+    if stop == "a sim's end":  # the last robot's end stops the launch, and so the trainer
+        params = tmp_path / "params.yaml"
+        params.write_text("/**:\n  ros__parameters:\n    max_steps: 1500\n")
+        arguments.append(f"params_file:={params}")
+    proc, log = ros2_launch(tmp_path, *arguments)
+    try:
+        if stop == "ctrl-c":
+            wait_for_text(proc, log, "trainer: reading fleet/bag /robot1", 120)
+            output = ctrl_c(proc, log)
+        else:
+            proc.wait(180)
+            output = log.read_text()
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, output[-4000:]
+    assert "[ERROR]" not in output and "Traceback" not in output, output[-4000:]
+    assert re.search(r"\[INFO\] \[trainer-\d+\]: process has finished cleanly", output), output[-4000:]
+    assert re.search(r"trainer: loop /robot1: [1-9]\d* transitions", output), output[-4000:]
+    assert "stopped (interrupted) after" in output, output[-4000:]
+    assert load_policy(tmp_path / "fleet" / "trainer" / "actor.safetensors")[1].env_id == "Pendulum-v1"

@@ -139,6 +139,18 @@ def test_a_ctrl_c_while_the_trainer_starts_is_one_line_and_exit_130(tmp_path, ro
         assert "Traceback" not in text and "KeyboardInterrupt" not in text, f"after {delay} s:\n{text}"
 
 
+def test_a_trainer_stopped_while_starting_exits_with_its_stop_status(tmp_path, ros):
+    """--stop-status 0, as the fleet launch passes it: a stop while torch imports is the same clean
+    stop as one later in the run (before, 130 there gave launch's `process has died` ERROR)."""
+    log = tmp_path / "trainer.log"
+    proc = ros.process([str(BIN / "trainer"), "bags", "--watch", str(tmp_path / "bag"), "--env", "Pendulum-v1",
+                        "--out", str(tmp_path / "run"), "--stop-status", "0"], log, cwd=tmp_path)
+    imports_begun(proc)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(60) == 0, log.read_text()
+    assert "Traceback" not in log.read_text(), log.read_text()
+
+
 # trainer's main with building the options slowed down: the window between its start-up handler
 # and a command's own Ctrl-C handling, a few milliseconds otherwise, made seconds long.
 SLOW_OPTIONS = """

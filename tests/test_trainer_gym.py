@@ -138,7 +138,9 @@ def test_pendulum_is_learned_in_20k_steps(tmp_path, trainer):
 
 def test_ctrl_c_saves_where_the_run_stopped_and_a_resume_goes_on_from_there(tmp_path, trainer):
     """SIGINT mid-run: the run evaluates and saves at the step it reached (curve, actor and
-    checkpoint), says so, exits 130 (a Ctrl-C), and --resume continues from that step."""
+    checkpoint), says so, exits 130 (a Ctrl-C), and --resume continues from that step. The SIGINT
+    comes twice, 10 ms apart, as `ros2 launch` forwards a terminal's Ctrl-C to a process that
+    got it already: the second is ignored (before, it could cut the save short)."""
     import signal
     import subprocess
     import sys
@@ -154,6 +156,8 @@ def test_ctrl_c_saves_where_the_run_stopped_and_a_resume_goes_on_from_there(tmp_
     while not ((out / "learning_curve.csv").exists() and len(_curve(out)) >= 2):  # at 300, 600: it is learning
         assert proc.poll() is None and time.monotonic() < end, proc.communicate()[0]
         time.sleep(0.1)
+    proc.send_signal(signal.SIGINT)
+    time.sleep(0.01)
     proc.send_signal(signal.SIGINT)
     output = proc.communicate(timeout=60)[0]
     assert proc.returncode == 130 and "Traceback" not in output, output

@@ -6,6 +6,9 @@ import contextlib
 import signal
 import threading
 
+# A run's exit status after a Ctrl-C (128 + SIGINT, a shell's), unless --stop-status says another.
+INTERRUPTED = 130
+
 
 @contextlib.contextmanager
 def interrupts_deferred():
@@ -25,4 +28,7 @@ def interrupts_deferred():
     finally:
         signal.signal(signal.SIGINT, previous)
     if caught:
-        raise KeyboardInterrupt
+        if callable(previous):  # the handler the block stood in for says what a Ctrl-C is now
+            previous(signal.SIGINT, None)  # (trainer/__main__.py's: only the first one stops the run)
+        else:
+            raise KeyboardInterrupt

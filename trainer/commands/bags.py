@@ -108,7 +108,7 @@ def main(args: argparse.Namespace) -> int:
     print(f"stopped ({result.stopped_by}) after {result.updates} updates on {result.transitions} transitions "
           f"({result.updates_per_s:.0f} updates/s){final}; {result.exports} actor exports; outputs in {args.out}",
           flush=True)
-    return 130 if result.stopped_by == "interrupted" else 0
+    return args.stop_status if result.stopped_by == "interrupted" else 0
 
 
 def _check_paths(args: argparse.Namespace) -> None:

@@ -62,7 +62,7 @@ def main(args: argparse.Namespace) -> int:
     stopped = "stopped (interrupted); " if result.interrupted else ""
     print(f"{stopped}final noise-free return {result.eval_return_mean:.2f} +- {result.eval_return_std:.2f} "
           f"over {args.eval_episodes} episodes; {result.steps_per_s:.0f} steps/s; outputs in {args.out}")
-    return 130 if result.interrupted else 0
+    return args.stop_status if result.interrupted else 0
 
 
 def _start(args: argparse.Namespace, device):

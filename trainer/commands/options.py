@@ -17,6 +17,7 @@ from ddpg_ros.envs import task_change
 from ddpg_ros.errors import OptionError
 from ddpg_ros.run_files import CURVE_CSV, POLICY_FILE, TRAINING_FILE
 from ddpg_ros.signing import KeyFileError, load_signing_key
+from trainer.interrupts import INTERRUPTED
 
 
 class Count(argparse.Action):
@@ -111,6 +112,16 @@ def add_run_options(parser: argparse.ArgumentParser, default_out: Path, progress
     parser.add_argument("--signing-key", type=_signing_key, metavar="FILE",
                         help="--publish-actor: sign each actor with this private key (NAME.key of `trainer keys`), for "
                              "a policy_node whose trusted_keys holds NAME.pub; without it actors go out unsigned")
+    parser.add_argument("--stop-status", type=_exit_status, default=INTERRUPTED, metavar="N",
+                        help="exit status of a run stopped by SIGINT (Ctrl-C) once it has saved its outputs, and of "
+                             "one stopped while starting (default 130, a shell's for a Ctrl-C; the fleet launch "
+                             "passes 0: a stop it asks for is a clean finish)")
+
+
+def _exit_status(text: str) -> int:
+    if not (text.isdigit() and int(text) < 256):
+        raise argparse.ArgumentTypeError(f"an exit status is an integer from 0 to 255, got {text!r}")
+    return int(text)
 
 
 def _signing_key(path: str):
