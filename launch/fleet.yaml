@@ -44,5 +44,6 @@ processes:
       seed: 0
       updates: 1000000
       export_every: 250
+      eval_every: 2000          # noise-free evaluations, the learning curve (5 episodes: 0.03 s Pendulum, 0.25 s HalfCheetah)
       no_progress: true
       stop_status: 0            # stopped by the launch (Ctrl-C, another process's end), outputs saved: a clean finish

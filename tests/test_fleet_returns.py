@@ -45,3 +45,7 @@ def test_two_loops_with_the_same_episode_numbers_get_their_own_returns(tmp_path)
     expected = _returns(robot1_episodes, 1) + _returns(robot2_episodes, 2)
     assert sorted(returns.completed) == pytest.approx(sorted(expected), rel=1e-6)
     assert len(returns.completed) == 5
+    # The losses line's `exploring return /robot1 R1 /robot2 R2`: each loop's own mean.
+    loops = [info.namespace for info in ingestor.stats.streams.values()]
+    assert returns.recent_by_loop(loops) == pytest.approx(
+        {"/robot1": np.mean(_returns(robot1_episodes, 1)), "/robot2": np.mean(_returns(robot2_episodes, 2))}, rel=1e-6)

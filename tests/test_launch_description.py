@@ -10,7 +10,8 @@ import yaml
 
 from ddpg_ros.ros.fleet_description import (expand, fleet_specs, launch_arguments, make_missing_signing_keys,
                                             robots_only)
-from ddpg_ros.ros.launch_description import LaunchError, apply_overrides, command, parse_description
+from ddpg_ros.ros.launch_description import (LaunchError, apply_overrides, command, parse_description,
+                                             process_arguments)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,8 +63,8 @@ def test_the_fleet_expands_into_robots_with_their_own_namespaces_and_seeds(tmp_p
     assert command(trainer, tmp_path)[1:] == [
         "bags", "--watch", "run/bag", "--env", "Pendulum-v1", "--out", "fleet/trainer",
         "--publish-actor", "/ddpg_ros/actor", "--signing-key", "fleet/keys/learner.key", "--seed", "0",
-        "--updates", "300", "--export-every", "250", "--no-progress",
-        "--stop-status", "0"]
+        "--updates", "300", "--export-every", "250", "--eval-every", "2000",
+        "--no-progress", "--stop-status", "0"]
     # Each robot's node its own parameters file: the same name in every robot's namespace.
     files = {s.label: command(s, tmp_path)[-1] for s in specs if not s.process}
     assert len(set(files.values())) == 7
@@ -115,6 +116,11 @@ def test_fleet_launch_arguments_are_the_description_and_start_what_the_launcher_
     assert [s.parameters["seed"] for s in launched if s.name == "sim_node"] == [6, 7, 8]
     assert [s.label for s in fleet_specs(fleet(), {**given, "trainer": "false"})] == [
         s.label for s in launched if s.group]
+    # The learner evaluates noise-free by default (fleet.yaml's 2000 updates); eval_every:=false: never.
+    assert arguments["eval_every"] == "2000" and "--eval-every" in process_arguments(trainer)
+    quiet = fleet_specs(fleet(), {**given, "eval_every": "false"})[-1]
+    assert "--eval-every" not in process_arguments(quiet)
+    assert fleet_specs(fleet(), {**given, "eval_every": "500"})[-1].options["eval_every"] == 500
     with pytest.raises(LaunchError, match="robots must be an integer >= 1, got '0'"):
         fleet_specs(fleet(), {**given, "robots": "0"})
     with pytest.raises(LaunchError, match="trainer must be true or false"):

@@ -10,6 +10,7 @@ from typing import Callable
 import numpy as np
 
 from ddpg_ros.bags import BagIngestor, Transitions, has_bag_data
+from ddpg_ros.bags.reader import natural_key
 from ddpg_ros.ddpg.action_scaler import ActionScaler
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.ddpg.replay import ReplayBuffer
@@ -41,6 +42,7 @@ class EpisodeReturns:
     def __init__(self):
         self._partial: dict[tuple[int, int], float] = {}
         self.completed: list[float] = []
+        self.completed_streams: list[int] = []  # the stream of each in `completed`
 
     def add(self, t: Transitions) -> None:
         if not len(t):
@@ -55,11 +57,20 @@ class EpisodeReturns:
             total = self._partial.pop(key, 0.0) + s
             if done:
                 self.completed.append(total)
+                self.completed_streams.append(key[0])
             else:
                 self._partial[key] = total
 
     def recent(self, n: int = 10) -> float:
         return float(np.mean(self.completed[-n:])) if self.completed else float("nan")
+
+    def recent_by_loop(self, loops: list[str], n: int = 10) -> dict[str, float]:
+        """The mean of each loop's last `n` completed returns, for the loops with one; `loops[k]`
+        is stream k's loop (a loop recorded into several bags is one)."""
+        returns: dict[str, list[float]] = {}
+        for stream, total in zip(self.completed_streams, self.completed):
+            returns.setdefault(loops[stream] if stream < len(loops) else "/", []).append(total)
+        return {loop: float(np.mean(r[-n:])) for loop, r in returns.items()}
 
 
 class BagsData:
@@ -102,6 +113,12 @@ class BagsData:
         self.transitions += len(new)
         self.episodes.add(new)
         return len(new)
+
+    def recent_returns(self) -> dict[str, float]:
+        """Each loop's recent exploring return (EpisodeReturns.recent_by_loop), in the loops' order."""
+        loops = [info.namespace or "/" for info in self.ingestor.stats.streams.values()]
+        recent = self.episodes.recent_by_loop(loops)
+        return {loop: recent[loop] for loop in sorted(recent, key=natural_key)}
 
     def _set_observation_statistics(self, obs: np.ndarray) -> None:
         """The dataset's state mean and std (+1e-3, as TD3+BC), fixed from the first data read (all

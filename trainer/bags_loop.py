@@ -164,7 +164,17 @@ class BagsTrainer:
         if not self.opt.progress:
             self.log(f"update {u:>7d}  data {self.transitions:>7d}  critic loss {row['critic_loss']:9.4f}"
                      f"  actor loss {row['actor_loss']:9.3f}  Q {row['q_mean']:9.3f}"
-                     f"  ({row['updates_per_s']:.0f} upd/s)")
+                     f"  ({row['updates_per_s']:.0f} upd/s){self._exploring()}")
+
+    def _exploring(self) -> str:
+        """Each loop's recent exploring return (its last 10 episodes), for the losses line: the
+        losses alone do not say whether the loops get better."""
+        recent = self.data.recent_returns()
+        if not recent:
+            return ""
+        if list(recent) == ["/"]:
+            return f"  exploring return {recent['/']:.1f}"
+        return "  exploring return " + " ".join(f"{loop} {value:.1f}" for loop, value in recent.items())
 
     def _update_once(self, stats: TrainStats, bar, start: float) -> str | None:
         """One update, with the statistics, export and evaluation it is due; what stops the

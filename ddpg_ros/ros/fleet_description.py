@@ -56,6 +56,8 @@ LAUNCH_ARGUMENTS = {
     "bag": (["recorder.output"], "the fleet's bag, every robot's loop in it (the trainer watches it)"),
     "trainer_out": (["trainer.out"], "the trainer's output folder (checkpoint, actor, learning curve)"),
     "updates": (["trainer.updates"], "gradient updates before the trainer, and the fleet, stop"),
+    "eval_every": (["trainer.eval_every"], "updates between the learner's noise-free evaluations (its learning "
+                                           "curve); false: none"),
 }
 
 
