@@ -34,6 +34,7 @@ from ddpg_ros.ddpg.limits import (MAX_ACT_DIM, MAX_ACTOR_PARAMETERS, MAX_ENV_ID_
                                   MAX_TRAINING_BYTES)
 from ddpg_ros.ddpg.safetensors_header import mismatch, parse_json, read_header
 from ddpg_ros.errors import ConfigError, UserInputError
+from ddpg_ros.randomization import Randomization, RandomizeError, parse_randomize
 from ddpg_ros.user_files import UserFileError, read_regular_file, user_path
 
 FORMAT_VERSION = 1
@@ -60,6 +61,7 @@ class PolicyMeta:
     policy_version: int = 0
     eval_return: float | None = None  # the noise-free evaluation mean it was kept for (best_actor)
     task_digest: str = ""  # a task file's (ddpg_ros.task): sha256 of the task, model and reward as trained
+    randomize: Randomization | None = None  # the randomize section its exploring env drew from (None: nominal)
 
     @property
     def input_dim(self) -> int:
@@ -73,6 +75,7 @@ class PolicyMeta:
             "config": self.config.to_dict(), "step": self.step, "policy_version": self.policy_version,
             **({"eval_return": self.eval_return} if self.eval_return is not None else {}),
             **({"task_digest": self.task_digest} if self.task_digest else {}),
+            **({"randomize": self.randomize.to_dict()} if self.randomize is not None else {}),
         }
 
     @classmethod
@@ -89,6 +92,7 @@ class PolicyMeta:
                 config=DDPGConfig.from_dict(_field(d, "config")),
                 step=_whole(d, "step", 0, _MAX_COUNT, 0), policy_version=_whole(d, "policy_version", 0, _MAX_COUNT, 0),
                 eval_return=_optional_number(d, "eval_return"), task_digest=_text(d, "task_digest", 128, ""),
+                randomize=_randomize(d),
             )
             check_config(meta.config)
         except ConfigError as exc:
@@ -134,6 +138,15 @@ def _text(d: dict, key: str, most_chars: int, default: str | None = None) -> str
     if not value.isprintable():  # a newline or NUL: a log line broken, an embedded null byte in a path
         raise ConfigError(f"{key} holds a control character: {value[:60]!r}")
     return value
+
+
+def _randomize(d: dict) -> Randomization | None:
+    """The randomize section, checked as a task file's is (it is a record: nothing is built from it)."""
+    value = d.get("randomize")
+    try:
+        return None if value is None else parse_randomize(value)
+    except RandomizeError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def _env_id(d: dict) -> str:
@@ -271,31 +284,32 @@ def load_policy_bytes(data: bytes, source: str, expected: tuple[int, int] | None
     if expected is not None and (meta.obs_dim, meta.act_dim) != tuple(expected):
         raise CheckpointError(f"{source}: an actor for obs_dim={meta.obs_dim}, act_dim={meta.act_dim}; "
                               f"expected obs_dim={expected[0]}, act_dim={expected[1]}")
-    from ddpg_ros.ddpg.networks import Actor
-
-    state = _actor_blueprint(meta, source)
+    blueprint = _actor_blueprint(meta, source)
+    state = blueprint.state_dict()
     reason = mismatch(entries, {f"actor.{k}": (_DTYPE_NAMES[t.dtype], list(t.shape)) for k, t in state.items()})
     if reason:
         raise CheckpointError(f"{source}: tensors of 'actor' do not match the architecture in its metadata ({reason})")
     tensors = _tensors(data, source)
     _check_weights(tensors, source)
-    actor = Actor(meta.input_dim, meta.act_dim, meta.config.network)
+    # Memory for the blueprint's tensors, not initialised: the file's fill every one (_load_module
+    # refuses a missing one). Initialising them first, to be overwritten, was half of a 2.3 ms load.
+    actor = blueprint.to_empty(device="cpu")
     _load_module(actor, tensors, "actor.", source)
     return actor.eval(), meta
 
 
-def _actor_blueprint(meta: PolicyMeta, source: str) -> dict[str, torch.Tensor]:
-    """The state of the actor `meta` describes, built on torch's meta device (shapes and dtypes, no
-    memory); CheckpointError when it holds more than MAX_ACTOR_PARAMETERS values."""
+def _actor_blueprint(meta: PolicyMeta, source: str) -> torch.nn.Module:
+    """The actor `meta` describes, built on torch's meta device (shapes and dtypes, no memory);
+    CheckpointError when it holds more than MAX_ACTOR_PARAMETERS values."""
     from ddpg_ros.ddpg.networks import Actor
 
     with torch.device("meta"):
-        state = Actor(meta.input_dim, meta.act_dim, meta.config.network).state_dict()
-    size = sum(t.numel() for t in state.values())
+        blueprint = Actor(meta.input_dim, meta.act_dim, meta.config.network)
+    size = sum(t.numel() for t in blueprint.state_dict().values())
     if size > MAX_ACTOR_PARAMETERS:
         raise CheckpointError(f"{source}: its metadata describes an actor of {size} values, more than the "
                               f"{MAX_ACTOR_PARAMETERS} a policy file holds")
-    return state
+    return blueprint
 
 
 def _check_weights(tensors: dict[str, torch.Tensor], source: str) -> None:
