@@ -13,19 +13,23 @@ with `PerturbedEnv.set` while it runs. No torch, no rclpy.
   Envs without substeps (Pendulum) round the delay to whole steps.
 - Drops: with probability `drop_rate` a step applies the last applied action instead (hold),
   as sim_node's fallback does on a deadline miss.
+
+A randomised env underneath (ddpg_ros.randomization's RandomizedEnv, a task's `randomize:`)
+draws a delay per episode and hands it up in the reset's info: it adds to the delay here.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import gymnasium as gym
 import mujoco
 import numpy as np
 
 from ddpg_ros.envs import env_dt
+from ddpg_ros.randomization import EPISODE_DELAY_KEY
 
 
 @dataclass(frozen=True)
@@ -101,7 +105,7 @@ class PerturbedEnv(gym.Wrapper):
                  obs_scale: np.ndarray | None, seed: int):
         super().__init__(env)
         self.perturbations, self.rng = perturbations, np.random.default_rng(seed)
-        self.p = perturbations.draw(self.rng)
+        self.p, self.added_delay_ms = perturbations.draw(self.rng), 0.0
         self.obs_scale = None if obs_scale is None else np.asarray(obs_scale, dtype=np.float64)
         self.running_std = RunningStd(env.observation_space.shape[0]) if obs_scale is None else None
         self.dt = env_dt(env)  # None (MountainCarContinuous): no delay; callers refuse one first, in their terms
@@ -113,8 +117,13 @@ class PerturbedEnv(gym.Wrapper):
     def set(self, perturbation: Perturbation) -> None:
         """From the next step on, `perturbation` (sim_node's live parameters); the commands
         already given stay, so a longer delay reaches back into them."""
-        self.perturbations = self.p = perturbation
-        self._make_room(perturbation.longest_delay_ms)
+        self.perturbations, self.p = perturbation, self._with_added_delay(perturbation)
+        self._make_room(self.p.longest_delay_ms)
+
+    def _with_added_delay(self, perturbation: Perturbation) -> Perturbation:
+        if not self.added_delay_ms:
+            return perturbation
+        return replace(perturbation, action_delay_ms=perturbation.action_delay_ms + self.added_delay_ms)
 
     def _make_room(self, delay_ms: float) -> None:
         """Keep enough past commands for `delay_ms`, and split MuJoCo's substeps once there is one."""
@@ -130,7 +139,10 @@ class PerturbedEnv(gym.Wrapper):
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        self.p = self.perturbations.draw(self.rng)
+        # A randomised episode's own delay (ddpg_ros.randomization, under this wrapper) adds to this one's.
+        self.added_delay_ms = float(info.get(EPISODE_DELAY_KEY, 0.0))
+        self.p = self._with_added_delay(self.perturbations.draw(self.rng))
+        self._make_room(self.p.action_delay_ms)
         zero = np.zeros(self.env.action_space.shape, dtype=np.float64)
         self.commands.clear()
         self.commands.append(zero)  # before the first command: nothing applied

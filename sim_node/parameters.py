@@ -84,6 +84,9 @@ class SimParameters(NodeParameterSet):
     inject_delay_ms: float = parameter(0.0, "the previous action holds for the first inject_delay_ms of each "
                                        "step (in the physics substeps; beyond the env's dt, whole steps)",
                                        live=True, check=at_least(0.0, MAX_DELAY_MS))
+    randomize: str = parameter("", "a YAML file holding a randomize: section (or a task file with one; "
+                               "docs/tasks.md): each episode's masses, friction, damping, motor strength, delay and "
+                               "noise drawn from its seed; '' = the nominal model", check=user_file_path)
     drop_rate: float = parameter(0.0, "probability that a valid answer is dropped and the fallback applies "
                                  "(counted as dropped, flagged fallback_action)", live=True, check=_probability)
     wait_for_policy: bool = parameter(True, "start only once one node both subscribes to observation and "

@@ -1,6 +1,7 @@
-"""sim_node's env as its parameters make it (no rclpy): the gymnasium env inside
-ddpg_ros.perturbation's PerturbedEnv, which adds obs_noise and inject_delay_ms (drops are the
-loop's: drop_rate drops an answer, not a step of the env)."""
+"""sim_node's env as its parameters make it (no rclpy): the gymnasium env, with `randomize`
+inside ddpg_ros.randomization's RandomizedEnv (each episode's model drawn from its seed), inside
+ddpg_ros.perturbation's PerturbedEnv, which adds obs_noise and inject_delay_ms (and the
+randomised episode's delay to it; drops are the loop's: drop_rate drops an answer, not a step of the env)."""
 
 from __future__ import annotations
 
@@ -10,11 +11,21 @@ import numpy as np
 from ddpg_ros.envs import env_dt, make_env
 from ddpg_ros.errors import ConfigError
 from ddpg_ros.perturbation import Perturbation, PerturbedEnv
+from ddpg_ros.randomization import RandomizedEnv, RandomizeError
+from ddpg_ros.task.task_file import read_randomize_file
 
 
 def make_sim_env(params) -> PerturbedEnv:
-    """The env of `params` (SimParameters), seeded and perturbed; ConfigError or EnvError if it cannot be."""
+    """The env of `params` (SimParameters), seeded, randomised and perturbed; a UserInputError
+    (ConfigError, EnvError, TaskError, RandomizeError) if it cannot be."""
     env = make_env(params.env_id, seed=params.seed, max_episode_steps=params.max_episode_steps or None)
+    randomization = read_randomize_file(params.randomize) if params.randomize else None
+    if randomization is not None:
+        try:
+            env = RandomizedEnv(env, randomization, params.seed)
+        except RandomizeError as exc:
+            env.close()
+            raise RandomizeError(f"randomize {params.randomize}: {exc}") from None
     return PerturbedEnv(env, perturbation_of(params, env_dt(env)), _noise_scale(params, env), params.seed)
 
 

@@ -85,6 +85,8 @@ NOT_RECORDED = {
     "--out": "output", "--overwrite": "output", "--resume": "output", "--no-progress": "output",
     "--tensorboard": "output", "--publish-actor": "output", "--signing-key": "output",
     "--stop-status": "output",
+    # Recorded, as the metadata's randomize and summary.json's: test_randomization runs it on a MuJoCo env.
+    "--randomize": "recorded elsewhere",
     # Where the same arithmetic runs: a checkpoint holds CPU tensors either way (test_device).
     "--threads": "compute", "--device": "compute",
 }

@@ -6,7 +6,9 @@ episodes (unperturbed), a learning-curve row, a training checkpoint, a policy fi
 the evaluation is the best so far, and summary.json (trainer.outputs); every
 `TRAIN_SCALARS_EVERY` steps the losses, mean Q and exploration scale go to TensorBoard.
 With a TrainingPerturbation the exploring env is a PerturbedEnv: the actor learns from what
-a noisy, delayed loop would show it, and the replay holds those observations.
+a noisy, delayed loop would show it, and the replay holds those observations. With a
+Randomization (a task's `randomize:` or --randomize FILE) the exploring env's model is drawn
+anew at each reset (ddpg_ros.randomization); the evaluation env keeps the nominal one.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from ddpg_ros.ddpg.config import DDPGConfig
 from ddpg_ros.ddpg.action_scaler import ActionScaler
 from ddpg_ros.envs import env_for_actor, make_env
 from ddpg_ros.perturbation import PerturbedEnv
+from ddpg_ros.randomization import RandomizedEnv
 from ddpg_ros.ddpg.replay import ReplayBuffer
 from trainer.evaluation import evaluate
 from trainer.interrupts import interrupts_deferred
@@ -75,7 +78,11 @@ class GymRun:
         self.env_id, self.config, self.opt, self.outputs = env_id, config, options, outputs
         self.record, self.seed, self.perturbation = outputs.record, options.seed, options.perturbation
         self.env = make_env(env_id, seed=self.seed)
-        if self.perturbation.active:  # noise in units of the running std of what the env shows
+        randomization = options.randomization
+        if randomization is not None:  # under PerturbedEnv, which applies the delay it draws
+            self.env = RandomizedEnv(self.env, randomization, seed=self.seed)
+        if self.perturbation.active or (randomization is not None and randomization.action_delay):
+            # noise in units of the running std of what the env shows
             self.env = PerturbedEnv(self.env, self.perturbation, obs_scale=None, seed=self.seed)
         self.env = env_for_actor(self.env, config)
         self.eval_env = env_for_actor(make_env(env_id), config)
@@ -142,7 +149,8 @@ def train_gym(env_id: str, config: DDPGConfig, out: Path, options: GymRunOptions
     steps, eval_every, seed, device = options.steps, options.eval_every, options.seed, options.device
     record = RunRecord(out, "gym", env_id, seed, config, options.tensorboard,
                        resumed_at=start_step if agent is not None else None, steps_asked=steps,
-                       training_perturbation=options.perturbation.to_dict(), device=str(device))
+                       training_perturbation=options.perturbation.to_dict(), device=str(device),
+                       randomize=None if options.randomization is None else options.randomization.to_dict())
     title = f"DDPG ({config.preset}, {config.noise} noise) on {env_id}"
     outputs = RunOutputs(out, record, title, resume=agent is not None, publisher=actor_publisher)
     run = GymRun(env_id, config, options, outputs, agent, start_step)

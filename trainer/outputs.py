@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 from ddpg_ros.ddpg.checkpoint import PolicyMeta, save_policy, save_training
 from ddpg_ros.ddpg.config import DDPGConfig
 from ddpg_ros.envs import env_identity
+from ddpg_ros.randomization import randomization_of
 from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
 from trainer.curve import LearningCurve
 from trainer.run_record import RunRecord
@@ -25,12 +26,12 @@ STATS_FIELDS = ("update", "transitions", "critic_loss", "actor_loss", "q_mean", 
 
 def policy_meta(env, env_id: str, config: DDPGConfig, step: int, version: int) -> PolicyMeta:
     """The policy file's description of an actor for `env` (its own observation: the base
-    env's, whatever the wrappers the training saw it through)."""
+    env's, whatever the wrappers the training saw it through) and the randomize section it drew from."""
     env_id, task_digest = env_identity(env, env_id)
     return PolicyMeta(
         env_id=env_id, obs_dim=env.unwrapped.observation_space.shape[0], act_dim=env.action_space.shape[0],
         action_low=env.action_space.low.tolist(), action_high=env.action_space.high.tolist(),
-        config=config, step=step, policy_version=version, task_digest=task_digest,
+        config=config, step=step, policy_version=version, task_digest=task_digest, randomize=randomization_of(env),
     )
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import torch
 
 from ddpg_ros.perturbation import TrainingPerturbation
+from ddpg_ros.randomization import Randomization
 
 
 @dataclass(kw_only=True)
@@ -27,6 +28,7 @@ class GymRunOptions(RunOptions):
     steps: int  # total environment steps
     eval_every: int = 5000
     eval_episodes: int = 10
+    randomization: Randomization | None = None  # drawn into the exploring env's model at each reset
 
 
 @dataclass(kw_only=True)

@@ -20,6 +20,7 @@ import numpy as np
 from gymnasium.envs.mujoco import MujocoEnv
 from gymnasium.envs.registration import EnvSpec
 
+from ddpg_ros.randomization import RandomizeError, resolve as resolve_randomize
 from ddpg_ros.reward_function import RewardError, checked_reward, load_reward
 from ddpg_ros.task.layout import TaskLayout, compile_model, resolve
 from ddpg_ros.task.task_file import TaskError, TaskFile, read_task_file
@@ -33,6 +34,7 @@ class TaskEnv(MujocoEnv):
         self.task = task
         self._model = compile_model(task)
         self.layout: TaskLayout = resolve(task, self._model)
+        _check_randomize(task, self._model)
         self.metadata = {"render_modes": ["human", "rgb_array", "depth_array"],
                          "render_fps": int(round(1.0 / task.control_period))}
         space = gym.spaces.Box(-np.inf, np.inf, (self.layout.obs_dim,), dtype=np.float64)
@@ -98,6 +100,16 @@ class TaskEnv(MujocoEnv):
         if not np.all(np.isfinite(next_obs)):
             return "the observation is not finite"
         return ""
+
+
+def _check_randomize(task: TaskFile, model: mujoco.MjModel) -> None:
+    """The randomize section's names in the model (the env applies it only where a program wraps it:
+    ddpg_ros.randomization), checked wherever the task is made, as the observation's are."""
+    if task.randomize is not None:
+        try:
+            resolve_randomize(model, task.randomize)
+        except RandomizeError as exc:
+            raise TaskError(f"task {task.path}: {exc}") from None
 
 
 def _checked_task_reward(task: TaskFile, layout: TaskLayout, data, model):

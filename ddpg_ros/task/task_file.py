@@ -12,6 +12,7 @@ actuators it drives, and the reward, in one YAML file (docs/tasks.md has the ref
     episode_steps: 1000
     reset: {noise: 0.01, joints: {hinge_1: [-0.2, 0.2]}}
     seed_offset: 0
+    randomize: {mass: {bodies: all, scale: [0.7, 1.3]}}   # ddpg_ros.randomization: drawn at each reset
 
 This module reads and checks the file's own keys and values (no MuJoCo); ddpg_ros.task.layout
 checks the names against the compiled model. Every error is a TaskError naming the file and key.
@@ -24,10 +25,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ddpg_ros.errors import UserInputError
+from ddpg_ros.randomization import Randomization, RandomizeError, parse_randomize
 from ddpg_ros.user_files import UserFileError, read_yaml_file, user_path
 
 REQUIRED_KEYS = ("model", "control_period", "observation", "reward", "episode_steps")
-OPTIONAL_KEYS = ("action", "reset", "seed_offset")
+OPTIONAL_KEYS = ("action", "reset", "seed_offset", "randomize")
 JOINT_FIELDS = ("position", "velocity")
 
 
@@ -55,6 +57,7 @@ class TaskFile:
     reset_noise: float
     reset_joints: tuple[tuple[str, float, float], ...]   # (joint, low, high) of qpos
     seed_offset: int
+    randomize: Randomization | None = None   # None: the nominal model every episode
 
 
 def is_task_path(env_id: str) -> bool:
@@ -74,6 +77,26 @@ def read_task_file(path: str | Path) -> TaskFile:
         raise TaskError(f"task {path}: {exc}") from exc
 
 
+def read_randomize_file(path: str | Path) -> Randomization | None:
+    """The `randomize:` section of a YAML file (`trainer gym --randomize`, sim_node's `randomize`):
+    a file of that key alone, or a task file (read and checked whole as one)."""
+    try:
+        data = read_yaml_file(path, "randomize file")
+    except UserFileError as exc:
+        raise TaskError(str(exc)) from None
+    if not isinstance(data, dict) or "randomize" not in data:
+        raise TaskError(f"randomize file {path}: must be a mapping with the key randomize")
+    if any(key in data for key in REQUIRED_KEYS):
+        return read_task_file(path).randomize  # its own keys checked as a task's
+    if set(data) != {"randomize"}:
+        unknown = ", ".join(str(k) for k in data if k != "randomize")
+        raise TaskError(f"randomize file {path}: unknown key(s) {unknown} (it holds randomize: alone, or is a task file)")
+    try:
+        return parse_randomize(data["randomize"])
+    except RandomizeError as exc:
+        raise TaskError(f"randomize file {path}: {exc}") from None
+
+
 def parse_task(data, path: Path) -> TaskFile:
     if not isinstance(data, dict):
         raise TaskError(f"must be a mapping with the keys {', '.join(REQUIRED_KEYS)}")
@@ -83,12 +106,17 @@ def parse_task(data, path: Path) -> TaskFile:
         raise TaskError(f"missing key(s) {', '.join(missing)} (a task file needs {', '.join(REQUIRED_KEYS)})")
     folder = path.parent
     noise, joints = _reset(data.get("reset"))
+    try:
+        randomize = parse_randomize(data["randomize"]) if "randomize" in data else None
+    except RandomizeError as exc:
+        raise TaskError(str(exc)) from None
     return TaskFile(
         path=path, model=_model_path(folder, data["model"]),
         control_period=_positive_number("control_period", data["control_period"]),
         observation=_observation(data["observation"]), actuators=_actuators(data.get("action")),
         reward=_reward_spec(folder, data["reward"]), episode_steps=_whole("episode_steps", data["episode_steps"], 1),
         reset_noise=noise, reset_joints=joints, seed_offset=_whole("seed_offset", data.get("seed_offset", 0), 0),
+        randomize=randomize,
     )
 
 

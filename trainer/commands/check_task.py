@@ -2,7 +2,7 @@
 
 `trainer check-task TASK.yaml` loads the task as `trainer gym --env TASK.yaml` does (every name
 checked against the compiled model, the reward imported and probed), prints what the actor will
-see and drive, then steps seeded uniform random actions through the env, resetting when an
+see and drive and what its `randomize:` section varies, then steps seeded uniform random actions through the env, resetting when an
 episode ends, and prints the reward's range. `trainer interface --env TASK.yaml --print` prints
 the same. Nothing is written.
 """
@@ -39,7 +39,7 @@ def task_report(path: str, seed: int) -> str:
     try:
         task = env.unwrapped.task
         lines = [f"task {task.path}", *_model_lines(env), *_observation_lines(env), *_action_lines(env),
-                 _episode_line(task), _reward_line(env, seed)]
+                 _episode_line(task), *_randomize_lines(env), _reward_line(env, seed)]
     finally:
         env.close()
     return "\n".join(lines)
@@ -81,6 +81,15 @@ def _episode_line(task: TaskFile) -> str:
     ranges = "".join(f"; {name} position uniform in [{low:g}, {high:g}]" for name, low, high in task.reset_joints)
     return (f"episode: {task.episode_steps} steps ({task.episode_steps * task.control_period:g} s); "
             f"reset: qpos0 and qvel0 + uniform noise of half-width {task.reset_noise:g}{ranges}")
+
+
+def _randomize_lines(env: gym.Env) -> list[str]:
+    """The randomize section as trainer gym and sim_node's `randomize` draw it (the reward range below is nominal)."""
+    base = env.unwrapped
+    if base.task.randomize is None:
+        return ["randomize: none (the nominal model in every episode)"]
+    return ["randomize: drawn at each reset from the episode's seed (trainer gym's exploring env; sim_node with "
+            "randomize naming this file)", *base.task.randomize.describe(base.model)]
 
 
 def _reward_line(env: gym.Env, seed: int) -> str:
