@@ -7,6 +7,9 @@
 # `trainer bags`; see launch/README.md. Signed: the trainer signs each actor with
 # fleet/keys/learner.key (made at launch where it does not exist, with learner.pub beside it) and
 # every policy_node takes only actors that key signed, newer than the last it took.
+# Each launch writes a folder of its own, fleet/$(run)/ ($(run): its start, 2026_12_24-10_45_01):
+# bag, trainer and robot<k>/actor_state.json; a second run never meets the first's (the key pair
+# in fleet/keys is kept across runs).
 robots: 2                       # --robots N; robot k's seeds are seed + k
 robot_nodes:
   - executable: sim_node
@@ -23,14 +26,14 @@ robot_nodes:
       checkpoint: ""            # none: it answers from the first actor the trainer publishes
       actor_topic: /ddpg_ros/actor
       trusted_keys: [fleet/keys/learner.pub]   # the learner's public key
-      actor_state: fleet/$(robot)/actor_state.json   # the newest version taken, robot by robot
+      actor_state: fleet/$(run)/$(robot)/actor_state.json   # the newest version taken, robot by robot
       exploration: gaussian     # none | gaussian | ou | param
       exploration_sigma: 0.2
       seed: 0
 nodes:
   - executable: recorder
     parameters:
-      output: fleet/bag         # must not exist yet
+      output: fleet/$(run)/bag  # $(run): the launch's start, 2026_12_24-10_45_01, a folder per run
       namespaces: $(robot_namespaces)
 processes:
   - executable: trainer
@@ -38,7 +41,7 @@ processes:
     options:
       watch: $(recorder.output)
       env: $(sim_node.env_id)
-      out: fleet/trainer        # must not exist yet
+      out: fleet/$(run)/trainer
       publish_actor: $(policy_node.actor_topic)
       signing_key: fleet/keys/learner.key      # made at launch where it does not exist
       seed: 0

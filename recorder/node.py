@@ -276,9 +276,15 @@ class Recorder(Node):
                                f"the queues ({time.monotonic() - started:.2f} s)")
 
     def close(self) -> None:
-        self.writer.close()
-        s = self.statistics()
-        self.get_logger().info(f"closed {self.path}: {s['total']} messages {s['messages']} in {len(s['files'])} files")
+        """The bag finished, or removed where it holds no message (BagWriter.remove)."""
+        if sum(self.counts.values()):
+            self.writer.close()
+            s = self.statistics()
+            self.get_logger().info(f"closed {self.path}: {s['total']} messages {s['messages']} in {len(s['files'])} files")
+        else:
+            self.writer.remove()
+            s = self.statistics()
+            self.get_logger().info(f"closed {self.path}: no message recorded, so no bag is left there")
         if self.params.stats_file:
             atomic_write_text(self.params.stats_file, json.dumps(s, indent=2))
 

@@ -14,7 +14,7 @@ import pytest
 
 from ddpg_ros.signing import load_signing_key
 from helpers.recording_support import joinable_steps, read_with_mcap
-from helpers.launching import alive, start_launcher, wait_for, wait_for_children
+from helpers.launching import alive, fleet_run, start_launcher, wait_for, wait_for_children
 
 pytestmark = pytest.mark.timeout(300)
 ROBOTS = ("/robot1", "/robot2")
@@ -47,7 +47,7 @@ def test_the_fleet_learns_from_both_loops_into_one_bag_and_ctrl_c_stops_it(ros, 
     pids = wait_for_children(read_log, 6)
     assert set(pids) == {"/recorder", "trainer", *(f"{r}/{n}" for r in ROBOTS for n in ("sim_node", "policy_node"))}
     for robot in ROBOTS:  # the learner reads both loops' data ...
-        wait_for(read_log, f"trainer: reading fleet/bag {robot}:", timeout=200)
+        wait_for(read_log, f"/bag {robot}: env ", timeout=200)  # trainer: reading fleet/RUN/bag /robot1: env ...
     # ... and each robot takes an actor exported after that. (Waiting for version 2 was not enough:
     # with two CPU hogs it was learnt from /robot1's data before /robot2 had recorded any.)
     newest = max(v for robot in ROBOTS for v in versions_taken(read_log(), robot))
@@ -57,7 +57,8 @@ def test_the_fleet_learns_from_both_loops_into_one_bag_and_ctrl_c_stops_it(ros, 
     assert proc.wait(60) == 0, read_log()
     assert not any(alive(pid) for pid in pids.values())
     log = read_log()
-    messages = read_with_mcap(tmp_path / "fleet" / "bag")
+    run = fleet_run(tmp_path / "fleet")
+    messages = read_with_mcap(run / "bag")
     for robot in ROBOTS:
         # What the learner learnt of each loop is in the bag, and the bag holds no more than the
         # loop's sim stepped. Not all it stepped: the launcher stops every node at once, and the
@@ -68,7 +69,7 @@ def test_the_fleet_learns_from_both_loops_into_one_bag_and_ctrl_c_stops_it(ros, 
         assert 0 < learned <= len(joinable_steps(messages, robot)) <= steps, (learned, steps, log[-3000:])
         versions = {m.policy_version for _, m in messages[f"{robot}/action"]}
         assert max(versions) > 1  # each loop acted with the trainer's actors, a learnt one (a late one takes the newest)
-    assert (tmp_path / "fleet" / "trainer" / "actor.safetensors").is_file()
+    assert (run / "trainer" / "actor.safetensors").is_file()
     assert_signed(log, tmp_path / "fleet")
 
 
@@ -83,7 +84,7 @@ def assert_signed(log: str, fleet: Path) -> None:
         signers = re.findall(rf"\[{robot.strip('/')}.policy_node\]: policy version \d+ from /ddpg_ros/actor "
                              rf"\(env Pendulum-v1, signed by key (\w+)", log)
         assert signers and set(signers) == {key_id}, (robot, signers)
-        newest = json.loads((fleet / robot.strip("/") / "actor_state.json").read_text())["newest"]
+        newest = json.loads((fleet_run(fleet) / robot.strip("/") / "actor_state.json").read_text())["newest"]
         assert newest == {key_id: max(versions_taken(log, robot))}, newest
     assert "actor refused" not in log and "actors are taken from anyone" not in log
 
@@ -99,7 +100,7 @@ def wait_for_recorded(bag, what: str, found, timeout: float = 200) -> None:
 def test_a_killed_robot_stops_alone_while_the_other_and_the_learner_go_on(ros, tmp_path):
     proc, read_log = start_fleet(ros, tmp_path)
     pids = wait_for_children(read_log, 6)
-    bag = tmp_path / "fleet" / "bag"
+    bag = fleet_run(tmp_path / "fleet") / "bag"
     wait_for_recorded(bag, "answers of both robots", lambda m: all(m.get(f"{robot}/action") for robot in ROBOTS))
     newest_at_kill = max(versions_taken(read_log(), "/robot1"))
     killed_at = time.time_ns()  # the recorder's clock: a bag's log times are its receive times

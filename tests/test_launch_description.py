@@ -3,6 +3,8 @@ command-line overrides, and a fleet's expansion into robots."""
 
 from __future__ import annotations
 
+import re
+import time
 from pathlib import Path
 
 import pytest
@@ -43,7 +45,7 @@ def test_overrides_set_typed_parameters_and_a_namespace_and_bad_descriptions_are
 
 def test_the_fleet_expands_into_robots_with_their_own_namespaces_and_seeds(tmp_path):
     specs = expand(fleet(), ["sim_node.mode=lockstep", "policy_node.seed=10", "trainer.updates=300",
-                             "recorder.output=run/bag"], None, "3")
+                             "recorder.output=run/bag"], None, "3", run="R")
     assert [s.label for s in specs] == [
         "/recorder", "/robot1/sim_node", "/robot1/policy_node", "/robot2/sim_node", "/robot2/policy_node",
         "/robot3/sim_node", "/robot3/policy_node", "trainer"]
@@ -55,13 +57,13 @@ def test_the_fleet_expands_into_robots_with_their_own_namespaces_and_seeds(tmp_p
         assert policy.parameters["seed"] == 10 + k and policy.parameters["checkpoint"] == ""
         assert policy.parameters["actor_topic"] == "/ddpg_ros/actor"
         assert policy.parameters["trusted_keys"] == ["fleet/keys/learner.pub"]
-        assert policy.parameters["actor_state"] == f"fleet/robot{k}/actor_state.json"  # $(robot): each its own
+        assert policy.parameters["actor_state"] == f"fleet/R/robot{k}/actor_state.json"  # $(robot): each its own
     recorder, trainer = by_label["/recorder"], by_label["trainer"]
     assert recorder.group == trainer.group == ""
     assert recorder.parameters["namespaces"] == ["/robot1", "/robot2", "/robot3"]
     # The trainer's options follow the entries they name, after --set.
     assert command(trainer, tmp_path)[1:] == [
-        "bags", "--watch", "run/bag", "--env", "Pendulum-v1", "--out", "fleet/trainer",
+        "bags", "--watch", "run/bag", "--env", "Pendulum-v1", "--out", "fleet/R/trainer",
         "--publish-actor", "/ddpg_ros/actor", "--signing-key", "fleet/keys/learner.key", "--seed", "0",
         "--updates", "300", "--export-every", "250", "--eval-every", "2000",
         "--no-progress", "--stop-status", "0"]
@@ -76,6 +78,26 @@ def test_a_fleet_namespace_holds_the_robots_and_the_description_default_is_its_r
     specs = expand(fleet(), [], "/lab2")
     assert [s.label for s in specs][:3] == ["/lab2/recorder", "/lab2/robot1/sim_node", "/lab2/robot1/policy_node"]
     assert specs[0].parameters["namespaces"] == ["/lab2/robot1", "/lab2/robot2"]  # fleet.yaml's robots: 2
+
+
+def test_each_launch_writes_a_folder_of_its_own(monkeypatch):
+    """The bag, the trainer's run and the robots' actor state are under fleet/$(run)/, the launch's
+    start: a second launch never meets the first's (before, the fixed fleet/bag refused it, 'exists
+    and is not an empty directory', and with another bag the robots refused the new learner's
+    actors: 'version 1 is not newer than version 7' in the first run's actor_state.json)."""
+    strftime = time.strftime
+    monkeypatch.setattr(time, "strftime", lambda form: strftime(form, time.localtime(1798109102)))
+    first = {s.label: s for s in expand(fleet(), [], None, "1")}
+    monkeypatch.setattr(time, "strftime", lambda form: strftime(form, time.localtime(1798109103)))
+    second = {s.label: s for s in expand(fleet(), [], None, "1")}
+    run = strftime("%Y_%m_%d-%H_%M_%S", time.localtime(1798109102))
+    assert re.fullmatch(r"20\d\d_\d\d_\d\d-\d\d_\d\d_\d\d", run)
+    assert first["/recorder"].parameters["output"] == f"fleet/{run}/bag" == first["trainer"].options["watch"]
+    assert first["trainer"].options["out"] == f"fleet/{run}/trainer"
+    assert first["/robot1/policy_node"].parameters["actor_state"] == f"fleet/{run}/robot1/actor_state.json"
+    assert first["trainer"].options["signing_key"] == "fleet/keys/learner.key"  # the key pair is kept
+    for label in ("/recorder", "trainer", "/robot1/policy_node"):
+        assert first[label] != second[label]
 
 
 @pytest.mark.parametrize("robots", ["0", "-1", "two", "1.5", "", True])
@@ -106,11 +128,11 @@ def test_fleet_launch_arguments_are_the_description_and_start_what_the_launcher_
     assert arguments["robots"] == "2" and arguments["env_id"] == "Pendulum-v1" and arguments["trainer"] == "true"
     given = {**arguments, "robots": "3", "env_id": "HalfCheetah-v5", "rate_hz": "100", "seed": "5",
              "bag": "runs/f/bag"}
-    launched = fleet_specs(fleet(), given)
+    launched = fleet_specs(fleet(), given, run="R")
     overrides = [f"{t}={v}" for t, v in [
         ("sim_node.env_id", "HalfCheetah-v5"), ("sim_node.rate_hz", "100"), ("sim_node.seed", "5"),
         ("policy_node.seed", "5"), ("trainer.seed", "5"), ("recorder.output", "runs/f/bag")]]
-    assert launched == expand(fleet(), overrides, None, "3")
+    assert launched == expand(fleet(), overrides, None, "3", run="R")
     trainer = launched[-1]
     assert trainer.options["env"] == "HalfCheetah-v5" and trainer.options["watch"] == "runs/f/bag"
     assert [s.parameters["seed"] for s in launched if s.name == "sim_node"] == [6, 7, 8]
@@ -134,9 +156,9 @@ def test_the_learners_key_pair_is_made_where_none_exists_and_never_overwritten(t
     from ddpg_ros.signing import load_signing_key, load_trusted_keys
 
     key = tmp_path / "keys" / "learner.key"
-    specs = expand(fleet(), [f"trainer.signing_key={key}"], "/lab1")
+    specs = expand(fleet(), [f"trainer.signing_key={key}"], "/lab1", run="R")
     assert [s.parameters["actor_state"] for s in specs if s.name == "policy_node"] == [
-        "fleet/lab1/robot1/actor_state.json", "fleet/lab1/robot2/actor_state.json"]
+        "fleet/R/lab1/robot1/actor_state.json", "fleet/R/lab1/robot2/actor_state.json"]
     assert make_missing_signing_keys(robots_only(specs)) == [] and not key.parent.exists()
     (made,) = make_missing_signing_keys(specs)
     key_id = load_signing_key(key).key_id

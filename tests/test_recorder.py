@@ -105,6 +105,23 @@ def test_sigkill_loses_nothing_older_than_a_flush(tmp_path, ros):
         joinable_steps(messages, ns)), stats.summary()
 
 
+def test_a_recorder_that_recorded_nothing_leaves_no_bag_in_the_way_of_the_next(tmp_path, ros):
+    """A fleet launch whose sims die at start (a bad env id): its recorder, stopped without a
+    message, used to leave a bag of metadata.yaml alone, and the corrected rerun's recorder was
+    refused ('exists and is not an empty directory; not overwriting'). The bag is removed, the
+    folders it was made in stay, and a second recorder of the same output starts."""
+    bag = tmp_path / "f3" / "bag"
+    first = ros.node("recorder", {"output": str(bag)})
+    wait_for_log(first, "recording", 60)
+    assert (bag / "metadata.yaml").exists() or bag.is_dir()
+    assert first.stop() == 0, first.log()
+    assert "no message recorded, so no bag is left there" in first.log(), first.log()
+    assert not bag.exists() and (tmp_path / "f3").is_dir()
+    second = ros.node("recorder", {"output": str(bag)})
+    wait_for_log(second, "recording", 60)
+    assert second.stop() == 0 and not bag.exists(), second.log()
+
+
 def test_bad_parameters_exit_2_without_touching_the_output(tmp_path, monkeypatch, ros):
     """Also: `ros2 run ddpg_ros recorder` finds this recorder through the ament index."""
     from test_ros_install import ros2run_find

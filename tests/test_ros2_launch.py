@@ -20,7 +20,7 @@ from ddpg_ros_msgs.msg import Observation
 
 from ddpg_ros.ddpg.checkpoint import load_policy
 from ddpg_ros.signing import load_signing_key
-from helpers.launching import alive
+from helpers.launching import alive, fleet_run
 from helpers.recording_support import read_with_mcap
 from helpers.ros_testing import BIN, Probe, make_checkpoint, new_domain, ros_env
 from helpers.tools import tool_missing
@@ -229,7 +229,7 @@ def test_a_fleet_trainer_stopped_by_the_launch_saves_says_each_loops_share_and_f
     proc, log = ros2_launch(tmp_path, *arguments)
     try:
         if stop == "ctrl-c":
-            wait_for_text(proc, log, "trainer: reading fleet/bag /robot1", 120)
+            wait_for_text(proc, log, "/bag /robot1: env ", 120)  # trainer: reading fleet/RUN/bag /robot1: ...
             output = ctrl_c(proc, log)
         else:
             proc.wait(180)
@@ -242,4 +242,4 @@ def test_a_fleet_trainer_stopped_by_the_launch_saves_says_each_loops_share_and_f
     assert re.search(r"\[INFO\] \[trainer-\d+\]: process has finished cleanly", output), output[-4000:]
     assert re.search(r"trainer: loop /robot1: [1-9]\d* transitions", output), output[-4000:]
     assert "stopped (interrupted) after" in output, output[-4000:]
-    assert load_policy(tmp_path / "fleet" / "trainer" / "actor.safetensors")[1].env_id == "Pendulum-v1"
+    assert load_policy(fleet_run(tmp_path / "fleet") / "trainer" / "actor.safetensors")[1].env_id == "Pendulum-v1"

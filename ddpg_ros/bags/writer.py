@@ -15,6 +15,7 @@ missing, and our reader scans the .mcap files anyway.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from dataclasses import dataclass, field
@@ -288,6 +289,16 @@ class BagWriter:
         if self._file is not None:
             self._finish_file(self._file)
         self._write_metadata()
+
+    def remove(self) -> None:
+        """Closes the bag and removes what it wrote (its .mcap files, metadata.yaml) and its
+        folder, which it found empty or made: a bag without a message only stands in the way of
+        the next recording under its name (a failed fleet launch's refused the rerun's recorder)."""
+        self.close()
+        for path in [*self.files, self.path / METADATA_FILE]:
+            path.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):  # what someone else put there meanwhile stays, and the folder
+            self.path.rmdir()
 
     def __enter__(self) -> "BagWriter":
         return self

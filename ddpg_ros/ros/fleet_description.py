@@ -11,9 +11,11 @@
       - executable: trainer
         options: {env: $(sim_node.env_id)}               # another entry's value, after --set
 
-A value that is exactly `$(robot_namespaces)` or `$(NAME.KEY)` is replaced, and `$(robot)` in a
+A value that is exactly `$(robot_namespaces)` or `$(NAME.KEY)` is replaced, `$(robot)` in a
 robot node's text value is its namespace without the leading '/' (`fleet/$(robot)/state.json`:
-fleet/robot1/state.json), for what each robot keeps apart. A robot's nodes stop together when one
+fleet/robot1/state.json), for what each robot keeps apart, and `$(run)` in any text value is this
+launch's start time, 2026_12_24-10_45_01 (rosbag2's default bag name), for what each run keeps
+apart (`fleet/$(run)/bag`: every launch records, learns and keeps its robots' actor state anew). A robot's nodes stop together when one
 of them exits (the other robots go on); the fleet's own stop everything.
 
 Signed actors: a `trainer` process whose `signing_key` names a key that does not exist yet gets a
@@ -27,6 +29,7 @@ from __future__ import annotations
 
 import copy
 import re
+import time
 
 from pathlib import Path
 
@@ -35,6 +38,7 @@ from ddpg_ros.signing import KeyFileError, generate_keys, load_signing_key
 
 ROBOT_NAMESPACES = "$(robot_namespaces)"
 ROBOT = "$(robot)"
+RUN = "$(run)"
 REFERENCE = re.compile(r"\$\((\w+)\.(\w+)\)")
 
 # fleet.launch.py's arguments beside robots, trainer, namespace and params_file: what each sets in
@@ -76,14 +80,28 @@ def robot_namespace(parent: str, k: int) -> str:
 def _robot_copy(template: NodeSpec, namespace: str, k: int) -> NodeSpec:
     spec = copy.deepcopy(template)
     spec.namespace, spec.group = namespace, namespace
-    spec.parameters = {key: value.replace(ROBOT, namespace.lstrip("/")) if isinstance(value, str) else value
-                       for key, value in spec.parameters.items()}
+    spec.parameters = {key: _replaced(value, ROBOT, namespace.lstrip("/")) for key, value in spec.parameters.items()}
     if "seed" in spec.parameters:
         seed = spec.parameters["seed"]
         if isinstance(seed, bool) or not isinstance(seed, int):
             raise LaunchError(f"{spec.name}.seed must be an integer, got {seed!r}")
         spec.parameters["seed"] = seed + k
     return spec
+
+
+def _replaced(value, name: str, text: str):
+    """`value` with `name` replaced by `text` in it, or in each text of a list; any other as it is."""
+    if isinstance(value, str):
+        return value.replace(name, text)
+    if isinstance(value, list):
+        return [_replaced(v, name, text) for v in value]
+    return value
+
+
+def run_name() -> str:
+    """`$(run)`: the launch's start, local time to the second, as rosbag2 names a bag it is not
+    given a name for (rosbag2_2026_12_24-10_45_01)."""
+    return time.strftime("%Y_%m_%d-%H_%M_%S")
 
 
 def _substitute(specs: list[NodeSpec], values: dict[str, dict], namespaces: list[str]) -> None:
@@ -102,9 +120,10 @@ def _substitute(specs: list[NodeSpec], values: dict[str, dict], namespaces: list
 
 
 def expand(description: Description, overrides: list[str], namespace: str | None = None,
-           robots=None) -> list[NodeSpec]:
+           robots=None, run: str | None = None) -> list[NodeSpec]:
     """Every node and process to start: the fleet's nodes, each robot's, then the processes, with
-    --set `overrides` (one robot node's name sets it for every robot) and --namespace applied."""
+    --set `overrides` (one robot node's name sets it for every robot) and --namespace applied;
+    `run` is `$(run)` (default: run_name(), now)."""
     if robots is not None and not description.robot_nodes:
         raise LaunchError("--robots: this description has no robot_nodes")
     count = robot_count(robots if robots is not None else description.robots or 1)
@@ -119,6 +138,10 @@ def expand(description: Description, overrides: list[str], namespace: str | None
     robot_specs = [_robot_copy(t, namespaces[k - 1], k) for k in range(1, count + 1) for t in description.robot_nodes]
     specs = [*copy.deepcopy(description.nodes), *robot_specs, *copy.deepcopy(description.processes)]
     _substitute(specs, values, namespaces)
+    run = run or run_name()
+    for spec in specs:
+        table = spec.options if spec.process else spec.parameters
+        table.update({key: _replaced(value, RUN, run) for key, value in table.items()})
     return specs
 
 
@@ -134,15 +157,15 @@ def launch_arguments(description: Description) -> dict[str, tuple[str, str]]:
     return table
 
 
-def fleet_specs(description: Description, arguments: dict[str, str]) -> list[NodeSpec]:
+def fleet_specs(description: Description, arguments: dict[str, str], run: str | None = None) -> list[NodeSpec]:
     """What `ros2 launch ddpg_ros fleet.launch.py` starts for its (string) arguments: the same as
-    `launcher` with the --set each argument stands for."""
+    `launcher` with the --set each argument stands for (`run`: expand's)."""
     overrides = [f"{target}={arguments[name]}" for name, (targets, _) in LAUNCH_ARGUMENTS.items()
                  if name in arguments for target in targets]
     with_learner = arguments.get("trainer", "true").lower()
     if with_learner not in ("true", "false"):
         raise LaunchError(f"trainer must be true or false, got {arguments['trainer']!r}")
-    specs = expand(description, overrides, arguments.get("namespace") or None, arguments.get("robots"))
+    specs = expand(description, overrides, arguments.get("namespace") or None, arguments.get("robots"), run)
     return specs if with_learner == "true" else robots_only(specs)
 
 

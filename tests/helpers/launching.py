@@ -1,5 +1,6 @@
 """The pip launcher in tests: start it on a test's domain, read which children it started,
-wait for a line of its log; and whether a pid still runs, for every test that stops processes."""
+wait for a line of its log; the run folder a fleet launch made; and whether a pid still runs, for
+every test that stops processes."""
 
 from __future__ import annotations
 
@@ -42,6 +43,17 @@ def wait_for(read_log, text: str, timeout: float = 60) -> None:
     while text not in read_log():
         assert time.monotonic() < end, f"{text!r} not in\n{read_log()}"
         time.sleep(0.2)
+
+
+def fleet_run(fleet: Path, timeout: float = 60) -> Path:
+    """The run folder a fleet launch writes in `fleet` (launch/fleet.yaml's fleet/$(run)/: the bag,
+    the trainer's run, each robot's actor state), once it is there; a test launches one fleet."""
+    end = time.monotonic() + timeout
+    while not (runs := [p for p in fleet.glob("*") if p.is_dir() and p.name != "keys"]):
+        assert time.monotonic() < end, f"no run folder in {fleet} in {timeout} s"
+        time.sleep(0.1)
+    assert len(runs) == 1, runs
+    return runs[0]
 
 
 def alive(pid: int) -> bool:
