@@ -349,7 +349,7 @@ class ModelRandomizer:
         if len(self.targets.bodies):
             import mujoco
 
-            mujoco.mj_setConst(self.model, self._scratch)  # 1.4 us (cart-pole) to 31 us (Humanoid-v5)
+            mujoco.mj_setConst(self.model, self._scratch)  # 1.4 us (cart-pole) to 31 us (Humanoid-v5) a reset
 
 
 def episode_rng(seed: int | None) -> np.random.Generator:
