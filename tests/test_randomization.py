@@ -74,17 +74,27 @@ def test_each_key_changes_the_episode_and_the_same_seed_repeats_it(key):
     env.close()
 
 
-def test_unseeded_resets_go_on_drawing_and_repeat_from_the_same_first_seed():
-    """sim_node and trainer gym seed the first reset only: the episodes after it differ from each
-    other, and a run from the same first seed draws them again in the same order."""
-    def three(env):
-        return [episode(env, 5 if i == 0 else None, 20) for i in range(3)]
+def test_unseeded_resets_go_on_drawing_and_repeat_from_the_same_first_seed(tmp_path):
+    """sim_node and trainer gym seed the first reset only. With no reset noise every nominal
+    episode is the same one; randomised, each differs from the others, and a run from the same
+    first seed draws them again in the same order."""
+    task = task_with(tmp_path / "task", None)
+    data = yaml.safe_load(task.read_text())
+    data.pop("reset")  # every episode starts at qpos0, qvel0
+    task.write_text(yaml.safe_dump(data))
 
-    task = EXAMPLE / "task.yaml"
-    runs = [three(randomized(str(task), {"mass": SECTION["mass"]}, seed=5)) for _ in range(2)]
+    def three(env):
+        return [episode(env, 5 if i == 0 else None, 40) for i in range(3)]
+
+    nominal = three(make_env(str(task)))
+    runs = [three(randomized(str(task), {"mass": MASS, "actuator_gain": SECTION["actuator_gain"]}, seed=5))
+            for _ in range(2)]
+    np.testing.assert_array_equal(nominal[0], nominal[1])
+    np.testing.assert_array_equal(nominal[0], nominal[2])
     for a, b in zip(*runs):
         np.testing.assert_array_equal(a, b)
-    assert np.abs(runs[0][1] - runs[0][2]).max() > 0
+    first, second, third = runs[0]
+    assert min(np.abs(first - second).max(), np.abs(second - third).max(), np.abs(first - third).max()) > 1e-3
 
 
 def test_the_nominal_model_comes_back_to_the_byte():
@@ -174,7 +184,8 @@ def actuator_force(model: mujoco.MjModel) -> np.ndarray:
     return data.actuator_force.copy()
 
 
-def bad_task(folder: Path, section) -> Path:
+def task_with(folder: Path, section) -> Path:
+    """The example task copied into `folder`, its randomize: section `section`; the task file."""
     shutil.copytree(EXAMPLE, folder, ignore=shutil.ignore_patterns("__pycache__"))
     task = yaml.safe_load((EXAMPLE / "task.yaml").read_text())
     task["randomize"] = section
@@ -226,7 +237,7 @@ BAD_SECTIONS = {
 @pytest.mark.parametrize("case", list(BAD_SECTIONS))
 def test_check_task_refuses_a_bad_section_in_one_line(tmp_path, capsys, case):
     section, says = BAD_SECTIONS[case]
-    task = bad_task(tmp_path / "task", section)
+    task = task_with(tmp_path / "task", section)
     with pytest.raises(SystemExit) as exit_:
         trainer_main(["check-task", str(task)])
     out, err = capsys.readouterr()
@@ -235,7 +246,7 @@ def test_check_task_refuses_a_bad_section_in_one_line(tmp_path, capsys, case):
 
 
 def test_check_task_prints_the_section(tmp_path, capsys):
-    task = bad_task(tmp_path / "task", {**SECTION, "friction": {"geoms": ["cart_box"], "scale": [0.5, 1.5]}})
+    task = task_with(tmp_path / "task", {**SECTION, "friction": {"geoms": ["cart_box"], "scale": [0.5, 1.5]}})
     assert trainer_main(["check-task", str(task)]) == 0
     lines = capsys.readouterr().out.splitlines()
     start = lines.index("randomize: drawn at each reset from the episode's seed (trainer gym's exploring env; "
@@ -279,7 +290,7 @@ def test_trainer_gym_randomize_records_the_section(tmp_path, trainer):
 
 
 def test_trainer_gym_takes_a_task_files_own_section(tmp_path, trainer):
-    task = bad_task(tmp_path / "task", {"mass": MASS, "action_delay": [0.0, 0.02]})
+    task = task_with(tmp_path / "task", {"mass": MASS, "action_delay": [0.0, 0.02]})
     out = tmp_path / "run"
     result = trainer("gym", "--env", str(task), "--out", str(out), *GYM_RUN)
     assert result.returncode == 0, result.stderr
@@ -307,7 +318,7 @@ def test_trainer_gym_refuses_a_bad_randomize_file_in_one_line(tmp_path, trainer,
 
 
 def test_a_randomize_file_is_the_section_alone_or_a_task_file(tmp_path):
-    task = bad_task(tmp_path / "task", {"mass": MASS})
+    task = task_with(tmp_path / "task", {"mass": MASS})
     assert read_randomize_file(task) == read_task_file(task).randomize == parse_randomize({"mass": MASS})
     (tmp_path / "typo.yaml").write_text(yaml.safe_dump({"randomise": {"mass": MASS}}))
     (tmp_path / "extra.yaml").write_text(yaml.safe_dump({"randomize": {"mass": MASS}, "seed": 3}))
@@ -315,6 +326,19 @@ def test_a_randomize_file_is_the_section_alone_or_a_task_file(tmp_path):
         read_randomize_file(tmp_path / "typo.yaml")
     with pytest.raises(Exception, match="unknown key"):
         read_randomize_file(tmp_path / "extra.yaml")
+
+
+def test_a_checkpoints_randomize_is_checked_as_a_task_files():
+    """Metadata from anyone: a malformed section is one CheckpointError line, a good one comes back equal."""
+    from ddpg_ros.ddpg.checkpoint import CheckpointError, PolicyMeta
+    from ddpg_ros.ddpg.config import DDPGConfig
+
+    meta = PolicyMeta("HalfCheetah-v5", 17, 6, [-1.0] * 6, [1.0] * 6, DDPGConfig(), randomize=parse_randomize(SECTION))
+    assert PolicyMeta.from_dict(json.loads(json.dumps(meta.to_dict()))) == meta
+    for bad, says in ((["mass"], "randomize: must be a mapping"), ({"mass": {"bodies": "all", "scale": [0, 2]}},
+                                                                   "randomize.mass.scale: low 0 must be > 0")):
+        with pytest.raises(CheckpointError, match=f"checkpoint metadata is malformed: {says}"):
+            PolicyMeta.from_dict({**meta.to_dict(), "randomize": bad})
 
 
 def test_resolve_refuses_muscle_and_user_actuators():
@@ -344,7 +368,7 @@ def test_sim_node_publishes_randomised_episodes(tmp_path, ros):
     model's replay of the same actions parts from it."""
     from ddpg_ros_msgs.msg import Action, Observation
 
-    task = bad_task(tmp_path / "task", SECTION)
+    task = task_with(tmp_path / "task", SECTION)
     params = {"env_id": str(task), "randomize": str(task), "mode": "lockstep", "action_timeout": 2.0, "seed": 3,
               "max_steps": 90, "max_episode_steps": 30, "stats_file": str(tmp_path / "sim.json")}
     probe = ros.probe()
