@@ -50,13 +50,14 @@ def run_ours(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> 
             "wall_s": result.train_wall_s, "steps_per_s": steps / result.train_wall_s}
 
 
-def run_sb3(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> dict:
+def sb3_model(env_id: str, steps: int, seed: int, config):
+    """SB3's DDPG on `env_id` with `config`'s settings, as ours trains with them (benchmarks/seeds.py too)."""
     from stable_baselines3 import DDPG
     from stable_baselines3.common.noise import NormalActionNoise
 
     env = make_env(env_id)
     act_dim = env.action_space.shape[0]
-    model = DDPG(
+    return DDPG(
         "MlpPolicy", env, learning_rate=config.actor_lr, buffer_size=min(config.buffer_size, steps),
         learning_starts=config.learning_starts, batch_size=config.batch_size, tau=config.tau,
         gamma=config.gamma, train_freq=1, gradient_steps=1,
@@ -64,6 +65,10 @@ def run_sb3(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> d
         action_noise=NormalActionNoise(np.zeros(act_dim), np.full(act_dim, config.noise_sigma)),
         policy_kwargs={"net_arch": list(config.network.hidden)}, seed=seed, device="cpu", verbose=0,
     )
+
+
+def run_sb3(env_id: str, steps: int, seed: int, config, eval_episodes: int) -> dict:
+    model = sb3_model(env_id, steps, seed, config)
     start = time.perf_counter()
     model.learn(total_timesteps=steps)
     wall = time.perf_counter() - start
