@@ -17,14 +17,13 @@ import os
 import yaml
 from ament_index_python.packages import get_package_prefix
 from launch import LaunchDescription
-from launch.actions import EmitEvent, ExecuteProcess, LogInfo, OpaqueFunction, RegisterEventHandler
-from launch.event_handlers import OnProcessExit
+from launch.actions import EmitEvent, ExecuteProcess, LogInfo, OpaqueFunction
 from launch.events import matches_action
 from launch.events.process import ShutdownProcess
 from launch_ros.actions import Node
 
 from ddpg_ros.ros.fleet_description import fleet_specs, launch_arguments, make_missing_signing_keys
-from ddpg_ros.ros.launch_actions import declare, performed, stop_the_launch
+from ddpg_ros.ros.launch_actions import declare, handlers, performed, refusing_user_errors, stop_the_launch
 from ddpg_ros.ros.launch_description import parse_description, process_arguments
 
 FLEET_FILE = os.path.join(os.path.dirname(__file__), "fleet.yaml")
@@ -55,11 +54,14 @@ def _action(spec, files: list):
 
 def _on_exit(spec, partners: list, robots_left: set):
     """A robot's node stops its robot's other node while another robot runs; any other exit is
-    stop_the_launch's."""
+    stop_the_launch's. The partner's own exit then says nothing: 'stopping /robot1' was said."""
     def on_exit(event, context):
+        first_of_its_robot = spec.group in robots_left
         robots_left.discard(spec.group)
         if context.is_shutdown or not spec.group or not robots_left:
             return stop_the_launch(event, context)
+        if not first_of_its_robot:
+            return None
         return [LogInfo(msg=f"{spec.namespace}/{spec.name} exited with code {event.returncode}; stopping "
                             f"{spec.group}, the other robots go on"),
                 *(EmitEvent(event=ShutdownProcess(process_matcher=matches_action(p))) for p in partners)]
@@ -73,11 +75,11 @@ def _fleet(context):
     made = [LogInfo(msg=line) for line in make_missing_signing_keys(specs)]  # before any node starts
     actions = [_action(spec, files) for spec in specs]
     robots_left = {spec.group for spec in specs if spec.group}
-    handlers = [RegisterEventHandler(OnProcessExit(target_action=action, on_exit=_on_exit(
+    watched = [handler for spec, action in zip(specs, actions) for handler in handlers(action, _on_exit(
         spec, [a for s, a in zip(specs, actions) if spec.group and s.group == spec.group and a is not action],
-        robots_left))) for spec, action in zip(specs, actions)]
-    return [*made, *actions, *handlers]
+        robots_left))]
+    return [*made, *actions, *watched]
 
 
 def generate_launch_description():
-    return LaunchDescription([*declare(ARGUMENTS), OpaqueFunction(function=_fleet)])
+    return LaunchDescription([*declare(ARGUMENTS), OpaqueFunction(function=refusing_user_errors(_fleet))])

@@ -16,14 +16,14 @@ Pendulum-v1 at its real time, 1/env.dt), so that a value means the same here as 
 
 from launch import LaunchDescription
 from launch.actions import EmitEvent, OpaqueFunction, RegisterEventHandler
-from launch.event_handlers import OnProcessExit
 from launch.events import matches_action
 from launch_ros.actions import LifecycleNode, Node
 from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 from lifecycle_msgs.msg import Transition
 
-from ddpg_ros.ros.launch_actions import declare, is_true, number, performed, stop_the_launch
+from ddpg_ros.ros.launch_actions import (declare, handlers, is_true, number, performed, refusing_user_errors,
+                                         stop_the_launch)
 
 ARGUMENTS = {
     "checkpoint": ("", "actor checkpoint (actor.safetensors) for policy_node; required"),
@@ -88,9 +88,9 @@ def _nodes(context):
     if record:  # first, so that it is subscribed before the loop's first message
         nodes.insert(0, Node(package="ddpg_ros", executable="recorder", name="recorder", **common,
                              parameters=[{"output": arg["bag"], "use_sim_time": is_true(arg["use_sim_time"])}, *files]))
-    handlers = [RegisterEventHandler(OnProcessExit(target_action=node, on_exit=stop_the_launch)) for node in nodes]
-    return [*nodes, *handlers, *start_policy]
+    watched = [handler for node in nodes for handler in handlers(node, stop_the_launch)]
+    return [*nodes, *watched, *start_policy]
 
 
 def generate_launch_description():
-    return LaunchDescription([*declare(ARGUMENTS), OpaqueFunction(function=_nodes)])
+    return LaunchDescription([*declare(ARGUMENTS), OpaqueFunction(function=refusing_user_errors(_nodes))])

@@ -87,12 +87,50 @@ def test_ctrl_c_stops_the_loop_launch_with_status_0_and_no_error(tmp_path, manag
     assert "stopped after" in output  # sim_node's own stop line: it stopped, not killed
 
 
-def test_a_launch_argument_that_is_not_a_number_is_named(tmp_path):
+def error_lines(output: str) -> list[str]:
+    return [line for line in output.splitlines() if "[ERROR]" in line or "[FATAL]" in line]
+
+
+@pytest.mark.parametrize("launch_file, argument, line", [
+    ("loop.launch.py", "rate_hz:=fast", "[ERROR] [launch.user]: launch argument rate_hz:=fast is not a number"),
+    ("fleet.launch.py", "robots:=0", "[ERROR] [launch.user]: robots must be an integer >= 1, got '0'")])
+def test_a_launch_argument_that_cannot_be_used_is_one_line_and_exit_1(tmp_path, launch_file, argument, line):
+    """Before: `[ERROR] [launch]: Caught exception in launch (see debug for traceback): ...`."""
     actor = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
-    proc, log = ros2_launch(tmp_path, "loop.launch.py", f"checkpoint:={actor}", "rate_hz:=fast")
-    assert proc.wait(60) != 0
+    proc, log = ros2_launch(tmp_path, launch_file, f"checkpoint:={actor}", argument)
+    assert proc.wait(60) == 1
     output = log.read_text()
-    assert "launch argument rate_hz:=fast is not a number" in output and "Traceback" not in output, output
+    assert error_lines(output) == [line] and "Traceback" not in output, output
+
+
+def test_a_bad_node_parameter_is_the_nodes_one_line_and_the_launch_exits_1(tmp_path):
+    """Before, three lines: the node's, `[ERROR] [sim_node-2]: process has died [pid ..., exit code
+    2, cmd '...']` and `[ERROR] [launch]: Caught exception in launch (see debug for traceback):
+    sim_node-2 exited with code 2; the launch is stopped`. The launch's log file keeps the second."""
+    actor = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
+    proc, log = ros2_launch(tmp_path, "loop.launch.py", f"checkpoint:={actor}", "mode:=bogus")
+    assert proc.wait(90) == 1
+    output = log.read_text()
+    assert error_lines(output) == ["[sim_node-2] [FATAL] [sim_node]: mode must be one of realtime, lockstep, got 'bogus'"], output
+    assert "process has died" in (tmp_path / "ros_log" / "latest" / "launch.log").read_text()
+
+
+@pytest.mark.timeout(240)
+def test_a_fleet_whose_sims_fail_says_why_once_a_sim_and_leaves_no_bag(tmp_path):
+    """env_id:=nope.yaml: each sim's one line, the launch's exit 1, and no bag holding only
+    metadata.yaml in the way of the corrected rerun (before: 'f3/bag exists and is not an empty
+    directory; not overwriting')."""
+    proc, log = ros2_launch(tmp_path, "fleet.launch.py", "env_id:=nope.yaml", "bag:=f3/bag")
+    try:
+        assert proc.wait(120) == 1
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    output = log.read_text()
+    reason = f"[FATAL] [sim_node]: task '{tmp_path / 'nope.yaml'}': no such file or directory"
+    assert sorted(error_lines(output)) == [f"[sim_node-{k}] {reason}" for k in (2, 4)], output
+    assert "closed f3/bag: no message recorded, so no bag is left there" in output, output
+    assert not (tmp_path / "f3" / "bag").exists()
 
 
 def test_use_sim_time_without_a_clock_is_said_by_the_nodes(tmp_path):
