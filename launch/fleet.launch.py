@@ -23,7 +23,8 @@ from launch.events.process import ShutdownProcess
 from launch_ros.actions import Node
 
 from ddpg_ros.ros.fleet_description import fleet_specs, launch_arguments, make_missing_signing_keys
-from ddpg_ros.ros.launch_actions import declare, handlers, performed, refusing_user_errors, stop_the_launch
+from ddpg_ros.ros.launch_actions import (declare, handlers, params_files, performed, refusing_user_errors,
+                                         stop_the_launch)
 from ddpg_ros.ros.launch_description import parse_description, process_arguments
 
 FLEET_FILE = os.path.join(os.path.dirname(__file__), "fleet.yaml")
@@ -70,7 +71,7 @@ def _on_exit(spec, partners: list, robots_left: set):
 
 def _fleet(context):
     arg = performed(context, ARGUMENTS)
-    files = [arg["params_file"]] if arg["params_file"] else []
+    files = params_files(arg)
     specs = fleet_specs(_description(), arg)
     made = [LogInfo(msg=line) for line in make_missing_signing_keys(specs)]  # before any node starts
     actions = [_action(spec, files) for spec in specs]

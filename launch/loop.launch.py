@@ -22,8 +22,8 @@ from launch_ros.event_handlers import OnStateTransition
 from launch_ros.events.lifecycle import ChangeState
 from lifecycle_msgs.msg import Transition
 
-from ddpg_ros.ros.launch_actions import (declare, handlers, is_true, number, performed, refusing_user_errors,
-                                         stop_the_launch)
+from ddpg_ros.ros.launch_actions import (declare, handlers, is_true, number, params_files, performed,
+                                         refusing_user_errors, stop_the_launch)
 
 ARGUMENTS = {
     "checkpoint": ("", "actor checkpoint (actor.safetensors) for policy_node; required"),
@@ -75,7 +75,7 @@ def _policy(arg: dict, common: dict, files: list) -> tuple:
 def _nodes(context):
     arg = performed(context, ARGUMENTS)
     record = is_true(arg["record"])
-    files = [arg["params_file"]] if arg["params_file"] else []
+    files = params_files(arg)
     common = {"namespace": arg["namespace"], "output": "screen"}
     policy, start_policy = _policy(arg, common, files)
     nodes = [policy]

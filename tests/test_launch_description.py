@@ -136,7 +136,7 @@ def test_fleet_launch_arguments_are_the_description_and_start_what_the_launcher_
     trainer = launched[-1]
     assert trainer.options["env"] == "HalfCheetah-v5" and trainer.options["watch"] == "runs/f/bag"
     assert [s.parameters["seed"] for s in launched if s.name == "sim_node"] == [6, 7, 8]
-    assert [s.label for s in fleet_specs(fleet(), {**given, "trainer": "false"})] == [
+    assert [s.label for s in fleet_specs(fleet(), {**given, "bag": arguments["bag"], "trainer": "false"})] == [
         s.label for s in launched if s.group]
     # The learner evaluates noise-free by default (fleet.yaml's 2000 updates); eval_every:=false: never.
     assert arguments["eval_every"] == "2000" and "--eval-every" in process_arguments(trainer)
@@ -147,6 +147,13 @@ def test_fleet_launch_arguments_are_the_description_and_start_what_the_launcher_
         fleet_specs(fleet(), {**given, "robots": "0"})
     with pytest.raises(LaunchError, match="trainer must be true or false"):
         fleet_specs(fleet(), {**given, "trainer": "maybe"})
+    # The learner's arguments with trainer:=false are refused (before, bag:= was ignored without a word).
+    robots = {**arguments, "trainer": "false"}
+    with pytest.raises(LaunchError, match=r"^bag:=f3/bag set the recorder or the trainer, and trainer:=false starts "
+                                          r"neither \(they run on the learner's host\): leave it out"):
+        fleet_specs(fleet(), {**robots, "bag": "f3/bag"})
+    with pytest.raises(LaunchError, match=r"^trainer_out:=t, updates:=5 set .*leave them out"):
+        fleet_specs(fleet(), {**robots, "trainer_out": "t", "updates": "5"})
 
 
 def test_the_learners_key_pair_is_made_where_none_exists_and_never_overwritten(tmp_path):

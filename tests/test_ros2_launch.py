@@ -93,11 +93,20 @@ def error_lines(output: str) -> list[str]:
 
 @pytest.mark.parametrize("launch_file, argument, line", [
     ("loop.launch.py", "rate_hz:=fast", "[ERROR] [launch.user]: launch argument rate_hz:=fast is not a number"),
-    ("fleet.launch.py", "robots:=0", "[ERROR] [launch.user]: robots must be an integer >= 1, got '0'")])
+    ("fleet.launch.py", "robots:=0", "[ERROR] [launch.user]: robots must be an integer >= 1, got '0'"),
+    # Before: launch_ros's 'Parameter file path is not a file: nope.yaml' WARNING, and the nodes ran on defaults.
+    ("loop.launch.py", "params_file:=nope.yaml",
+     "[ERROR] [launch.user]: launch argument params_file 'nope.yaml': no such file or directory"),
+    ("fleet.launch.py", "params_file:=nope.yaml",
+     "[ERROR] [launch.user]: launch argument params_file 'nope.yaml': no such file or directory"),
+    # Before: the robots ran, and nothing said that no bag would be made.
+    ("fleet.launch.py", "trainer:=false bag:=f3/bag",
+     "[ERROR] [launch.user]: bag:=f3/bag set the recorder or the trainer, and trainer:=false starts neither "
+     "(they run on the learner's host): leave it out, or launch with trainer:=true")])
 def test_a_launch_argument_that_cannot_be_used_is_one_line_and_exit_1(tmp_path, launch_file, argument, line):
     """Before: `[ERROR] [launch]: Caught exception in launch (see debug for traceback): ...`."""
     actor = make_checkpoint(tmp_path / "actor.safetensors", "Pendulum-v1")
-    proc, log = ros2_launch(tmp_path, launch_file, f"checkpoint:={actor}", argument)
+    proc, log = ros2_launch(tmp_path, launch_file, f"checkpoint:={actor}", *argument.split())
     assert proc.wait(60) == 1
     output = log.read_text()
     assert error_lines(output) == [line] and "Traceback" not in output, output

@@ -165,8 +165,26 @@ def fleet_specs(description: Description, arguments: dict[str, str], run: str | 
     with_learner = arguments.get("trainer", "true").lower()
     if with_learner not in ("true", "false"):
         raise LaunchError(f"trainer must be true or false, got {arguments['trainer']!r}")
+    if with_learner == "false":
+        _refuse_the_learners_arguments(description, arguments)
     specs = expand(description, overrides, arguments.get("namespace") or None, arguments.get("robots"), run)
     return specs if with_learner == "true" else robots_only(specs)
+
+
+# The arguments that set only the recorder or the trainer, which trainer:=false does not start.
+LEARNER_ARGUMENTS = ("bag", "trainer_out", "updates", "eval_every", "signing_key")
+
+
+def _refuse_the_learners_arguments(description: Description, arguments: dict[str, str]) -> None:
+    """trainer:=false with an argument of the learner's given (not its default): a LaunchError.
+    Before, `bag:=f3/bag trainer:=false` ran the robots and nothing said the bag was not made."""
+    defaults = launch_arguments(description)
+    given = [f"{name}:={arguments[name]}" for name in LEARNER_ARGUMENTS
+             if name in arguments and arguments[name] != defaults[name][0]]
+    if given:
+        raise LaunchError(f"{', '.join(given)} set the recorder or the trainer, and trainer:=false starts neither "
+                          f"(they run on the learner's host): leave {'them' if len(given) > 1 else 'it'} out, "
+                          f"or launch with trainer:=true")
 
 
 def robots_only(specs: list[NodeSpec]) -> list[NodeSpec]:

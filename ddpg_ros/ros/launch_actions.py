@@ -18,6 +18,7 @@ from launch.substitutions import LaunchConfiguration
 
 from ddpg_ros.errors import UserInputError
 from ddpg_ros.ros.launch_description import LaunchError
+from ddpg_ros.user_files import read_yaml_file, user_path
 
 # An exit code that is a stop, not a failure, while the launch shuts down: 128 + SIGINT, which
 # `trainer` returns when Ctrl-C interrupts it.
@@ -46,6 +47,16 @@ def number(arguments: dict[str, str], name: str) -> float:
         return float(arguments[name])
     except ValueError:
         raise LaunchError(f"launch argument {name}:={arguments[name]} is not a number") from None
+
+
+def params_files(arguments: dict[str, str]) -> list[str]:
+    """The `params_file` argument as the nodes' parameters files: none, or one that is a YAML
+    file, else a UserInputError naming it. launch_ros only warned of a path that is no file
+    ('Parameter file path is not a file: nope.yaml') and the nodes ran on their defaults."""
+    if not arguments["params_file"]:
+        return []
+    read_yaml_file(arguments["params_file"], "launch argument params_file")
+    return [str(user_path(arguments["params_file"], "launch argument params_file"))]
 
 
 def refusing_user_errors(function):

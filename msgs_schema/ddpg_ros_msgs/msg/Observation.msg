@@ -1,5 +1,7 @@
 # One observation of the simulator, published at a fixed rate (realtime) or on each answer (lockstep).
-# header.stamp: simulation time of the observation; header.frame_id: the gymnasium env id.
+# header.stamp: when the observation was taken: simulated time (the /clock sim_node publishes,
+# from 0) with sim_node's publish_clock; otherwise the node's clock: wall time, or /clock under
+# use_sim_time. header.frame_id: the env, a gymnasium id (Pendulum-v1) or a task file's absolute path.
 std_msgs/Header header
 # Episode counter since the node started, and step within it (0 right after reset).
 uint32 episode
