@@ -61,6 +61,7 @@ class SigningKey:
 
     private_key: Ed25519PrivateKey
     key_id: str
+    path: Path | None = None  # the NAME.key it was read from
 
     def sign(self, version: int, env_id: str, sha256: str) -> bytes:
         return self.private_key.sign(signed_bytes(self.key_id, version, env_id, sha256))
@@ -132,7 +133,7 @@ def load_signing_key(path: str | os.PathLike[str]) -> SigningKey:
         raise KeyFileError(f"signing key {str(path)!r}: not an unencrypted PEM private key ({exc})") from None
     if not isinstance(key, Ed25519PrivateKey):
         raise KeyFileError(f"signing key {str(path)!r}: a {type(key).__name__}, not an Ed25519 key")
-    return SigningKey(key, key_id_of(key.public_key()))
+    return SigningKey(key, key_id_of(key.public_key()), Path(path))
 
 
 def load_public_key(path: str | os.PathLike[str]) -> Ed25519PublicKey:

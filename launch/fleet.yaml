@@ -6,10 +6,11 @@
 # Parameters are those of `sim_node --ros-args` / `policy_node --ros-args`, options those of
 # `trainer bags`; see launch/README.md. Signed: the trainer signs each actor with
 # fleet/keys/learner.key (made at launch where it does not exist, with learner.pub beside it) and
-# every policy_node takes only actors that key signed, newer than the last it took.
-# Each launch writes a folder of its own, fleet/$(run)/ ($(run): its start, 2026_12_24-10_45_01):
-# bag, trainer and robot<k>/actor_state.json; a second run never meets the first's (the key pair
-# in fleet/keys is kept across runs).
+# every policy_node takes only actors that key signed, newer than the last it took (kept in
+# fleet/robot<k>/actor_state.json across runs; the trainer's versions go on above the newest the
+# key signed, counted in fleet/keys/learner.versions.json, so a second run's actors are newer).
+# Each launch writes its bag and trainer run in a folder of its own, fleet/$(run)/ ($(run): its
+# start, 2026_12_24-10_45_01): a second run never meets the first's.
 robots: 2                       # --robots N; robot k's seeds are seed + k
 robot_nodes:
   - executable: sim_node
@@ -26,7 +27,7 @@ robot_nodes:
       checkpoint: ""            # none: it answers from the first actor the trainer publishes
       actor_topic: /ddpg_ros/actor
       trusted_keys: [fleet/keys/learner.pub]   # the learner's public key
-      actor_state: fleet/$(run)/$(robot)/actor_state.json   # the newest version taken, robot by robot
+      actor_state: fleet/$(robot)/actor_state.json   # the newest version taken, robot by robot, across runs
       exploration: gaussian     # none | gaussian | ou | param
       exploration_sigma: 0.2
       seed: 0

@@ -84,7 +84,7 @@ def assert_signed(log: str, fleet: Path) -> None:
         signers = re.findall(rf"\[{robot.strip('/')}.policy_node\]: policy version \d+ from /ddpg_ros/actor "
                              rf"\(env Pendulum-v1, signed by key (\w+)", log)
         assert signers and set(signers) == {key_id}, (robot, signers)
-        newest = json.loads((fleet_run(fleet) / robot.strip("/") / "actor_state.json").read_text())["newest"]
+        newest = json.loads((fleet / robot.strip("/") / "actor_state.json").read_text())["newest"]
         assert newest == {key_id: max(versions_taken(log, robot))}, newest
     assert "actor refused" not in log and "actors are taken from anyone" not in log
 

@@ -57,7 +57,7 @@ def test_the_fleet_expands_into_robots_with_their_own_namespaces_and_seeds(tmp_p
         assert policy.parameters["seed"] == 10 + k and policy.parameters["checkpoint"] == ""
         assert policy.parameters["actor_topic"] == "/ddpg_ros/actor"
         assert policy.parameters["trusted_keys"] == ["fleet/keys/learner.pub"]
-        assert policy.parameters["actor_state"] == f"fleet/R/robot{k}/actor_state.json"  # $(robot): each its own
+        assert policy.parameters["actor_state"] == f"fleet/robot{k}/actor_state.json"  # $(robot): each its own
     recorder, trainer = by_label["/recorder"], by_label["trainer"]
     assert recorder.group == trainer.group == ""
     assert recorder.parameters["namespaces"] == ["/robot1", "/robot2", "/robot3"]
@@ -81,10 +81,10 @@ def test_a_fleet_namespace_holds_the_robots_and_the_description_default_is_its_r
 
 
 def test_each_launch_writes_a_folder_of_its_own(monkeypatch):
-    """The bag, the trainer's run and the robots' actor state are under fleet/$(run)/, the launch's
-    start: a second launch never meets the first's (before, the fixed fleet/bag refused it, 'exists
-    and is not an empty directory', and with another bag the robots refused the new learner's
-    actors: 'version 1 is not newer than version 7' in the first run's actor_state.json)."""
+    """The bag and the trainer's run are under fleet/$(run)/, the launch's start: a second launch
+    never meets the first's (before, the fixed fleet/bag refused it, 'exists and is not an empty
+    directory'). The robots' actor state and the key are kept across runs (replays of an earlier
+    run are refused; the learner's versions go on above its key's, trainer.signed_versions)."""
     strftime = time.strftime
     monkeypatch.setattr(time, "strftime", lambda form: strftime(form, time.localtime(1798109102)))
     first = {s.label: s for s in expand(fleet(), [], None, "1")}
@@ -94,9 +94,9 @@ def test_each_launch_writes_a_folder_of_its_own(monkeypatch):
     assert re.fullmatch(r"20\d\d_\d\d_\d\d-\d\d_\d\d_\d\d", run)
     assert first["/recorder"].parameters["output"] == f"fleet/{run}/bag" == first["trainer"].options["watch"]
     assert first["trainer"].options["out"] == f"fleet/{run}/trainer"
-    assert first["/robot1/policy_node"].parameters["actor_state"] == f"fleet/{run}/robot1/actor_state.json"
+    assert first["/robot1/policy_node"].parameters["actor_state"] == "fleet/robot1/actor_state.json"
     assert first["trainer"].options["signing_key"] == "fleet/keys/learner.key"  # the key pair is kept
-    for label in ("/recorder", "trainer", "/robot1/policy_node"):
+    for label in ("/recorder", "trainer"):
         assert first[label] != second[label]
 
 
@@ -165,7 +165,7 @@ def test_the_learners_key_pair_is_made_where_none_exists_and_never_overwritten(t
     key = tmp_path / "keys" / "learner.key"
     specs = expand(fleet(), [f"trainer.signing_key={key}"], "/lab1", run="R")
     assert [s.parameters["actor_state"] for s in specs if s.name == "policy_node"] == [
-        "fleet/R/lab1/robot1/actor_state.json", "fleet/R/lab1/robot2/actor_state.json"]
+        "fleet/lab1/robot1/actor_state.json", "fleet/lab1/robot2/actor_state.json"]
     assert make_missing_signing_keys(robots_only(specs)) == [] and not key.parent.exists()
     (made,) = make_missing_signing_keys(specs)
     key_id = load_signing_key(key).key_id

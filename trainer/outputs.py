@@ -51,7 +51,10 @@ class RunOutputs:
         """The training checkpoint for --resume (with `progress`), then the actor for policy_node
         (each atomic) and, with --publish-actor, the same bytes on its topic. In this order a kill
         between the two leaves the checkpoint ahead of the actor, never behind: a resumed run then
-        exports nothing older than the actor policy_node runs."""
+        exports nothing older than the actor policy_node runs. A signed actor's version is the
+        publisher's (above its key's earlier runs), in the files too."""
+        if self.publisher is not None:
+            meta = self.publisher.numbered(meta)
         save_training(self.out / TRAINING_FILE, agent, meta, progress)
         save_policy(self.out / POLICY_FILE, agent.actor, meta)
         if self.publisher is not None:

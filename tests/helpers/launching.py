@@ -46,10 +46,11 @@ def wait_for(read_log, text: str, timeout: float = 60) -> None:
 
 
 def fleet_run(fleet: Path, timeout: float = 60) -> Path:
-    """The run folder a fleet launch writes in `fleet` (launch/fleet.yaml's fleet/$(run)/: the bag,
-    the trainer's run, each robot's actor state), once it is there; a test launches one fleet."""
+    """The run folder a fleet launch writes in `fleet` (launch/fleet.yaml's fleet/$(run)/: the bag
+    and the trainer's run; beside it the keys and each robot's actor state, kept across runs), once
+    it is there; a test launches one fleet."""
     end = time.monotonic() + timeout
-    while not (runs := [p for p in fleet.glob("*") if p.is_dir() and p.name != "keys"]):
+    while not (runs := [p for p in fleet.glob("2*") if p.is_dir()]):
         assert time.monotonic() < end, f"no run folder in {fleet} in {timeout} s"
         time.sleep(0.1)
     assert len(runs) == 1, runs

@@ -149,6 +149,9 @@ def actor_publisher(args: argparse.Namespace) -> contextlib.AbstractContextManag
     publisher = ActorPublisher(args.publish_actor, signing_key)
     signed = (f"signed by key {signing_key.key_id}" if signing_key else "unsigned (no --signing-key), which a "
               "policy_node with trusted_keys refuses (trainer keys makes a key pair)")
+    if publisher.versions is not None and publisher.versions.newest:
+        signed += (f", versions above {publisher.versions.newest}, the newest this key signed before "
+                   f"({publisher.versions.path})")
     print(f"trainer: publishing each exported actor on {publisher.resolved_topic} (ddpg_ros_msgs/Policy), {signed}",
           flush=True)
     return publisher
