@@ -33,6 +33,11 @@ the start, never onto the last draw; `restore` puts them back to the byte.
 - observation_noise: on what the actor sees (the reward is the clean observation's), drawn from
   the episode's generator, so the same seed and actions see the same noise.
 
+A `ModelScale` is one factor per key for the whole model, the same in every episode (`trainer
+robustness --mass-scale/--friction-scale/--gain-scale`, sim_node's mass_scale, friction_scale,
+gain_scale): written as the key of the same name writes its factors (on every body with a mass,
+every geom, every actuator), times the episode's draw where there is one.
+
 No torch, no rclpy; mujoco is imported where a model is randomised (a task file is read
 without it: 0.3 s of import).
 """
@@ -40,7 +45,7 @@ without it: 0.3 s of import).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import gymnasium as gym
 import numpy as np
@@ -307,6 +312,14 @@ class Draw:
     actuator_gain: np.ndarray
     action_delay_s: float = 0.0
 
+    def to_dict(self, randomization: Randomization) -> dict:
+        """What sim_node's stats file says an episode drew: each key of `randomization`, its
+        factors in element order (element_names), and the delay."""
+        out: dict = {key: [float(f) for f in getattr(self, key)] for key in randomization.physics}
+        if randomization.action_delay is not None:
+            out["action_delay_s"] = self.action_delay_s
+        return out
+
 
 def draw(rng: np.random.Generator, randomization: Randomization, targets: Targets) -> Draw:
     """The episode's draws, key by key in KEYS' order (a key absent draws nothing)."""
@@ -318,35 +331,110 @@ def draw(rng: np.random.Generator, randomization: Randomization, targets: Target
     return Draw(**factors, action_delay_s=delay)
 
 
-class ModelRandomizer:
-    """Writes draws into one model (an env's own copy) from its nominal values, and restores them."""
+# --- one factor for the whole model ------------------------------------------------------
+SCALE_KEYS = ("mass", "friction", "actuator_gain")
+SCALE_NAMES = {"mass": "mass_scale", "friction": "friction_scale", "actuator_gain": "gain_scale"}
+_SCALE_FIELDS = {"mass": ("bodies",), "friction": ("geoms",),
+                 "actuator_gain": ("actuators", "gain_columns", "bias_columns")}
 
-    def __init__(self, model, randomization: Randomization):
+
+@dataclass(frozen=True)
+class ModelScale:
+    """One factor per key for the whole model, the same in every episode: a cell of `trainer
+    robustness`'s --mass-scale, --friction-scale and --gain-scale, sim_node's mass_scale,
+    friction_scale and gain_scale. It is written as the randomize key of the same name writes
+    its factors, on every body with a mass, every geom and every actuator, and multiplies an
+    episode's draw where there is one."""
+    mass: float = 1.0
+    friction: float = 1.0
+    actuator_gain: float = 1.0
+
+    @property
+    def physics(self) -> tuple[str, ...]:
+        """The keys that scale something (a factor of 1 leaves the model as it is)."""
+        return tuple(key for key in SCALE_KEYS if getattr(self, key) != 1.0)
+
+    def to_dict(self) -> dict:
+        """By the names the user gave them (mass_scale, friction_scale, gain_scale)."""
+        return {SCALE_NAMES[key]: getattr(self, key) for key in SCALE_KEYS}
+
+
+NOMINAL = ModelScale()
+
+
+class ModelRandomizer:
+    """Writes draws, and a ModelScale on top, into one model (an env's own copy) from its
+    nominal values, and restores them."""
+
+    def __init__(self, model, randomization: Randomization | None):
         import mujoco
 
         self.model, self.randomization = model, randomization
-        self.targets = resolve(model, randomization)
+        self.targets = resolve(model, randomization) if randomization else Targets()
+        self.whole = Targets()  # every element of each key a ModelScale has scaled, resolved when first scaled
+        self._covered: set[str] = set()
         self.nominal = {name: getattr(model, name).copy() for name in WRITTEN}
         self._scratch = mujoco.MjData(model)  # mj_setConst's workspace: the env's own data is left alone
+        self._masses_scaled = False
+        self._columns = self._actuator_columns()
 
-    def apply(self, d: Draw) -> None:
-        m, t, nominal = self.model, self.targets, self.nominal
-        m.body_mass[t.bodies] = nominal["body_mass"][t.bodies] * d.mass
-        m.body_inertia[t.bodies] = nominal["body_inertia"][t.bodies] * d.mass[:, None]
-        m.geom_friction[t.geoms, 0] = nominal["geom_friction"][t.geoms, 0] * d.friction
-        m.dof_damping[t.dofs] = nominal["dof_damping"][t.dofs] * d.damping[t.dof_joint]
-        for params, columns in (("actuator_gainprm", t.gain_columns), ("actuator_biasprm", t.bias_columns)):
-            scale = np.where(columns, d.actuator_gain[:, None], 1.0)
-            getattr(m, params)[t.actuators, :3] = nominal[params][t.actuators, :3] * scale
-        self._derive()
+    def apply(self, d: Draw | None, scale: ModelScale = NOMINAL) -> None:
+        """The arrays from the nominal ones times `d`'s factors (None: no draw) times `scale`'s;
+        a RandomizeError (nothing written) for a scale of actuators no one factor scales."""
+        self._cover(scale)
+        m, nominal = self.model, self.nominal
+        mass = self._factors("mass", m.nbody, d, scale)
+        m.body_mass[:] = nominal["body_mass"] * mass  # x 1.0 is exact: unscaled elements keep their bytes
+        m.body_inertia[:] = nominal["body_inertia"] * mass[:, None]
+        m.geom_friction[:, 0] = nominal["geom_friction"][:, 0] * self._factors("friction", m.ngeom, d, scale)
+        damping = np.ones(m.nv)
+        if d is not None and len(self.targets.dofs):
+            damping[self.targets.dofs] = d.damping[self.targets.dof_joint]
+        m.dof_damping[:] = nominal["dof_damping"] * damping
+        gain = self._factors("actuator_gain", m.nu, d, scale)[:, None]
+        for params, columns in zip(("actuator_gainprm", "actuator_biasprm"), self._columns):
+            getattr(m, params)[:, :3] = nominal[params][:, :3] * np.where(columns, gain, 1.0)
+        masses = len(self.targets.bodies) > 0 or scale.mass != 1.0
+        self._derive(masses or self._masses_scaled)
+        self._masses_scaled = masses
+
+    def _factors(self, key: str, count: int, d: Draw | None, scale: ModelScale) -> np.ndarray:
+        """Each element's factor: the draw's where the section names it, times the scale's on every element."""
+        factors = np.ones(count)
+        if d is not None and self.randomization is not None and getattr(self.randomization, key) is not None:
+            factors[self.targets.of(key)] = getattr(d, key)
+        if getattr(scale, key) != 1.0:
+            factors[self.whole.of(key)] *= getattr(scale, key)
+        return factors
+
+    def _cover(self, scale: ModelScale) -> None:
+        """The elements of each key `scale` is the first to scale: `all`, as the section reads it."""
+        new = [key for key in scale.physics if key not in self._covered]
+        if not new:
+            return
+        try:
+            found = resolve(self.model, Randomization(**{key: Scaled(None, 1.0, 1.0) for key in new}))
+        except RandomizeError as exc:  # an actuator with a muscle or user gain: the section's words, its key
+            raise RandomizeError(f"{SCALE_NAMES[new[-1]]}: {str(exc).split(': ', 1)[-1]}") from None
+        self.whole = replace(self.whole, **{f: getattr(found, f) for key in new for f in _SCALE_FIELDS[key]})
+        self._covered.update(new)
+        self._columns = self._actuator_columns()
+
+    def _actuator_columns(self) -> tuple[np.ndarray, np.ndarray]:
+        """Which of each actuator's first three gain and bias parameters its factor scales."""
+        gain, bias = np.zeros((self.model.nu, 3), bool), np.zeros((self.model.nu, 3), bool)
+        for targets in (self.targets, self.whole):
+            gain[targets.actuators], bias[targets.actuators] = targets.gain_columns, targets.bias_columns
+        return gain, bias
 
     def restore(self) -> None:
         for name, values in self.nominal.items():
             getattr(self.model, name)[:] = values
-        self._derive()
+        self._derive(len(self.targets.bodies) > 0 or self._masses_scaled)
+        self._masses_scaled = False
 
-    def _derive(self) -> None:
-        if len(self.targets.bodies):
+    def _derive(self, masses: bool) -> None:
+        if masses:
             import mujoco
 
             mujoco.mj_setConst(self.model, self._scratch)  # 1.4 us (cart-pole) to 31 us (Humanoid-v5) a reset
@@ -357,33 +445,55 @@ def episode_rng(seed: int | None) -> np.random.Generator:
 
 
 class RandomizedEnv(gym.Wrapper):
-    """`env` with a Randomization drawn at each reset (put it under PerturbedEnv, which applies
-    the drawn action delay); `seed` seeds the draws until a reset gives one."""
+    """`env` with a Randomization drawn at each reset (None: none) and a ModelScale of the whole
+    model on top (put it under PerturbedEnv, which applies the drawn action delay); `seed` seeds
+    the draws until a reset gives one."""
 
-    def __init__(self, env: gym.Env, randomization: Randomization, seed: int | None = None):
+    def __init__(self, env: gym.Env, randomization: Randomization | None, seed: int | None = None,
+                 scale: ModelScale = NOMINAL):
         super().__init__(env)
         self.randomization = randomization
-        name = env.spec.id if env.spec else type(env.unwrapped).__name__
-        model = getattr(env.unwrapped, "model", None)
-        if randomization.physics and not hasattr(model, "body_mass"):
-            raise RandomizeError(f"randomize.{randomization.physics[0]}: {name} is not a MuJoCo env: "
-                                 "it has no model to randomise")
+        self._name = env.spec.id if env.spec else type(env.unwrapped).__name__
+        physics = randomization.physics if randomization else ()
         # envs.env_dt's reading, which this module cannot import: envs imports the task file, which imports it.
-        if randomization.action_delay and not getattr(env.unwrapped, "dt", None):
-            raise RandomizeError(f"randomize.action_delay: {name} has no env.dt, so no step to delay within")
-        self.randomizer = ModelRandomizer(model, randomization) if randomization.physics else None
+        if randomization and randomization.action_delay and not getattr(env.unwrapped, "dt", None):
+            raise RandomizeError(f"randomize.action_delay: {self._name} has no env.dt, so no step to delay within")
+        model = self._model(f"randomize.{physics[0]}", "randomise") if physics else None
+        self.randomizer = ModelRandomizer(model, randomization) if physics else None
         self.rng = episode_rng(seed)
         self.current: Draw | None = None
+        self.scale = NOMINAL
+        if scale.physics:
+            self.set_scale(scale)
+
+    def _model(self, key: str, verb: str):
+        model = getattr(self.env.unwrapped, "model", None)
+        if not hasattr(model, "body_mass"):
+            raise RandomizeError(f"{key}: {self._name} is not a MuJoCo env: it has no model to {verb}")
+        return model
+
+    def set_scale(self, scale: ModelScale) -> None:
+        """The whole model times `scale` from the next step on, the episode's draw kept; the
+        nominal model to the byte again once the scale and the section are both nominal. A
+        RandomizeError (and nothing changed) where there is no MuJoCo model or an actuator that
+        no one factor scales."""
+        if scale.physics and self.randomizer is None:
+            self.randomizer = ModelRandomizer(self._model(SCALE_NAMES[scale.physics[0]], "scale"),
+                                              self.randomization)
+        if self.randomizer is not None:
+            self.randomizer.apply(self.current, scale)
+        self.scale = scale
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self.rng = episode_rng(seed)
-        targets = self.randomizer.targets if self.randomizer else Targets()
-        self.current = draw(self.rng, self.randomization, targets)
+        if self.randomization is not None:
+            targets = self.randomizer.targets if self.randomizer else Targets()
+            self.current = draw(self.rng, self.randomization, targets)
         if self.randomizer:
-            self.randomizer.apply(self.current)
+            self.randomizer.apply(self.current, self.scale)
         obs, info = self.env.reset(seed=seed, options=options)
-        if self.randomization.action_delay:
+        if self.randomization is not None and self.randomization.action_delay:
             info = {**info, EPISODE_DELAY_KEY: self.current.action_delay_s * 1e3}
         return self._observe(obs), info
 
@@ -392,11 +502,11 @@ class RandomizedEnv(gym.Wrapper):
         return self._observe(obs), reward, terminated, truncated, info
 
     def _observe(self, obs: np.ndarray) -> np.ndarray:
-        noise = self.randomization.observation_noise
+        noise = self.randomization.observation_noise if self.randomization is not None else 0.0
         return obs if noise <= 0 else (obs + self.rng.normal(0.0, noise, obs.shape)).astype(obs.dtype)
 
     def restore(self) -> None:
-        """The nominal model back, to the byte (the next reset draws again)."""
+        """The nominal model back, to the byte (the next reset draws again, and scales again)."""
         if self.randomizer:
             self.randomizer.restore()
 
@@ -405,11 +515,16 @@ class RandomizedEnv(gym.Wrapper):
         super().close()
 
 
-def randomization_of(env: gym.Env) -> Randomization | None:
-    """The Randomization of the RandomizedEnv among `env`'s wrappers, or None."""
+def randomized_env_of(env: gym.Env) -> RandomizedEnv | None:
+    """The RandomizedEnv among `env`'s wrappers, or None."""
     while isinstance(env, gym.Wrapper):
         if isinstance(env, RandomizedEnv):
-            return env.randomization
+            return env
         env = env.env
     return None
 
+
+def randomization_of(env: gym.Env) -> Randomization | None:
+    """The Randomization of the RandomizedEnv among `env`'s wrappers, or None."""
+    found = randomized_env_of(env)
+    return found.randomization if found is not None else None

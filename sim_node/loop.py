@@ -24,13 +24,14 @@ import numpy as np
 
 from ddpg_ros.envs import env_dt
 from ddpg_ros.errors import ConfigError
+from ddpg_ros.randomization import RandomizeError, randomized_env_of
 from sim_node.action_gate import ActionGate
 from sim_node.parameters import SimParameters
 from sim_node.pending_step import Key, PendingStep
 from sim_node.policy_watch import PolicyWatch
 from sim_node.schedule import LockstepSchedule, RealtimeSchedule, loop_timing
-from sim_node.sim_env import perturbation_of
-from sim_node.statistics import LoopStatistics
+from sim_node.sim_env import model_scale_of, perturbation_of
+from sim_node.statistics import EpisodeDraws, LoopStatistics
 
 
 @dataclass(slots=True)
@@ -80,6 +81,8 @@ class SimLoop:
         self.schedule = (LockstepSchedule(params, clock) if params.mode == "lockstep"
                          else RealtimeSchedule(self.timing.period, clock, self.stats))
         self.drop_rng = np.random.default_rng(params.seed)
+        self.randomized = randomized_env_of(env)  # the randomize draws and the whole-model scales
+        self.draws = EpisodeDraws(self.randomized)
         self.episode = -1
         self.step_in_episode = 0
         self.total_steps = 0
@@ -93,7 +96,8 @@ class SimLoop:
         try:
             timing = loop_timing(new, self.dt)
             perturbation = perturbation_of(new, self.dt)
-        except ConfigError as exc:
+            self._set_scale(new)  # the one change that can still fail: before the others apply
+        except (ConfigError, RandomizeError) as exc:
             return str(exc)
         if perturbation != self.env.p:
             self.env.set(perturbation)
@@ -101,6 +105,14 @@ class SimLoop:
         self.timing = timing
         self.schedule.retime(timing.period, new)
         return None
+
+    def _set_scale(self, new: SimParameters) -> None:
+        scale = model_scale_of(new)
+        if self.randomized is None:
+            if scale.physics:
+                raise ConfigError("this env has no RandomizedEnv to scale (sim_env.make_sim_env makes one)")
+        elif scale != self.randomized.scale:
+            self.randomized.set_scale(scale)
 
     # --- what comes in ------------------------------------------------------------------
     def on_action(self, answered: Key, values, received: float) -> None:
@@ -132,6 +144,7 @@ class SimLoop:
         self._reset_requested = False
         seeded = self.params.seed_every_episode or self.episode == 0
         obs, _ = self.env.reset(seed=self.params.seed + self.episode if seeded else None)
+        self.draws.add(self.episode)
         self._publish(obs, 0.0, False, False, False)
 
     def tick(self) -> None:
@@ -230,7 +243,7 @@ class SimLoop:
             "env_id": self.params.env_id, "mode": self.params.mode, "rate_hz": self.timing.rate_hz,
             "steps": self.total_steps, "ticks": self.stats.ticks, "episodes": self.episode + 1,
             "achieved_rate_hz": (self.stats.ticks / elapsed) if elapsed > 0 else 0.0,
-            **self.stats.counts(),
+            **self.stats.counts(), **self.draws.summary(),
         }
 
     def close(self) -> None:

@@ -21,7 +21,8 @@ lockstep: steps as soon as the valid answer arrives, or after action_timeout wit
 
 Perturbations for robustness tests (obs_noise, inject_delay_ms: ddpg_ros.perturbation's
 PerturbedEnv around the env; drop_rate: a valid answer dropped, so the fallback applies and
-the observation says so) are parameters, live like the rate.
+the observation says so) are parameters, live like the rate, and so are the whole-model scales
+(mass_scale, friction_scale, gain_scale: ddpg_ros.randomization's ModelScale).
 
 Latency is measured here, on this process's monotonic clock: from publishing observation
 t to receiving the action that echoes its stamp.
@@ -226,6 +227,12 @@ class SimNode(Node):
         for summary in ("tick_lateness_ms", "physics_us", "publish_us"):
             values.update(diagnostics.flatten(summary, s[summary]))
         values.update(diagnostics.flatten("rejected", s["rejected"]))
+        values.update(s["model_scale"])
+        randomize = s["randomize"]
+        # The section and the episode's draw, compact: a few hundred bytes a second (HalfCheetah, every key).
+        values["randomize"] = json.dumps(randomize["section"], separators=(",", ":")) if randomize else "off"
+        if randomize and randomize["episodes"]:
+            values["randomize_draw"] = json.dumps(randomize["episodes"][-1], separators=(",", ":"))
         values["episode"], values["step"] = self.loop.current_step()
         level = diagnostics.OK
         message = "ok"

@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 from ddpg_ros.parameter_spec import (LONGEST_WAIT_S, NodeParameterSet, above, at_least, every, finite, one_of,
                                      parameter, user_file_path, user_path_text)
+from ddpg_ros.randomization import MAX_SCALE
 from ddpg_ros.task.task_file import is_task_path
 
 
@@ -87,6 +88,16 @@ class SimParameters(NodeParameterSet):
     randomize: str = parameter("", "a YAML file holding a randomize: section (or a task file with one; "
                                "docs/tasks.md): each episode's masses, friction, damping, motor strength, delay and "
                                "noise drawn from its seed; '' = the nominal model", check=user_file_path)
+    # Whole-model scales (trainer robustness --live's --mass-scale, --friction-scale, --gain-scale), as
+    # ddpg_ros.randomization's ModelScale writes them: on top of randomize's draw, the model's own
+    # bytes again once all three are 1.
+    mass_scale: float = parameter(1.0, "every body's mass and inertia times this, the whole model (on top of "
+                                  "randomize's draw; MuJoCo envs); from the next step", live=True,
+                                  check=above(0.0, MAX_SCALE))
+    friction_scale: float = parameter(1.0, "every geom's sliding friction times this (as mass_scale)", live=True,
+                                      check=above(0.0, MAX_SCALE))
+    gain_scale: float = parameter(1.0, "every actuator's force (its gain, and an affine bias) times this: the "
+                                  "motors' strength (as mass_scale)", live=True, check=above(0.0, MAX_SCALE))
     drop_rate: float = parameter(0.0, "probability that a valid answer is dropped and the fallback applies "
                                  "(counted as dropped, flagged fallback_action)", live=True, check=_probability)
     wait_for_policy: bool = parameter(True, "start only once one node both subscribes to observation and "

@@ -1,5 +1,6 @@
-"""sim_node's env as its parameters make it (no rclpy): the gymnasium env, with `randomize`
-inside ddpg_ros.randomization's RandomizedEnv (each episode's model drawn from its seed), inside
+"""sim_node's env as its parameters make it (no rclpy): the gymnasium env, inside
+ddpg_ros.randomization's RandomizedEnv (`randomize`: each episode's model drawn from its seed;
+mass_scale, friction_scale, gain_scale: the whole model scaled, live), inside
 ddpg_ros.perturbation's PerturbedEnv, which adds obs_noise and inject_delay_ms (and the
 randomised episode's delay to it; drops are the loop's: drop_rate drops an answer, not a step of the env)."""
 
@@ -11,7 +12,7 @@ import numpy as np
 from ddpg_ros.envs import env_dt, make_env
 from ddpg_ros.errors import ConfigError
 from ddpg_ros.perturbation import Perturbation, PerturbedEnv
-from ddpg_ros.randomization import RandomizedEnv, RandomizeError
+from ddpg_ros.randomization import ModelScale, RandomizedEnv, RandomizeError
 from ddpg_ros.task.task_file import read_randomize_file
 
 
@@ -20,13 +21,22 @@ def make_sim_env(params) -> PerturbedEnv:
     (ConfigError, EnvError, TaskError, RandomizeError) if it cannot be."""
     env = make_env(params.env_id, seed=params.seed, max_episode_steps=params.max_episode_steps or None)
     randomization = read_randomize_file(params.randomize) if params.randomize else None
-    if randomization is not None:
-        try:
-            env = RandomizedEnv(env, randomization, params.seed)
-        except RandomizeError as exc:
-            env.close()
-            raise RandomizeError(f"randomize {params.randomize}: {exc}") from None
-    return PerturbedEnv(env, perturbation_of(params, env_dt(env)), _noise_scale(params, env), params.seed)
+    try:
+        randomized = RandomizedEnv(env, randomization, params.seed)  # always: the scales are live
+    except RandomizeError as exc:
+        env.close()
+        raise RandomizeError(f"randomize {params.randomize}: {exc}") from None
+    try:
+        randomized.set_scale(model_scale_of(params))
+    except RandomizeError:
+        env.close()
+        raise
+    return PerturbedEnv(randomized, perturbation_of(params, env_dt(env)), _noise_scale(params, env), params.seed)
+
+
+def model_scale_of(params) -> ModelScale:
+    """The whole-model scales of `params` (mass_scale, friction_scale, gain_scale)."""
+    return ModelScale(params.mass_scale, params.friction_scale, params.gain_scale)
 
 
 def perturbation_of(params, dt: float | None) -> Perturbation:

@@ -89,6 +89,7 @@ STARTS_NODES = (
     "tests/test_latency_tool.py::test_a_refused_rt_priority",
     "tests/test_robust_training.py::test_policy_node_composes_the_last_action_as_training_did",
     "tests/test_robustness.py::test_live_cells",
+    "tests/test_robustness_scales.py::test_live_cells",
     "tests/test_ros2_launch.py::",
     "tests/test_ros_parameters.py::",
     "tests/test_task_robot_logs.py::test_the_robot_log",

@@ -6,7 +6,9 @@ sim_node's `randomize` carry it."""
 
 from __future__ import annotations
 
+import csv
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -19,8 +21,9 @@ from ddpg_ros.ddpg.checkpoint import load_policy, load_training
 from ddpg_ros.envs import make_env
 from ddpg_ros.perturbation import Perturbation, PerturbedEnv
 from ddpg_ros.randomization import (Draw, ModelRandomizer, RandomizedEnv, Randomization, parse_randomize,
-                                    randomization_of, resolve)
+                                    randomization_of, randomized_env_of, resolve)
 from ddpg_ros.task.task_file import read_randomize_file, read_task_file
+from helpers.models import model_bytes
 from sim_node.parameters import SimParameters
 from sim_node.sim_env import make_sim_env
 from trainer.cli import main as trainer_main
@@ -37,12 +40,6 @@ SECTION = {
 }
 # Each key alone, on HalfCheetah-v5: its feet touch the floor, so friction acts too.
 ONE_KEY = {key: {key: value} for key, value in SECTION.items()}
-
-
-def model_bytes(model: mujoco.MjModel) -> bytes:
-    buffer = np.zeros(mujoco.mj_sizeModel(model), dtype=np.uint8)
-    mujoco.mj_saveModel(model, None, buffer)
-    return buffer.tobytes()
 
 
 def episode(env, seed: int | None, steps: int = 60) -> np.ndarray:
@@ -348,30 +345,36 @@ def test_resolve_refuses_muscle_and_user_actuators():
     assert isinstance(parse_randomize(SECTION), Randomization)
 
 
-def replay(published: list, answers: dict, params: SimParameters) -> np.ndarray:
+def replay(published: list, answers: dict, params: SimParameters) -> tuple[np.ndarray, list[dict]]:
     """What sim_node's env made from `params` (sim_env.make_sim_env) gives for the published
     episodes: reset(seed) first, later resets unseeded as sim_node does, each step the answer
-    to the observation before it."""
-    env, seen = make_sim_env(params), []
+    to the observation before it; and each episode's draw as sim_node's stats file says it."""
+    env, seen, draws = make_sim_env(params), [], []
+    randomized = randomized_env_of(env)
     for m in published:
         if m.step == 0:
             seen.append(env.reset(seed=params.seed if m.episode == 0 else None)[0])
+            if randomized.randomization is not None:
+                draws.append({"episode": m.episode, **randomized.current.to_dict(randomized.randomization)})
         else:
             seen.append(env.step(np.asarray(answers[m.episode, m.step - 1], dtype=np.float64))[0])
     env.close()
-    return np.array(seen)
+    return np.array(seen), draws
 
 
 def test_sim_node_publishes_randomised_episodes(tmp_path, ros):
     """sim_node with `randomize` naming the task file itself: what it published is the randomised
     env's replay to float32 precision, episode after episode, and in every episode the nominal
-    model's replay of the same actions parts from it."""
+    model's replay of the same actions parts from it. Its stats file says each episode's draw
+    (the replay's), and /diagnostics the section and the last episode's draw."""
     from ddpg_ros_msgs.msg import Action, Observation
+    from diagnostic_msgs.msg import DiagnosticArray
 
     task = task_with(tmp_path / "task", SECTION)
     params = {"env_id": str(task), "randomize": str(task), "mode": "lockstep", "action_timeout": 2.0, "seed": 3,
               "max_steps": 90, "max_episode_steps": 30, "stats_file": str(tmp_path / "sim.json")}
     probe = ros.probe()
+    diagnostics = probe.record(DiagnosticArray, "/diagnostics")
     pub, published, answers = probe.publisher(Action, "action"), [], {}
 
     def answer(o) -> None:
@@ -389,8 +392,16 @@ def test_sim_node_publishes_randomised_episodes(tmp_path, ros):
     assert stats["deadline_misses"] == 0 and not any(m.fallback_action for m in published), stats
     sent = np.array([m.observation for m in published], dtype=np.float64)
     ros_params = {k: v for k, v in params.items() if k in ("env_id", "randomize", "seed", "max_episode_steps")}
-    randomised = replay(published, answers, SimParameters.defaults(**ros_params))
-    nominal = replay(published, answers, SimParameters.defaults(**{**ros_params, "randomize": ""}))
+    randomised, draws = replay(published, answers, SimParameters.defaults(**ros_params))
+    nominal, no_draws = replay(published, answers, SimParameters.defaults(**{**ros_params, "randomize": ""}))
+    said = stats["randomize"]
+    assert said["section"] == SECTION and said["elements"]["mass"] == ["cart", "pole"] and no_draws == []
+    assert said["episodes"] == draws and len(draws) == stats["episodes"], (said["episodes"], draws)
+    assert stats["model_scale"] == {"mass_scale": 1.0, "friction_scale": 1.0, "gain_scale": 1.0}
+    probe.spin_until(lambda: diagnostics, 10, "sim_node's last /diagnostics")
+    (loop,) = [s for s in diagnostics[-1][1].status if s.name.endswith("sim_node: loop")]
+    values = {v.key: v.value for v in loop.values}
+    assert json.loads(values["randomize"]) == SECTION and json.loads(values["randomize_draw"]) == draws[-1]
     np.testing.assert_allclose(sent, randomised, atol=1e-4)
     episodes = sorted({m.episode for m in published})
     assert len(episodes) >= 3, episodes
@@ -409,3 +420,36 @@ def test_sim_node_refuses_a_bad_randomize_file_in_one_fatal_line(tmp_path, ros, 
     assert sim.wait(60) == 2, sim.log()
     lines = sim.log().strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("[FATAL]") and says in lines[0], lines
+
+
+BAGS_RUN = ("--updates", "400", "--log-every", "100", "--eval-every", "400", "--eval-episodes", "1",
+            "--hidden", "32", "32", "--batch-size", "32", "--threads", "1", "--no-progress")
+
+
+def test_trainer_bags_learns_from_the_randomised_episodes_sim_node_recorded(tmp_path, ros, trainer):
+    """sim_node with `randomize` records its episodes (a recorder's bag; its stats file says
+    each one's draw), and a trainer bags run ingests every step of them and trains on them."""
+    from helpers.recording_support import record_loop
+
+    task = task_with(tmp_path / "task", SECTION)
+    (tmp_path / "rec").mkdir()
+    loop = record_loop(ros, tmp_path / "rec", env_id=str(task), steps=600, max_episode_steps=100,
+                       exploration="gaussian", sigma=0.5, sim_params={"randomize": str(task)})
+    assert loop.recorder_exit == 0 and loop.sim["deadline_misses"] == 0, loop.sim
+    drawn = loop.sim["randomize"]
+    assert drawn["section"] == SECTION and len(drawn["episodes"]) == loop.sim["episodes"] >= 5, drawn
+    assert len({tuple(e["mass"]) for e in drawn["episodes"]}) == len(drawn["episodes"])  # a model each
+    out = tmp_path / "run"
+    result = trainer("bags", str(loop.bag), "--out", str(out), *BAGS_RUN)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert re.search(r"stopped \(updates\) after 400 updates on 600 transitions", result.stdout), result.stdout
+    with (out / "train_stats.csv").open() as f:
+        rows = [{k: float(v) for k, v in row.items()} for row in csv.DictReader(f)]
+    assert [int(r["update"]) for r in rows] == [100, 200, 300, 400]
+    # Every reward is positive (up to 1 a step), so Q of the data's states climbs from ~0 towards
+    # their discounted returns as the critic learns them (measured: 0.57, 1.11, 1.45, 1.87, its
+    # loss 0.36 to 0.12-0.17).
+    assert rows[-1]["q_mean"] > rows[0]["q_mean"] > 0 and min(r["critic_loss"] for r in rows[1:]) < rows[0][
+        "critic_loss"], rows
+    _, meta = load_policy(out / "actor.safetensors")
+    assert meta.env_id == str(task) and meta.step == 400

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from ddpg_ros.errors import ConfigError
+from helpers.models import model_bytes
 from sim_node import action_gate as gate
 from sim_node.loop import SimLoop
 from sim_node.parameters import SimParameters
@@ -239,6 +240,30 @@ def test_a_live_change_the_env_cannot_take_is_refused_and_changes_nothing():
     assert "has no env.dt to take the rate from" in loop.set_params(dataclasses.replace(before, rate_hz=0.0))
     assert "inject_delay_ms has no step" in loop.set_params(dataclasses.replace(before, inject_delay_ms=5.0))
     assert loop.params is before and loop.timing.rate_hz == 50.0
+
+
+def test_a_live_model_scale_applies_from_the_next_step_and_1_gives_the_model_back_to_the_byte():
+    """mass_scale, friction_scale and gain_scale set live write the whole model at once (the
+    step after runs on it), the statistics say them, and all three back at 1 the model is the
+    compiled one to the byte; an env without a MuJoCo model refuses one and nothing changes."""
+    loop = make_loop(env_id="HalfCheetah-v5", mode="lockstep")
+    model = loop.env.unwrapped.model
+    fresh, mass, gain = model_bytes(model), model.body_mass.copy(), model.actuator_gainprm[:, 0].copy()
+    loop.start()
+    assert loop.set_params(dataclasses.replace(loop.params, mass_scale=2.0, friction_scale=0.5, gain_scale=1.5)) is None
+    np.testing.assert_array_equal(model.body_mass, mass * 2.0)
+    np.testing.assert_array_equal(model.actuator_gainprm[:, 0], gain * 1.5)
+    assert loop.statistics()["model_scale"] == {"mass_scale": 2.0, "friction_scale": 0.5, "gain_scale": 1.5}
+    loop.request_reset()
+    loop.tick()
+    assert loop.episode == 1 and np.array_equal(model.body_mass, mass * 2.0)  # a new episode keeps it
+    assert loop.set_params(dataclasses.replace(loop.params, mass_scale=1.0, friction_scale=1.0, gain_scale=1.0)) is None
+    assert model_bytes(model) == fresh
+    pendulum = make_loop()
+    before = pendulum.params
+    reason = pendulum.set_params(dataclasses.replace(before, mass_scale=2.0, rate_hz=5.0))
+    assert reason == "mass_scale: Pendulum-v1 is not a MuJoCo env: it has no model to scale"
+    assert pendulum.params is before and pendulum.timing.rate_hz == 20.0
 
 
 def test_an_env_with_no_dt_steps_lockstep_at_the_default_period_and_needs_a_rate_for_realtime():

@@ -1,6 +1,7 @@
 """`trainer robustness --live`: each cell through the real loop instead of in-process.
 
-sim_node (lockstep, with the cell as its obs_noise, inject_delay_ms and drop_rate parameters)
+sim_node (lockstep, with the cell as its obs_noise, inject_delay_ms and drop_rate parameters,
+and its model's as mass_scale, friction_scale and gain_scale)
 and policy_node (the actor, noise-free) run as processes in a ROS domain of their own, on this
 host only; a cell's returns are the episode returns sim_node reports, of the same episode seeds
 as in-process (seed_every_episode), so the nominal live cell differs from the in-process one
@@ -23,6 +24,7 @@ import numpy as np
 from ddpg_ros.errors import OptionError, UserInputError
 from ddpg_ros.perturbation import Perturbation
 from ddpg_ros.processes import Children
+from ddpg_ros.randomization import NOMINAL, ModelScale
 from ddpg_ros.ros.discovery import default_domain, localhost_by_default
 from ddpg_ros.ros.launch_description import NodeSpec, command
 
@@ -35,17 +37,18 @@ class LiveRunError(UserInputError):
 
 
 def loop_specs(actor: Path, env_id: str, seed: int, episodes: int, cell: Perturbation, obs_scale: np.ndarray,
-               stats: Path) -> list[NodeSpec]:
+               stats: Path, model_scale: ModelScale = NOMINAL) -> list[NodeSpec]:
     """policy_node (the actor, noise-free) and sim_node (lockstep, episode k reset with seed + k
-    as trainer eval resets it, `cell`'s perturbation), which stops after `episodes` episodes and
-    writes its statistics, the episode returns among them, to `stats`."""
+    as trainer eval resets it, `cell`'s perturbation, its model times `model_scale`), which stops
+    after `episodes` episodes and writes its statistics, the episode returns among them, to `stats`."""
     return [
         NodeSpec("policy_node", "policy_node", parameters={"checkpoint": str(actor), "exploration": "none"}),
         NodeSpec("sim_node", "sim_node", parameters={
             "env_id": env_id, "seed": seed, "seed_every_episode": True, "mode": "lockstep",
             "action_timeout": ACTION_TIMEOUT_S, "max_episodes": episodes, "obs_noise": float(cell.obs_noise),
             "obs_noise_scale": [float(s) for s in obs_scale], "inject_delay_ms": float(cell.action_delay_ms),
-            "drop_rate": float(cell.drop_rate), "publish_joint_states": False, "stats_file": str(stats)}),
+            "drop_rate": float(cell.drop_rate), "publish_joint_states": False, "stats_file": str(stats),
+            **{name: float(factor) for name, factor in model_scale.to_dict().items()}}),
     ]
 
 
@@ -62,8 +65,8 @@ class LiveLoop:
         localhost_by_default(self.environ)
         self.misses = 0
 
-    def returns(self, cell: Perturbation, obs_scale: np.ndarray) -> np.ndarray:
-        """The episode returns of one cell in the live loop."""
+    def returns(self, cell: Perturbation, obs_scale: np.ndarray, model_scale: ModelScale = NOMINAL) -> np.ndarray:
+        """The episode returns of one cell in the live loop (on its model times `model_scale`)."""
         self.cells_run += 1
         logs = self.work / f"cell_{self.cells_run}"
         logs.mkdir(parents=True, exist_ok=True)
@@ -73,7 +76,7 @@ class LiveLoop:
             try:
                 procs = {s.name: kids.start(s.name, command(s, Path(params_dir)))
                          for s in loop_specs(self.actor, self.env_id, self.seed, self.episodes, cell,
-                                             obs_scale, stats)}
+                                             obs_scale, stats, model_scale)}
                 self._wait_for_sim(kids, procs)
             finally:
                 codes = kids.stop()

@@ -74,9 +74,10 @@ class Recording:
 def start_recording(ros: RosProcesses, tmp: Path, namespaces: list[str | None], seeds: list[int], steps: list[int], *,
                     env_id: str = "Pendulum-v1", max_episode_steps: int = 100, exploration: str = "none",
                     sigma: float = 0.1, extra_topics: list[str] | None = None, recorder_params: dict | None = None,
-                    checkpoint: Path | None = None) -> Recording:
-    """Per namespace a sim_node (lockstep, its `steps` steps, its seed) and a policy_node (its
-    seed), and one recorder, as real processes (from the `ros` fixture, which stops them), their
+                    checkpoint: Path | None = None, sim_params: dict | None = None) -> Recording:
+    """Per namespace a sim_node (lockstep, its `steps` steps, its seed, and `sim_params`) and a
+    policy_node (its seed), and one recorder, as real processes (from the `ros` fixture, which
+    stops them), their
     logs and files in `tmp`. With namespaces:=[...] in `recorder_params` the recorder runs in
     the root namespace and records those loops; without, it runs in the first loop's namespace
     and records that loop by its relative names, as a lone loop's recorder does.
@@ -91,7 +92,7 @@ def start_recording(ros: RosProcesses, tmp: Path, namespaces: list[str | None], 
         loops.append(LoopProcesses(namespace, tmp, ros.node("sim_node", {
             "env_id": env_id, "mode": "lockstep", "max_steps": loop_steps, "max_episode_steps": max_episode_steps,
             "seed": seed, "action_timeout": 1.0, "stats_file": str(tmp / f"sim{file_suffix(namespace)}.json"),
-            "wait_for_recorder": True}, namespace=namespace, folder=tmp)))
+            "wait_for_recorder": True, **(sim_params or {})}, namespace=namespace, folder=tmp)))
     params = recorder_params or {}
     recorder_namespace = None if "namespaces" in params else namespaces[0]
     recorder = ros.node("recorder", {
@@ -129,13 +130,13 @@ def record_loop(ros: RosProcesses, tmp: Path, *, env_id: str = "Pendulum-v1", st
                 max_episode_steps: int = 100, exploration: str = "none", sigma: float = 0.1,
                 extra_topics: list[str] | None = None, recorder_params: dict | None = None,
                 namespace: str | None = None, stop_signal: str = "SIGINT", checkpoint: Path | None = None,
-                seed: int = 0) -> RecordedLoop:
+                seed: int = 0, sim_params: dict | None = None) -> RecordedLoop:
     """One loop (start_recording) recorded from its first message to its last, by a recorder in
     the loop's namespace."""
     recording = start_recording(
         ros, tmp, [namespace], [seed], [steps], env_id=env_id, max_episode_steps=max_episode_steps,
         exploration=exploration, sigma=sigma, extra_topics=extra_topics, recorder_params=recorder_params,
-        checkpoint=checkpoint)
+        checkpoint=checkpoint, sim_params=sim_params)
     recorder_exit, recorder_log = stop_recording(recording, stop_signal)
     loop = recording.loops[0]
     return RecordedLoop(recording.bag, loop.stats("sim"), loop.stats("policy"), read_json(tmp / "recorder.json"),

@@ -105,8 +105,9 @@ def make_checkpoint(path: Path, env_id: str, seed: int = 0, last_action_in_obser
     from ddpg_ros.ddpg.checkpoint import PolicyMeta, save_policy
     from ddpg_ros.ddpg.config import make_config
     from ddpg_ros.ddpg.networks import Actor
+    from ddpg_ros.envs import make_env
 
-    env = gym.make(env_id)
+    env = make_env(env_id) if env_id.endswith(".yaml") else gym.make(env_id)  # a task file, or a gymnasium id
     obs_dim, act_dim = env.observation_space.shape[0], env.action_space.shape[0]
     low, high = env.action_space.low.tolist(), env.action_space.high.tolist()
     env.close()
