@@ -1,7 +1,7 @@
 """policy_node's reply to each input, apart from its ROS wiring (no rclpy; tests drive it in-process).
 
 `Responder` checks each observation (terminal, too old, wrong size, non-finite: not answered,
-counted by reason, logged once a second per reason), replies with the action of the actor in
+counted by reason, logged per reason with a widening gap: ddpg_ros.ros.reason_log), replies with the action of the actor in
 use (policy_node.actor_keeper) and its exploration (an actor that takes its last action gets
 the one sent last in its episode, zero at its start, as envs.LastActionInObservation composes
 it in training), and keeps what /diagnostics and the stats file show of it: the counts, the
@@ -180,7 +180,7 @@ class Responder:
         return True
 
     def _skip(self, reason: str, text: str) -> None:
-        """Count an input not acted on; log `text` at most once a second per reason (not for episode ends)."""
+        """Count an input not acted on; log `text` when its reason is due (ReasonLog; not for episode ends)."""
         self.skipped[reason] += 1
         if reason == TERMINAL:
             return

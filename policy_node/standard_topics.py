@@ -6,7 +6,7 @@ trigger topic, or the timer at rate_hz, composes the observation from the newest
 each topic (on a trigger, messages still waiting in another input's queue are taken first),
 runs the actor and publishes one command. A tick that cannot be acted on (a missing joint,
 NaN, a wrong size, an input older than max_age) sends nothing; the reason is counted and
-logged once a second. What is acted on, counted and timed is the node's
+logged (at once, then with a gap that widens to a minute while it lasts). What is acted on, counted and timed is the node's
 policy_node.responder.Responder, as for Observation messages.
 """
 

@@ -82,7 +82,7 @@ class PendingStep:
             self._reject(reason, received, lambda: f"command ({len(values)} values)")
 
     def _reject(self, reason: str, received: float, describe) -> None:
-        """Count a rejected (or clamped) answer; log one line a second per reason (ReasonLog)."""
+        """Count a rejected (or clamped) answer; log it when its reason is due (ReasonLog)."""
         self.stats.rejected[reason] += 1
         if reason == action_gate.TERMINAL:
             return

@@ -307,7 +307,7 @@ def test_a_live_max_observation_age_decides_what_is_answered(tmp_path, ros):
     assert not negative.successful and "max_observation_age must be >= 0" in negative.reason
     h.ask(GOOD, False, age_s=5.0)
     assert h.node.stop() == 0, h.node.log()
-    assert read_json(tmp_path / "policy.json")["skipped"] == {"too_old": 3}  # (logged once a second)
+    assert read_json(tmp_path / "policy.json")["skipped"] == {"too_old": 3}  # (one line: the rest wait for their gap)
 
 
 def test_the_reload_service_keeps_the_old_actor_on_failure_and_loads_a_good_one(tmp_path, ros):
