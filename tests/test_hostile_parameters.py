@@ -37,6 +37,12 @@ SIM_HOSTILE = [
     ("drop_rate", 1.5, "drop_rate must be in [0, 1]"), ("drop_rate", -0.1, "drop_rate must be in [0, 1]"),
     *[("diagnostics_period", v, "diagnostics_period must be a finite number") for v in (math.nan, math.inf)],
     ("diagnostics_period", 1e300, "diagnostics_period must be <= 3600"), ("diagnostics_period", 0, "must be > 0"),
+    *[(f"{key}_scale", v, f"{key}_scale must be a finite number") for key in ("mass", "friction", "gain")
+      for v in (math.nan, math.inf)],
+    ("mass_scale", 0.0, "mass_scale must be > 0"), ("friction_scale", -1.0, "friction_scale must be > 0"),
+    ("gain_scale", 1e300, "gain_scale must be <= 100"),
+    # a finite, positive factor, which Pendulum-v1's env refuses: it has no MuJoCo model
+    ("mass_scale", 2.0, "mass_scale: Pendulum-v1 is not a MuJoCo env: it has no model to scale"),
     ("rate_hz", None, "Static parameter cannot be undeclared"),  # `ros2 param delete`
     ("env_id", "~nosuchuser_ddpg/x.yaml", "read-only"), ("stats_window", 2**62, "read-only"),
 ]
@@ -64,8 +70,9 @@ def test_sim_node_refuses_every_hostile_live_value_and_keeps_stepping(tmp_path, 
                                 "stats_file": str(stats)})
     params = Parameters(ros.probe(), "/sim_node")
     assert_refused_with_reasons(set_each(params, SIM_HOSTILE), SIM_HOSTILE)
-    names = ["rate_hz", "action_timeout", "fallback", "obs_noise", "inject_delay_ms", "drop_rate", "diagnostics_period"]
-    assert params.get(*names) == [20.0, 0.1, "hold", 0.0, 0.0, 0.0, 1.0]
+    names = ["rate_hz", "action_timeout", "fallback", "obs_noise", "inject_delay_ms", "drop_rate", "diagnostics_period",
+             "mass_scale", "friction_scale", "gain_scale"]
+    assert params.get(*names) == [20.0, 0.1, "hold", 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0]
     (good,) = params.set(inject_delay_ms=10_000.0)  # the bound itself is taken
     assert good.successful, good.reason
     assert sim.proc.poll() is None, sim.log()

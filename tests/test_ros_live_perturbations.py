@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -161,3 +162,19 @@ def test_live_action_timeout_decides_which_answers_are_in_time(tmp_path, ros):
     assert re.fullmatch(r"\.{4,}F{15,}\.{3,}", flags), flags
     assert stats["deadline_misses"] == flags.count("F"), stats
     assert sum(stats["rejected"].values()) == flags.count("F"), stats
+
+
+def test_a_live_model_scale_is_taken_by_a_mujoco_sim_and_said_in_its_stats(tmp_path, ros):
+    """The cart-pole task's sim takes mass_scale 2.0 and gain_scale 0.5 through the parameter
+    services while it runs and its stats file says them (what they write, and 1.0 giving the
+    model back to the byte, is test_sim_loop's); Pendulum's refusal is test_hostile_parameters'."""
+    task = Path(__file__).resolve().parents[1] / "examples" / "cart_pole" / "task.yaml"
+    sim = ros.node("sim_node", {"env_id": str(task), "rate_hz": 50.0, "wait_for_policy": False,
+                                "stats_file": str(tmp_path / "sim.json")})
+    params = Parameters(ros.probe(), "/sim_node")
+    assert all(r.successful for r in params.set(mass_scale=2.0, gain_scale=0.5))
+    assert params.get("mass_scale", "friction_scale", "gain_scale") == [2.0, 1.0, 0.5]
+    assert sim.stop() == 0, sim.log()
+    stats = read_json(tmp_path / "sim.json")
+    assert stats["model_scale"] == {"mass_scale": 2.0, "friction_scale": 1.0, "gain_scale": 0.5} and stats["steps"] > 0
+    assert stats["parameter_changes_refused"] == 0 and stats["randomize"] is None
