@@ -11,8 +11,10 @@ import os
 from dataclasses import dataclass
 
 import pytest
+from ddpg_ros_msgs.msg import Observation
 
 from ddpg_ros.parameter_spec import NodeParameterSet, parameter, positive
+from helpers.recording_support import read_with_mcap
 from helpers.ros_testing import Parameters, make_checkpoint, read_json
 
 pytestmark = pytest.mark.timeout(180)
@@ -162,13 +164,21 @@ def test_policy_node_refuses_every_hostile_live_value_and_keeps_answering(tmp_pa
 
 def test_the_recorder_takes_no_live_value_and_keeps_recording(tmp_path, ros):
     recorder = ros.node("recorder", {"output": str(tmp_path / "bag"), "stats_file": str(tmp_path / "rec.json")})
-    params = Parameters(ros.probe(), "/recorder")
+    probe = ros.probe()
+    params = Parameters(probe, "/recorder")
     hostile = [("flush_period", math.inf, "read-only"), ("qos_depth", 2**40, "read-only"),
                ("output", "~nosuchuser_ddpg/bag", "read-only"), ("compression", "x" * 100_000, "read-only")]
     assert_refused_with_reasons(set_each(params, hostile), hostile)
     assert params.get("flush_period", "qos_depth") == [0.5, 10000]
+    # And it records what comes after (a bag with no message is removed as the recorder closes).
+    observations = probe.publisher(Observation, "observation")
+    probe.spin_until(lambda: observations.get_subscription_count() > 0, 60, "the recorder's subscription")
+    for step in range(5):
+        observations.publish(Observation(observation=[0.0, 1.0, 0.0], step=step))
+    probe.spin_for(1.0)  # in flight; the recorder takes what it received as it stops
     assert recorder.stop() == 0, recorder.log()
-    assert "Traceback" not in recorder.log() and (tmp_path / "bag" / "metadata.yaml").is_file()
+    assert "Traceback" not in recorder.log()
+    assert len(read_with_mcap(tmp_path / "bag")["/observation"]) == 5
 
 
 def test_hostile_start_up_values_are_one_line_and_exit_2(tmp_path, ros):
