@@ -11,7 +11,7 @@ from pathlib import Path
 
 import yaml
 
-from ddpg_ros.run_files import BEST_FILE, CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
+from ddpg_ros.run_files import BEST_FILE, CURVE_CSV, CURVE_PNG, FINAL_CLIP, POLICY_FILE, TRAINING_FILE, VIDEOS_DIR
 
 
 def print_curve(csv_path: Path) -> list[dict]:
@@ -103,8 +103,10 @@ def report(run: Path, loops: list[LoopFiles], elapsed_s: float) -> None:
     recorded, learned = recorded_counts(run / "logs" / "recorder.json"), trainer_transitions(run / "logs" / "trainer.log")
     for loop in loops:
         print_loop(loop, recorded, learned)
+    clip = trainer / VIDEOS_DIR / FINAL_CLIP
     print(f"[demo] final actor {trainer / POLICY_FILE}, best actor {trainer / BEST_FILE}, "
-          f"training checkpoint {trainer / TRAINING_FILE}, curve {trainer / CURVE_PNG}", flush=True)
+          f"training checkpoint {trainer / TRAINING_FILE}, curve {trainer / CURVE_PNG}"
+          + (f", clip {clip}" if clip.exists() else ""), flush=True)
     if rows:
         first, best = float(rows[0]["eval_return_mean"]), max(float(r["eval_return_mean"]) for r in rows)
         print(f"[demo] noise-free return: first evaluation {first:.1f}, best {best:.1f}, "

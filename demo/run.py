@@ -27,7 +27,8 @@ RUN/loop.yaml; the logs go to RUN/logs/ (a fleet's loops' stats files to RUN/log
 and the report at the end gives each loop's steps, deadline misses and actor version. The run ends when the
 evaluation reaches --target-return, after --updates, or at --time-limit; then the nodes are
 stopped (SIGINT, through the launcher) and the run folder keeps the bags, the final actor
-and training checkpoint, and the learning curve (CSV and PNG).
+and training checkpoint, and the learning curve (CSV and PNG); then `trainer eval --video` records
+the final actor's first episode into RUN/trainer/videos/final.mp4 (MuJoCo envs; --no-video: none).
 
 Exit status 0 when everything ran and stopped cleanly, 130 after a Ctrl-C (SIGINT or SIGTERM)
 that stopped everything cleanly, 1 otherwise.
@@ -49,7 +50,7 @@ import yaml
 
 from ddpg_ros.processes import carry_nice_into_session, stop_processes
 from ddpg_ros.ros.names import ACTOR_TOPIC
-from ddpg_ros.run_files import POLICY_FILE
+from ddpg_ros.run_files import FINAL_CLIP, POLICY_FILE, VIDEOS_DIR
 from ddpg_ros.signing import generate_keys
 from ddpg_ros.task.task_file import is_task_path
 from demo.report import LoopFiles, report
@@ -146,6 +147,8 @@ def build_parser() -> argparse.ArgumentParser:
                              "in --namespace)")
     parser.add_argument("--namespace", help="the one loop's namespace (default /demo; not with --robots)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--no-video", action="store_true",
+                        help="no clip of the final actor (RUN/trainer/videos/final.mp4; HalfCheetah's takes 20-30 s)")
     parser.add_argument("trainer_args", nargs="*", help="after --: more `trainer bags` options (e.g. --preset paper)")
     return parser
 
@@ -252,6 +255,21 @@ def prepare_run_folder(args) -> Path:
     return run
 
 
+def record_final_clip(args, demo: Demo) -> None:
+    """The final actor's first episode as a clip, by `trainer eval --video` (its lines shown): the
+    loop's lines say what it learned, this what it does. Not after a Ctrl-C, nor with --no-video."""
+    actor = demo.run / "trainer" / POLICY_FILE
+    if args.no_video or demo.stop or not actor.exists():
+        return
+    clip = demo.run / "trainer" / VIDEOS_DIR / FINAL_CLIP
+    result = subprocess.run([sys.executable, "-m", "trainer.cli", "eval", str(actor), "--episodes", "1",
+                             "--seed", str(args.seed), "--video", str(clip)], env=demo.env, cwd=ROOT,
+                            capture_output=True, text=True)
+    for line in (result.stdout + result.stderr).splitlines():
+        if line.strip() and not line.startswith("usage:"):
+            print(f"[demo] {'final actor' if result.returncode == 0 else 'no clip'}: {line}", flush=True)
+
+
 def exit_checks(args, demo: Demo, ran: bool, trainer_code: int, launcher_code: int) -> bool:
     """Whether everything ran and stopped cleanly; says what did not."""
     ok = ran
@@ -299,6 +317,7 @@ def main(argv: list[str] | None = None) -> int:
     if demo.launcher is None and not ran:
         return 1  # no actor was ever exported: nothing to report
     ok = exit_checks(args, demo, ran, trainer_code, launcher_code)
+    record_final_clip(args, demo)
     report(run, loops(args, run), time.monotonic() - started)
     print("[demo] all processes stopped cleanly" if ok else "[demo] FAILED", flush=True)
     if not ok:

@@ -33,6 +33,7 @@ def test_check_task_prints_the_layouts_and_the_reward_range(trainer):
     assert re.search(r"^  \[4:7\]  size 3  sensors +pole_gyro$", result.stdout, re.M)
     assert "  [0]  push  drives slider  in [-1, 1]" in lines
     assert "episode: 500 steps (10 s)" in result.stdout and "hinge position uniform in [-0.2, 0.2]" in result.stdout
+    assert "camera: none named; --video tracks the root body cart from the side" in lines
     reward = re.search(r"^reward .*reward\.py:balance over 100 random actions \(seed 0\): min (\S+) mean (\S+) "
                        r"max (\S+); episodes ended: (\d+) terminated, (\d+) truncated$", result.stdout, re.M)
     assert reward, result.stdout
@@ -151,6 +152,8 @@ BAD_TASKS = {
                           task=_joints(["slider", "wobble"]), xml=BALL_AND_FREE),
     "free joint": BadTask(("observation[0].joints", "drift is a free joint", "JointState"),
                           task=_joints(["slider", "drift"]), xml=BALL_AND_FREE),
+    "camera not in the model": BadTask(("camera: the model has no camera 'side'", "(its cameras: none)"),
+                                       task=lambda t: t.update(camera="side")),
     "control_period not whole timesteps": BadTask(("control_period", "0.013", "whole number", "try 0.015"),
                                                   task=lambda t: t.update(control_period=0.013)),
     "missing key": BadTask(("missing key(s) reward",), task=lambda t: t.pop("reward")),
@@ -188,6 +191,8 @@ BAD_TASKS = {
                          task=lambda t: t["observation"][1].update(field="acceleration")),
     "joint named twice": BadTask(("observation[0].joints", "names one twice: ['hinge', 'hinge']"),
                                  task=_joints(["hinge", "hinge"])),
+    "camera not a name": BadTask(("camera: must be the name of a camera of the model, not 3",),
+                                 task=lambda t: t.update(camera=3)),
     "action not a mapping": BadTask(("action: must be {actuators: [...]}",), task=lambda t: t.update(action=["push"])),
     "reward without a colon": BadTask(("reward: give MODULE:FUNCTION", "not 'reward.py'"),
                                       task=lambda t: t.update(reward="reward.py")),

@@ -17,6 +17,7 @@ import yaml
 from ddpg_ros.ddpg.checkpoint import load_policy
 from ddpg_ros.ros.names import ACTOR_TOPIC
 from ddpg_ros.signing import load_signing_key, load_trusted_keys
+from helpers.clips import assert_clip_of, first_episode_steps
 from helpers.launching import alive, launched_pids
 from helpers.recording_support import read_with_mcap
 from helpers.ros_testing import new_domain
@@ -175,3 +176,7 @@ def test_demo_runs_a_task_file_named_relative_to_where_it_starts(tmp_path):
     assert sim["env_id"] == str(task) and sim["steps"] > 0, sim
     _, meta = load_policy(run / "trainer" / "actor.safetensors")
     assert meta.env_id == str(task) and meta.task_digest
+    # The final actor's first episode (--seed 0) as a clip, named in the report.
+    clip = run / "trainer" / "videos" / "final.mp4"
+    assert f"[demo] final actor: clip {clip}: " in result.stdout and f", clip {clip}" in result.stdout
+    assert_clip_of(clip, first_episode_steps(run / "trainer" / "actor.safetensors", 0))

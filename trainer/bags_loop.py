@@ -32,7 +32,7 @@ from ddpg_ros.envs import make_env
 from ddpg_ros.ddpg.replay import ReplayBuffer, ReplaySample
 from ddpg_ros.run_files import POLICY_FILE, STATS_CSV
 from trainer.bags_data import BagsData, NoDataError
-from trainer.evaluation import evaluate
+from trainer.evaluation import evaluate, first_eval_seed, noise_free
 from trainer.interrupts import interrupts_deferred
 from trainer.outputs import RunOutputs, TrainStats, policy_meta
 from trainer.run_options import BagsRunOptions
@@ -109,7 +109,8 @@ class BagsTrainer:
                                 bags=[str(p) for p in self.paths], watch=options.watch, updates_asked=options.updates,
                                 training_perturbation=options.perturbation.to_dict(), device=str(options.device))
         title = f"DDPG ({config.preset}) from bags on {env_id}" if options.eval_every else None
-        self.outputs = RunOutputs(self.out, self.record, title, resume=self.resumed, publisher=actor_publisher)
+        self.outputs = RunOutputs(self.out, self.record, title, resume=self.resumed, publisher=actor_publisher,
+                                  video=options.video, log=log)
 
     @property
     def transitions(self) -> int:
@@ -272,7 +273,9 @@ class BagsTrainer:
         returns = evaluate(self.agent, self.env, self.scaler, self.opt.eval_episodes, self.opt.seed)
         wall = time.monotonic() - start
         mean, std = float(returns.mean()), float(returns.std())
-        self.outputs.keep_if_best(self.update, mean, std, self.agent.actor, self._meta())
+        if self.outputs.keep_if_best(self.update, mean, std, self.agent.actor, self._meta()):
+            self.outputs.clip_of_best(self.update, self.env, noise_free(self.agent, self.scaler),
+                                      first_eval_seed(self.opt.seed))
         episodes = self.data.episodes
         row = self.outputs.add_curve_row(
             step=self.transitions, episodes=len(episodes.completed), eval_return_mean=mean, eval_return_std=std,

@@ -1,5 +1,5 @@
 """`trainer compare RUN...`: several run folders side by side, from what each one wrote
-(summary.json and learning_curve.csv): a table, and their learning curves in one PNG."""
+(summary.json, learning_curve.csv and --video's clips): a table, and their learning curves in one PNG."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ddpg_ros.errors import OptionError
-from ddpg_ros.run_files import CURVE_CSV, SUMMARY_JSON
+from ddpg_ros.run_files import CURVE_CSV, SUMMARY_JSON, VIDEOS_DIR
 
 
 @dataclass
@@ -17,6 +17,7 @@ class Run:
     path: Path
     summary: dict
     curve: list[dict]  # {'step', 'return'}: the learning curve's evaluations
+    clip: Path | None = None  # the newest clip in its videos/ (--video, the demo's final actor)
 
     @property
     def label(self) -> str:
@@ -37,8 +38,14 @@ def load_runs(paths: list[Path]) -> list[Run]:
         if (path / CURVE_CSV).exists():
             with (path / CURVE_CSV).open(newline="") as f:
                 curve = [{"step": float(r["step"]), "return": float(r["eval_return_mean"])} for r in csv.DictReader(f)]
-        runs.append(Run(path, summary, curve))
+        runs.append(Run(path, summary, curve, last_clip(path)))
     return runs
+
+
+def last_clip(run: Path) -> Path | None:
+    """The run's newest clip: the last new best's videos/eval-N.mp4, or the demo's final.mp4 after it."""
+    clips = sorted((run / VIDEOS_DIR).glob("*.mp4"), key=lambda p: (p.stat().st_mtime_ns, p.name))
+    return clips[-1] if clips else None
 
 
 def _evaluation(entry: dict | None) -> str:
@@ -48,7 +55,7 @@ def _evaluation(entry: dict | None) -> str:
 
 def table(runs: list[Run]) -> str:
     header = ("run", "command", "env", "algo", "preset", "seed", "progress", "final return", "best return",
-              "speed")
+              "speed", "last clip")
     lines = [header]
     for run in runs:
         s = run.summary
@@ -57,7 +64,7 @@ def table(runs: list[Run]) -> str:
             f"{s['updates_per_s']:.0f} upd/s" if "updates_per_s" in s else "-")
         lines.append((run.label, s.get("command", "?"), s.get("env", "?"), s.get("algo", "?"), s.get("preset", "?"),
                       str(s.get("seed", "?")), progress, _evaluation(s.get("final")), _evaluation(s.get("best")),
-                      speed))
+                      speed, str(run.clip) if run.clip else "-"))
     widths = [max(len(row[i]) for row in lines) for i in range(len(header))]
     return "\n".join("  ".join(cell.ljust(w) for cell, w in zip(row, widths)).rstrip() for row in lines)
 

@@ -2,8 +2,8 @@
 
 For each step: act with exploration noise, store the transition, sample a batch and
 update critic, actor and targets. Every `eval_every` steps: noise-free evaluation
-episodes (unperturbed), a learning-curve row, a training checkpoint, a policy file, the best actor when
-the evaluation is the best so far, and summary.json (trainer.outputs); every
+episodes (unperturbed), a learning-curve row, a training checkpoint, a policy file, the best actor
+(and with --video a clip of it) when the evaluation is the best so far, and summary.json (trainer.outputs); every
 `TRAIN_SCALARS_EVERY` steps the losses, mean Q and exploration scale go to TensorBoard.
 With a TrainingPerturbation the exploring env is a PerturbedEnv: the actor learns from what
 a noisy, delayed loop would show it, and the replay holds those observations. With a
@@ -28,7 +28,7 @@ from ddpg_ros.envs import env_for_actor, make_env
 from ddpg_ros.perturbation import PerturbedEnv
 from ddpg_ros.randomization import RandomizedEnv
 from ddpg_ros.ddpg.replay import ReplayBuffer
-from trainer.evaluation import evaluate
+from trainer.evaluation import evaluate, first_eval_seed, noise_free
 from trainer.interrupts import interrupts_deferred
 from trainer.outputs import RunOutputs, policy_meta
 from trainer.run_options import GymRunOptions
@@ -124,7 +124,8 @@ class GymRun:
         returns = evaluate(self.agent, self.eval_env, self.scaler, self.opt.eval_episodes, self.seed)
         mean, std, outputs = float(returns.mean()), float(returns.std()), self.outputs
         meta = policy_meta(self.env, self.env_id, self.config, step, version=len(outputs.curve.rows) + 1)
-        outputs.keep_if_best(step, mean, std, self.agent.actor, meta)
+        if outputs.keep_if_best(step, mean, std, self.agent.actor, meta):
+            outputs.clip_of_best(step, self.eval_env, noise_free(self.agent, self.scaler), first_eval_seed(self.seed))
         row = outputs.add_curve_row(
             step=step, episodes=self.tally.episodes, eval_return_mean=mean, eval_return_std=std,
             train_return_recent=self.tally.recent_mean(),
@@ -152,7 +153,8 @@ def train_gym(env_id: str, config: DDPGConfig, out: Path, options: GymRunOptions
                        training_perturbation=options.perturbation.to_dict(), device=str(device),
                        randomize=None if options.randomization is None else options.randomization.to_dict())
     title = f"DDPG ({config.preset}, {config.noise} noise) on {env_id}"
-    outputs = RunOutputs(out, record, title, resume=agent is not None, publisher=actor_publisher)
+    outputs = RunOutputs(out, record, title, resume=agent is not None, publisher=actor_publisher,
+                         video=options.video, log=tqdm.write)
     run = GymRun(env_id, config, options, outputs, agent, start_step)
     obs, _ = run.env.reset(seed=seed)
     run.agent.reset_noise()

@@ -1,22 +1,24 @@
 """One training run's outputs in its folder, for `trainer gym` and `trainer bags` alike: the
 exported actor (actor.safetensors for policy_node, with --publish-actor also on its topic) and
-the training checkpoint behind it, the learning curve, and the RunRecord (best actor, TensorBoard
-scalars, summary.json); `trainer bags`' learning statistics (train_stats.csv) beside them."""
+the training checkpoint behind it, the learning curve, the RunRecord (best actor, TensorBoard
+scalars, summary.json) and, with --video, a clip of each new best (videos/, trainer.video);
+`trainer bags`' learning statistics (train_stats.csv) beside them."""
 
 from __future__ import annotations
 
 import csv
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 from ddpg_ros.ddpg.checkpoint import PolicyMeta, save_policy, save_training
 from ddpg_ros.ddpg.config import DDPGConfig
 from ddpg_ros.envs import env_identity
 from ddpg_ros.randomization import randomization_of
-from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE
+from ddpg_ros.run_files import CURVE_CSV, CURVE_PNG, POLICY_FILE, TRAINING_FILE, VIDEOS_DIR, eval_clip
 from trainer.curve import LearningCurve
 from trainer.run_record import RunRecord
+from trainer.video import Clip, ClipRecorder, gif_bytes
 
 if TYPE_CHECKING:  # rclpy: imported only with --publish-actor
     from trainer.actor_publisher import ActorPublisher
@@ -40,12 +42,15 @@ class RunOutputs:
     and closed by the command) is held here only."""
 
     def __init__(self, out: Path, record: RunRecord, curve_title: str | None, resume: bool,
-                 publisher: ActorPublisher | None = None):
+                 publisher: ActorPublisher | None = None, video: bool = False, log: Callable[[str], None] = print):
         """`curve_title`: the learning curve's plot title, None for a run without evaluations
-        (no curve); `resume`: the curve already in `out` goes on."""
+        (no curve); `resume`: the curve already in `out` goes on; `video`: --video's clips; `log`:
+        where their lines go."""
         self.out, self.record, self.curve_title, self.publisher = Path(out), record, curve_title, publisher
         self.out.mkdir(parents=True, exist_ok=True)
         self.curve = LearningCurve(self.out / CURVE_CSV, resume=resume) if curve_title is not None else None
+        self.video, self.log = video, log
+        self.clips: ClipRecorder | None = None
 
     def export(self, agent, meta: PolicyMeta, progress: dict) -> None:
         """The training checkpoint for --resume (with `progress`), then the actor for policy_node
@@ -64,6 +69,22 @@ class RunOutputs:
         """An evaluation told to the record: True when it is the best so far (best_actor.safetensors)."""
         return self.record.evaluated(step, return_mean, return_std, actor, meta)
 
+    def clip_of_best(self, at: int, env, act, seed: int) -> Clip | None:
+        """With --video, the clip of the evaluation at `at` (env step or update) that set a new
+        best: its first episode (`seed`, `act`) on the evaluation `env` again, rendered into
+        videos/eval-<at>.mp4 and, with --tensorboard, as eval/video; None without a clip."""
+        if not self.video:
+            return None
+        if self.clips is None:
+            self.clips = ClipRecorder(env, keep_small=self.record.scalars.enabled)
+        clip = self.clips.record(self.out / VIDEOS_DIR / eval_clip(at), act, seed)
+        if clip is not None:
+            if clip.small:
+                height, width = clip.small[0].shape[:2]
+                self.record.scalars.add_clip("eval/video", gif_bytes(clip.small, clip.fps), width, height, at)
+            self.log(f"new best at {at}: {clip.describe()}")
+        return clip
+
     def add_curve_row(self, **row) -> dict:
         """A learning-curve row (with the best so far), appended to the CSV and plotted; the row."""
         row = dict(row, best_return_mean=self.record.best.return_mean, best_step=self.record.best.step)
@@ -72,6 +93,8 @@ class RunOutputs:
         return row
 
     def close(self) -> None:
+        if self.clips is not None:
+            self.clips.close()
         self.record.close()
 
 

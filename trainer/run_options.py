@@ -21,6 +21,7 @@ class RunOptions:
     tensorboard: Path | None = None  # TensorBoard scalars into this folder
     perturbation: TrainingPerturbation = TrainingPerturbation()
     device: torch.device = torch.device("cpu")  # the learner's: networks, optimisers, each replay sample
+    video: bool = False  # a clip of the first evaluation episode at each new best (trainer.video)
 
 
 @dataclass(kw_only=True)

@@ -62,6 +62,19 @@ class Scalars:
                 self.writer.add_scalar(tag, float(value), step)
         self.writer.flush()  # a run stopped midway keeps its scalars so far
 
+    def add_clip(self, tag: str, gif: bytes, width: int, height: int, step: int) -> None:
+        """An animated GIF under `tag`, written as SummaryWriter.add_video writes one (an image
+        summary whose bytes are a GIF, which TensorBoard's Images tab plays) without add_video's
+        moviepy: torch's add_video needs moviepy.editor, which moviepy 2 removed, and moviepy 1
+        (2020) is an sdist of its own dependencies."""
+        if self.writer is None:
+            return
+        from tensorboard.compat.proto.summary_pb2 import Summary
+
+        image = Summary.Image(height=height, width=width, colorspace=3, encoded_image_string=gif)
+        self.writer._get_file_writer().add_summary(Summary(value=[Summary.Value(tag=tag, image=image)]), step)
+        self.writer.flush()
+
     def close(self) -> None:
         if self.writer is not None:
             self.writer.close()

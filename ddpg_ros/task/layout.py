@@ -44,6 +44,7 @@ class TaskLayout:
     high: np.ndarray
     frame_skip: int
     reset_joints: tuple[tuple[int, float, float], ...]   # (qpos address, low, high)
+    camera: int | None = None     # the `camera:` the clips are rendered through; None: the default view
 
     @property
     def obs_dim(self) -> int:
@@ -81,6 +82,7 @@ def _resolve(task: TaskFile, model: mujoco.MjModel) -> TaskLayout:
         low=low, high=high, frame_skip=_frame_skip(task.control_period, model.opt.timestep),
         reset_joints=tuple((int(model.jnt_qposadr[_scalar_joint("reset.joints", name, model)]), low_, high_)
                            for name, low_, high_ in task.reset_joints),
+        camera=None if task.camera is None else _id(model, mujoco.mjtObj.mjOBJ_CAMERA, "camera", task.camera),
     )
 
 
@@ -137,7 +139,7 @@ def _id(model: mujoco.MjModel, kind, where: str, name: str) -> int:
     found = mujoco.mj_name2id(model, kind, name)
     if found < 0:
         count = {mujoco.mjtObj.mjOBJ_JOINT: model.njnt, mujoco.mjtObj.mjOBJ_SENSOR: model.nsensor,
-                 mujoco.mjtObj.mjOBJ_ACTUATOR: model.nu}[kind]
+                 mujoco.mjtObj.mjOBJ_ACTUATOR: model.nu, mujoco.mjtObj.mjOBJ_CAMERA: model.ncam}[kind]
         names = [_name(model, kind, i) for i in range(count)]
         kind_name = kind.name.removeprefix("mjOBJ_").lower()
         raise TaskError(f"{where}: the model has no {kind_name} {name!r} (its {kind_name}s: "

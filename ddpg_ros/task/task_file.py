@@ -13,6 +13,7 @@ actuators it drives, and the reward, in one YAML file (docs/tasks.md has the ref
     reset: {noise: 0.01, joints: {hinge_1: [-0.2, 0.2]}}
     seed_offset: 0
     randomize: {mass: {bodies: all, scale: [0.7, 1.3]}}   # ddpg_ros.randomization: drawn at each reset
+    camera: side                     # the model's camera that --video records through
 
 This module reads and checks the file's own keys and values (no MuJoCo); ddpg_ros.task.layout
 checks the names against the compiled model. Every error is a TaskError naming the file and key.
@@ -29,7 +30,7 @@ from ddpg_ros.randomization import Randomization, RandomizeError, parse_randomiz
 from ddpg_ros.user_files import UserFileError, read_yaml_file, user_path
 
 REQUIRED_KEYS = ("model", "control_period", "observation", "reward", "episode_steps")
-OPTIONAL_KEYS = ("action", "reset", "seed_offset", "randomize")
+OPTIONAL_KEYS = ("action", "reset", "seed_offset", "randomize", "camera")
 JOINT_FIELDS = ("position", "velocity")
 
 
@@ -58,6 +59,7 @@ class TaskFile:
     reset_joints: tuple[tuple[str, float, float], ...]   # (joint, low, high) of qpos
     seed_offset: int
     randomize: Randomization | None = None   # None: the nominal model every episode
+    camera: str | None = None     # a camera of the model for clips; None: a tracking view (trainer.video)
 
 
 def is_task_path(env_id: str) -> bool:
@@ -116,7 +118,7 @@ def parse_task(data, path: Path) -> TaskFile:
         observation=_observation(data["observation"]), actuators=_actuators(data.get("action")),
         reward=_reward_spec(folder, data["reward"]), episode_steps=_whole("episode_steps", data["episode_steps"], 1),
         reset_noise=noise, reset_joints=joints, seed_offset=_whole("seed_offset", data.get("seed_offset", 0), 0),
-        randomize=randomize,
+        randomize=randomize, camera=_camera(data.get("camera")),
     )
 
 
@@ -156,6 +158,14 @@ def _actuators(value) -> tuple[str, ...] | None:
         raise TaskError("action: must be {actuators: [...]}")
     _known_keys("action", value, ("actuators",))
     return _names("action.actuators", value.get("actuators"))
+
+
+def _camera(value) -> str | None:
+    if value is None:
+        return None
+    if not isinstance(value, str) or not value:
+        raise TaskError(f"camera: must be the name of a camera of the model, not {value!r}")
+    return value
 
 
 def _reward_spec(folder: Path, value) -> str:

@@ -16,6 +16,7 @@ from ddpg_ros.ddpg.device import resolve_device
 from ddpg_ros.envs import make_env, same_env
 from ddpg_ros.errors import OptionError
 from ddpg_ros.interface.file import check_against_actor, load_interface
+from trainer.video import check_renderable, prepare_gl
 from trainer.commands.options import (
     Count, actor_publisher, add_algorithm_options, add_run_options, check_out_dir, check_resumed_precision,
     config_from_args, resumed_perturbation, show_progress, use_threads,
@@ -69,6 +70,8 @@ def _add_interface_options(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.video:
+        prepare_gl()  # before mujoco is imported, which reads MUJOCO_GL once
     # lazy: the bag readers, matplotlib and mujoco (see trainer/commands/)
     from trainer.bags_data import NoDataError, check_bag_dims
     from trainer.bags_loop import BagsTrainer
@@ -82,9 +85,13 @@ def main(args: argparse.Namespace) -> int:
     ingestor, data, env_id = _read_logs_first(args) if args.interface else _read_bags_first(args, paths)
     if meta is not None and not same_env(meta.env_id, env_id):
         raise CheckpointError(f"{args.resume} was trained on {meta.env_id}, the bags / --env are {env_id}")
-    env = make_env(env_id)  # fail on a bad env id before anything is written
+    env = make_env(env_id)  # fail on a bad env id (or one --video cannot render) before anything is written
     dims = (env.observation_space.shape[0], env.action_space.shape[0])
-    env.close()
+    try:
+        if args.video:
+            check_renderable(env, env_id)
+    finally:
+        env.close()
     check_bag_dims(ingestor, env_id, dims)
     if args.watch is None and len(data) < config.batch_size:
         raise NoDataError(f"{len(data)} usable transitions in {', '.join(map(str, args.paths))}; "
@@ -95,7 +102,7 @@ def main(args: argparse.Namespace) -> int:
         eval_episodes=args.eval_episodes, log_every=args.log_every, seed=args.seed, watch=args.watch is not None,
         poll_every_s=args.poll_every, max_updates_per_transition=args.max_updates_per_transition,
         target_return=args.target_return, time_limit_s=args.time_limit, progress=show_progress(args),
-        tensorboard=args.tensorboard, perturbation=perturbation, device=device,
+        tensorboard=args.tensorboard, perturbation=perturbation, device=device, video=args.video,
     )
     with actor_publisher(args) as publisher:
         trainer = BagsTrainer(paths, args.out, config, env_id, options, agent=agent,
@@ -119,6 +126,8 @@ def _check_paths(args: argparse.Namespace) -> None:
         raise OptionError(f"no such bag: {', '.join(missing)}")
     if args.max_updates_per_transition is not None and not args.max_updates_per_transition > 0:
         raise OptionError("--max-updates-per-transition must be > 0")
+    if args.video and not args.eval_every:
+        raise OptionError("--video records the evaluations that set a new best: give --eval-every N too")
 
 
 def _start(args: argparse.Namespace, device):

@@ -39,7 +39,7 @@ def task_report(path: str, seed: int) -> str:
     try:
         task = env.unwrapped.task
         lines = [f"task {task.path}", *_model_lines(env), *_observation_lines(env), *_action_lines(env),
-                 _episode_line(task), *_randomize_lines(env), _reward_line(env, seed)]
+                 _episode_line(task), *_randomize_lines(env), _camera_line(env), _reward_line(env, seed)]
     finally:
         env.close()
     return "\n".join(lines)
@@ -90,6 +90,19 @@ def _randomize_lines(env: gym.Env) -> list[str]:
         return ["randomize: none (the nominal model in every episode)"]
     return ["randomize: drawn at each reset from the episode's seed (trainer gym's exploring env; sim_node with "
             "randomize naming this file)", *base.task.randomize.describe(base.model)]
+
+
+def _camera_line(env: gym.Env) -> str:
+    """What `--video` records through: the task's camera, else the default tracking view (trainer.video)."""
+    import mujoco  # lazy: trainer imports every command's module as it starts, and mujoco takes 0.3 s
+
+    base = env.unwrapped
+    if base.task.camera is not None:
+        return f"camera: {base.task.camera} (camera #{base.layout.camera} of the model): --video records through it"
+    if base.model.nbody < 2:
+        return "camera: none named; --video records through the model's free camera"
+    root = mujoco.mj_id2name(base.model, mujoco.mjtObj.mjOBJ_BODY, 1) or "#1"
+    return f"camera: none named; --video tracks the root body {root} from the side"
 
 
 def _reward_line(env: gym.Env, seed: int) -> str:

@@ -15,6 +15,7 @@ from ddpg_ros.envs import make_env, same_env
 from ddpg_ros.errors import OptionError
 from ddpg_ros.randomization import RandomizedEnv, RandomizeError
 from ddpg_ros.task.task_file import is_task_path, read_randomize_file, read_task_file
+from trainer.video import check_renderable, prepare_gl
 from trainer.commands.options import (
     Count, actor_publisher, add_algorithm_options, add_run_options, check_out_dir, check_resumed_precision,
     config_from_args, resumed_perturbation, show_progress, use_threads,
@@ -50,18 +51,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    if args.video:
+        prepare_gl()  # before mujoco is imported, which reads MUJOCO_GL once
     from trainer.gym_loop import train_gym  # lazy: matplotlib and mujoco (see trainer/commands/)
     from trainer.run_options import GymRunOptions
 
     use_threads(args)
     device = resolve_device(args.device)
     agent, config, start_step, perturbation, randomization = _start(args, device)
-    _check_env(args.env, perturbation, randomization, args.randomize)
+    _check_env(args.env, perturbation, randomization, args.randomize, args.video)
     check_out_dir(args.out, args.overwrite, resuming=args.resume is not None)
     options = GymRunOptions(
         steps=args.steps, seed=args.seed, eval_every=args.eval_every, eval_episodes=args.eval_episodes,
         progress=show_progress(args), tensorboard=args.tensorboard, perturbation=perturbation, device=device,
-        randomization=randomization,
+        randomization=randomization, video=args.video,
     )
     with actor_publisher(args) as publisher:
         result = train_gym(args.env, config, args.out, options, agent=agent, start_step=start_step,
@@ -102,13 +105,15 @@ def _randomization(args: argparse.Namespace):
     return read_task_file(args.env).randomize if is_task_path(args.env) else None
 
 
-def _check_env(env_id: str, perturbation, randomization, randomize_file: Path | None) -> None:
-    """Fail on a bad env id, perturbation or randomize section (its names in the model) before
-    anything is written."""
+def _check_env(env_id: str, perturbation, randomization, randomize_file: Path | None, video: bool) -> None:
+    """Fail on a bad env id, perturbation or randomize section (its names in the model), or
+    --video of an env MuJoCo does not render, before anything is written."""
     from trainer.robustness import check_grid  # lazy: mujoco (see trainer/commands/)
 
     env = make_env(env_id)
     try:
+        if video:
+            check_renderable(env, env_id)
         check_grid(env, [perturbation.obs_noise], [perturbation.max_action_delay_ms], [perturbation.drop_rate])
         if randomization is not None:
             try:

@@ -106,6 +106,10 @@ def add_run_options(parser: argparse.ArgumentParser, default_out: Path, progress
     parser.add_argument("--tensorboard", type=Path, metavar="DIR",
                         help="TensorBoard scalars (eval/mean_reward, rollout/ep_rew_mean, train/critic_loss, ...) "
                              "into DIR/<run folder name>_<n>")
+    parser.add_argument("--video", action="store_true",
+                        help="at each evaluation that sets a new best, a clip of its first episode in "
+                             "videos/eval-<step or update>.mp4 (MuJoCo envs; rendered offscreen, MUJOCO_GL=egl by "
+                             "default), and with --tensorboard as eval/video")
     parser.add_argument("--publish-actor", metavar="TOPIC",
                         help="also publish each actor exported as a ddpg_ros_msgs/Policy on TOPIC (reliable, transient "
                              "local: a policy_node with -p actor_topic:=TOPIC takes it, started late too); needs ROS 2")
