@@ -11,7 +11,8 @@ SB3's DDPG trains on the same env and seeds with the preset's settings (benchmar
 and is evaluated at the same steps on the same evaluation seeds (trainer.evaluation). Of each
 seed: the final return (the last noise-free evaluation) and the best kept (the best evaluation,
 which `trainer gym` keeps as best_actor.safetensors). Of each implementation over the seeds: mean,
-median, worst, and the share at or above --target. --jobs runs that many seeds at once (one
+median, worst, and the share at or above --target; and, for scale, a uniformly random policy's
+return on the same env (trainer.evaluation.random_policy_return). --jobs runs that many seeds at once (one
 torch thread each); steps/s are then shared cores' figures, comparable only within one run.
 """
 
@@ -219,6 +220,10 @@ def main() -> None:
     rows = run_all(args, runs)
     summary = summarise(rows, args.target)
     print_tables(rows, summary, args.target)
+    from trainer.evaluation import random_policy_return
+
+    summary["random_policy_return"] = random_policy_return(args.env)
+    print(f"\na uniformly random policy: {summary['random_policy_return']:.1f}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps({
