@@ -84,7 +84,7 @@ NOT_RECORDED = {
     # Where and how the run writes.
     "--out": "output", "--overwrite": "output", "--resume": "output", "--no-progress": "output",
     "--tensorboard": "output", "--publish-actor": "output", "--signing-key": "output",
-    "--stop-status": "output",
+    "--stop-status": "output", "--video": "output",
     # Recorded, as the metadata's randomize and summary.json's: test_randomization runs it on a MuJoCo env.
     "--randomize": "recorded elsewhere",
     # Where the same arithmetic runs: a checkpoint holds CPU tensors either way (test_device).

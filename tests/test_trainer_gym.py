@@ -123,17 +123,21 @@ def test_checkpoint_with_wrong_shapes_fails_clearly(tmp_path, trainer):
     assert not out.exists()
 
 
-def test_pendulum_is_learned_in_20k_steps(tmp_path, trainer):
+def test_pendulum_is_learned_in_6k_steps(tmp_path, trainer):
+    """The best of its evaluations, as best_actor.safetensors keeps it: a run's curve is not monotone
+    (seed 0: -1437, -188, -149 at 2k, 4k, 6k steps, then -534 at 8k and -149 at 10k, AMD EPYC). The
+    20k-step run this was (235 s of a 12-minute suite) is a benchmark: benchmarks/seeds.py."""
     out = tmp_path / "pendulum"
-    result = trainer("gym", "--env", "Pendulum-v1", "--steps", "20000", "--eval-every", "5000",
+    result = trainer("gym", "--env", "Pendulum-v1", "--steps", "6000", "--eval-every", "2000",
                      "--eval-episodes", "10", "--seed", "0", "--no-progress", "--out", str(out), timeout=1200)
     assert result.returncode == 0, result.stderr
-    # Learned, against what random actions get (about -1225 over 10 episodes; this run's final
+    # Learned, against what random actions get (about -1225 over 10 episodes; this run's best
     # evaluation is far above), as trainer bags' learning test measures it, not a fixed return.
     from trainer.evaluation import random_policy_return
 
-    final, random_return = _curve(out)[-1], random_policy_return("Pendulum-v1")
-    assert float(final["eval_return_mean"]) >= random_return + 900, (final, random_return)
+    best = max(float(row["eval_return_mean"]) for row in _curve(out))
+    random_return = random_policy_return("Pendulum-v1")
+    assert best >= random_return + 900, (_curve(out), random_return)
 
 
 def test_ctrl_c_saves_where_the_run_stopped_and_a_resume_goes_on_from_there(tmp_path, trainer):
