@@ -267,6 +267,8 @@ def record_final_clip(args, demo: Demo) -> None:
                             capture_output=True, text=True)
     for line in (result.stdout + result.stderr).splitlines():
         if line.strip() and not line.startswith("usage:"):
+            # Not an error of the demo's (Pendulum-v1 has no model to render): said as what it is.
+            line = line.removeprefix("trainer: error: ")
             print(f"[demo] {'final actor' if result.returncode == 0 else 'no clip'}: {line}", flush=True)
 
 
