@@ -7,6 +7,7 @@ its reason, as a UserInputError, before anything is read, and a file is read onl
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 from pathlib import Path
@@ -65,6 +66,17 @@ def read_yaml_file(path: str | os.PathLike[str], what: str):
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:  # its lines point at the place: kept, on one line
         raise UserFileError(f"{what} {path}: not YAML: {' '.join(str(exc).split())}") from None
+
+
+def read_json_file(path: str | os.PathLike[str], what: str, max_bytes: int):
+    """The JSON document in the regular file at `path` (at most `max_bytes`); UserFileError for a
+    file that is none, or text that is not JSON (state files: policy_node's actor_state, a
+    learner's version count)."""
+    data = read_regular_file(path, what, max_bytes)
+    try:
+        return json.loads(data.decode("utf-8"))
+    except (ValueError, RecursionError) as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        raise UserFileError(f"{what} {str(path)!r}: not JSON ({exc})") from None
 
 
 def _kind(mode: int) -> str:

@@ -25,7 +25,7 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PublicKey
 from ddpg_ros.atomic import atomic_write_text
 from ddpg_ros.errors import ConfigError
 from ddpg_ros.signing import KEY_ID_DIGITS, load_trusted_keys, verify
-from ddpg_ros.user_files import read_regular_file, user_path
+from ddpg_ros.user_files import read_json_file, user_path
 
 STATE_FORMAT = "ddpg_ros-actor-state-v1"
 MAX_STATE_BYTES = 64 * 1024  # about 40 bytes per key: a fleet's few keys, far from what /dev/zero would give
@@ -96,7 +96,7 @@ def _state_text(newest: dict[str, int]) -> str:
 def load_state(path: Path) -> dict[str, int]:
     """The newest version of each key in the actor_state file at `path`; {} where none exists yet
     (and an empty state is written, so a path that cannot be written fails now, not at the first
-    actor). ConfigError says why a file cannot be used."""
+    actor). ConfigError says why a file cannot be used (UserFileError: no readable JSON file)."""
     if not path.exists() and not path.is_symlink():
         try:
             atomic_write_text(path, _state_text({}))
@@ -104,12 +104,7 @@ def load_state(path: Path) -> dict[str, int]:
             raise ConfigError(f"actor_state {str(path)!r}: cannot write it: {(exc.strerror or str(exc)).lower()}") \
                 from None
         return {}
-    data = read_regular_file(path, "actor_state", MAX_STATE_BYTES)
-    try:
-        state = json.loads(data.decode("utf-8"))
-    except (ValueError, RecursionError) as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
-        raise ConfigError(f"actor_state {str(path)!r}: not JSON ({exc})") from None
-    return _newest_of(state, path)
+    return _newest_of(read_json_file(path, "actor_state", MAX_STATE_BYTES), path)
 
 
 def _newest_of(state, path: Path) -> dict[str, int]:

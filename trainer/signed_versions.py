@@ -16,7 +16,7 @@ from pathlib import Path
 
 from ddpg_ros.atomic import atomic_write_text
 from ddpg_ros.errors import OptionError
-from ddpg_ros.user_files import UserFileError, read_regular_file
+from ddpg_ros.user_files import UserFileError, read_json_file
 
 FORMAT = "ddpg_ros-signed-versions-v1"
 MAX_BYTES = 4096
@@ -46,13 +46,9 @@ class SignedVersions:
     def _read(self) -> int:
         where = f"--signing-key's version count {str(self.path)!r}"
         try:
-            data = read_regular_file(self.path, "version count", MAX_BYTES)
-        except UserFileError as exc:
-            raise OptionError(f"{where}: {exc}") from None
-        try:
-            state = json.loads(data.decode("utf-8"))
-        except (ValueError, RecursionError) as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
-            raise OptionError(f"{where}: not JSON ({exc})") from None
+            state = read_json_file(self.path, "version count", MAX_BYTES)
+        except UserFileError as exc:  # "version count 'P': not JSON (...)", "...: not a regular file (a FIFO)"
+            raise OptionError(f"--signing-key's {exc}") from None
         newest = state.get("newest") if isinstance(state, dict) and state.get("format") == FORMAT else None
         if isinstance(newest, bool) or not isinstance(newest, int) or not 0 <= newest <= MAX_VERSION:
             raise OptionError(f"{where}: not a version count (a JSON object with format {FORMAT!r} and a "
