@@ -8,7 +8,7 @@ import signal
 import sys
 
 from ddpg_ros.ros.node_start import stop_quietly_while_starting
-from trainer.interrupts import INTERRUPTED
+from trainer.interrupts import INTERRUPTED, is_exit_status
 
 _interrupts: list[int] = []
 
@@ -34,7 +34,7 @@ def stop_status(argv: list[str]) -> int:
             value = word.partition("=")[2]
         else:
             continue
-        return int(value) if value.isdigit() and int(value) < 256 else INTERRUPTED
+        return int(value) if is_exit_status(value) else INTERRUPTED
     return INTERRUPTED
 
 

@@ -10,6 +10,12 @@ import threading
 INTERRUPTED = 130
 
 
+def is_exit_status(text: str) -> bool:
+    """Whether --stop-status's `text` is an exit status, 0 to 255 (read by argparse, and before it
+    by trainer/__main__.py, which must not wait for the options' imports)."""
+    return text.isdigit() and int(text) < 256
+
+
 @contextlib.contextmanager
 def interrupts_deferred():
     """A Ctrl-C (SIGINT) during the block is raised as KeyboardInterrupt once the block has

@@ -17,7 +17,7 @@ from ddpg_ros.envs import task_change
 from ddpg_ros.errors import OptionError
 from ddpg_ros.run_files import CURVE_CSV, POLICY_FILE, TRAINING_FILE
 from ddpg_ros.signing import KeyFileError, load_signing_key
-from trainer.interrupts import INTERRUPTED
+from trainer.interrupts import INTERRUPTED, is_exit_status
 
 
 class Count(argparse.Action):
@@ -123,7 +123,7 @@ def add_run_options(parser: argparse.ArgumentParser, default_out: Path, progress
 
 
 def _exit_status(text: str) -> int:
-    if not (text.isdigit() and int(text) < 256):
+    if not is_exit_status(text):
         raise argparse.ArgumentTypeError(f"an exit status is an integer from 0 to 255, got {text!r}")
     return int(text)
 
